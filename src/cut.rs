@@ -1,0 +1,189 @@
+//! The CutSystem: splits every fragment the blade crossed along the blade's
+//! plane. The parent is despawned; each connected piece becomes a child with
+//! a closed mesh, flesh-tagged caps, the parent's lineage and velocity, parted
+//! from its neighbours by the blade's thickness. Cuts that would leave a
+//! sliver or a crumb are refused for that fragment, with the reason, and
+//! counted.
+
+use crate::fragment::{Fragment, FragmentId, FragmentIds, Lineage, Material, Pose, Velocity};
+use crate::kitchen::ActiveScene;
+use crate::knife::KnifeCrossed;
+use crate::mesh::{Mesh, Plane, SplitError, SplitOptions, split_into_pieces};
+use crate::physics::{BodyHandle, Physics};
+use crate::plugin::MandolineSystems;
+use bevy_app::prelude::*;
+use bevy_ecs::intern::Interned;
+use bevy_ecs::prelude::*;
+use bevy_ecs::schedule::ScheduleLabel;
+use glam::DVec3;
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+/// Adds the CutSystem and its messages.
+pub struct CutPlugin {
+    schedule: Interned<dyn ScheduleLabel>,
+}
+
+impl Default for CutPlugin {
+    fn default() -> Self {
+        Self { schedule: Update.intern() }
+    }
+}
+
+impl CutPlugin {
+    /// Runs the CutSystem in `schedule` instead of `Update`.
+    pub fn in_schedule(schedule: impl ScheduleLabel) -> Self {
+        Self { schedule: schedule.intern() }
+    }
+}
+
+impl Plugin for CutPlugin {
+    fn build(&self, app: &mut App) {
+        app.add_message::<CutPerformed>()
+            .add_message::<CutRefused>()
+            .init_resource::<CutStats>()
+            .add_systems(self.schedule, cut_fragments.in_set(MandolineSystems::Cut));
+    }
+}
+
+/// A fragment was split.
+#[derive(Message, Clone, Debug)]
+pub struct CutPerformed {
+    /// The fragment that was cut (now despawned).
+    pub parent: FragmentId,
+    /// The new pieces, negative side first.
+    pub children: Vec<FragmentId>,
+    /// Index of the cut.
+    pub cut: u32,
+}
+
+/// A crossed fragment was left whole, and why.
+#[derive(Message, Clone, Debug)]
+pub struct CutRefused {
+    /// The fragment.
+    pub fragment: FragmentId,
+    /// Index of the cut.
+    pub cut: u32,
+    /// Why: a too-thin or too-small piece, or a section that could not be capped.
+    pub reason: SplitError,
+}
+
+/// Counts of what the CutSystem did.
+#[derive(Resource, Clone, Debug, Default, PartialEq)]
+pub struct CutStats {
+    /// Fragments split.
+    pub splits: u32,
+    /// Pieces spawned.
+    pub pieces: u32,
+    /// Refusals by reason (`too thin`, `too small`, `capping`, `missed`, ...).
+    pub refused: BTreeMap<String, u32>,
+}
+
+fn refusal_kind(e: &SplitError) -> &'static str {
+    match e {
+        SplitError::TooThin { .. } => "too thin",
+        SplitError::TooSmall { .. } => "too small",
+        SplitError::Capping(_) => "capping",
+        SplitError::OpenInput(_) => "open input",
+        SplitError::BadPlane(_) => "bad plane",
+    }
+}
+
+/// A child piece ready to spawn.
+struct Child {
+    mesh: Mesh,
+    /// Its centroid in the parent's body frame.
+    centroid: DVec3,
+    /// +1 on the plane normal's side, -1 opposite.
+    side: f64,
+}
+
+#[allow(clippy::too_many_arguments)]
+fn cut_fragments(
+    mut commands: Commands,
+    mut crossed: MessageReader<KnifeCrossed>,
+    mut performed: MessageWriter<CutPerformed>,
+    mut refused: MessageWriter<CutRefused>,
+    mut stats: ResMut<CutStats>,
+    mut ids: ResMut<FragmentIds>,
+    mut physics: ResMut<Physics>,
+    scene: Res<ActiveScene>,
+    fragments: Query<(&Fragment, &Pose, &Velocity, &Material, Option<&BodyHandle>)>,
+) {
+    let file = &scene.0.file;
+    let opts = SplitOptions {
+        epsilon: 1e-9,
+        min_thickness: file.physics.min_piece.thickness,
+        min_volume: file.physics.min_piece.volume,
+    };
+    let kerf = file.knife.thickness + 2e-4;
+    for msg in crossed.read() {
+        let Ok((fragment, pose, velocity, material, handle)) = fragments.get(msg.fragment) else {
+            tracing::warn!(cut = msg.cut, "a crossed fragment no longer exists; skipped");
+            *stats.refused.entry("gone".into()).or_default() += 1;
+            continue;
+        };
+        // The plane in the fragment's body frame.
+        let rot = pose.rotation_f64();
+        let inv = rot.inverse();
+        let t = pose.translation.as_dvec3();
+        let point = msg.plane.normal * msg.plane.offset;
+        let local = Plane::from_point_normal(inv * (point - t), inv * msg.plane.normal);
+        let pieces = match split_into_pieces(&fragment.mesh, &local, &opts) {
+            Ok(Some(p)) => p,
+            Ok(None) => {
+                tracing::warn!(fragment = %fragment.id, cut = msg.cut, "the blade's plane no longer crosses the fragment; left whole");
+                *stats.refused.entry("missed".into()).or_default() += 1;
+                continue;
+            }
+            Err(reason) => {
+                tracing::warn!(fragment = %fragment.id, cut = msg.cut, "cut refused: {reason}");
+                *stats.refused.entry(refusal_kind(&reason).into()).or_default() += 1;
+                refused.write(CutRefused { fragment: fragment.id, cut: msg.cut, reason });
+                continue;
+            }
+        };
+        let children: Vec<Child> = pieces
+            .negative
+            .into_iter()
+            .map(|m| (m, -1.0))
+            .chain(pieces.positive.into_iter().map(|m| (m, 1.0)))
+            .map(|(m, side)| {
+                let centroid = m.centroid();
+                Child { mesh: m.map_positions(|p| p - centroid), centroid, side }
+            })
+            .collect();
+
+        if let Some(h) = handle {
+            physics.remove(h);
+        }
+        commands.entity(msg.fragment).despawn();
+        stats.splits += 1;
+
+        let mut child_ids = Vec::with_capacity(children.len());
+        for child in children {
+            let id = ids.allocate();
+            child_ids.push(id);
+            // Part the pieces by the blade's thickness, never into the board.
+            let mut shift = msg.plane.normal * (0.5 * kerf * child.side);
+            shift.z = shift.z.max(0.0);
+            let offset = rot * child.centroid;
+            let translation = t + offset + shift;
+            let linear = velocity.linear.as_dvec3() + velocity.angular.as_dvec3().cross(offset);
+            commands.spawn((
+                Fragment {
+                    id,
+                    volume: child.mesh.volume(),
+                    mesh: Arc::new(child.mesh),
+                    lineage: Lineage { parent: Some(fragment.id), cut: Some(msg.cut), ingredient: fragment.lineage.ingredient },
+                },
+                *material,
+                Pose { translation: translation.as_vec3(), rotation: pose.rotation },
+                Velocity { linear: linear.as_vec3(), angular: velocity.angular },
+            ));
+            stats.pieces += 1;
+        }
+        tracing::debug!(parent = %fragment.id, children = ?child_ids, cut = msg.cut, "fragment cut");
+        performed.write(CutPerformed { parent: fragment.id, children: child_ids, cut: msg.cut });
+    }
+}

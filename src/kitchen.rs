@@ -1,0 +1,82 @@
+//! The scene in the world: [`ActiveScene`] as a resource and the start-up
+//! system that spawns the ingredients as fragments resting on the board.
+
+use crate::fragment::{Fragment, FragmentIds, Lineage, Material, Pose, Velocity};
+use crate::plugin::MandolineStartup;
+use crate::scene::Scene;
+use bevy_app::prelude::*;
+use bevy_ecs::prelude::*;
+use glam::DVec3;
+use std::sync::Arc;
+
+/// The validated scene the world was built from.
+#[derive(Resource, Clone, Debug)]
+pub struct ActiveScene(pub Scene);
+
+/// Inserts the scene and spawns its ingredients. If the host already
+/// inserted an [`ActiveScene`], that one is kept (and a warning says so).
+pub struct ScenePlugin {
+    scene: Scene,
+}
+
+impl ScenePlugin {
+    /// A plugin for `scene`.
+    pub fn new(scene: Scene) -> Self {
+        Self { scene }
+    }
+}
+
+impl Plugin for ScenePlugin {
+    fn build(&self, app: &mut App) {
+        if app.world().contains_resource::<ActiveScene>() {
+            tracing::warn!("an ActiveScene is already present; ScenePlugin keeps it and ignores its own scene");
+        } else {
+            app.insert_resource(ActiveScene(self.scene.clone()));
+        }
+        app.init_resource::<FragmentIds>()
+            .add_systems(Startup, spawn_ingredients.in_set(MandolineStartup::Ingredients));
+    }
+}
+
+/// Where a failure to build an ingredient is recorded (validation makes it
+/// unreachable for loaded scenes; embedders can still pass bad values).
+#[derive(Resource, Clone, Debug, Default)]
+pub struct SpawnErrors(pub Vec<String>);
+
+/// Spawns one fragment per ingredient, its mesh centred on its centroid,
+/// resting on the board surface.
+pub fn spawn_ingredients(mut commands: Commands, scene: Res<ActiveScene>, mut ids: ResMut<FragmentIds>) {
+    let scene = &scene.0;
+    let origin = scene.file.kitchen.board_origin();
+    let mut errors = Vec::new();
+    for (i, ing) in scene.file.ingredients.iter().enumerate() {
+        let mesh = match scene.ingredient_mesh(i) {
+            Ok(m) => m,
+            Err(e) => {
+                errors.push(format!("ingredients[{i}]: {e}"));
+                continue;
+            }
+        };
+        let (rot, trans) = scene.ingredient_placement(i, &mesh);
+        let centroid = mesh.centroid();
+        let body_mesh = mesh.map_positions(|p| p - centroid);
+        // A hair above the board so the first contact is clean.
+        let lift = DVec3::new(0.0, 0.0, 2e-4);
+        let world = origin + trans + rot * centroid + lift;
+        let id = ids.allocate();
+        commands.spawn((
+            Fragment {
+                id,
+                volume: body_mesh.volume(),
+                mesh: Arc::new(body_mesh),
+                lineage: Lineage { parent: None, cut: None, ingredient: i },
+            },
+            Material { skin: ing.skin, flesh: ing.flesh },
+            Pose { translation: world.as_vec3(), rotation: rot.as_quat() },
+            Velocity::default(),
+        ));
+    }
+    if !errors.is_empty() {
+        commands.insert_resource(SpawnErrors(errors));
+    }
+}

@@ -1,0 +1,27 @@
+#![doc = include_str!("../README.md")]
+#![warn(missing_docs)]
+
+pub extern crate rapier3d as rapier;
+
+pub mod cut;
+pub mod export;
+pub mod fragment;
+pub mod kitchen;
+pub mod knife;
+pub mod manipulation;
+pub mod mesh;
+pub mod physics;
+pub mod plugin;
+pub mod run;
+pub mod scene;
+pub mod script;
+
+/// The types most users need.
+pub mod prelude {
+    pub use crate::fragment::{Fragment, FragmentId, Material, Pose, Velocity};
+    pub use crate::manipulation::{Manipulation, Ranges};
+    pub use crate::mesh::{Mesh, Plane, Shape};
+    pub use crate::plugin::{MandolinePlugins, MandolineSystems};
+    pub use crate::run::{RunReport, SceneRun};
+    pub use crate::scene::{Scene, Step};
+}

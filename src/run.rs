@@ -1,0 +1,209 @@
+//! Running a scene headless from start to end of its script, and the report
+//! of what is left on the board.
+
+use crate::cut::CutStats;
+use crate::export::{ExportError, ExportLog, ExportSettings, encode_scene, write_atomic};
+use crate::fragment::{Fragment, FragmentId, Material, Pose};
+use crate::kitchen::ActiveScene;
+use crate::physics::{PhysicsHealth, SimClock};
+use crate::plugin::MandolinePlugins;
+use crate::scene::{Scene, Step};
+use crate::script::{ScriptError, ScriptRunner, ScriptStatus};
+use bevy_app::App;
+use glam::DVec3;
+use std::path::PathBuf;
+
+/// A headless world built from a scene, stepped until its script ends.
+pub struct SceneRun {
+    app: App,
+    max_steps: u64,
+}
+
+/// Why a run stopped early.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum RunError {
+    /// A script step failed (an infeasible cut, an export that could not be written).
+    #[error(transparent)]
+    Script(#[from] ScriptError),
+    /// The script did not finish within the step budget.
+    #[error("the script did not finish within {steps} physics steps ({seconds:.1} s simulated); a step is waiting for something that never happens")]
+    Stalled {
+        /// Steps taken.
+        steps: u64,
+        /// Seconds simulated.
+        seconds: f64,
+    },
+}
+
+/// One fragment at the end of a run.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FragmentReport {
+    /// Its id.
+    pub id: FragmentId,
+    /// The fragment it was cut from.
+    pub parent: Option<FragmentId>,
+    /// The cut that made it.
+    pub cut: Option<u32>,
+    /// Name of the ingredient it comes from.
+    pub ingredient: String,
+    /// Volume, m^3.
+    pub volume: f64,
+    /// Centroid in board coordinates, metres.
+    pub centroid: DVec3,
+    /// World pose (bit-exact, for determinism checks).
+    pub pose: Pose,
+    /// Whether it rests on the board (above its surface, within its edges).
+    pub on_board: bool,
+    /// Lowest point above the board surface, metres (negative: below it).
+    pub lowest: f64,
+    /// Number of triangles.
+    pub triangles: usize,
+}
+
+/// What a run did and left.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RunReport {
+    /// Scene name.
+    pub scene: String,
+    /// Final fragments, by id.
+    pub fragments: Vec<FragmentReport>,
+    /// Volume of the ingredients at the start, m^3.
+    pub initial_volume: f64,
+    /// What the CutSystem did.
+    pub cuts: CutStats,
+    /// Physics failures seen.
+    pub health: PhysicsHealth,
+    /// Simulated time, seconds, and steps.
+    pub clock: SimClock,
+    /// Files exported.
+    pub exports: Vec<PathBuf>,
+}
+
+impl RunReport {
+    /// Total volume of the final fragments, m^3.
+    pub fn final_volume(&self) -> f64 {
+        self.fragments.iter().map(|f| f.volume).sum()
+    }
+}
+
+impl SceneRun {
+    /// Builds the world for `scene`; exports go to `out_dir`.
+    pub fn new(scene: Scene, out_dir: impl Into<PathBuf>) -> Self {
+        let dt = scene.file.physics.dt;
+        let budget: f64 = scene
+            .file
+            .script
+            .iter()
+            .map(|s| match s {
+                Step::Settle(t) => *t,
+                Step::Cut(_) => 20.0,
+                Step::Export(_) => 0.0,
+            })
+            .sum::<f64>()
+            + 1.0;
+        let mut app = App::new();
+        app.add_plugins(MandolinePlugins::new(scene)).insert_resource(ExportSettings { out_dir: out_dir.into() });
+        app.finish();
+        app.cleanup();
+        Self { app, max_steps: (budget / dt).ceil() as u64 + 10 }
+    }
+
+    /// The app, for inspection or for adding systems.
+    pub fn app(&mut self) -> &mut App {
+        &mut self.app
+    }
+
+    /// One physics step.
+    pub fn step(&mut self) {
+        self.app.update();
+    }
+
+    /// Index of the script step running now, and the number of steps.
+    pub fn progress(&self) -> (usize, usize) {
+        let runner = self.app.world().resource::<ScriptRunner>();
+        let total = self.app.world().resource::<ActiveScene>().0.file.script.len();
+        (runner.current_step().min(total), total)
+    }
+
+    /// Steps until the script ends; `on_step` sees progress after each step.
+    /// The world stays available (for [`SceneRun::export`]) afterwards.
+    pub fn run(&mut self, mut on_step: impl FnMut(usize, usize)) -> Result<RunReport, RunError> {
+        let mut steps = 0u64;
+        loop {
+            self.app.update();
+            steps += 1;
+            let (at, total) = self.progress();
+            on_step(at, total);
+            let status = self.app.world().resource::<ScriptRunner>().status.clone();
+            match status {
+                ScriptStatus::Running => {}
+                ScriptStatus::Finished => break,
+                ScriptStatus::Failed(e) => return Err(e.into()),
+            }
+            if steps > self.max_steps {
+                let clock = *self.app.world().resource::<SimClock>();
+                return Err(RunError::Stalled { steps: clock.steps, seconds: clock.time });
+            }
+        }
+        // An export requested by the last step is written in that same update.
+        if let Some((step, message)) = self.app.world().resource::<ExportLog>().failed.first().cloned() {
+            return Err(ScriptError::Export { step, message }.into());
+        }
+        Ok(self.report())
+    }
+
+    /// Writes the fragments as they are now to `path` (`.glb`), atomically.
+    pub fn export(&mut self, path: &std::path::Path) -> Result<(), ExportError> {
+        let world = self.app.world_mut();
+        let scene = world.resource::<ActiveScene>().0.clone();
+        let mut q = world.query::<(&Fragment, &Pose, &Material)>();
+        let list: Vec<_> = q.iter(world).collect();
+        let bytes = encode_scene(&scene, &list)?;
+        write_atomic(path, &bytes)
+    }
+
+    /// The state of the world now.
+    pub fn report(&mut self) -> RunReport {
+        let world = self.app.world_mut();
+        let scene = world.resource::<ActiveScene>().0.clone();
+        let k = scene.file.kitchen;
+        let origin = k.board_origin();
+        let mut fragments: Vec<FragmentReport> = world
+            .query::<(&Fragment, &Pose)>()
+            .iter(world)
+            .map(|(f, pose)| {
+                let centroid = pose.translation.as_dvec3() - origin;
+                let lowest = f.mesh.positions.iter().map(|p| pose.transform_point(*p).z).fold(f64::INFINITY, f64::min) - origin.z;
+                let inside = centroid.x.abs() <= 0.5 * k.board_size.x && centroid.y.abs() <= 0.5 * k.board_size.y;
+                let ing = &scene.file.ingredients[f.lineage.ingredient];
+                FragmentReport {
+                    id: f.id,
+                    parent: f.lineage.parent,
+                    cut: f.lineage.cut,
+                    ingredient: ing.name.clone().unwrap_or_else(|| ing.shape.kind().to_string()),
+                    volume: f.volume,
+                    centroid,
+                    pose: *pose,
+                    on_board: inside && lowest > -0.003,
+                    lowest,
+                    triangles: f.mesh.triangle_count(),
+                }
+            })
+            .collect();
+        fragments.sort_by_key(|f| f.id);
+        let initial_volume = (0..scene.file.ingredients.len())
+            .filter_map(|i| scene.ingredient_mesh(i).ok())
+            .map(|m| m.volume())
+            .sum();
+        RunReport {
+            scene: scene.file.name.clone(),
+            fragments,
+            initial_volume,
+            cuts: world.resource::<CutStats>().clone(),
+            health: world.resource::<PhysicsHealth>().clone(),
+            clock: *world.resource::<SimClock>(),
+            exports: world.resource::<ExportLog>().written.clone(),
+        }
+    }
+}

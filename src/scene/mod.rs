@@ -1,0 +1,531 @@
+//! Scene files: the RON schema (what a user writes), loading with
+//! `path:line:col` errors, and validation into a [`Scene`] whose values are
+//! all known to be usable.
+//!
+//! All lengths are metres, angles radians, times seconds, colours sRGB in
+//! [0, 1]. Positions on the board are board coordinates (see
+//! [`crate::manipulation`]).
+
+use crate::manipulation::{KnifeSpec, Manipulation, Ranges};
+use crate::mesh::{Mesh, Shape, Tessellation};
+use glam::{DQuat, DVec3};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// A scene as written in a `.ron` file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename = "Scene", deny_unknown_fields)]
+pub struct SceneFile {
+    /// Name; the default output folder is `out/<name>/`.
+    pub name: String,
+    /// Seed of every random choice the scene makes.
+    #[serde(default)]
+    pub seed: u64,
+    /// Table and cutting board.
+    #[serde(default)]
+    pub kitchen: Kitchen,
+    /// The RGB-D camera.
+    #[serde(default)]
+    pub camera: CameraSpec,
+    /// The knife.
+    #[serde(default)]
+    pub knife: KnifeSpec,
+    /// Simulation settings.
+    #[serde(default)]
+    pub physics: PhysicsSpec,
+    /// How finely round ingredients are tessellated.
+    #[serde(default)]
+    pub tessellation: Tessellation,
+    /// The declared range of each manipulation parameter.
+    #[serde(default)]
+    pub manipulation_ranges: Ranges,
+    /// What lies on the board at the start.
+    pub ingredients: Vec<IngredientSpec>,
+    /// What happens, in order.
+    #[serde(default)]
+    pub script: Vec<Step>,
+}
+
+/// The table and the cutting board fixed on it (the paper's Sec. VI-A).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Kitchen {
+    /// Height of the table top above the floor, metres.
+    pub table_top: f64,
+    /// Table top extent (x, y), metres.
+    pub table_size: (f64, f64),
+    /// Board extent (x along the long side, y across, z thickness), metres.
+    pub board_size: DVec3,
+    /// Table colour, sRGB.
+    pub table_colour: Rgb,
+    /// Board colour, sRGB.
+    pub board_colour: Rgb,
+}
+
+impl Default for Kitchen {
+    fn default() -> Self {
+        Self {
+            table_top: 0.774,
+            table_size: (1.2, 0.8),
+            board_size: DVec3::new(0.382, 0.24, 0.001),
+            table_colour: Rgb(0.55, 0.42, 0.30),
+            board_colour: Rgb(0.86, 0.78, 0.62),
+        }
+    }
+}
+
+impl Kitchen {
+    /// World position of the board frame's origin (centre of the board's
+    /// top surface), metres; world z is up from the floor.
+    pub fn board_origin(&self) -> DVec3 {
+        DVec3::new(0.0, 0.0, self.table_top + self.board_size.z)
+    }
+}
+
+/// An sRGB colour, each channel in [0, 1].
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Rgb(pub f32, pub f32, pub f32);
+
+impl Rgb {
+    /// The channels as an array.
+    pub fn to_array(self) -> [f32; 3] {
+        [self.0, self.1, self.2]
+    }
+
+    /// Linear-light channels (for glTF base colours and shading).
+    pub fn to_linear(self) -> [f32; 3] {
+        self.to_array().map(|c| if c <= 0.04045 { c / 12.92 } else { ((c + 0.055) / 1.055).powf(2.4) })
+    }
+}
+
+/// The camera's field of view.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum FieldOfView {
+    /// Horizontal field of view, radians.
+    Horizontal(f64),
+    /// Gazebo's default camera: 1.047 rad horizontal.
+    Gazebo,
+}
+
+impl FieldOfView {
+    /// Horizontal field of view, radians.
+    pub fn horizontal(&self) -> f64 {
+        match *self {
+            FieldOfView::Horizontal(v) => v,
+            FieldOfView::Gazebo => 1.047,
+        }
+    }
+}
+
+/// Image size in pixels.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Resolution {
+    /// Rows.
+    pub height: u32,
+    /// Columns.
+    pub width: u32,
+}
+
+/// The RGB-D camera, placed as in the paper: in front of the board (on its
+/// -y side), `distance` from the board centre horizontally, `height` above
+/// the floor, looking towards +y and tilted down by `tilt`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CameraSpec {
+    /// Horizontal distance from the board centre, metres.
+    pub distance: f64,
+    /// Height above the floor, metres.
+    pub height: f64,
+    /// Downward tilt, radians.
+    pub tilt: f64,
+    /// Field of view.
+    pub fov: FieldOfView,
+    /// Image size.
+    pub resolution: Resolution,
+    /// Near clipping distance, metres.
+    pub near: f64,
+    /// Far clipping distance, metres.
+    pub far: f64,
+}
+
+impl Default for CameraSpec {
+    /// The paper's pose, a 0.45 rad horizontal view framing the board, 128x256.
+    fn default() -> Self {
+        Self {
+            distance: 1.15,
+            height: 1.15,
+            tilt: 0.27,
+            fov: FieldOfView::Horizontal(0.45),
+            resolution: Resolution { height: 128, width: 256 },
+            near: 0.05,
+            far: 10.0,
+        }
+    }
+}
+
+/// Simulation settings.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PhysicsSpec {
+    /// Time step, seconds.
+    pub dt: f64,
+    /// Gravity, metres per second squared (pointing down).
+    pub gravity: f64,
+    /// rapier's length unit, metres: its contact tolerances scale with it.
+    pub length_unit: f64,
+    /// Solver iterations per step.
+    pub solver_iterations: u32,
+    /// Friction coefficient of ingredients, board and knife.
+    pub friction: f64,
+    /// Restitution of ingredients.
+    pub restitution: f64,
+    /// Ingredient density, kg per cubic metre.
+    pub density: f64,
+    /// Thinnest and smallest piece a cut may leave.
+    pub min_piece: MinPiece,
+    /// Linear speed above which a fragment is taken to have exploded, m/s.
+    pub max_speed: f64,
+    /// How long a body must stay still before it sleeps, seconds.
+    pub sleep_time: f64,
+}
+
+impl Default for PhysicsSpec {
+    fn default() -> Self {
+        Self {
+            dt: 1.0 / 240.0,
+            gravity: 9.81,
+            length_unit: 0.05,
+            solver_iterations: 4,
+            friction: 0.6,
+            restitution: 0.0,
+            density: 950.0,
+            min_piece: MinPiece::default(),
+            max_speed: 5.0,
+            sleep_time: 0.25,
+        }
+    }
+}
+
+/// The thinnest and smallest piece a cut may leave; a cut that would leave
+/// less is refused for that fragment, with the reason.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MinPiece {
+    /// Metres, along the cut plane's normal.
+    pub thickness: f64,
+    /// Cubic metres.
+    pub volume: f64,
+}
+
+impl Default for MinPiece {
+    fn default() -> Self {
+        Self { thickness: 0.002, volume: 2e-8 }
+    }
+}
+
+/// One ingredient on the board at the start.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct IngredientSpec {
+    /// A name for reports; defaults to the shape's kind.
+    #[serde(default)]
+    pub name: Option<String>,
+    /// Shape and size.
+    pub shape: Shape,
+    /// Outer colour, sRGB.
+    pub skin: Rgb,
+    /// Inner colour shown by cuts, sRGB.
+    pub flesh: Rgb,
+    /// Where it lies on the board.
+    #[serde(default)]
+    pub pose: BoardPose,
+}
+
+/// A position and heading on the board, board coordinates. The ingredient
+/// rests on the board surface (its lowest point at z = 0).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BoardPose {
+    /// Metres along the board's long side.
+    pub x: f64,
+    /// Metres across the board.
+    pub y: f64,
+    /// Heading about z, radians (0: long axis along x).
+    pub yaw: f64,
+}
+
+/// One step of a scene's script.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum Step {
+    /// Make one cut: knife in, split, slide, lift.
+    Cut(Manipulation),
+    /// Simulate for at most this many seconds, ending early when every
+    /// fragment is asleep.
+    Settle(f64),
+    /// Write the fragments as `<name>.glb` into the output folder.
+    Export(String),
+}
+
+/// A scene file that could not be used.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum SceneError {
+    /// The file could not be read.
+    #[error("cannot read scene {path}: {source}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The text is not valid RON for the schema (syntax, a wrong type, an
+    /// unknown or missing field).
+    #[error("{path}:{line}:{col}: {message}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line.
+        line: usize,
+        /// 1-based column.
+        col: usize,
+        /// What is wrong.
+        message: String,
+    },
+    /// A value is out of range or inconsistent.
+    #[error("{path}: {field}: {message}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// The field, as a path (`ingredients[0].shape.radius`).
+        field: String,
+        /// What is wrong and how to fix it.
+        message: String,
+    },
+}
+
+/// A validated scene.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Scene {
+    /// Where it was read from (`<string>` when parsed from memory).
+    pub path: PathBuf,
+    /// The validated content.
+    pub file: SceneFile,
+}
+
+impl Scene {
+    /// Reads and validates a scene file.
+    pub fn load(path: impl AsRef<Path>) -> Result<Scene, SceneError> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|source| SceneError::Read { path: path.to_path_buf(), source })?;
+        Scene::parse(&text, path)
+    }
+
+    /// Parses and validates scene text; `path` is only used in messages.
+    pub fn parse(text: &str, path: impl AsRef<Path>) -> Result<Scene, SceneError> {
+        let path = path.as_ref().to_path_buf();
+        let file: SceneFile = ron::Options::default().from_str(text).map_err(|e| SceneError::Parse {
+            path: path.clone(),
+            line: e.span.start.line,
+            col: e.span.start.col,
+            message: e.code.to_string(),
+        })?;
+        validate(&file).map_err(|(field, message)| SceneError::Invalid { path: path.clone(), field, message })?;
+        Ok(Scene { path, file })
+    }
+
+    /// Builds a scene from values (for embedding apps), validating them.
+    pub fn from_file(file: SceneFile) -> Result<Scene, SceneError> {
+        let path = PathBuf::from("<scene>");
+        validate(&file).map_err(|(field, message)| SceneError::Invalid { path: path.clone(), field, message })?;
+        Ok(Scene { path, file })
+    }
+
+    /// Ingredient `i`'s mesh in its body frame (bounding-box centred).
+    pub fn ingredient_mesh(&self, i: usize) -> Result<Mesh, crate::mesh::ShapeError> {
+        self.file.ingredients[i].shape.mesh_with(self.file.tessellation)
+    }
+
+    /// The board-frame pose of ingredient `i`'s mesh: rotation about z by its
+    /// yaw, translated so that its lowest point touches the board (z = 0).
+    pub fn ingredient_placement(&self, i: usize, mesh: &Mesh) -> (DQuat, DVec3) {
+        let pose = self.file.ingredients[i].pose;
+        let rot = DQuat::from_rotation_z(pose.yaw);
+        let lowest = mesh.positions.iter().map(|p| (rot * *p).z).fold(f64::INFINITY, f64::min);
+        (rot, DVec3::new(pose.x, pose.y, -lowest))
+    }
+}
+
+type Invalid = (String, String);
+
+fn bad(field: impl Into<String>, message: impl Into<String>) -> Invalid {
+    (field.into(), message.into())
+}
+
+fn positive(field: &str, v: f64) -> Result<(), Invalid> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(bad(field, format!("{v} must be a positive, finite number")))
+    }
+}
+
+fn unit_colour(field: &str, c: Rgb) -> Result<(), Invalid> {
+    for v in c.to_array() {
+        if !(0.0..=1.0).contains(&v) {
+            return Err(bad(field, format!("colour channel {v} is outside [0, 1]; write sRGB as (r, g, b) with each in [0, 1]")));
+        }
+    }
+    Ok(())
+}
+
+fn validate(f: &SceneFile) -> Result<(), Invalid> {
+    if f.name.trim().is_empty() || f.name.contains(['/', '\\']) {
+        return Err(bad("name", format!("{:?} must be a non-empty name without path separators (it names the output folder)", f.name)));
+    }
+    let k = &f.kitchen;
+    positive("kitchen.table_top", k.table_top)?;
+    positive("kitchen.table_size.0", k.table_size.0)?;
+    positive("kitchen.table_size.1", k.table_size.1)?;
+    positive("kitchen.board_size.x", k.board_size.x)?;
+    positive("kitchen.board_size.y", k.board_size.y)?;
+    positive("kitchen.board_size.z", k.board_size.z)?;
+    if k.board_size.x > k.table_size.0 || k.board_size.y > k.table_size.1 {
+        return Err(bad("kitchen.board_size", "the board is larger than the table top; make table_size larger"));
+    }
+    unit_colour("kitchen.table_colour", k.table_colour)?;
+    unit_colour("kitchen.board_colour", k.board_colour)?;
+
+    let c = &f.camera;
+    positive("camera.distance", c.distance)?;
+    positive("camera.height", c.height)?;
+    if !c.tilt.is_finite() || c.tilt.abs() >= std::f64::consts::FRAC_PI_2 {
+        return Err(bad("camera.tilt", format!("{} rad must be finite and within (-pi/2, pi/2)", c.tilt)));
+    }
+    let fov = c.fov.horizontal();
+    if !(fov.is_finite() && fov > 0.01 && fov < 3.0) {
+        return Err(bad("camera.fov", format!("{fov} rad horizontal must lie in (0.01, 3.0)")));
+    }
+    let r = c.resolution;
+    if r.height < 8 || r.width < 8 || r.height > 4096 || r.width > 4096 {
+        return Err(bad(
+            "camera.resolution",
+            format!("{}x{} (H x W) must be between 8 and 4096 pixels on each side (the paper uses 128x256)", r.height, r.width),
+        ));
+    }
+    positive("camera.near", c.near)?;
+    if !(c.far > c.near && c.far.is_finite()) {
+        return Err(bad("camera.far", format!("{} must be finite and greater than camera.near = {}", c.far, c.near)));
+    }
+
+    let kn = &f.knife;
+    for (name, v) in [
+        ("blade_length", kn.blade_length),
+        ("blade_height", kn.blade_height),
+        ("thickness", kn.thickness),
+        ("clearance", kn.clearance),
+        ("lower_speed", kn.lower_speed),
+        ("slide_speed", kn.slide_speed),
+        ("lift_speed", kn.lift_speed),
+    ] {
+        positive(&format!("knife.{name}"), v)?;
+    }
+    if !(kn.contact_from_tip >= 0.0 && kn.contact_from_tip <= kn.blade_length) {
+        return Err(bad("knife.contact_from_tip", format!("{} must lie in [0, blade_length = {}]", kn.contact_from_tip, kn.blade_length)));
+    }
+
+    let p = &f.physics;
+    positive("physics.dt", p.dt)?;
+    if p.dt > 0.02 {
+        return Err(bad("physics.dt", format!("{} s is too coarse for centimetre pieces; use at most 0.02 (1/240 is the default)", p.dt)));
+    }
+    if !(p.gravity.is_finite() && p.gravity >= 0.0) {
+        return Err(bad("physics.gravity", format!("{} must be a finite, non-negative acceleration (m/s^2, pointing down)", p.gravity)));
+    }
+    positive("physics.length_unit", p.length_unit)?;
+    if p.solver_iterations == 0 || p.solver_iterations > 100 {
+        return Err(bad("physics.solver_iterations", format!("{} must be in 1..=100", p.solver_iterations)));
+    }
+    if !(p.friction.is_finite() && p.friction >= 0.0) {
+        return Err(bad("physics.friction", format!("{} must be finite and non-negative", p.friction)));
+    }
+    if !(0.0..=1.0).contains(&p.restitution) {
+        return Err(bad("physics.restitution", format!("{} must lie in [0, 1]", p.restitution)));
+    }
+    positive("physics.density", p.density)?;
+    positive("physics.min_piece.thickness", p.min_piece.thickness)?;
+    positive("physics.min_piece.volume", p.min_piece.volume)?;
+    positive("physics.max_speed", p.max_speed)?;
+    positive("physics.sleep_time", p.sleep_time)?;
+
+    f.manipulation_ranges.validate().map_err(|e| bad("manipulation_ranges", e.to_string()))?;
+    if f.tessellation.segments < 3 || f.tessellation.rings < 2 {
+        return Err(bad("tessellation", "segments must be at least 3 and rings at least 2"));
+    }
+
+    if f.ingredients.is_empty() {
+        return Err(bad("ingredients", "the scene has no ingredient; add at least one"));
+    }
+    let (hx, hy) = (0.5 * k.board_size.x, 0.5 * k.board_size.y);
+    for (i, ing) in f.ingredients.iter().enumerate() {
+        let field = format!("ingredients[{i}]");
+        ing.shape.validate().map_err(|e| {
+            let name = match &e {
+                crate::mesh::ShapeError::NonPositive { field: param, .. } => format!("{field}.shape.{param}"),
+                _ => format!("{field}.shape"),
+            };
+            bad(name, e.to_string())
+        })?;
+        unit_colour(&format!("{field}.skin"), ing.skin)?;
+        unit_colour(&format!("{field}.flesh"), ing.flesh)?;
+        let pose = ing.pose;
+        for (name, v) in [("x", pose.x), ("y", pose.y), ("yaw", pose.yaw)] {
+            if !v.is_finite() {
+                return Err(bad(format!("{field}.pose.{name}"), format!("{v} must be finite")));
+            }
+        }
+        let mesh = ing.shape.mesh_with(f.tessellation).map_err(|e| bad(format!("{field}.shape"), e.to_string()))?;
+        let rot = DQuat::from_rotation_z(pose.yaw);
+        let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
+        for q in &mesh.positions {
+            let w = rot * *q + DVec3::new(pose.x, pose.y, 0.0);
+            lo = lo.min(w);
+            hi = hi.max(w);
+        }
+        if lo.x < -hx || hi.x > hx {
+            return Err(bad(
+                format!("{field}.pose.x"),
+                format!("{} puts the {} over the board's edge (it spans x {:.3}..{:.3} m; the board spans {:.3}..{:.3})", pose.x, ing.shape.kind(), lo.x, hi.x, -hx, hx),
+            ));
+        }
+        if lo.y < -hy || hi.y > hy {
+            return Err(bad(
+                format!("{field}.pose.y"),
+                format!("{} puts the {} over the board's edge (it spans y {:.3}..{:.3} m; the board spans {:.3}..{:.3})", pose.y, ing.shape.kind(), lo.y, hi.y, -hy, hy),
+            ));
+        }
+    }
+    for (i, step) in f.script.iter().enumerate() {
+        match step {
+            Step::Cut(m) => f.manipulation_ranges.check(m).map_err(|e| {
+                let name = match &e {
+                    crate::manipulation::RangeError::OutOfRange { name, .. } => format!("script[{i}].Cut.{name}"),
+                    _ => format!("script[{i}].Cut"),
+                };
+                bad(name, e.to_string())
+            })?,
+            Step::Settle(s) => {
+                if !(s.is_finite() && *s >= 0.0 && *s <= 600.0) {
+                    return Err(bad(format!("script[{i}].Settle"), format!("{s} s must be in [0, 600]")));
+                }
+            }
+            Step::Export(name) => {
+                if name.is_empty() || name.contains(['/', '\\']) || name.starts_with('.') {
+                    return Err(bad(format!("script[{i}].Export"), format!("{name:?} must be a plain file name (no path separators)")));
+                }
+            }
+        }
+    }
+    Ok(())
+}

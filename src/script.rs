@@ -1,0 +1,190 @@
+//! Runs a scene's script: one step at a time, each a request to the other
+//! plugins (a cut to the knife, an export to the writer) or a settle of the
+//! physics, advancing when the step's work is done.
+
+use crate::export::{ExportFailed, RequestExport};
+use crate::kitchen::{ActiveScene, SpawnErrors};
+use crate::knife::{CutRejected, RequestCut, StrokeFinished};
+use crate::manipulation::Infeasible;
+use crate::physics::{Physics, SimClock};
+use crate::plugin::MandolineSystems;
+use crate::scene::Step;
+use bevy_app::prelude::*;
+use bevy_ecs::intern::Interned;
+use bevy_ecs::prelude::*;
+use bevy_ecs::schedule::ScheduleLabel;
+
+/// Adds the [`ScriptRunner`] for the active scene's script.
+pub struct ScriptPlugin {
+    schedule: Interned<dyn ScheduleLabel>,
+}
+
+impl Default for ScriptPlugin {
+    fn default() -> Self {
+        Self { schedule: Update.intern() }
+    }
+}
+
+impl ScriptPlugin {
+    /// Runs the script in `schedule` instead of `Update`.
+    pub fn in_schedule(schedule: impl ScheduleLabel) -> Self {
+        Self { schedule: schedule.intern() }
+    }
+}
+
+impl Plugin for ScriptPlugin {
+    fn build(&self, app: &mut App) {
+        app.init_resource::<ScriptRunner>()
+            .add_systems(Startup, load_script)
+            .add_systems(self.schedule, advance_script.in_set(MandolineSystems::Script));
+    }
+}
+
+/// Why a script stopped early.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum ScriptError {
+    /// A cut was rejected before simulation.
+    #[error("script[{step}]: the cut is infeasible: {reason}")]
+    Infeasible {
+        /// Step index.
+        step: usize,
+        /// Why.
+        reason: Infeasible,
+    },
+    /// An export could not be written.
+    #[error("script[{step}]: {message}")]
+    Export {
+        /// Step index.
+        step: usize,
+        /// What went wrong.
+        message: String,
+    },
+    /// An ingredient could not be built.
+    #[error("{0}")]
+    Spawn(String),
+}
+
+/// Where the script is.
+#[derive(Clone, Debug, PartialEq, Default)]
+pub enum ScriptStatus {
+    /// Steps remain.
+    #[default]
+    Running,
+    /// Every step ran.
+    Finished,
+    /// A step failed; the script stopped there.
+    Failed(ScriptError),
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+enum Waiting {
+    #[default]
+    Nothing,
+    Cut(u32),
+    Settle { until: f64 },
+}
+
+/// The script and its progress.
+#[derive(Resource, Clone, Debug, Default)]
+pub struct ScriptRunner {
+    steps: Vec<Step>,
+    next: usize,
+    waiting: Waiting,
+    cuts: u32,
+    /// Running, finished or failed.
+    pub status: ScriptStatus,
+}
+
+impl ScriptRunner {
+    /// A runner for `steps`.
+    pub fn new(steps: Vec<Step>) -> Self {
+        Self { steps, ..Default::default() }
+    }
+
+    /// Index of the step being run (or the number of steps when done).
+    pub fn current_step(&self) -> usize {
+        self.next
+    }
+
+    /// Whether the script has stopped (finished or failed).
+    pub fn is_done(&self) -> bool {
+        self.status != ScriptStatus::Running
+    }
+}
+
+fn load_script(mut runner: ResMut<ScriptRunner>, scene: Res<ActiveScene>) {
+    if runner.steps.is_empty() {
+        runner.steps = scene.0.file.script.clone();
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn advance_script(
+    mut runner: ResMut<ScriptRunner>,
+    mut cuts: MessageWriter<RequestCut>,
+    mut exports: MessageWriter<RequestExport>,
+    mut rejected: MessageReader<CutRejected>,
+    mut finished: MessageReader<StrokeFinished>,
+    mut export_failed: MessageReader<ExportFailed>,
+    spawn_errors: Option<Res<SpawnErrors>>,
+    clock: Res<SimClock>,
+    physics: Res<Physics>,
+) {
+    if runner.is_done() {
+        return;
+    }
+    if let Some(e) = spawn_errors {
+        runner.status = ScriptStatus::Failed(ScriptError::Spawn(e.0.join("; ")));
+        return;
+    }
+    if let Some(f) = export_failed.read().next() {
+        runner.status = ScriptStatus::Failed(ScriptError::Export { step: f.step, message: f.message.clone() });
+        return;
+    }
+    let rejections: Vec<CutRejected> = rejected.read().cloned().collect();
+    let strokes: Vec<u32> = finished.read().map(|f| f.cut).collect();
+    match runner.waiting {
+        Waiting::Cut(cut) => {
+            if let Some(r) = rejections.into_iter().find(|r| r.cut == cut) {
+                let step = runner.next;
+                runner.status = ScriptStatus::Failed(ScriptError::Infeasible { step, reason: r.reason });
+                return;
+            }
+            if !strokes.contains(&cut) {
+                return;
+            }
+            runner.next += 1;
+        }
+        Waiting::Settle { until } => {
+            if clock.time + 1e-12 < until && !physics.all_asleep() {
+                return;
+            }
+            runner.next += 1;
+        }
+        Waiting::Nothing => {}
+    }
+    runner.waiting = Waiting::Nothing;
+    // Start steps until one has to wait.
+    while runner.next < runner.steps.len() {
+        let step = runner.next;
+        match runner.steps[step].clone() {
+            Step::Cut(manipulation) => {
+                let cut = runner.cuts;
+                runner.cuts += 1;
+                cuts.write(RequestCut { manipulation, cut });
+                runner.waiting = Waiting::Cut(cut);
+                return;
+            }
+            Step::Settle(seconds) => {
+                runner.waiting = Waiting::Settle { until: clock.time + seconds };
+                return;
+            }
+            Step::Export(name) => {
+                exports.write(RequestExport { name, step });
+                runner.next += 1;
+            }
+        }
+    }
+    runner.status = ScriptStatus::Finished;
+}
