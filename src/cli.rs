@@ -2,8 +2,8 @@
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
-use mandoline::export::write_atomic;
 use mandoline::export::ExportError;
+use mandoline::export::write_atomic;
 use mandoline::run::{RunError, RunReport, SceneRun};
 use mandoline::scene::{Scene, SceneError};
 use std::path::{Path, PathBuf};
@@ -55,7 +55,9 @@ pub fn main() -> ExitCode {
             eprintln!("error: {e:#}");
             let code = if e.downcast_ref::<SceneError>().is_some() {
                 EXIT_BAD_INPUT
-            } else if e.downcast_ref::<RunError>().is_some() || e.downcast_ref::<ExportError>().is_some() {
+            } else if e.downcast_ref::<RunError>().is_some()
+                || e.downcast_ref::<ExportError>().is_some()
+            {
                 EXIT_SCRIPT
             } else {
                 1
@@ -69,7 +71,11 @@ fn init_logging(quiet: bool) {
     let default = if quiet { "warn" } else { "warn,mandoline=info" };
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
-    tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).init();
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .init();
 }
 
 fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
@@ -77,7 +83,10 @@ fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
         anyhow::bail!("no scene given; try `mandoline scenes/cucumber.ron` (see --help)");
     };
     let scene = Scene::load(path)?;
-    let out = args.out.clone().unwrap_or_else(|| Path::new("out").join(&scene.file.name));
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| Path::new("out").join(&scene.file.name));
     let steps = scene.file.script.len();
     tracing::info!(scene = %path.display(), steps, out = %out.display(), "running");
     let started = std::time::Instant::now();
@@ -94,13 +103,19 @@ fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     let final_path = out.join("final.glb");
     sim.export(&final_path)?;
     let csv = out.join("fragments.csv");
-    write_atomic(&csv, fragments_csv(&report).as_bytes()).with_context(|| format!("writing {}", csv.display()))?;
+    write_atomic(&csv, fragments_csv(&report).as_bytes())
+        .with_context(|| format!("writing {}", csv.display()))?;
 
     print_table(&report);
     println!();
     println!(
         "{} cut(s) split {} fragment(s) into {} piece(s); {} refused; {:.2} s simulated in {} steps ({wall:.2} s wall)",
-        report.fragments.iter().filter_map(|f| f.cut).max().map_or(0, |c| c + 1),
+        report
+            .fragments
+            .iter()
+            .filter_map(|f| f.cut)
+            .max()
+            .map_or(0, |c| c + 1),
         report.cuts.splits,
         report.cuts.pieces,
         report.cuts.refused.values().sum::<u32>(),
@@ -111,7 +126,11 @@ fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
         println!("  refused ({reason}): {n}");
     }
     let drift = (report.final_volume() - report.initial_volume) / report.initial_volume;
-    println!("volume: {:.3} cm^3 at start, {:.3} cm^3 at end (relative change {drift:.1e})", report.initial_volume * 1e6, report.final_volume() * 1e6);
+    println!(
+        "volume: {:.3} cm^3 at start, {:.3} cm^3 at end (relative change {drift:.1e})",
+        report.initial_volume * 1e6,
+        report.final_volume() * 1e6
+    );
     for p in report.exports.iter().chain([&final_path, &csv]) {
         println!("wrote {}", p.display());
     }
@@ -126,8 +145,15 @@ fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
 }
 
 fn print_table(report: &RunReport) {
-    println!("scene {}: {} fragment(s)", report.scene, report.fragments.len());
-    println!("{:>4} {:>6} {:>4} {:<12} {:>10} {:>8} {:>8} {:>8}  {}", "id", "parent", "cut", "ingredient", "volume cm3", "x m", "y m", "z m", "on board");
+    println!(
+        "scene {}: {} fragment(s)",
+        report.scene,
+        report.fragments.len()
+    );
+    println!(
+        "{:>4} {:>6} {:>4} {:<12} {:>10} {:>8} {:>8} {:>8}  on board",
+        "id", "parent", "cut", "ingredient", "volume cm3", "x m", "y m", "z m"
+    );
     for f in &report.fragments {
         println!(
             "{:>4} {:>6} {:>4} {:<12} {:>10.3} {:>8.4} {:>8.4} {:>8.4}  {}",

@@ -27,14 +27,18 @@ pub struct ExportPlugin {
 
 impl Default for ExportPlugin {
     fn default() -> Self {
-        Self { schedule: Update.intern() }
+        Self {
+            schedule: Update.intern(),
+        }
     }
 }
 
 impl ExportPlugin {
     /// Runs the writer in `schedule` instead of `Update`.
     pub fn in_schedule(schedule: impl ScheduleLabel) -> Self {
-        Self { schedule: schedule.intern() }
+        Self {
+            schedule: schedule.intern(),
+        }
     }
 }
 
@@ -44,7 +48,10 @@ impl Plugin for ExportPlugin {
             .add_message::<ExportFailed>()
             .init_resource::<ExportSettings>()
             .init_resource::<ExportLog>()
-            .add_systems(self.schedule, write_exports.in_set(MandolineSystems::Export));
+            .add_systems(
+                self.schedule,
+                write_exports.in_set(MandolineSystems::Export),
+            );
     }
 }
 
@@ -75,7 +82,9 @@ pub struct ExportSettings {
 
 impl Default for ExportSettings {
     fn default() -> Self {
-        Self { out_dir: PathBuf::from("out") }
+        Self {
+            out_dir: PathBuf::from("out"),
+        }
     }
 }
 
@@ -126,8 +135,13 @@ pub fn encode_glb(items: &[ExportItem<'_>]) -> Result<Vec<u8>, ExportError> {
     let mut children = Vec::new();
     for item in items {
         let mut primitives = Vec::new();
-        for (tag, colour) in [(FaceTag::Skin, item.material.skin), (FaceTag::Flesh, item.material.flesh)] {
-            let tris: Vec<usize> = (0..item.mesh.triangles.len()).filter(|&i| item.mesh.tags[i] == tag).collect();
+        for (tag, colour) in [
+            (FaceTag::Skin, item.material.skin),
+            (FaceTag::Flesh, item.material.flesh),
+        ] {
+            let tris: Vec<usize> = (0..item.mesh.triangles.len())
+                .filter(|&i| item.mesh.tags[i] == tag)
+                .collect();
             if tris.is_empty() {
                 continue;
             }
@@ -158,10 +172,15 @@ pub fn encode_glb(items: &[ExportItem<'_>]) -> Result<Vec<u8>, ExportError> {
         children: Some(children),
         ..Default::default()
     });
-    let scene = root.push(json::Scene { extensions: None, extras: Default::default(), name: Some("mandoline".into()), nodes: vec![world] });
+    let scene = root.push(json::Scene {
+        extensions: None,
+        extras: Default::default(),
+        name: Some("mandoline".into()),
+        nodes: vec![world],
+    });
     root.scene = Some(scene);
     root.asset.generator = Some(format!("mandoline {}", env!("CARGO_PKG_VERSION")));
-    while bin.len() % 4 != 0 {
+    while !bin.len().is_multiple_of(4) {
         bin.push(0);
     }
     root.push(json::Buffer {
@@ -172,7 +191,7 @@ pub fn encode_glb(items: &[ExportItem<'_>]) -> Result<Vec<u8>, ExportError> {
         uri: None,
     });
     let mut text = json::serialize::to_vec(&root)?;
-    while text.len() % 4 != 0 {
+    while !text.len().is_multiple_of(4) {
         text.push(b' ');
     }
     let total = 12 + 8 + text.len() + 8 + bin.len();
@@ -222,7 +241,10 @@ fn primitive(
             normals.push(n);
         }
     }
-    let (lo, hi) = positions.iter().fold((Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)), |(l, h), p| (l.min(*p), h.max(*p)));
+    let (lo, hi) = positions.iter().fold(
+        (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),
+        |(l, h), p| (l.min(*p), h.max(*p)),
+    );
     let pos = accessor(root, bin, &positions, Some((lo, hi)));
     let nor = accessor(root, bin, &normals, None);
     let mut attributes = std::collections::BTreeMap::new();
@@ -239,7 +261,12 @@ fn primitive(
     }
 }
 
-fn accessor(root: &mut json::Root, bin: &mut Vec<u8>, data: &[Vec3], bounds: Option<(Vec3, Vec3)>) -> json::Index<json::Accessor> {
+fn accessor(
+    root: &mut json::Root,
+    bin: &mut Vec<u8>,
+    data: &[Vec3],
+    bounds: Option<(Vec3, Vec3)>,
+) -> json::Index<json::Accessor> {
     let offset = bin.len();
     for v in data {
         for c in v.to_array() {
@@ -260,7 +287,9 @@ fn accessor(root: &mut json::Root, bin: &mut Vec<u8>, data: &[Vec3], bounds: Opt
         buffer_view: Some(view),
         byte_offset: None,
         count: USize64::from(data.len()),
-        component_type: Valid(json::accessor::GenericComponentType(json::accessor::ComponentType::F32)),
+        component_type: Valid(json::accessor::GenericComponentType(
+            json::accessor::ComponentType::F32,
+        )),
         extensions: None,
         extras: Default::default(),
         type_: Valid(json::accessor::Type::Vec3),
@@ -275,9 +304,15 @@ fn accessor(root: &mut json::Root, bin: &mut Vec<u8>, data: &[Vec3], bounds: Opt
 /// Writes `bytes` to `path` atomically: a temporary file in the same folder,
 /// synced, then renamed over the target.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ExportError> {
-    let io = |source| ExportError::Io { path: path.to_path_buf(), source };
+    let io = |source| ExportError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(|source| ExportError::Io { path: dir.to_path_buf(), source })?;
+        std::fs::create_dir_all(dir).map_err(|source| ExportError::Io {
+            path: dir.to_path_buf(),
+            source,
+        })?;
     }
     let tmp = path.with_extension(format!("{}.tmp", std::process::id()));
     let result = (|| {
@@ -298,27 +333,66 @@ pub fn kitchen_items(scene: &crate::scene::Scene) -> Vec<(String, Mesh, Pose, Ma
     let mut out = Vec::new();
     let table_t = 0.05;
     let boxes = [
-        ("table", DVec3::new(k.table_size.0, k.table_size.1, table_t), k.table_top - 0.5 * table_t, k.table_colour),
-        ("board", k.board_size, k.table_top + 0.5 * k.board_size.z, k.board_colour),
+        (
+            "table",
+            DVec3::new(k.table_size.0, k.table_size.1, table_t),
+            k.table_top - 0.5 * table_t,
+            k.table_colour,
+        ),
+        (
+            "board",
+            k.board_size,
+            k.table_top + 0.5 * k.board_size.z,
+            k.board_colour,
+        ),
     ];
     for (name, size, z, colour) in boxes {
         if let Ok(mesh) = (Shape::Cuboid { size }).mesh() {
-            let pose = Pose { translation: Vec3::new(0.0, 0.0, z as f32), rotation: Quat::IDENTITY };
-            out.push((name.to_string(), mesh, pose, Material { skin: colour, flesh: colour }));
+            let pose = Pose {
+                translation: Vec3::new(0.0, 0.0, z as f32),
+                rotation: Quat::IDENTITY,
+            };
+            out.push((
+                name.to_string(),
+                mesh,
+                pose,
+                Material {
+                    skin: colour,
+                    flesh: colour,
+                },
+            ));
         }
     }
     out
 }
 
 /// Encodes the kitchen and `fragments` (sorted here by id) as `.glb` bytes.
-pub fn encode_scene(scene: &crate::scene::Scene, fragments: &[(&Fragment, &Pose, &Material)]) -> Result<Vec<u8>, ExportError> {
+pub fn encode_scene(
+    scene: &crate::scene::Scene,
+    fragments: &[(&Fragment, &Pose, &Material)],
+) -> Result<Vec<u8>, ExportError> {
     let kitchen = kitchen_items(scene);
     let mut list = fragments.to_vec();
     list.sort_by_key(|(f, _, _)| f.id);
-    let names: Vec<String> = list.iter().map(|(f, _, _)| format!("fragment {}", f.id.0)).collect();
-    let mut items: Vec<ExportItem<'_>> =
-        kitchen.iter().map(|(n, m, p, mat)| ExportItem { name: n, mesh: m, pose: *p, material: *mat }).collect();
-    items.extend(list.iter().zip(&names).map(|((f, p, m), n)| ExportItem { name: n, mesh: &f.mesh, pose: **p, material: **m }));
+    let names: Vec<String> = list
+        .iter()
+        .map(|(f, _, _)| format!("fragment {}", f.id.0))
+        .collect();
+    let mut items: Vec<ExportItem<'_>> = kitchen
+        .iter()
+        .map(|(n, m, p, mat)| ExportItem {
+            name: n,
+            mesh: m,
+            pose: *p,
+            material: *mat,
+        })
+        .collect();
+    items.extend(list.iter().zip(&names).map(|((f, p, m), n)| ExportItem {
+        name: n,
+        mesh: &f.mesh,
+        pose: **p,
+        material: **m,
+    }));
     encode_glb(&items)
 }
 
@@ -342,7 +416,10 @@ fn write_exports(
                 let message = e.to_string();
                 tracing::error!("{message}");
                 log.failed.push((req.step, message.clone()));
-                failed.write(ExportFailed { step: req.step, message });
+                failed.write(ExportFailed {
+                    step: req.step,
+                    message,
+                });
             }
         }
     }

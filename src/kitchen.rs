@@ -29,12 +29,16 @@ impl ScenePlugin {
 impl Plugin for ScenePlugin {
     fn build(&self, app: &mut App) {
         if app.world().contains_resource::<ActiveScene>() {
-            tracing::warn!("an ActiveScene is already present; ScenePlugin keeps it and ignores its own scene");
+            tracing::warn!(
+                "an ActiveScene is already present; ScenePlugin keeps it and ignores its own scene"
+            );
         } else {
             app.insert_resource(ActiveScene(self.scene.clone()));
         }
-        app.init_resource::<FragmentIds>()
-            .add_systems(Startup, spawn_ingredients.in_set(MandolineStartup::Ingredients));
+        app.init_resource::<FragmentIds>().add_systems(
+            Startup,
+            spawn_ingredients.in_set(MandolineStartup::Ingredients),
+        );
     }
 }
 
@@ -45,7 +49,11 @@ pub struct SpawnErrors(pub Vec<String>);
 
 /// Spawns one fragment per ingredient, its mesh centred on its centroid,
 /// resting on the board surface.
-pub fn spawn_ingredients(mut commands: Commands, scene: Res<ActiveScene>, mut ids: ResMut<FragmentIds>) {
+pub fn spawn_ingredients(
+    mut commands: Commands,
+    scene: Res<ActiveScene>,
+    mut ids: ResMut<FragmentIds>,
+) {
     let scene = &scene.0;
     let origin = scene.file.kitchen.board_origin();
     let mut errors = Vec::new();
@@ -69,10 +77,20 @@ pub fn spawn_ingredients(mut commands: Commands, scene: Res<ActiveScene>, mut id
                 id,
                 volume: body_mesh.volume(),
                 mesh: Arc::new(body_mesh),
-                lineage: Lineage { parent: None, cut: None, ingredient: i },
+                lineage: Lineage {
+                    parent: None,
+                    cut: None,
+                    ingredient: i,
+                },
             },
-            Material { skin: ing.skin, flesh: ing.flesh },
-            Pose { translation: world.as_vec3(), rotation: rot.as_quat() },
+            Material {
+                skin: ing.skin,
+                flesh: ing.flesh,
+            },
+            Pose {
+                translation: world.as_vec3(),
+                rotation: rot.as_quat(),
+            },
             Velocity::default(),
         ));
     }

@@ -26,14 +26,18 @@ pub struct KnifePlugin {
 
 impl Default for KnifePlugin {
     fn default() -> Self {
-        Self { schedule: Update.intern() }
+        Self {
+            schedule: Update.intern(),
+        }
     }
 }
 
 impl KnifePlugin {
     /// Runs the knife in `schedule` instead of `Update`.
     pub fn in_schedule(schedule: impl ScheduleLabel) -> Self {
-        Self { schedule: schedule.intern() }
+        Self {
+            schedule: schedule.intern(),
+        }
     }
 }
 
@@ -45,7 +49,12 @@ impl Plugin for KnifePlugin {
             .add_message::<StrokeFinished>()
             .init_resource::<KnifeMotion>()
             .add_systems(Startup, spawn_knife.in_set(MandolineStartup::Knife))
-            .add_systems(self.schedule, (start_strokes, move_knife).chain().in_set(MandolineSystems::Knife));
+            .add_systems(
+                self.schedule,
+                (start_strokes, move_knife)
+                    .chain()
+                    .in_set(MandolineSystems::Knife),
+            );
     }
 }
 
@@ -136,9 +145,17 @@ const PARK: Vec3 = Vec3::new(0.0, 0.0, 3.0);
 /// edge; local y along the blade to the tip, local z up the blade).
 fn blade_collider(k: &KnifeSpec) -> ColliderBuilder {
     let centre_along = k.contact_from_tip - 0.5 * k.blade_length;
-    ColliderBuilder::cuboid(0.5 * k.thickness as f32, 0.5 * k.blade_length as f32, 0.5 * k.blade_height as f32)
-        .translation(Vec3::new(0.0, centre_along as f32, 0.5 * k.blade_height as f32))
-        .sensor(true)
+    ColliderBuilder::cuboid(
+        0.5 * k.thickness as f32,
+        0.5 * k.blade_length as f32,
+        0.5 * k.blade_height as f32,
+    )
+    .translation(Vec3::new(
+        0.0,
+        centre_along as f32,
+        0.5 * k.blade_height as f32,
+    ))
+    .sensor(true)
 }
 
 fn spawn_knife(mut commands: Commands, scene: Res<ActiveScene>, mut physics: ResMut<Physics>) {
@@ -148,7 +165,9 @@ fn spawn_knife(mut commands: Commands, scene: Res<ActiveScene>, mut physics: Res
         RigidBodyBuilder::kinematic_position_based().translation(PARK),
         blade_collider(&spec).friction(friction),
     );
-    commands.spawn(Knife { handle: BodyHandle { body, collider } });
+    commands.spawn(Knife {
+        handle: BodyHandle { body, collider },
+    });
 }
 
 /// Plans each requested cut; starts the stroke or rejects it with a reason.
@@ -163,8 +182,16 @@ fn start_strokes(
 ) {
     for req in requests.read() {
         if motion.stroke.is_some() {
-            tracing::warn!(cut = req.cut, "a cut was requested while the knife is busy; rejected");
-            rejected.write(CutRejected { cut: req.cut, reason: Infeasible::Misses { detail: " (the knife is busy with another cut)".into() } });
+            tracing::warn!(
+                cut = req.cut,
+                "a cut was requested while the knife is busy; rejected"
+            );
+            rejected.write(CutRejected {
+                cut: req.cut,
+                reason: Infeasible::Misses {
+                    detail: " (the knife is busy with another cut)".into(),
+                },
+            });
             continue;
         }
         let file = &scene.0.file;
@@ -176,13 +203,28 @@ fn start_strokes(
             .iter()
             .map(|(f, pose)| f.mesh.map_positions(|p| pose.transform_point(p) - origin))
             .collect();
-        let views: Vec<FragmentView<'_>> =
-            list.iter().zip(&meshes).map(|((f, _), mesh)| FragmentView { id: f.id.0 as u64, mesh }).collect();
-        let plan = match plan_cut(&req.manipulation, &file.manipulation_ranges, &file.knife, &views, file.physics.min_piece.thickness) {
+        let views: Vec<FragmentView<'_>> = list
+            .iter()
+            .zip(&meshes)
+            .map(|((f, _), mesh)| FragmentView {
+                id: f.id.0 as u64,
+                mesh,
+            })
+            .collect();
+        let plan = match plan_cut(
+            &req.manipulation,
+            &file.manipulation_ranges,
+            &file.knife,
+            &views,
+            file.physics.min_piece.thickness,
+        ) {
             Ok(plan) => plan,
             Err(reason) => {
                 tracing::warn!(cut = req.cut, "cut rejected: {reason}");
-                rejected.write(CutRejected { cut: req.cut, reason });
+                rejected.write(CutRejected {
+                    cut: req.cut,
+                    reason,
+                });
                 continue;
             }
         };
@@ -198,16 +240,37 @@ fn start_strokes(
             cuts_at_end: true,
         }];
         if plan.slide.length() > 0.0 {
-            segments.push(Segment { to: slid, duration: plan.slide.length() / k.slide_speed, solid: true, cuts_at_end: false });
+            segments.push(Segment {
+                to: slid,
+                duration: plan.slide.length() / k.slide_speed,
+                solid: true,
+                cuts_at_end: false,
+            });
         }
-        segments.push(Segment { to: lift, duration: (lift - slid).length() / k.lift_speed, solid: false, cuts_at_end: false });
-        if let Ok(knife) = knife.single() {
-            if let Some(body) = physics.world.bodies.get_mut(knife.handle.body) {
-                body.set_position(Pose3::from_parts(start.as_vec3(), plan.rotation.as_quat()), true);
-            }
+        segments.push(Segment {
+            to: lift,
+            duration: (lift - slid).length() / k.lift_speed,
+            solid: false,
+            cuts_at_end: false,
+        });
+        if let Ok(knife) = knife.single()
+            && let Some(body) = physics.world.bodies.get_mut(knife.handle.body)
+        {
+            body.set_position(
+                Pose3::from_parts(start.as_vec3(), plan.rotation.as_quat()),
+                true,
+            );
         }
         tracing::debug!(cut = req.cut, severs = ?plan.severs, "stroke planned");
-        motion.stroke = Some(Stroke { cut: req.cut, rotation: plan.rotation, plan, from: start, segments, current: 0, elapsed: 0.0 });
+        motion.stroke = Some(Stroke {
+            cut: req.cut,
+            rotation: plan.rotation,
+            plan,
+            from: start,
+            segments,
+            current: 0,
+            elapsed: 0.0,
+        });
     }
 }
 
@@ -222,28 +285,37 @@ fn move_knife(
     knife: Query<&Knife>,
     fragments: Query<(Entity, &Fragment)>,
 ) {
-    let Some(stroke) = motion.stroke.as_mut() else { return };
+    let Some(stroke) = motion.stroke.as_mut() else {
+        return;
+    };
     let Ok(knife) = knife.single() else { return };
     let dt = physics.spec.dt;
     let seg = stroke.segments[stroke.current];
     stroke.elapsed += dt;
-    let t = if seg.duration > 0.0 { (stroke.elapsed / seg.duration).min(1.0) } else { 1.0 };
+    let t = if seg.duration > 0.0 {
+        (stroke.elapsed / seg.duration).min(1.0)
+    } else {
+        1.0
+    };
     let position = stroke.from.lerp(seg.to, t);
     let rotation = stroke.rotation.as_quat();
     if let Some(body) = physics.world.bodies.get_mut(knife.handle.body) {
         body.set_next_kinematic_position(Pose3::from_parts(position.as_vec3(), rotation));
     }
-    if let Some(collider) = physics.world.colliders.get_mut(knife.handle.collider) {
-        if collider.is_sensor() == seg.solid {
-            collider.set_sensor(!seg.solid);
-        }
+    if let Some(collider) = physics.world.colliders.get_mut(knife.handle.collider)
+        && collider.is_sensor() == seg.solid
+    {
+        collider.set_sensor(!seg.solid);
     }
     if t < 1.0 {
         return;
     }
     if seg.cuts_at_end {
         let origin = scene.0.file.kitchen.board_origin();
-        let plane = Plane::from_point_normal(stroke.plan.manipulation.contact() + origin, stroke.plan.plane.normal);
+        let plane = Plane::from_point_normal(
+            stroke.plan.manipulation.contact() + origin,
+            stroke.plan.plane.normal,
+        );
         let mut targets: Vec<(Entity, u64)> = fragments
             .iter()
             .filter(|(_, f)| stroke.plan.severs.contains(&(f.id.0 as u64)))
@@ -251,7 +323,11 @@ fn move_knife(
             .collect();
         targets.sort_by_key(|(_, id)| *id);
         for (entity, _) in targets {
-            crossed.write(KnifeCrossed { fragment: entity, plane, cut: stroke.cut });
+            crossed.write(KnifeCrossed {
+                fragment: entity,
+                plane,
+                cut: stroke.cut,
+            });
         }
     }
     stroke.from = seg.to;

@@ -36,30 +36,45 @@ pub struct Manipulation {
     pub z: f64,
     /// Blade tilt about its long axis, radians (oblique cuts).
     pub roll: f64,
-    /// Blade tilt about the plane normal, radians (tip down is positive).
+    /// Blade tilt about the plane normal, radians (positive raises the tip).
     pub pitch: f64,
     /// Cut direction in the board plane, radians (0: plane normal along +x).
     pub yaw: f64,
-    /// Slide after the cut along the blade (towards the tip), metres.
+    /// Slide after the cut along the blade (towards the tip), in the board
+    /// plane, metres.
     pub a: f64,
-    /// Slide after the cut across the blade (along the plane normal), metres.
+    /// Slide after the cut across the blade (along the plane normal), in the
+    /// board plane, metres.
     pub b: f64,
 }
 
 impl Manipulation {
     /// The parameters in [`NAMES`] order.
     pub fn to_array(&self) -> [f64; DIM] {
-        [self.x, self.y, self.z, self.roll, self.pitch, self.yaw, self.a, self.b]
+        [
+            self.x, self.y, self.z, self.roll, self.pitch, self.yaw, self.a, self.b,
+        ]
     }
 
     /// From parameters in [`NAMES`] order.
     pub fn from_array(v: [f64; DIM]) -> Self {
-        Self { x: v[0], y: v[1], z: v[2], roll: v[3], pitch: v[4], yaw: v[5], a: v[6], b: v[7] }
+        Self {
+            x: v[0],
+            y: v[1],
+            z: v[2],
+            roll: v[3],
+            pitch: v[4],
+            yaw: v[5],
+            a: v[6],
+            b: v[7],
+        }
     }
 
     /// Knife orientation in board coordinates.
     pub fn rotation(&self) -> DQuat {
-        DQuat::from_rotation_z(self.yaw) * DQuat::from_rotation_y(self.roll) * DQuat::from_rotation_x(self.pitch)
+        DQuat::from_rotation_z(self.yaw)
+            * DQuat::from_rotation_y(self.roll)
+            * DQuat::from_rotation_x(self.pitch)
     }
 
     /// The knife's axes in board coordinates: `(along, edge, normal)`: along
@@ -125,14 +140,15 @@ pub struct Ranges {
 
 impl Default for Ranges {
     /// Ranges covering the paper's board: the whole board surface, contact up
-    /// to 10 cm high, oblique cuts up to 0.5 rad, slides up to 5 cm.
+    /// to 10 cm high, oblique cuts up to 0.5 rad, pitch up to 0.1 rad, slides
+    /// up to 5 cm.
     fn default() -> Self {
         Self {
             x: Range(-0.19, 0.19),
             y: Range(-0.12, 0.12),
             z: Range(0.0, 0.1),
             roll: Range(-0.5, 0.5),
-            pitch: Range(-0.3, 0.3),
+            pitch: Range(-0.1, 0.1),
             yaw: Range(-std::f64::consts::FRAC_PI_2, std::f64::consts::FRAC_PI_2),
             a: Range(-0.05, 0.05),
             b: Range(-0.05, 0.05),
@@ -155,7 +171,9 @@ pub enum RangeError {
         max: f64,
     },
     /// A parameter lies outside its declared range.
-    #[error("{name} = {value} is outside its declared range ({min}, {max}) in manipulation_ranges.{name}")]
+    #[error(
+        "{name} = {value} is outside its declared range ({min}, {max}) in manipulation_ranges.{name}"
+    )]
     OutOfRange {
         /// Parameter name.
         name: &'static str,
@@ -171,14 +189,20 @@ pub enum RangeError {
 impl Ranges {
     /// The ranges in [`NAMES`] order.
     pub fn to_array(&self) -> [Range; DIM] {
-        [self.x, self.y, self.z, self.roll, self.pitch, self.yaw, self.a, self.b]
+        [
+            self.x, self.y, self.z, self.roll, self.pitch, self.yaw, self.a, self.b,
+        ]
     }
 
     /// Checks every range is non-empty and finite.
     pub fn validate(&self) -> Result<(), RangeError> {
         for (name, r) in NAMES.iter().zip(self.to_array()) {
             if !(r.0.is_finite() && r.1.is_finite() && r.0 < r.1) {
-                return Err(RangeError::BadRange { name, min: r.0, max: r.1 });
+                return Err(RangeError::BadRange {
+                    name,
+                    min: r.0,
+                    max: r.1,
+                });
             }
         }
         Ok(())
@@ -188,7 +212,12 @@ impl Ranges {
     pub fn check(&self, m: &Manipulation) -> Result<(), RangeError> {
         for ((name, r), v) in NAMES.iter().zip(self.to_array()).zip(m.to_array()) {
             if !r.contains(v) {
-                return Err(RangeError::OutOfRange { name, value: v, min: r.0, max: r.1 });
+                return Err(RangeError::OutOfRange {
+                    name,
+                    value: v,
+                    min: r.0,
+                    max: r.1,
+                });
             }
         }
         Ok(())
@@ -265,7 +294,9 @@ pub struct FragmentView<'a> {
 #[non_exhaustive]
 pub enum Infeasible {
     /// The blade would have to enter the board to reach the contact point.
-    #[error("the blade would enter the board: with the contact point at z = {z:.4} m and pitch {pitch:.3} rad its lowest point is {depth:.4} m below the board surface; raise z or reduce pitch")]
+    #[error(
+        "the blade would enter the board: with the contact point at z = {z:.4} m and pitch {pitch:.3} rad its lowest point is {depth:.4} m below the board surface; raise z or reduce pitch"
+    )]
     EntersBoard {
         /// Contact height, metres.
         z: f64,
@@ -275,7 +306,9 @@ pub enum Infeasible {
         depth: f64,
     },
     /// The edge does not face downwards enough to lower the knife.
-    #[error("the blade edge points {edge_z:.3} in z (roll {roll:.3} rad, pitch {pitch:.3} rad); it must face down (below -0.2) for the knife to be lowered")]
+    #[error(
+        "the blade edge points {edge_z:.3} in z (roll {roll:.3} rad, pitch {pitch:.3} rad); it must face down (below -0.2) for the knife to be lowered"
+    )]
     EdgeNotDown {
         /// z component of the edge direction.
         edge_z: f64,
@@ -292,7 +325,9 @@ pub enum Infeasible {
     },
     /// A fragment is crossed by the plane but the blade is too short, or
     /// placed so, that it would not sever it.
-    #[error("the blade would not sever fragment {id}: its section spans {lo:.4}..{hi:.4} m along the blade but the blade covers {blade_lo:.4}..{blade_hi:.4} m; move the contact point along the blade (y for yaw 0)")]
+    #[error(
+        "the blade would not sever fragment {id}: its section spans {lo:.4}..{hi:.4} m along the blade but the blade covers {blade_lo:.4}..{blade_hi:.4} m; move the contact point along the blade (y for yaw 0)"
+    )]
     NotSevered {
         /// The fragment.
         id: u64,
@@ -308,7 +343,9 @@ pub enum Infeasible {
     /// The plane crosses a fragment below where the blade's edge stops (a
     /// pitched blade stops when its low end meets the board, so its high end
     /// leaves the bottom of the section uncut).
-    #[error("the blade would not sever fragment {id}: its edge stops {gap:.4} m above the bottom of the section (pitch {pitch:.3} rad); reduce pitch")]
+    #[error(
+        "the blade would not sever fragment {id}: its edge stops {gap:.4} m above the bottom of the section (pitch {pitch:.3} rad); reduce pitch"
+    )]
     TooShallow {
         /// The fragment.
         id: u64,
@@ -340,12 +377,18 @@ pub struct CutPlan {
     /// Contact-point position at the bottom of the stroke (the blade's
     /// lowest point on the board surface), board coordinates.
     pub bottom: DVec3,
-    /// Slide displacement after the cut, board coordinates, metres.
+    /// Slide displacement after the cut, board coordinates, metres; in the
+    /// board plane (the knife slides on the board, never into it).
     pub slide: DVec3,
     /// Ids of the fragments the blade severs.
     pub severs: Vec<u64>,
     /// Ids of fragments the plane only grazes (left whole).
     pub grazes: Vec<u64>,
+}
+
+/// The unit projection of `v` on the board plane (zero if `v` is vertical).
+fn horizontal(v: DVec3) -> DVec3 {
+    DVec3::new(v.x, v.y, 0.0).normalize_or_zero()
 }
 
 /// Checks that `m` is a cut the knife can make on `fragments` and plans its
@@ -360,7 +403,11 @@ pub fn plan_cut(
     ranges.check(m)?;
     let (along, edge, normal) = m.axes();
     if edge.z > -0.2 {
-        return Err(Infeasible::EdgeNotDown { edge_z: edge.z, roll: m.roll, pitch: m.pitch });
+        return Err(Infeasible::EdgeNotDown {
+            edge_z: edge.z,
+            roll: m.roll,
+            pitch: m.pitch,
+        });
     }
     let heel = -(knife.blade_length - knife.contact_from_tip);
     let tip = knife.contact_from_tip;
@@ -368,7 +415,11 @@ pub fn plan_cut(
     let lowest_offset = (heel * along.z).min(tip * along.z);
     let lowest = contact.z + lowest_offset;
     if lowest < 0.0 {
-        return Err(Infeasible::EntersBoard { z: m.z, pitch: m.pitch, depth: -lowest });
+        return Err(Infeasible::EntersBoard {
+            z: m.z,
+            pitch: m.pitch,
+            depth: -lowest,
+        });
     }
     // Lower along the edge direction until the lowest edge point meets z = 0.
     let t_bottom = lowest / -edge.z;
@@ -378,14 +429,14 @@ pub fn plan_cut(
     let mut grazes = Vec::new();
     let mut t_top = 0.0f64;
     for f in fragments {
-        let (lo_d, hi_d) = f
-            .mesh
-            .positions
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
-                let d = plane.distance(*p);
-                (a.min(d), b.max(d))
-            });
+        let (lo_d, hi_d) =
+            f.mesh
+                .positions
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
+                    let d = plane.distance(*p);
+                    (a.min(d), b.max(d))
+                });
         if lo_d >= 0.0 || hi_d <= 0.0 {
             continue;
         }
@@ -395,7 +446,10 @@ pub fn plan_cut(
         let mut t_range = (f64::INFINITY, f64::NEG_INFINITY);
         for tri in &f.mesh.triangles {
             for k in 0..3 {
-                let (a, b) = (f.mesh.positions[tri[k] as usize], f.mesh.positions[tri[(k + 1) % 3] as usize]);
+                let (a, b) = (
+                    f.mesh.positions[tri[k] as usize],
+                    f.mesh.positions[tri[(k + 1) % 3] as usize],
+                );
                 let (da, db) = (plane.distance(a), plane.distance(b));
                 if (da > 0.0) == (db > 0.0) {
                     continue;
@@ -416,10 +470,20 @@ pub fn plan_cut(
         }
         let tol = 1e-6;
         if s_range.0 < heel - tol || s_range.1 > tip + tol {
-            return Err(Infeasible::NotSevered { id: f.id, lo: s_range.0, hi: s_range.1, blade_lo: heel, blade_hi: tip });
+            return Err(Infeasible::NotSevered {
+                id: f.id,
+                lo: s_range.0,
+                hi: s_range.1,
+                blade_lo: heel,
+                blade_hi: tip,
+            });
         }
         if t_range.1 > t_bottom + DEPTH_TOLERANCE {
-            return Err(Infeasible::TooShallow { id: f.id, gap: t_range.1 - t_bottom, pitch: m.pitch });
+            return Err(Infeasible::TooShallow {
+                id: f.id,
+                gap: t_range.1 - t_bottom,
+                pitch: m.pitch,
+            });
         }
         t_top = t_top.min(t_range.0);
         severs.push(f.id);
@@ -442,7 +506,7 @@ pub fn plan_cut(
         rotation: m.rotation(),
         start: contact + edge * t_start,
         bottom: contact + edge * t_bottom,
-        slide: along * m.a + normal * m.b,
+        slide: horizontal(along) * m.a + horizontal(normal) * m.b,
         severs,
         grazes,
     })
@@ -455,11 +519,25 @@ mod tests {
     use proptest::prelude::*;
 
     fn level(x: f64, z: f64) -> Manipulation {
-        Manipulation { x, y: 0.0, z, roll: 0.0, pitch: 0.0, yaw: 0.0, a: 0.0, b: 0.01 }
+        Manipulation {
+            x,
+            y: 0.0,
+            z,
+            roll: 0.0,
+            pitch: 0.0,
+            yaw: 0.0,
+            a: 0.0,
+            b: 0.01,
+        }
     }
 
     fn cucumber_on_board() -> Mesh {
-        let m = Shape::Cucumber { length: 0.2, radius: 0.02 }.mesh().expect("mesh");
+        let m = Shape::Cucumber {
+            length: 0.2,
+            radius: 0.02,
+        }
+        .mesh()
+        .expect("mesh");
         m.map_positions(|p| p + DVec3::new(0.0, 0.0, 0.02))
     }
 
@@ -499,10 +577,21 @@ mod tests {
     fn level_cut_through_a_cucumber_is_planned() {
         let mesh = cucumber_on_board();
         let frags = [FragmentView { id: 7, mesh: &mesh }];
-        let plan = plan_cut(&level(0.03, 0.04), &Ranges::default(), &KnifeSpec::default(), &frags, 1e-3).expect("feasible");
+        let plan = plan_cut(
+            &level(0.03, 0.04),
+            &Ranges::default(),
+            &KnifeSpec::default(),
+            &frags,
+            1e-3,
+        )
+        .expect("feasible");
         assert_eq!(plan.severs, vec![7]);
         assert!(plan.bottom.z.abs() < 1e-12, "stroke ends on the board");
-        assert!(plan.start.z > 0.04 + 0.009, "stroke starts above the cucumber: {}", plan.start.z);
+        assert!(
+            plan.start.z > 0.04 + 0.009,
+            "stroke starts above the cucumber: {}",
+            plan.start.z
+        );
         assert!((plan.slide - DVec3::new(0.01, 0.0, 0.0)).length() < 1e-12);
     }
 
@@ -515,26 +604,75 @@ mod tests {
         let miss = plan_cut(&level(0.15, 0.04), &r, &k, &frags, 1e-3).expect_err("miss");
         assert!(matches!(miss, Infeasible::Misses { .. }), "{miss}");
         let graze = plan_cut(&level(0.0999, 0.04), &r, &k, &frags, 2e-3).expect_err("graze");
-        assert!(graze.to_string().contains("grazes fragment(s) [1]"), "{graze}");
-        let tip_down = Manipulation { pitch: 0.3, ..level(0.0, 0.005) };
-        let board = plan_cut(&tip_down, &r, &k, &frags, 1e-3).expect_err("board");
+        assert!(
+            graze.to_string().contains("grazes fragment(s) [1]"),
+            "{graze}"
+        );
+        let tip_up = Manipulation {
+            pitch: 0.1,
+            ..level(0.0, 0.005)
+        };
+        let board = plan_cut(&tip_up, &r, &k, &frags, 1e-3).expect_err("board");
+        // Heel down, tip up: the edge stops above the bottom of the section.
+        let shallow = plan_cut(
+            &Manipulation {
+                pitch: 0.1,
+                ..level(0.0, 0.04)
+            },
+            &r,
+            &k,
+            &frags,
+            1e-3,
+        )
+        .expect_err("shallow");
+        assert!(
+            matches!(shallow, Infeasible::TooShallow { id: 1, .. }),
+            "{shallow}"
+        );
+        // A slight pitch still severs (within the depth tolerance).
+        plan_cut(
+            &Manipulation {
+                pitch: -0.03,
+                ..level(0.0, 0.04)
+            },
+            &r,
+            &k,
+            &frags,
+            1e-3,
+        )
+        .expect("slight pitch");
         assert!(matches!(board, Infeasible::EntersBoard { .. }), "{board}");
         let out = plan_cut(&level(0.5, 0.04), &r, &k, &frags, 1e-3).expect_err("range");
         assert!(out.to_string().contains("manipulation_ranges.x"), "{out}");
         // Cutting the cucumber lengthwise: a 13 cm blade cannot sever 20 cm.
-        let lengthwise = Manipulation { yaw: std::f64::consts::FRAC_PI_2, ..level(0.0, 0.04) };
+        let lengthwise = Manipulation {
+            yaw: std::f64::consts::FRAC_PI_2,
+            ..level(0.0, 0.04)
+        };
         let short = plan_cut(&lengthwise, &r, &k, &frags, 1e-3).expect_err("too long");
-        assert!(matches!(short, Infeasible::NotSevered { id: 1, .. }), "{short}");
+        assert!(
+            matches!(short, Infeasible::NotSevered { id: 1, .. }),
+            "{short}"
+        );
     }
 
     #[test]
     fn oblique_cut_plane_tilts_with_roll() {
-        let m = Manipulation { roll: 0.4, ..level(0.0, 0.04) };
+        let m = Manipulation {
+            roll: 0.4,
+            ..level(0.0, 0.04)
+        };
         let n = m.plane().normal;
         assert!((n.z.abs() - 0.4f64.sin()).abs() < 1e-12);
         let mesh = cucumber_on_board();
-        let plan = plan_cut(&m, &Ranges::default(), &KnifeSpec::default(), &[FragmentView { id: 0, mesh: &mesh }], 1e-3)
-            .expect("feasible");
+        let plan = plan_cut(
+            &m,
+            &Ranges::default(),
+            &KnifeSpec::default(),
+            &[FragmentView { id: 0, mesh: &mesh }],
+            1e-3,
+        )
+        .expect("feasible");
         assert!(plan.bottom.z.abs() < 1e-12);
     }
 }

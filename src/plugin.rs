@@ -55,7 +55,10 @@ impl MandolinePlugins {
     /// The plugins for `scene`, stepping in `Update` (one physics step per
     /// `App::update`).
     pub fn new(scene: Scene) -> Self {
-        Self { scene, schedule: Update.intern() }
+        Self {
+            scene,
+            schedule: Update.intern(),
+        }
     }
 
     /// Runs every per-step system in `schedule` instead (for example a fixed
@@ -88,7 +91,9 @@ pub struct SetsPlugin {
 
 impl Default for SetsPlugin {
     fn default() -> Self {
-        Self { schedule: Update.intern() }
+        Self {
+            schedule: Update.intern(),
+        }
     }
 }
 
@@ -109,7 +114,12 @@ impl bevy_app::Plugin for SetsPlugin {
         )
         .configure_sets(
             Startup,
-            (MandolineStartup::Physics, MandolineStartup::Ingredients, MandolineStartup::Knife).chain(),
+            (
+                MandolineStartup::Physics,
+                MandolineStartup::Ingredients,
+                MandolineStartup::Knife,
+            )
+                .chain(),
         );
     }
 }

@@ -27,7 +27,9 @@ pub enum RunError {
     #[error(transparent)]
     Script(#[from] ScriptError),
     /// The script did not finish within the step budget.
-    #[error("the script did not finish within {steps} physics steps ({seconds:.1} s simulated); a step is waiting for something that never happens")]
+    #[error(
+        "the script did not finish within {steps} physics steps ({seconds:.1} s simulated); a step is waiting for something that never happens"
+    )]
     Stalled {
         /// Steps taken.
         steps: u64,
@@ -103,10 +105,16 @@ impl SceneRun {
             .sum::<f64>()
             + 1.0;
         let mut app = App::new();
-        app.add_plugins(MandolinePlugins::new(scene)).insert_resource(ExportSettings { out_dir: out_dir.into() });
+        app.add_plugins(MandolinePlugins::new(scene))
+            .insert_resource(ExportSettings {
+                out_dir: out_dir.into(),
+            });
         app.finish();
         app.cleanup();
-        Self { app, max_steps: (budget / dt).ceil() as u64 + 10 }
+        Self {
+            app,
+            max_steps: (budget / dt).ceil() as u64 + 10,
+        }
     }
 
     /// The app, for inspection or for adding systems.
@@ -122,7 +130,14 @@ impl SceneRun {
     /// Index of the script step running now, and the number of steps.
     pub fn progress(&self) -> (usize, usize) {
         let runner = self.app.world().resource::<ScriptRunner>();
-        let total = self.app.world().resource::<ActiveScene>().0.file.script.len();
+        let total = self
+            .app
+            .world()
+            .resource::<ActiveScene>()
+            .0
+            .file
+            .script
+            .len();
         (runner.current_step().min(total), total)
     }
 
@@ -143,11 +158,21 @@ impl SceneRun {
             }
             if steps > self.max_steps {
                 let clock = *self.app.world().resource::<SimClock>();
-                return Err(RunError::Stalled { steps: clock.steps, seconds: clock.time });
+                return Err(RunError::Stalled {
+                    steps: clock.steps,
+                    seconds: clock.time,
+                });
             }
         }
         // An export requested by the last step is written in that same update.
-        if let Some((step, message)) = self.app.world().resource::<ExportLog>().failed.first().cloned() {
+        if let Some((step, message)) = self
+            .app
+            .world()
+            .resource::<ExportLog>()
+            .failed
+            .first()
+            .cloned()
+        {
             return Err(ScriptError::Export { step, message }.into());
         }
         Ok(self.report())
@@ -174,14 +199,24 @@ impl SceneRun {
             .iter(world)
             .map(|(f, pose)| {
                 let centroid = pose.translation.as_dvec3() - origin;
-                let lowest = f.mesh.positions.iter().map(|p| pose.transform_point(*p).z).fold(f64::INFINITY, f64::min) - origin.z;
-                let inside = centroid.x.abs() <= 0.5 * k.board_size.x && centroid.y.abs() <= 0.5 * k.board_size.y;
+                let lowest = f
+                    .mesh
+                    .positions
+                    .iter()
+                    .map(|p| pose.transform_point(*p).z)
+                    .fold(f64::INFINITY, f64::min)
+                    - origin.z;
+                let inside = centroid.x.abs() <= 0.5 * k.board_size.x
+                    && centroid.y.abs() <= 0.5 * k.board_size.y;
                 let ing = &scene.file.ingredients[f.lineage.ingredient];
                 FragmentReport {
                     id: f.id,
                     parent: f.lineage.parent,
                     cut: f.lineage.cut,
-                    ingredient: ing.name.clone().unwrap_or_else(|| ing.shape.kind().to_string()),
+                    ingredient: ing
+                        .name
+                        .clone()
+                        .unwrap_or_else(|| ing.shape.kind().to_string()),
                     volume: f.volume,
                     centroid,
                     pose: *pose,

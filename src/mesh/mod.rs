@@ -46,7 +46,9 @@ pub enum TopologyError {
     OpenEdge(u32, u32),
     /// The same directed edge appears twice: two neighbours wind the same way,
     /// or more than two triangles share the edge.
-    #[error("edge {0}-{1} is used twice in the same direction (inconsistent winding or a non-manifold edge)")]
+    #[error(
+        "edge {0}-{1} is used twice in the same direction (inconsistent winding or a non-manifold edge)"
+    )]
     RepeatedEdge(u32, u32),
     /// A triangle repeats a vertex or refers to a vertex that does not exist.
     #[error("triangle {0} is degenerate or indexes a missing vertex")]
@@ -165,7 +167,8 @@ impl Mesh {
             });
         }
         let n = self.positions.len() as u32;
-        let mut directed: HashMap<(u32, u32), u32> = HashMap::with_capacity(self.triangles.len() * 3);
+        let mut directed: HashMap<(u32, u32), u32> =
+            HashMap::with_capacity(self.triangles.len() * 3);
         for (i, t) in self.triangles.iter().enumerate() {
             if t[0] == t[1] || t[1] == t[2] || t[0] == t[2] || t.iter().any(|&v| v >= n) {
                 return Err(TopologyError::BadTriangle(i));
@@ -216,16 +219,15 @@ impl Mesh {
                 }
             }
         }
-        let mut component_of_root: HashMap<u32, usize> = HashMap::new();
+        let mut component_of_root = vec![usize::MAX; n];
         let mut groups: Vec<Vec<usize>> = Vec::new();
         for (i, t) in self.triangles.iter().enumerate() {
-            let root = find(&mut parent, t[0]);
-            let next = groups.len();
-            let g = *component_of_root.entry(root).or_insert(next);
-            if g == groups.len() {
+            let root = find(&mut parent, t[0]) as usize;
+            if component_of_root[root] == usize::MAX {
+                component_of_root[root] = groups.len();
                 groups.push(Vec::new());
             }
-            groups[g].push(i);
+            groups[component_of_root[root]].push(i);
         }
         if groups.len() <= 1 {
             return vec![self.clone()];
@@ -235,17 +237,18 @@ impl Mesh {
 
     /// The triangles `tris` with compacted vertices, in first-use order.
     fn subset(&self, tris: &[usize]) -> Mesh {
-        let mut remap: HashMap<u32, u32> = HashMap::new();
+        let mut remap = vec![u32::MAX; self.positions.len()];
         let mut out = Mesh::default();
         for &i in tris {
             let t = self.triangles[i];
             let mut nt = [0u32; 3];
             for k in 0..3 {
-                let next = out.positions.len() as u32;
-                nt[k] = *remap.entry(t[k]).or_insert_with(|| next);
-                if nt[k] == next {
+                let slot = &mut remap[t[k] as usize];
+                if *slot == u32::MAX {
+                    *slot = out.positions.len() as u32;
                     out.positions.push(self.positions[t[k] as usize]);
                 }
+                nt[k] = *slot;
             }
             out.triangles.push(nt);
             out.tags.push(self.tags[i]);
@@ -265,7 +268,11 @@ mod tests {
 
     #[test]
     fn unit_cube_volume_centroid_and_closedness() {
-        let m = Shape::Cuboid { size: DVec3::new(1.0, 2.0, 3.0) }.mesh().expect("cuboid");
+        let m = Shape::Cuboid {
+            size: DVec3::new(1.0, 2.0, 3.0),
+        }
+        .mesh()
+        .expect("cuboid");
         m.check_closed().expect("closed");
         assert!((m.volume() - 6.0).abs() < 1e-12);
         assert!(m.centroid().length() < 1e-12);
@@ -278,7 +285,10 @@ mod tests {
         for t in &mut flipped.triangles {
             t.swap(1, 2);
         }
-        assert!(matches!(flipped.check_closed(), Err(TopologyError::NonPositiveVolume(_))));
+        assert!(matches!(
+            flipped.check_closed(),
+            Err(TopologyError::NonPositiveVolume(_))
+        ));
         m.triangles.pop();
         m.tags.pop();
         assert!(matches!(m.check_closed(), Err(TopologyError::OpenEdge(..))));

@@ -13,8 +13,10 @@
 //!    triangulation (spade), keeping the triangles inside the section by the
 //!    even-odd rule, so convex and non-convex sections, several loops and
 //!    sections with holes all close;
-//! 4. each side is checked closed before it is returned; a degenerate case
-//!    the capping cannot close is an error, never a silently open mesh.
+//! 4. each cap is verified against its side's boundary before the side is
+//!    returned; a degenerate case the capping cannot close is an error, never
+//!    a silently open mesh. (The input must be closed: every mesh the engine
+//!    makes is; the property tests check every output whole.)
 
 use super::{FaceTag, Mesh, TopologyError};
 use glam::DVec3;
@@ -34,7 +36,10 @@ impl Plane {
     /// The plane through `point` with normal `normal` (normalised here).
     pub fn from_point_normal(point: DVec3, normal: DVec3) -> Plane {
         let n = normal.normalize();
-        Plane { normal: n, offset: n.dot(point) }
+        Plane {
+            normal: n,
+            offset: n.dot(point),
+        }
     }
 
     /// Signed distance of `p` from the plane, metres (positive on the normal side).
@@ -82,7 +87,11 @@ pub struct SplitOptions {
 
 impl Default for SplitOptions {
     fn default() -> Self {
-        Self { epsilon: 1e-9, min_thickness: 1e-3, min_volume: 1e-8 }
+        Self {
+            epsilon: 1e-9,
+            min_thickness: 1e-3,
+            min_volume: 1e-8,
+        }
     }
 }
 
@@ -110,7 +119,9 @@ pub enum SplitError {
     #[error("the mesh to split is not closed: {0}")]
     OpenInput(#[source] TopologyError),
     /// A piece would be thinner than the minimum (a grazing cut).
-    #[error("the {side} piece would be {thickness:.5} m thick, under the minimum of {min} m (a grazing cut); move the cut inward")]
+    #[error(
+        "the {side} piece would be {thickness:.5} m thick, under the minimum of {min} m (a grazing cut); move the cut inward"
+    )]
     TooThin {
         /// Which piece.
         side: Side,
@@ -120,7 +131,9 @@ pub enum SplitError {
         min: f64,
     },
     /// A piece would be smaller than the minimum volume.
-    #[error("a {side} piece would be {volume:.3e} m^3, under the minimum of {min:.3e} m^3 (a crumb)")]
+    #[error(
+        "a {side} piece would be {volume:.3e} m^3, under the minimum of {min:.3e} m^3 (a crumb)"
+    )]
     TooSmall {
         /// Which piece.
         side: Side,
@@ -131,7 +144,9 @@ pub enum SplitError {
     },
     /// The section could not be capped into a closed piece (a degenerate or
     /// self-touching section beyond the tolerances).
-    #[error("the cross-section could not be capped ({0}); nudge the cut plane by a fraction of a millimetre")]
+    #[error(
+        "the cross-section could not be capped ({0}); nudge the cut plane by a fraction of a millimetre"
+    )]
     Capping(String),
     /// The plane is not finite or its normal is not unit length.
     #[error("the cut plane is invalid (normal {0:?}); its normal must be finite and non-zero")]
@@ -148,8 +163,15 @@ enum Class {
 /// Splits `mesh` by `plane` into two closed halves (each possibly several
 /// connected pieces). Halves are not checked against the minimum sizes; see
 /// [`split_into_pieces`].
-pub fn split(mesh: &Mesh, plane: &Plane, opts: &SplitOptions) -> Result<SplitResult<Mesh>, SplitError> {
-    if !plane.normal.is_finite() || (plane.normal.length() - 1.0).abs() > 1e-6 || !plane.offset.is_finite() {
+pub fn split(
+    mesh: &Mesh,
+    plane: &Plane,
+    opts: &SplitOptions,
+) -> Result<SplitResult<Mesh>, SplitError> {
+    if !plane.normal.is_finite()
+        || (plane.normal.length() - 1.0).abs() > 1e-6
+        || !plane.offset.is_finite()
+    {
         return Err(SplitError::BadPlane(plane.normal));
     }
     let dist: Vec<f64> = mesh.positions.iter().map(|p| plane.distance(*p)).collect();
@@ -180,7 +202,11 @@ pub fn split(mesh: &Mesh, plane: &Plane, opts: &SplitOptions) -> Result<SplitRes
 
     for (ti, tri) in mesh.triangles.iter().enumerate() {
         let tag = mesh.tags[ti];
-        let c = [class[tri[0] as usize], class[tri[1] as usize], class[tri[2] as usize]];
+        let c = [
+            class[tri[0] as usize],
+            class[tri[1] as usize],
+            class[tri[2] as usize],
+        ];
         let has_pos = c.contains(&Class::Pos);
         let has_neg = c.contains(&Class::Neg);
         match (has_pos, has_neg) {
@@ -201,7 +227,10 @@ pub fn split(mesh: &Mesh, plane: &Plane, opts: &SplitOptions) -> Result<SplitRes
                         if ci == keep || ci == Class::On {
                             poly.push(i);
                         }
-                        let crosses = matches!((ci, cj), (Class::Pos, Class::Neg) | (Class::Neg, Class::Pos));
+                        let crosses = matches!(
+                            (ci, cj),
+                            (Class::Pos, Class::Neg) | (Class::Neg, Class::Pos)
+                        );
                         if crosses {
                             let key = (i.min(j), i.max(j));
                             let v = *edge_point.entry(key).or_insert_with(|| {
@@ -222,8 +251,10 @@ pub fn split(mesh: &Mesh, plane: &Plane, opts: &SplitOptions) -> Result<SplitRes
         }
     }
 
-    let negative = close_side(&positions, &sides[0], plane, Side::Negative)?;
-    let positive = close_side(&positions, &sides[1], plane, Side::Positive)?;
+    let mut on_plane: Vec<bool> = class.iter().map(|c| *c == Class::On).collect();
+    on_plane.resize(positions.len(), true);
+    let negative = close_side(&positions, &on_plane, &sides[0], plane, Side::Negative)?;
+    let positive = close_side(&positions, &on_plane, &sides[1], plane, Side::Positive)?;
     Ok(SplitResult::Pair { negative, positive })
 }
 
@@ -239,7 +270,11 @@ pub struct Pieces {
 /// Splits `mesh` and separates each half into connected pieces; refuses the
 /// split if any piece would be thinner or smaller than `opts` allows.
 /// Returns `Ok(None)` when the plane does not cross the mesh.
-pub fn split_into_pieces(mesh: &Mesh, plane: &Plane, opts: &SplitOptions) -> Result<Option<Pieces>, SplitError> {
+pub fn split_into_pieces(
+    mesh: &Mesh,
+    plane: &Plane,
+    opts: &SplitOptions,
+) -> Result<Option<Pieces>, SplitError> {
     // A grazing plane is refused before any work, on the vertex extents.
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
     for p in &mesh.positions {
@@ -251,54 +286,92 @@ pub fn split_into_pieces(mesh: &Mesh, plane: &Plane, opts: &SplitOptions) -> Res
         return Ok(None);
     }
     if hi < opts.min_thickness {
-        return Err(SplitError::TooThin { side: Side::Positive, thickness: hi, min: opts.min_thickness });
+        return Err(SplitError::TooThin {
+            side: Side::Positive,
+            thickness: hi,
+            min: opts.min_thickness,
+        });
     }
     if -lo < opts.min_thickness {
-        return Err(SplitError::TooThin { side: Side::Negative, thickness: -lo, min: opts.min_thickness });
+        return Err(SplitError::TooThin {
+            side: Side::Negative,
+            thickness: -lo,
+            min: opts.min_thickness,
+        });
     }
     let (negative, positive) = match split(mesh, plane, opts)? {
         SplitResult::Pair { negative, positive } => (negative, positive),
         SplitResult::Negative | SplitResult::Positive => return Ok(None),
     };
-    let mut out = Pieces { negative: negative.connected_components(), positive: positive.connected_components() };
-    for (side, list) in [(Side::Negative, &mut out.negative), (Side::Positive, &mut out.positive)] {
+    let mut out = Pieces {
+        negative: negative.connected_components(),
+        positive: positive.connected_components(),
+    };
+    for (side, list) in [
+        (Side::Negative, &mut out.negative),
+        (Side::Positive, &mut out.positive),
+    ] {
         for piece in list.iter() {
-            let (a, b) = piece
-                .positions
-                .iter()
-                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
-                    let d = plane.distance(*p);
-                    (a.min(d), b.max(d))
-                });
+            let (a, b) =
+                piece
+                    .positions
+                    .iter()
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
+                        let d = plane.distance(*p);
+                        (a.min(d), b.max(d))
+                    });
             let thickness = b - a;
             if thickness < opts.min_thickness {
-                return Err(SplitError::TooThin { side, thickness, min: opts.min_thickness });
+                return Err(SplitError::TooThin {
+                    side,
+                    thickness,
+                    min: opts.min_thickness,
+                });
             }
             let volume = piece.volume();
             if volume < opts.min_volume {
-                return Err(SplitError::TooSmall { side, volume, min: opts.min_volume });
+                return Err(SplitError::TooSmall {
+                    side,
+                    volume,
+                    min: opts.min_volume,
+                });
             }
         }
     }
     Ok(Some(out))
 }
 
-/// Caps one side's open boundary, compacts its vertices and checks it closed.
+/// Caps one side's open boundary and compacts its vertices.
+///
+/// With a closed, consistently wound input, every edge of a side that has a
+/// vertex off the plane is matched within the side (shared intersection
+/// vertices see to that), so the open boundary is found among the edges
+/// whose both ends lie on the plane: a small set, the section's size. The
+/// cap is then verified against that boundary: each boundary edge is met by
+/// exactly one reversed cap edge and the cap's own edges pair up, so the
+/// side is closed without a whole-mesh check.
 fn close_side(
     positions: &[DVec3],
+    on_plane: &[bool],
     tris: &[([u32; 3], FaceTag)],
     plane: &Plane,
     side: Side,
 ) -> Result<Mesh, SplitError> {
-    let mut directed: HashMap<(u32, u32), u32> = HashMap::with_capacity(tris.len() * 3);
+    let mut planar: HashMap<(u32, u32), u32> = HashMap::new();
     for (t, _) in tris {
         for k in 0..3 {
-            *directed.entry((t[k], t[(k + 1) % 3])).or_insert(0) += 1;
+            let e = (t[k], t[(k + 1) % 3]);
+            if on_plane[e.0 as usize] && on_plane[e.1 as usize] {
+                *planar.entry(e).or_insert(0) += 1;
+            }
         }
     }
-    let mut boundary: Vec<(u32, u32)> = directed
+    if let Some((&(a, b), _)) = planar.iter().find(|(_, n)| **n > 1) {
+        return Err(SplitError::OpenInput(TopologyError::RepeatedEdge(a, b)));
+    }
+    let mut boundary: Vec<(u32, u32)> = planar
         .keys()
-        .filter(|(a, b)| !directed.contains_key(&(*b, *a)))
+        .filter(|(a, b)| !planar.contains_key(&(*b, *a)))
         .copied()
         .collect();
     boundary.sort_unstable();
@@ -310,34 +383,68 @@ fn close_side(
             Side::Positive => -plane.normal,
             Side::Negative => plane.normal,
         };
-        for t in cap(positions, &boundary, outward)? {
-            all.push((t, FaceTag::Flesh));
-        }
+        let cap_tris = cap(positions, &boundary, outward)?;
+        verify_cap(&boundary, &cap_tris)
+            .map_err(|e| SplitError::Capping(format!("{side} half: {e}")))?;
+        all.extend(cap_tris.into_iter().map(|t| (t, FaceTag::Flesh)));
     }
 
-    // Compact.
-    let mut remap: HashMap<u32, u32> = HashMap::new();
+    // Compact, in first-use order.
+    let mut remap = vec![u32::MAX; positions.len()];
     let mut mesh = Mesh::default();
+    mesh.triangles.reserve(all.len());
+    mesh.tags.reserve(all.len());
     for (t, tag) in &all {
         let mut nt = [0u32; 3];
         for k in 0..3 {
-            let next = mesh.positions.len() as u32;
-            nt[k] = *remap.entry(t[k]).or_insert(next);
-            if nt[k] == next {
+            let slot = &mut remap[t[k] as usize];
+            if *slot == u32::MAX {
+                *slot = mesh.positions.len() as u32;
                 mesh.positions.push(positions[t[k] as usize]);
             }
+            nt[k] = *slot;
         }
         mesh.triangles.push(nt);
         mesh.tags.push(*tag);
     }
-    mesh.check_closed()
-        .map_err(|e| SplitError::Capping(format!("{side} half: {e}")))?;
     Ok(mesh)
+}
+
+/// Checks that `cap` closes `boundary`: every boundary edge (a, b) is met by
+/// exactly one cap edge (b, a), and every other cap edge by its reverse in
+/// the cap.
+fn verify_cap(boundary: &[(u32, u32)], cap: &[[u32; 3]]) -> Result<(), TopologyError> {
+    let mut edges: HashMap<(u32, u32), u32> =
+        HashMap::with_capacity(cap.len() * 3 + boundary.len());
+    for t in cap {
+        if t[0] == t[1] || t[1] == t[2] || t[0] == t[2] {
+            return Err(TopologyError::BadTriangle(0));
+        }
+        for k in 0..3 {
+            *edges.entry((t[k], t[(k + 1) % 3])).or_insert(0) += 1;
+        }
+    }
+    for &e in boundary {
+        *edges.entry(e).or_insert(0) += 1;
+    }
+    for (&(a, b), &n) in &edges {
+        if n > 1 {
+            return Err(TopologyError::RepeatedEdge(a, b));
+        }
+        if !edges.contains_key(&(b, a)) {
+            return Err(TopologyError::OpenEdge(a, b));
+        }
+    }
+    Ok(())
 }
 
 /// Triangulates the region bounded by `boundary` (directed edges in the
 /// plane), wound so that each triangle's normal is `outward`.
-fn cap(positions: &[DVec3], boundary: &[(u32, u32)], outward: DVec3) -> Result<Vec<[u32; 3]>, SplitError> {
+fn cap(
+    positions: &[DVec3],
+    boundary: &[(u32, u32)],
+    outward: DVec3,
+) -> Result<Vec<[u32; 3]>, SplitError> {
     // A right-handed basis (u, v) of the plane seen from `outward`.
     let w = outward.normalize();
     let helper = if w.x.abs() < 0.9 { DVec3::X } else { DVec3::Y };
@@ -373,7 +480,9 @@ fn cap(positions: &[DVec3], boundary: &[(u32, u32)], outward: DVec3) -> Result<V
         )));
     }
     if conflicts > 0 {
-        return Err(SplitError::Capping(format!("{conflicts} section edges cross each other")));
+        return Err(SplitError::Capping(format!(
+            "{conflicts} section edges cross each other"
+        )));
     }
 
     // Inside = odd number of constraint edges crossed from the outer face.
@@ -452,17 +561,36 @@ mod tests {
         assert!((p.volume() - 0.5).abs() < 1e-12);
         // A face of the cube lying in the plane: nothing to cut.
         let face = Plane::from_point_normal(DVec3::new(0.5, 0.0, 0.0), DVec3::X);
-        assert_eq!(split(&m, &face, &SplitOptions::default()).expect("split"), SplitResult::Negative);
+        assert_eq!(
+            split(&m, &face, &SplitOptions::default()).expect("split"),
+            SplitResult::Negative
+        );
     }
 
     #[test]
     fn grazing_cuts_are_refused_with_a_reason() {
-        let m = Shape::Cuboid { size: DVec3::splat(0.02) }.mesh().expect("cube");
+        let m = Shape::Cuboid {
+            size: DVec3::splat(0.02),
+        }
+        .mesh()
+        .expect("cube");
         let plane = Plane::from_point_normal(DVec3::new(0.0099, 0.0, 0.0), DVec3::X);
         let e = split_into_pieces(&m, &plane, &SplitOptions::default()).expect_err("thin");
-        assert!(matches!(e, SplitError::TooThin { side: Side::Positive, .. }), "{e}");
+        assert!(
+            matches!(
+                e,
+                SplitError::TooThin {
+                    side: Side::Positive,
+                    ..
+                }
+            ),
+            "{e}"
+        );
         assert!(e.to_string().contains("grazing"));
         let miss = Plane::from_point_normal(DVec3::new(0.5, 0.0, 0.0), DVec3::X);
-        assert_eq!(split_into_pieces(&m, &miss, &SplitOptions::default()).expect("miss"), None);
+        assert_eq!(
+            split_into_pieces(&m, &miss, &SplitOptions::default()).expect("miss"),
+            None
+        );
     }
 }

@@ -94,7 +94,13 @@ impl Rgb {
 
     /// Linear-light channels (for glTF base colours and shading).
     pub fn to_linear(self) -> [f32; 3] {
-        self.to_array().map(|c| if c <= 0.04045 { c / 12.92 } else { ((c + 0.055) / 1.055).powf(2.4) })
+        self.to_array().map(|c| {
+            if c <= 0.04045 {
+                c / 12.92
+            } else {
+                ((c + 0.055) / 1.055).powf(2.4)
+            }
+        })
     }
 }
 
@@ -157,7 +163,10 @@ impl Default for CameraSpec {
             height: 1.15,
             tilt: 0.27,
             fov: FieldOfView::Horizontal(0.45),
-            resolution: Resolution { height: 128, width: 256 },
+            resolution: Resolution {
+                height: 128,
+                width: 256,
+            },
             near: 0.05,
             far: 10.0,
         }
@@ -220,7 +229,10 @@ pub struct MinPiece {
 
 impl Default for MinPiece {
     fn default() -> Self {
-        Self { thickness: 0.002, volume: 2e-8 }
+        Self {
+            thickness: 0.002,
+            volume: 2e-8,
+        }
     }
 }
 
@@ -318,33 +330,49 @@ impl Scene {
     /// Reads and validates a scene file.
     pub fn load(path: impl AsRef<Path>) -> Result<Scene, SceneError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| SceneError::Read { path: path.to_path_buf(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| SceneError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
         Scene::parse(&text, path)
     }
 
     /// Parses and validates scene text; `path` is only used in messages.
     pub fn parse(text: &str, path: impl AsRef<Path>) -> Result<Scene, SceneError> {
         let path = path.as_ref().to_path_buf();
-        let file: SceneFile = ron::Options::default().from_str(text).map_err(|e| SceneError::Parse {
+        let file: SceneFile =
+            ron::Options::default()
+                .from_str(text)
+                .map_err(|e| SceneError::Parse {
+                    path: path.clone(),
+                    line: e.span.start.line,
+                    col: e.span.start.col,
+                    message: e.code.to_string(),
+                })?;
+        validate(&file).map_err(|(field, message)| SceneError::Invalid {
             path: path.clone(),
-            line: e.span.start.line,
-            col: e.span.start.col,
-            message: e.code.to_string(),
+            field,
+            message,
         })?;
-        validate(&file).map_err(|(field, message)| SceneError::Invalid { path: path.clone(), field, message })?;
         Ok(Scene { path, file })
     }
 
     /// Builds a scene from values (for embedding apps), validating them.
     pub fn from_file(file: SceneFile) -> Result<Scene, SceneError> {
         let path = PathBuf::from("<scene>");
-        validate(&file).map_err(|(field, message)| SceneError::Invalid { path: path.clone(), field, message })?;
+        validate(&file).map_err(|(field, message)| SceneError::Invalid {
+            path: path.clone(),
+            field,
+            message,
+        })?;
         Ok(Scene { path, file })
     }
 
     /// Ingredient `i`'s mesh in its body frame (bounding-box centred).
     pub fn ingredient_mesh(&self, i: usize) -> Result<Mesh, crate::mesh::ShapeError> {
-        self.file.ingredients[i].shape.mesh_with(self.file.tessellation)
+        self.file.ingredients[i]
+            .shape
+            .mesh_with(self.file.tessellation)
     }
 
     /// The board-frame pose of ingredient `i`'s mesh: rotation about z by its
@@ -352,7 +380,11 @@ impl Scene {
     pub fn ingredient_placement(&self, i: usize, mesh: &Mesh) -> (DQuat, DVec3) {
         let pose = self.file.ingredients[i].pose;
         let rot = DQuat::from_rotation_z(pose.yaw);
-        let lowest = mesh.positions.iter().map(|p| (rot * *p).z).fold(f64::INFINITY, f64::min);
+        let lowest = mesh
+            .positions
+            .iter()
+            .map(|p| (rot * *p).z)
+            .fold(f64::INFINITY, f64::min);
         (rot, DVec3::new(pose.x, pose.y, -lowest))
     }
 }
@@ -374,7 +406,12 @@ fn positive(field: &str, v: f64) -> Result<(), Invalid> {
 fn unit_colour(field: &str, c: Rgb) -> Result<(), Invalid> {
     for v in c.to_array() {
         if !(0.0..=1.0).contains(&v) {
-            return Err(bad(field, format!("colour channel {v} is outside [0, 1]; write sRGB as (r, g, b) with each in [0, 1]")));
+            return Err(bad(
+                field,
+                format!(
+                    "colour channel {v} is outside [0, 1]; write sRGB as (r, g, b) with each in [0, 1]"
+                ),
+            ));
         }
     }
     Ok(())
@@ -382,7 +419,13 @@ fn unit_colour(field: &str, c: Rgb) -> Result<(), Invalid> {
 
 fn validate(f: &SceneFile) -> Result<(), Invalid> {
     if f.name.trim().is_empty() || f.name.contains(['/', '\\']) {
-        return Err(bad("name", format!("{:?} must be a non-empty name without path separators (it names the output folder)", f.name)));
+        return Err(bad(
+            "name",
+            format!(
+                "{:?} must be a non-empty name without path separators (it names the output folder)",
+                f.name
+            ),
+        ));
     }
     let k = &f.kitchen;
     positive("kitchen.table_top", k.table_top)?;
@@ -392,7 +435,10 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
     positive("kitchen.board_size.y", k.board_size.y)?;
     positive("kitchen.board_size.z", k.board_size.z)?;
     if k.board_size.x > k.table_size.0 || k.board_size.y > k.table_size.1 {
-        return Err(bad("kitchen.board_size", "the board is larger than the table top; make table_size larger"));
+        return Err(bad(
+            "kitchen.board_size",
+            "the board is larger than the table top; make table_size larger",
+        ));
     }
     unit_colour("kitchen.table_colour", k.table_colour)?;
     unit_colour("kitchen.board_colour", k.board_colour)?;
@@ -401,22 +447,37 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
     positive("camera.distance", c.distance)?;
     positive("camera.height", c.height)?;
     if !c.tilt.is_finite() || c.tilt.abs() >= std::f64::consts::FRAC_PI_2 {
-        return Err(bad("camera.tilt", format!("{} rad must be finite and within (-pi/2, pi/2)", c.tilt)));
+        return Err(bad(
+            "camera.tilt",
+            format!("{} rad must be finite and within (-pi/2, pi/2)", c.tilt),
+        ));
     }
     let fov = c.fov.horizontal();
     if !(fov.is_finite() && fov > 0.01 && fov < 3.0) {
-        return Err(bad("camera.fov", format!("{fov} rad horizontal must lie in (0.01, 3.0)")));
+        return Err(bad(
+            "camera.fov",
+            format!("{fov} rad horizontal must lie in (0.01, 3.0)"),
+        ));
     }
     let r = c.resolution;
     if r.height < 8 || r.width < 8 || r.height > 4096 || r.width > 4096 {
         return Err(bad(
             "camera.resolution",
-            format!("{}x{} (H x W) must be between 8 and 4096 pixels on each side (the paper uses 128x256)", r.height, r.width),
+            format!(
+                "{}x{} (H x W) must be between 8 and 4096 pixels on each side (the paper uses 128x256)",
+                r.height, r.width
+            ),
         ));
     }
     positive("camera.near", c.near)?;
     if !(c.far > c.near && c.far.is_finite()) {
-        return Err(bad("camera.far", format!("{} must be finite and greater than camera.near = {}", c.far, c.near)));
+        return Err(bad(
+            "camera.far",
+            format!(
+                "{} must be finite and greater than camera.near = {}",
+                c.far, c.near
+            ),
+        ));
     }
 
     let kn = &f.knife;
@@ -432,26 +493,53 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
         positive(&format!("knife.{name}"), v)?;
     }
     if !(kn.contact_from_tip >= 0.0 && kn.contact_from_tip <= kn.blade_length) {
-        return Err(bad("knife.contact_from_tip", format!("{} must lie in [0, blade_length = {}]", kn.contact_from_tip, kn.blade_length)));
+        return Err(bad(
+            "knife.contact_from_tip",
+            format!(
+                "{} must lie in [0, blade_length = {}]",
+                kn.contact_from_tip, kn.blade_length
+            ),
+        ));
     }
 
     let p = &f.physics;
     positive("physics.dt", p.dt)?;
     if p.dt > 0.02 {
-        return Err(bad("physics.dt", format!("{} s is too coarse for centimetre pieces; use at most 0.02 (1/240 is the default)", p.dt)));
+        return Err(bad(
+            "physics.dt",
+            format!(
+                "{} s is too coarse for centimetre pieces; use at most 0.02 (1/240 is the default)",
+                p.dt
+            ),
+        ));
     }
     if !(p.gravity.is_finite() && p.gravity >= 0.0) {
-        return Err(bad("physics.gravity", format!("{} must be a finite, non-negative acceleration (m/s^2, pointing down)", p.gravity)));
+        return Err(bad(
+            "physics.gravity",
+            format!(
+                "{} must be a finite, non-negative acceleration (m/s^2, pointing down)",
+                p.gravity
+            ),
+        ));
     }
     positive("physics.length_unit", p.length_unit)?;
     if p.solver_iterations == 0 || p.solver_iterations > 100 {
-        return Err(bad("physics.solver_iterations", format!("{} must be in 1..=100", p.solver_iterations)));
+        return Err(bad(
+            "physics.solver_iterations",
+            format!("{} must be in 1..=100", p.solver_iterations),
+        ));
     }
     if !(p.friction.is_finite() && p.friction >= 0.0) {
-        return Err(bad("physics.friction", format!("{} must be finite and non-negative", p.friction)));
+        return Err(bad(
+            "physics.friction",
+            format!("{} must be finite and non-negative", p.friction),
+        ));
     }
     if !(0.0..=1.0).contains(&p.restitution) {
-        return Err(bad("physics.restitution", format!("{} must lie in [0, 1]", p.restitution)));
+        return Err(bad(
+            "physics.restitution",
+            format!("{} must lie in [0, 1]", p.restitution),
+        ));
     }
     positive("physics.density", p.density)?;
     positive("physics.min_piece.thickness", p.min_piece.thickness)?;
@@ -459,20 +547,30 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
     positive("physics.max_speed", p.max_speed)?;
     positive("physics.sleep_time", p.sleep_time)?;
 
-    f.manipulation_ranges.validate().map_err(|e| bad("manipulation_ranges", e.to_string()))?;
+    f.manipulation_ranges
+        .validate()
+        .map_err(|e| bad("manipulation_ranges", e.to_string()))?;
     if f.tessellation.segments < 3 || f.tessellation.rings < 2 {
-        return Err(bad("tessellation", "segments must be at least 3 and rings at least 2"));
+        return Err(bad(
+            "tessellation",
+            "segments must be at least 3 and rings at least 2",
+        ));
     }
 
     if f.ingredients.is_empty() {
-        return Err(bad("ingredients", "the scene has no ingredient; add at least one"));
+        return Err(bad(
+            "ingredients",
+            "the scene has no ingredient; add at least one",
+        ));
     }
     let (hx, hy) = (0.5 * k.board_size.x, 0.5 * k.board_size.y);
     for (i, ing) in f.ingredients.iter().enumerate() {
         let field = format!("ingredients[{i}]");
         ing.shape.validate().map_err(|e| {
             let name = match &e {
-                crate::mesh::ShapeError::NonPositive { field: param, .. } => format!("{field}.shape.{param}"),
+                crate::mesh::ShapeError::NonPositive { field: param, .. } => {
+                    format!("{field}.shape.{param}")
+                }
                 _ => format!("{field}.shape"),
             };
             bad(name, e.to_string())
@@ -482,10 +580,16 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
         let pose = ing.pose;
         for (name, v) in [("x", pose.x), ("y", pose.y), ("yaw", pose.yaw)] {
             if !v.is_finite() {
-                return Err(bad(format!("{field}.pose.{name}"), format!("{v} must be finite")));
+                return Err(bad(
+                    format!("{field}.pose.{name}"),
+                    format!("{v} must be finite"),
+                ));
             }
         }
-        let mesh = ing.shape.mesh_with(f.tessellation).map_err(|e| bad(format!("{field}.shape"), e.to_string()))?;
+        let mesh = ing
+            .shape
+            .mesh_with(f.tessellation)
+            .map_err(|e| bad(format!("{field}.shape"), e.to_string()))?;
         let rot = DQuat::from_rotation_z(pose.yaw);
         let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
         for q in &mesh.positions {
@@ -496,13 +600,29 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
         if lo.x < -hx || hi.x > hx {
             return Err(bad(
                 format!("{field}.pose.x"),
-                format!("{} puts the {} over the board's edge (it spans x {:.3}..{:.3} m; the board spans {:.3}..{:.3})", pose.x, ing.shape.kind(), lo.x, hi.x, -hx, hx),
+                format!(
+                    "{} puts the {} over the board's edge (it spans x {:.3}..{:.3} m; the board spans {:.3}..{:.3})",
+                    pose.x,
+                    ing.shape.kind(),
+                    lo.x,
+                    hi.x,
+                    -hx,
+                    hx
+                ),
             ));
         }
         if lo.y < -hy || hi.y > hy {
             return Err(bad(
                 format!("{field}.pose.y"),
-                format!("{} puts the {} over the board's edge (it spans y {:.3}..{:.3} m; the board spans {:.3}..{:.3})", pose.y, ing.shape.kind(), lo.y, hi.y, -hy, hy),
+                format!(
+                    "{} puts the {} over the board's edge (it spans y {:.3}..{:.3} m; the board spans {:.3}..{:.3})",
+                    pose.y,
+                    ing.shape.kind(),
+                    lo.y,
+                    hi.y,
+                    -hy,
+                    hy
+                ),
             ));
         }
     }
@@ -510,19 +630,27 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
         match step {
             Step::Cut(m) => f.manipulation_ranges.check(m).map_err(|e| {
                 let name = match &e {
-                    crate::manipulation::RangeError::OutOfRange { name, .. } => format!("script[{i}].Cut.{name}"),
+                    crate::manipulation::RangeError::OutOfRange { name, .. } => {
+                        format!("script[{i}].Cut.{name}")
+                    }
                     _ => format!("script[{i}].Cut"),
                 };
                 bad(name, e.to_string())
             })?,
             Step::Settle(s) => {
                 if !(s.is_finite() && *s >= 0.0 && *s <= 600.0) {
-                    return Err(bad(format!("script[{i}].Settle"), format!("{s} s must be in [0, 600]")));
+                    return Err(bad(
+                        format!("script[{i}].Settle"),
+                        format!("{s} s must be in [0, 600]"),
+                    ));
                 }
             }
             Step::Export(name) => {
                 if name.is_empty() || name.contains(['/', '\\']) || name.starts_with('.') {
-                    return Err(bad(format!("script[{i}].Export"), format!("{name:?} must be a plain file name (no path separators)")));
+                    return Err(bad(
+                        format!("script[{i}].Export"),
+                        format!("{name:?} must be a plain file name (no path separators)"),
+                    ));
                 }
             }
         }
