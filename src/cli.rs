@@ -4,6 +4,7 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 use mandoline::export::ExportError;
 use mandoline::export::write_atomic;
+use mandoline::render::{RenderError, RendererChoice};
 use mandoline::run::{RunError, RunReport, SceneRun};
 use mandoline::scene::{Scene, SceneError};
 use std::path::{Path, PathBuf};
@@ -32,6 +33,9 @@ struct RunArgs {
     /// Output folder [default: out/<scene name>/].
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Renderer for captures: auto (GPU when an adapter exists, else the CPU ray caster), gpu, or cpu.
+    #[arg(long, default_value = "auto")]
+    renderer: RendererChoice,
     /// Print less (warnings and errors only).
     #[arg(long, short)]
     quiet: bool,
@@ -43,6 +47,7 @@ const EXIT_SCRIPT: u8 = 3;
 const EXIT_PHYSICS: u8 = 4;
 
 pub fn main() -> ExitCode {
+    private_runtime_dir();
     let cli = Cli::parse();
     let args = match cli.command {
         Some(Command::Run(a)) => a,
@@ -53,7 +58,9 @@ pub fn main() -> ExitCode {
         Ok(code) => code,
         Err(e) => {
             eprintln!("error: {e:#}");
-            let code = if e.downcast_ref::<SceneError>().is_some() {
+            let code = if e.downcast_ref::<SceneError>().is_some()
+                || e.downcast_ref::<RenderError>().is_some()
+            {
                 EXIT_BAD_INPUT
             } else if e.downcast_ref::<RunError>().is_some()
                 || e.downcast_ref::<ExportError>().is_some()
@@ -64,6 +71,26 @@ pub fn main() -> ExitCode {
             };
             ExitCode::from(code)
         }
+    }
+}
+
+/// Mesa's drivers complain ("XDG_RUNTIME_DIR is invalid") unless the
+/// variable names a mode-700 folder; give them a private one when it is unset.
+fn private_runtime_dir() {
+    use std::os::unix::fs::PermissionsExt;
+    let valid = std::env::var_os("XDG_RUNTIME_DIR")
+        .map(std::path::PathBuf::from)
+        .and_then(|p| std::fs::metadata(p).ok())
+        .is_some_and(|m| m.is_dir() && m.permissions().mode() & 0o777 == 0o700);
+    if valid {
+        return;
+    }
+    let dir = std::env::temp_dir().join(format!("mandoline-runtime-{}", std::process::id()));
+    if std::fs::create_dir_all(&dir).is_ok()
+        && std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700)).is_ok()
+    {
+        // SAFETY: called first thing in main, before any other thread exists.
+        unsafe { std::env::set_var("XDG_RUNTIME_DIR", &dir) };
     }
 }
 
@@ -91,7 +118,7 @@ fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     tracing::info!(scene = %path.display(), steps, out = %out.display(), "running");
     let started = std::time::Instant::now();
     let mut last = usize::MAX;
-    let mut sim = SceneRun::new(scene, &out);
+    let mut sim = SceneRun::with_renderer(scene, &out, args.renderer)?;
     let report = sim.run(|at, total| {
         if at != last && at < total {
             last = at;
@@ -133,6 +160,9 @@ fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     );
     for p in report.exports.iter().chain([&final_path, &csv]) {
         println!("wrote {}", p.display());
+    }
+    if let Some(r) = &report.renderer {
+        println!("captured {} image file(s) with {r}", report.captures.len());
     }
     if !report.health.is_ok() {
         eprintln!("physics faults:");

@@ -181,16 +181,14 @@ fn start_strokes(
     fragments: Query<(&Fragment, &Pose)>,
 ) {
     for req in requests.read() {
-        if motion.stroke.is_some() {
-            tracing::warn!(
-                cut = req.cut,
-                "a cut was requested while the knife is busy; rejected"
-            );
+        if let Some(busy) = &motion.stroke {
+            let reason = Infeasible::KnifeBusy {
+                busy_with: busy.cut,
+            };
+            tracing::warn!(cut = req.cut, "cut rejected: {reason}");
             rejected.write(CutRejected {
                 cut: req.cut,
-                reason: Infeasible::Misses {
-                    detail: " (the knife is busy with another cut)".into(),
-                },
+                reason,
             });
             continue;
         }

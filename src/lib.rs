@@ -3,6 +3,7 @@
 
 pub extern crate rapier3d as rapier;
 
+pub mod capture;
 pub mod cut;
 pub mod export;
 pub mod fragment;
@@ -12,6 +13,7 @@ pub mod manipulation;
 pub mod mesh;
 pub mod physics;
 pub mod plugin;
+pub mod render;
 pub mod run;
 pub mod scene;
 pub mod script;

@@ -354,6 +354,14 @@ pub enum Infeasible {
         /// Pitch, radians.
         pitch: f64,
     },
+    /// A cut was requested while the knife was still making another.
+    #[error(
+        "the knife is still making cut {busy_with}; request the next cut after its StrokeFinished"
+    )]
+    KnifeBusy {
+        /// The cut in progress.
+        busy_with: u32,
+    },
     /// A parameter is outside its declared range.
     #[error(transparent)]
     Range(#[from] RangeError),

@@ -1,11 +1,13 @@
 //! [`MandolinePlugins`], the plugin group an app adds, and the system sets
 //! that order one simulation step.
 
+use crate::capture::CapturePlugin;
 use crate::cut::CutPlugin;
 use crate::export::ExportPlugin;
 use crate::kitchen::ScenePlugin;
 use crate::knife::KnifePlugin;
 use crate::physics::PhysicsPlugin;
+use crate::render::RendererChoice;
 use crate::scene::Scene;
 use crate::script::ScriptPlugin;
 use bevy_app::{PluginGroup, PluginGroupBuilder, Startup, Update};
@@ -29,6 +31,8 @@ pub enum MandolineSystems {
     Step,
     /// Poses and velocities are written back; health is checked.
     Writeback,
+    /// RGB-D frames are captured and written.
+    Capture,
     /// Exports of the current state.
     Export,
 }
@@ -49,6 +53,7 @@ pub enum MandolineStartup {
 pub struct MandolinePlugins {
     scene: Scene,
     schedule: Interned<dyn ScheduleLabel>,
+    renderer: RendererChoice,
 }
 
 impl MandolinePlugins {
@@ -58,6 +63,7 @@ impl MandolinePlugins {
         Self {
             scene,
             schedule: Update.intern(),
+            renderer: RendererChoice::Auto,
         }
     }
 
@@ -65,6 +71,13 @@ impl MandolinePlugins {
     /// time-step schedule of the host app); one run is one physics step.
     pub fn in_schedule(mut self, schedule: impl ScheduleLabel) -> Self {
         self.schedule = schedule.intern();
+        self
+    }
+
+    /// Which renderer captures use when the app inserts no
+    /// [`crate::capture::ActiveRenderer`] (default: auto).
+    pub fn with_renderer(mut self, choice: RendererChoice) -> Self {
+        self.renderer = choice;
         self
     }
 }
@@ -80,6 +93,7 @@ impl PluginGroup for MandolinePlugins {
             .add(CutPlugin::in_schedule(s))
             .add(ScriptPlugin::in_schedule(s))
             .add(ExportPlugin::in_schedule(s))
+            .add(CapturePlugin::in_schedule(s).with_renderer(self.renderer))
     }
 }
 
@@ -108,6 +122,7 @@ impl bevy_app::Plugin for SetsPlugin {
                 MandolineSystems::SyncBodies,
                 MandolineSystems::Step,
                 MandolineSystems::Writeback,
+                MandolineSystems::Capture,
                 MandolineSystems::Export,
             )
                 .chain(),

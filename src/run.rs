@@ -1,12 +1,14 @@
 //! Running a scene headless from start to end of its script, and the report
 //! of what is left on the board.
 
+use crate::capture::{ActiveRenderer, CaptureLog, contact_sheet, encode_png};
 use crate::cut::CutStats;
 use crate::export::{ExportError, ExportLog, ExportSettings, encode_scene, write_atomic};
 use crate::fragment::{Fragment, FragmentId, Material, Pose};
 use crate::kitchen::ActiveScene;
 use crate::physics::{PhysicsHealth, SimClock};
 use crate::plugin::MandolinePlugins;
+use crate::render::{Frame, Lighting, RenderError, Renderer, RendererChoice, create_renderer};
 use crate::scene::{Scene, Step};
 use crate::script::{ScriptError, ScriptRunner, ScriptStatus};
 use bevy_app::App;
@@ -80,6 +82,10 @@ pub struct RunReport {
     pub clock: SimClock,
     /// Files exported.
     pub exports: Vec<PathBuf>,
+    /// Image files written by captures (and the contact sheet).
+    pub captures: Vec<PathBuf>,
+    /// The renderer captures used, if any capture was made.
+    pub renderer: Option<String>,
 }
 
 impl RunReport {
@@ -90,8 +96,34 @@ impl RunReport {
 }
 
 impl SceneRun {
-    /// Builds the world for `scene`; exports go to `out_dir`.
+    /// Builds the world for `scene`; exports go to `out_dir`. Captures use
+    /// the GPU when an adapter exists, else the ray caster.
     pub fn new(scene: Scene, out_dir: impl Into<PathBuf>) -> Self {
+        Self::build(scene, out_dir.into(), None)
+    }
+
+    /// Like [`SceneRun::new`], with the renderer chosen by `choice`. It is
+    /// made now when the script captures (or the GPU is asked for), so a
+    /// missing GPU is an error here, before anything is simulated.
+    pub fn with_renderer(
+        scene: Scene,
+        out_dir: impl Into<PathBuf>,
+        choice: RendererChoice,
+    ) -> Result<Self, RenderError> {
+        let captures = scene
+            .file
+            .script
+            .iter()
+            .any(|s| matches!(s, Step::Capture(_)));
+        let renderer = if captures || choice == RendererChoice::Gpu {
+            Some(create_renderer(choice, Lighting::default())?)
+        } else {
+            None
+        };
+        Ok(Self::build(scene, out_dir.into(), renderer))
+    }
+
+    fn build(scene: Scene, out_dir: PathBuf, renderer: Option<Box<dyn Renderer>>) -> Self {
         let dt = scene.file.physics.dt;
         let budget: f64 = scene
             .file
@@ -100,15 +132,16 @@ impl SceneRun {
             .map(|s| match s {
                 Step::Settle(t) => *t,
                 Step::Cut(_) => 20.0,
-                Step::Export(_) => 0.0,
+                Step::Export(_) | Step::Capture(_) => 0.0,
             })
             .sum::<f64>()
             + 1.0;
         let mut app = App::new();
         app.add_plugins(MandolinePlugins::new(scene))
-            .insert_resource(ExportSettings {
-                out_dir: out_dir.into(),
-            });
+            .insert_resource(ExportSettings { out_dir });
+        if let Some(r) = renderer {
+            app.insert_resource(ActiveRenderer(r));
+        }
         app.finish();
         app.cleanup();
         Self {
@@ -164,7 +197,7 @@ impl SceneRun {
                 });
             }
         }
-        // An export requested by the last step is written in that same update.
+        // An export or capture requested by the last step is done in that same update.
         if let Some((step, message)) = self
             .app
             .world()
@@ -175,7 +208,43 @@ impl SceneRun {
         {
             return Err(ScriptError::Export { step, message }.into());
         }
+        if let Some((step, message)) = self
+            .app
+            .world()
+            .resource::<CaptureLog>()
+            .failed
+            .first()
+            .cloned()
+        {
+            return Err(ScriptError::Capture { step, message }.into());
+        }
+        self.write_contact_sheet()?;
         Ok(self.report())
+    }
+
+    /// Writes every capture of the run into `contact_sheet.png` in the output
+    /// folder (nothing when there was no capture).
+    fn write_contact_sheet(&mut self) -> Result<(), RunError> {
+        let world = self.app.world_mut();
+        let log = world.resource::<CaptureLog>();
+        let frames: Vec<&Frame> = log.frames.iter().map(|(_, f)| f.as_ref()).collect();
+        let Some(sheet) = contact_sheet(&frames) else {
+            return Ok(());
+        };
+        let path = world
+            .resource::<ExportSettings>()
+            .out_dir
+            .join("contact_sheet.png");
+        let bytes = encode_png(&sheet).map_err(|message| ScriptError::Capture {
+            step: None,
+            message,
+        })?;
+        write_atomic(&path, &bytes).map_err(|e| ScriptError::Capture {
+            step: None,
+            message: e.to_string(),
+        })?;
+        world.resource_mut::<CaptureLog>().written.push(path);
+        Ok(())
     }
 
     /// Writes the fragments as they are now to `path` (`.glb`), atomically.
@@ -239,6 +308,8 @@ impl SceneRun {
             health: world.resource::<PhysicsHealth>().clone(),
             clock: *world.resource::<SimClock>(),
             exports: world.resource::<ExportLog>().written.clone(),
+            captures: world.resource::<CaptureLog>().written.clone(),
+            renderer: world.resource::<CaptureLog>().renderer.clone(),
         }
     }
 }

@@ -2,6 +2,7 @@
 //! plugins (a cut to the knife, an export to the writer) or a settle of the
 //! physics, advancing when the step's work is done.
 
+use crate::capture::{CaptureFailed, RequestCapture};
 use crate::export::{ExportFailed, RequestExport};
 use crate::kitchen::{ActiveScene, SpawnErrors};
 use crate::knife::{CutRejected, RequestCut, StrokeFinished};
@@ -64,6 +65,14 @@ pub enum ScriptError {
     Export {
         /// Step index.
         step: usize,
+        /// What went wrong.
+        message: String,
+    },
+    /// A capture could not be rendered or written.
+    #[error("{}capture failed: {message}", step.map(|s| format!("script[{s}]: ")).unwrap_or_default())]
+    Capture {
+        /// Step index, if a script step asked.
+        step: Option<usize>,
         /// What went wrong.
         message: String,
     },
@@ -136,6 +145,8 @@ fn advance_script(
     mut runner: ResMut<ScriptRunner>,
     mut cuts: MessageWriter<RequestCut>,
     mut exports: MessageWriter<RequestExport>,
+    mut captures: MessageWriter<RequestCapture>,
+    mut capture_failed: MessageReader<CaptureFailed>,
     mut rejected: MessageReader<CutRejected>,
     mut finished: MessageReader<StrokeFinished>,
     mut export_failed: MessageReader<ExportFailed>,
@@ -152,6 +163,13 @@ fn advance_script(
     }
     if let Some(f) = export_failed.read().next() {
         runner.status = ScriptStatus::Failed(ScriptError::Export {
+            step: f.step,
+            message: f.message.clone(),
+        });
+        return;
+    }
+    if let Some(f) = capture_failed.read().next() {
+        runner.status = ScriptStatus::Failed(ScriptError::Capture {
             step: f.step,
             message: f.message.clone(),
         });
@@ -202,6 +220,13 @@ fn advance_script(
             }
             Step::Export(name) => {
                 exports.write(RequestExport { name, step });
+                runner.next += 1;
+            }
+            Step::Capture(name) => {
+                captures.write(RequestCapture {
+                    name,
+                    step: Some(step),
+                });
                 runner.next += 1;
             }
         }

@@ -84,3 +84,39 @@ fn an_infeasible_cut_exits_with_its_reason() {
         "{stderr}"
     );
 }
+
+#[test]
+fn asking_for_the_gpu_without_an_adapter_names_the_fix() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let out = mandoline()
+        .arg(common::root("scenes/cucumber.ron"))
+        .args(["--renderer", "gpu", "-q", "--out"])
+        .arg(dir.path())
+        // Only Vulkan, with no driver to load: no adapter.
+        .env("WGPU_BACKEND", "vulkan")
+        .env("VK_ICD_FILENAMES", "/nonexistent.json")
+        .env("VK_DRIVER_FILES", "/nonexistent.json")
+        .output()
+        .expect("runs");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("no GPU adapter found") && stderr.contains("--renderer cpu"),
+        "{stderr}"
+    );
+    assert!(
+        !dir.path().join("final.glb").exists(),
+        "nothing is simulated"
+    );
+}
+
+#[test]
+fn an_unknown_renderer_is_refused() {
+    let out = mandoline()
+        .arg(common::root("scenes/cucumber.ron"))
+        .args(["--renderer", "tpu"])
+        .output()
+        .expect("runs");
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("use auto, gpu or cpu"));
+}

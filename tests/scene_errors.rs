@@ -58,6 +58,7 @@ fn out_of_range_values_name_their_field() {
         (scene_text(&CUCUMBER.replace("x: 0.0, y", "x: 0.3, y"), "Settle(1.0)"), "ingredients[0].pose.x"),
         (scene_text(&CUCUMBER.replace("y: 0.0, yaw", "y: -0.11, yaw"), "Settle(1.0)"), "ingredients[0].pose.y"),
         (scene_text(CUCUMBER, "Cut((x: 0.5, z: 0.04))"), "script[0].Cut.x"),
+        (scene_text(&format!("{CUCUMBER}\n{}", CUCUMBER.replace("y: 0.0, yaw", "y: 0.03, yaw")), "Settle(1.0)"), "ingredients[1].pose"),
         (scene_text(CUCUMBER, "Cut((x: 0.0, z: 0.04, roll: 2.0))"), "script[0].Cut.roll"),
         (scene_text(CUCUMBER, "Settle(-1.0)"), "script[0].Settle"),
         (scene_text(CUCUMBER, "Export(\"../escape\")"), "script[0].Export"),

@@ -60,6 +60,8 @@ pub struct Kitchen {
     pub table_colour: Rgb,
     /// Board colour, sRGB.
     pub board_colour: Rgb,
+    /// Floor colour, sRGB (the floor fills the view behind the table).
+    pub floor_colour: Rgb,
 }
 
 impl Default for Kitchen {
@@ -70,6 +72,7 @@ impl Default for Kitchen {
             board_size: DVec3::new(0.382, 0.24, 0.001),
             table_colour: Rgb(0.55, 0.42, 0.30),
             board_colour: Rgb(0.86, 0.78, 0.62),
+            floor_colour: Rgb(0.42, 0.42, 0.45),
         }
     }
 }
@@ -277,6 +280,9 @@ pub enum Step {
     Settle(f64),
     /// Write the fragments as `<name>.glb` into the output folder.
     Export(String),
+    /// Capture an RGB-D frame from the scene's camera as `<name>.png`,
+    /// `<name>_depth.png` (16-bit, millimetres) and `<name>_preview.png`.
+    Capture(String),
 }
 
 /// A scene file that could not be used.
@@ -442,6 +448,7 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
     }
     unit_colour("kitchen.table_colour", k.table_colour)?;
     unit_colour("kitchen.board_colour", k.board_colour)?;
+    unit_colour("kitchen.floor_colour", k.floor_colour)?;
 
     let c = &f.camera;
     positive("camera.distance", c.distance)?;
@@ -564,6 +571,7 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
         ));
     }
     let (hx, hy) = (0.5 * k.board_size.x, 0.5 * k.board_size.y);
+    let mut footprints: Vec<(DVec3, DVec3)> = Vec::new();
     for (i, ing) in f.ingredients.iter().enumerate() {
         let field = format!("ingredients[{i}]");
         ing.shape.validate().map_err(|e| {
@@ -625,6 +633,60 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
                 ),
             ));
         }
+        if let Some(j) = footprints
+            .iter()
+            .position(|(a, b)| lo.x < b.x && hi.x > a.x && lo.y < b.y && hi.y > a.y)
+        {
+            return Err(bad(
+                format!("{field}.pose"),
+                format!(
+                    "the {} (x {:.3}..{:.3}, y {:.3}..{:.3} m) overlaps the bounding box of ingredients[{j}] on the board; move one of them apart",
+                    ing.shape.kind(),
+                    lo.x,
+                    hi.x,
+                    lo.y,
+                    hi.y
+                ),
+            ));
+        }
+        footprints.push((lo, hi));
+    }
+    // The camera must see the board from outside every solid.
+    let board = k.board_origin();
+    let eye = DVec3::new(board.x, board.y - c.distance, c.height);
+    let (tx, ty) = (0.5 * k.table_size.0, 0.5 * k.table_size.1);
+    if eye.z <= board.z && eye.x.abs() <= tx && eye.y.abs() <= ty {
+        return Err(bad(
+            "camera",
+            format!(
+                "the camera at (0, {:.3}, {:.3}) m is inside or under the table; raise camera.height above {:.3} m or increase camera.distance",
+                eye.y, eye.z, board.z
+            ),
+        ));
+    }
+    for (i, ing) in f.ingredients.iter().enumerate() {
+        if let Ok(mesh) = ing.shape.mesh_with(f.tessellation) {
+            let rot = DQuat::from_rotation_z(ing.pose.yaw);
+            let lowest = mesh
+                .positions
+                .iter()
+                .map(|p| (rot * *p).z)
+                .fold(f64::INFINITY, f64::min);
+            let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
+            for q in &mesh.positions {
+                let w = rot * *q + DVec3::new(ing.pose.x, ing.pose.y, -lowest) + board;
+                lo = lo.min(w);
+                hi = hi.max(w);
+            }
+            if eye.cmpge(lo).all() && eye.cmple(hi).all() {
+                return Err(bad(
+                    "camera",
+                    format!(
+                        "the camera is inside ingredients[{i}]; move it away (camera.distance, camera.height)"
+                    ),
+                ));
+            }
+        }
     }
     for (i, step) in f.script.iter().enumerate() {
         match step {
@@ -645,10 +707,15 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
                     ));
                 }
             }
-            Step::Export(name) => {
+            Step::Export(name) | Step::Capture(name) => {
+                let kind = if matches!(step, Step::Export(_)) {
+                    "Export"
+                } else {
+                    "Capture"
+                };
                 if name.is_empty() || name.contains(['/', '\\']) || name.starts_with('.') {
                     return Err(bad(
-                        format!("script[{i}].Export"),
+                        format!("script[{i}].{kind}"),
                         format!("{name:?} must be a plain file name (no path separators)"),
                     ));
                 }

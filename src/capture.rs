@@ -1,0 +1,420 @@
+//! Capture in the schedule: a [`RequestCapture`] message renders the scene's
+//! camera view into a [`FrameCaptured`] message (frame, camera, simulation
+//! time, script step), which writers, the data recorder, the learner and the
+//! planner consume. The writers here save RGB as PNG, depth as a 16-bit PNG
+//! in millimetres, a preview (RGB beside colourised depth), and keep every
+//! frame of a run for its contact sheet.
+
+use crate::export::{ExportSettings, write_atomic};
+use crate::fragment::{Fragment, Material, Pose};
+use crate::kitchen::ActiveScene;
+use crate::mesh::FaceTag;
+use crate::physics::SimClock;
+use crate::plugin::MandolineSystems;
+use crate::render::{
+    CameraModel, Frame, Lighting, RenderScene, Renderer, RendererChoice, create_renderer,
+};
+use crate::scene::Scene;
+use bevy_app::prelude::*;
+use bevy_ecs::intern::Interned;
+use bevy_ecs::prelude::*;
+use bevy_ecs::schedule::ScheduleLabel;
+use glam::Vec3;
+use image::{ImageBuffer, ImageEncoder, Luma, Rgb, RgbImage};
+use std::path::PathBuf;
+use std::sync::Arc;
+
+/// Adds capture requests, the renderer and the frame writers.
+pub struct CapturePlugin {
+    schedule: Interned<dyn ScheduleLabel>,
+    choice: RendererChoice,
+}
+
+impl Default for CapturePlugin {
+    fn default() -> Self {
+        Self {
+            schedule: Update.intern(),
+            choice: RendererChoice::Auto,
+        }
+    }
+}
+
+impl CapturePlugin {
+    /// Runs capture in `schedule` instead of `Update`.
+    pub fn in_schedule(schedule: impl ScheduleLabel) -> Self {
+        Self {
+            schedule: schedule.intern(),
+            ..Default::default()
+        }
+    }
+
+    /// Which renderer to make when the app has no [`ActiveRenderer`] at the
+    /// first capture (default: auto).
+    pub fn with_renderer(mut self, choice: RendererChoice) -> Self {
+        self.choice = choice;
+        self
+    }
+}
+
+impl Plugin for CapturePlugin {
+    fn build(&self, app: &mut App) {
+        app.add_message::<RequestCapture>()
+            .add_message::<FrameCaptured>()
+            .add_message::<CaptureFailed>()
+            .insert_resource(RendererSetting(self.choice))
+            .init_resource::<CaptureLog>()
+            .init_resource::<CaptureSettings>()
+            .add_systems(
+                self.schedule,
+                (capture_frames, write_frames)
+                    .chain()
+                    .in_set(MandolineSystems::Capture),
+            );
+    }
+}
+
+/// The renderer captures use. Insert one to choose it; otherwise the plugin
+/// makes one at the first capture.
+#[derive(Resource)]
+pub struct ActiveRenderer(pub Box<dyn Renderer>);
+
+#[derive(Resource, Clone, Copy)]
+struct RendererSetting(RendererChoice);
+
+/// Which files the writers make.
+#[derive(Resource, Clone, Debug)]
+pub struct CaptureSettings {
+    /// Write `<name>.png`, `<name>_depth.png` and `<name>_preview.png`.
+    pub write_files: bool,
+    /// Keep every frame in [`CaptureLog`] (for the contact sheet).
+    pub keep_frames: bool,
+}
+
+impl Default for CaptureSettings {
+    fn default() -> Self {
+        Self {
+            write_files: true,
+            keep_frames: true,
+        }
+    }
+}
+
+/// Asks for a frame from the scene's camera.
+#[derive(Message, Clone, Debug)]
+pub struct RequestCapture {
+    /// Name of the capture (file stem).
+    pub name: String,
+    /// Script step that asked, if any.
+    pub step: Option<usize>,
+}
+
+/// A frame was captured.
+#[derive(Message, Clone, Debug)]
+pub struct FrameCaptured {
+    /// Name of the capture.
+    pub name: String,
+    /// Script step that asked, if any.
+    pub step: Option<usize>,
+    /// Simulated time, seconds.
+    pub time: f64,
+    /// The camera it was taken with.
+    pub camera: CameraModel,
+    /// Which renderer drew it.
+    pub renderer: String,
+    /// The image.
+    pub frame: Arc<Frame>,
+}
+
+/// A capture or its files failed.
+#[derive(Message, Clone, Debug)]
+pub struct CaptureFailed {
+    /// Name of the capture.
+    pub name: String,
+    /// Script step that asked, if any.
+    pub step: Option<usize>,
+    /// What went wrong.
+    pub message: String,
+}
+
+/// Every capture of a run, in order.
+#[derive(Resource, Clone, Debug, Default)]
+pub struct CaptureLog {
+    /// `(name, frame)` of each capture, when `keep_frames` is on.
+    pub frames: Vec<(String, Arc<Frame>)>,
+    /// Files written.
+    pub written: Vec<PathBuf>,
+    /// `(step, message)` of each failure.
+    pub failed: Vec<(Option<usize>, String)>,
+    /// The renderer used, once one was made.
+    pub renderer: Option<String>,
+}
+
+/// The triangles of the kitchen (floor, table, board) and `fragments`, in
+/// the world frame, with linear albedo; fragments in id order.
+pub fn render_scene(scene: &Scene, fragments: &[(&Fragment, &Pose, &Material)]) -> RenderScene {
+    let mut out = RenderScene::default();
+    let k = scene.file.kitchen;
+    // Floor: a large square at z = 0.
+    let f = 10.0f32;
+    let floor = k.floor_colour.to_linear();
+    let c = [
+        Vec3::new(-f, -f, 0.0),
+        Vec3::new(f, -f, 0.0),
+        Vec3::new(f, f, 0.0),
+        Vec3::new(-f, f, 0.0),
+    ];
+    out.push([c[0], c[1], c[2]], floor);
+    out.push([c[0], c[2], c[3]], floor);
+    for (_, mesh, pose, material) in crate::export::kitchen_items(scene) {
+        let albedo = material.skin.to_linear();
+        for i in 0..mesh.triangle_count() {
+            out.push(
+                mesh.corners(i).map(|p| pose.transform_point(p).as_vec3()),
+                albedo,
+            );
+        }
+    }
+    let mut list = fragments.to_vec();
+    list.sort_by_key(|(f, _, _)| f.id);
+    for (fragment, pose, material) in list {
+        let (skin, flesh) = (material.skin.to_linear(), material.flesh.to_linear());
+        for i in 0..fragment.mesh.triangle_count() {
+            let albedo = if fragment.mesh.tags[i] == FaceTag::Skin {
+                skin
+            } else {
+                flesh
+            };
+            out.push(
+                fragment
+                    .mesh
+                    .corners(i)
+                    .map(|p| pose.transform_point(p).as_vec3()),
+                albedo,
+            );
+        }
+    }
+    out
+}
+
+#[allow(clippy::too_many_arguments)]
+fn capture_frames(
+    mut commands: Commands,
+    mut requests: MessageReader<RequestCapture>,
+    mut captured: MessageWriter<FrameCaptured>,
+    mut failed: MessageWriter<CaptureFailed>,
+    mut renderer: Option<ResMut<ActiveRenderer>>,
+    setting: Res<RendererSetting>,
+    mut log: ResMut<CaptureLog>,
+    scene: Res<ActiveScene>,
+    clock: Res<SimClock>,
+    fragments: Query<(&Fragment, &Pose, &Material)>,
+) {
+    let requests: Vec<RequestCapture> = requests.read().cloned().collect();
+    if requests.is_empty() {
+        return;
+    }
+    let mut made: Option<Box<dyn Renderer>> = None;
+    if renderer.is_none() {
+        match create_renderer(setting.0, Lighting::default()) {
+            Ok(r) => made = Some(r),
+            Err(e) => {
+                for req in requests {
+                    let message = e.to_string();
+                    log.failed.push((req.step, message.clone()));
+                    failed.write(CaptureFailed {
+                        name: req.name,
+                        step: req.step,
+                        message,
+                    });
+                }
+                return;
+            }
+        }
+    }
+    let r: &mut Box<dyn Renderer> = match (&mut renderer, &mut made) {
+        (Some(r), _) => &mut r.0,
+        (None, Some(m)) => m,
+        (None, None) => return,
+    };
+    log.renderer = Some(r.describe());
+    let camera = CameraModel::from_spec(&scene.0.file.camera, &scene.0.file.kitchen);
+    let list: Vec<_> = fragments.iter().collect();
+    let soup = render_scene(&scene.0, &list);
+    for req in requests {
+        match r.render(&camera, &soup) {
+            Ok(frame) => {
+                captured.write(FrameCaptured {
+                    name: req.name,
+                    step: req.step,
+                    time: clock.time,
+                    camera,
+                    renderer: r.describe(),
+                    frame: Arc::new(frame),
+                });
+            }
+            Err(e) => {
+                let message = e.to_string();
+                log.failed.push((req.step, message.clone()));
+                failed.write(CaptureFailed {
+                    name: req.name,
+                    step: req.step,
+                    message,
+                });
+            }
+        }
+    }
+    if let Some(m) = made {
+        commands.insert_resource(ActiveRenderer(m));
+    }
+}
+
+fn write_frames(
+    mut frames: MessageReader<FrameCaptured>,
+    mut failed: MessageWriter<CaptureFailed>,
+    mut log: ResMut<CaptureLog>,
+    settings: Res<CaptureSettings>,
+    export: Res<ExportSettings>,
+) {
+    for f in frames.read() {
+        if settings.keep_frames {
+            log.frames.push((f.name.clone(), f.frame.clone()));
+        }
+        if !settings.write_files {
+            continue;
+        }
+        let files = [
+            (format!("{}.png", f.name), rgb_png(&f.frame)),
+            (format!("{}_depth.png", f.name), depth_png(&f.frame)),
+            (
+                format!("{}_preview.png", f.name),
+                encode_png(&preview(&f.frame)),
+            ),
+        ];
+        for (file, bytes) in files {
+            let path = export.out_dir.join(file);
+            match bytes.and_then(|b| write_atomic(&path, &b).map_err(|e| e.to_string())) {
+                Ok(()) => log.written.push(path),
+                Err(message) => {
+                    tracing::error!("capture {}: {message}", f.name);
+                    log.failed.push((f.step, message.clone()));
+                    failed.write(CaptureFailed {
+                        name: f.name.clone(),
+                        step: f.step,
+                        message,
+                    });
+                }
+            }
+        }
+    }
+}
+
+/// The frame's colour as an RGB PNG.
+pub fn rgb_png(frame: &Frame) -> Result<Vec<u8>, String> {
+    let img: RgbImage = ImageBuffer::from_raw(frame.width, frame.height, frame.rgb.clone())
+        .ok_or("frame size mismatch")?;
+    encode_png(&img)
+}
+
+/// The frame's depth as a 16-bit grayscale PNG in millimetres (0: no return;
+/// 65535: 65.535 m or farther).
+pub fn depth_png(frame: &Frame) -> Result<Vec<u8>, String> {
+    let mm: Vec<u16> = frame
+        .depth
+        .iter()
+        .map(|d| (d * 1000.0).round().clamp(0.0, 65535.0) as u16)
+        .collect();
+    let img: ImageBuffer<Luma<u16>, Vec<u16>> =
+        ImageBuffer::from_raw(frame.width, frame.height, mm).ok_or("frame size mismatch")?;
+    let mut out = Vec::new();
+    image::codecs::png::PngEncoder::new(&mut out)
+        .write_image(
+            bytemuck::cast_slice(img.as_raw()),
+            frame.width,
+            frame.height,
+            image::ExtendedColorType::L16,
+        )
+        .map_err(|e| e.to_string())?;
+    Ok(out)
+}
+
+/// Encodes an RGB image as PNG.
+pub fn encode_png(img: &RgbImage) -> Result<Vec<u8>, String> {
+    let mut out = Vec::new();
+    image::codecs::png::PngEncoder::new(&mut out)
+        .write_image(
+            img.as_raw(),
+            img.width(),
+            img.height(),
+            image::ExtendedColorType::Rgb8,
+        )
+        .map_err(|e| e.to_string())?;
+    Ok(out)
+}
+
+/// RGB beside colourised depth (near: warm, far: cool; no return: black).
+/// The colour range runs from the nearest hit to the 75th percentile of the
+/// hits, so the board and what lies on it use the map, not the far floor.
+pub fn preview(frame: &Frame) -> RgbImage {
+    let (w, h) = (frame.width, frame.height);
+    let mut hits: Vec<f32> = frame.depth.iter().copied().filter(|d| *d > 0.0).collect();
+    hits.sort_by(f32::total_cmp);
+    let lo = hits.first().copied().unwrap_or(0.0);
+    let hi = hits.get(hits.len() * 3 / 4).copied().unwrap_or(lo);
+    let span = (hi - lo).max(1e-6);
+    let mut img = RgbImage::new(2 * w, h);
+    for i in 0..h {
+        for j in 0..w {
+            let k = (i * w + j) as usize;
+            img.put_pixel(
+                j,
+                i,
+                Rgb([frame.rgb[3 * k], frame.rgb[3 * k + 1], frame.rgb[3 * k + 2]]),
+            );
+            let d = frame.depth[k];
+            let c = if d > 0.0 {
+                turbo(1.0 - (d - lo) / span)
+            } else {
+                [0, 0, 0]
+            };
+            img.put_pixel(w + j, i, Rgb(c));
+        }
+    }
+    img
+}
+
+/// Every preview of a run in one image, in capture order, four to a row.
+pub fn contact_sheet(frames: &[&Frame]) -> Option<RgbImage> {
+    let first = frames.first()?;
+    let (cw, ch) = (2 * first.width, first.height);
+    let cols = frames.len().min(4) as u32;
+    let rows = (frames.len() as u32).div_ceil(cols);
+    let pad = 4;
+    let mut sheet = RgbImage::from_pixel(
+        cols * (cw + pad) + pad,
+        rows * (ch + pad) + pad,
+        Rgb([255, 255, 255]),
+    );
+    for (n, f) in frames.iter().enumerate() {
+        let p = preview(f);
+        let (x0, y0) = (
+            pad + (n as u32 % cols) * (cw + pad),
+            pad + (n as u32 / cols) * (ch + pad),
+        );
+        image::imageops::overlay(&mut sheet, &p, x0 as i64, y0 as i64);
+    }
+    Some(sheet)
+}
+
+/// Google's Turbo colour map (polynomial approximation), `t` in [0, 1].
+fn turbo(t: f32) -> [u8; 3] {
+    let t = t.clamp(0.0, 1.0);
+    let r = 0.135_721_38
+        + t * (4.615_392_6
+            + t * (-42.660_324 + t * (132.131_08 + t * (-152.942_4 + t * 59.286_38))));
+    let g = 0.091_402_61
+        + t * (2.194_188_4
+            + t * (4.842_966_6 + t * (-14.185_033 + t * (4.277_298_6 + t * 2.829_566))));
+    let b = 0.106_673_3
+        + t * (12.641_946 + t * (-60.582_05 + t * (110.362_77 + t * (-89.903_11 + t * 27.348_25))));
+    [r, g, b].map(|v| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8)
+}
