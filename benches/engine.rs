@@ -13,15 +13,9 @@ use mandoline::scene::Scene;
 use std::hint::black_box;
 
 fn split_bench(c: &mut Criterion) {
-    let mesh = Shape::Cucumber {
-        length: 0.2,
-        radius: 0.02,
-    }
-    .mesh_with(Tessellation {
-        segments: 40,
-        rings: 25,
-    })
-    .expect("mesh");
+    let mesh = Shape::Cucumber { length: 0.2, radius: 0.02 }
+        .mesh_with(Tessellation { segments: 40, rings: 25 })
+        .expect("mesh");
     assert_eq!(mesh.triangle_count(), 2000);
     let plane = Plane::from_point_normal(DVec3::new(0.013, 0.002, 0.0), DVec3::new(1.0, 0.2, 0.35));
     let mut g = c.benchmark_group("split");
@@ -45,8 +39,7 @@ fn blocks(n: usize) -> Scene {
             "(shape: Cuboid(size: (0.03, 0.025, 0.02)), skin: (0.7, 0.3, 0.2), flesh: (0.9, 0.8, 0.7), pose: (x: {x}, y: {y}, yaw: 0.3)),\n"
         ));
     }
-    let text =
-        format!("Scene(name: \"bench\", ingredients: [{ingredients}], script: [Settle(0.05)])");
+    let text = format!("Scene(name: \"bench\", ingredients: [{ingredients}], script: [Settle(0.05)])");
     Scene::parse(&text, "bench.ron").expect("bench scene")
 }
 
@@ -59,11 +52,7 @@ fn step_bench(c: &mut Criterion) {
         // Bodies resting in contact, kept awake: the cost of a settling step.
         g.bench_function(format!("{n}_fragments_awake"), |b| {
             b.iter(|| {
-                sim.app()
-                    .world_mut()
-                    .resource_mut::<Physics>()
-                    .world
-                    .wake_up_all(true);
+                sim.app().world_mut().resource_mut::<Physics>().world.wake_up_all(true);
                 sim.step();
             })
         });
@@ -88,23 +77,14 @@ fn episode_bench(c: &mut Criterion) {
         b.iter_batched(
             cucumber_on_board,
             |mut sim| {
-                let m = Manipulation {
-                    x: 0.03,
-                    z: 0.04,
-                    b: 0.012,
-                    ..Default::default()
-                };
-                sim.app().world_mut().write_message(RequestCut {
-                    manipulation: m,
-                    cut: 0,
-                });
+                let m = Manipulation { x: 0.03, z: 0.04, b: 0.012, ..Default::default() };
+                sim.app().world_mut().write_message(RequestCut { manipulation: m, cut: 0 });
                 let mut steps = 0;
                 loop {
                     sim.step();
                     steps += 1;
                     let w = sim.app().world();
-                    if (w.resource::<KnifeMotion>().is_idle()
-                        && w.resource::<Physics>().all_asleep())
+                    if (w.resource::<KnifeMotion>().is_idle() && w.resource::<Physics>().all_asleep())
                         || steps > 2400
                     {
                         break;

@@ -16,8 +16,7 @@ fn cut_cucumber() -> (RenderScene, CameraModel) {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/cucumber.ron");
     let scene = Scene::load(path).expect("scene");
     let dir = tempfile::tempdir().expect("tmp");
-    let mut sim =
-        SceneRun::with_renderer(scene.clone(), dir.path(), RendererChoice::Cpu).expect("renderer");
+    let mut sim = SceneRun::with_renderer(scene.clone(), dir.path(), RendererChoice::Cpu).expect("renderer");
     sim.run(|_, _| {}).expect("runs");
     let world = sim.app().world_mut();
     let list: Vec<(Fragment, Pose, Material)> = world
@@ -26,10 +25,7 @@ fn cut_cucumber() -> (RenderScene, CameraModel) {
         .map(|(f, p, m)| (f.clone(), *p, *m))
         .collect();
     let refs: Vec<_> = list.iter().map(|(f, p, m)| (f, p, m)).collect();
-    (
-        render_scene(&scene, &refs),
-        CameraModel::from_spec(&scene.file.camera, &scene.file.kitchen),
-    )
+    (render_scene(&scene, &refs), CameraModel::from_spec(&scene.file.camera, &scene.file.kitchen))
 }
 
 fn render_bench(c: &mut Criterion) {
@@ -45,11 +41,7 @@ fn render_bench(c: &mut Criterion) {
     }
     let mut g = c.benchmark_group("render_frame");
     g.throughput(Throughput::Elements(1));
-    eprintln!(
-        "{} triangles, {} threads",
-        soup.len(),
-        rayon::current_num_threads()
-    );
+    eprintln!("{} triangles, {} threads", soup.len(), rayon::current_num_threads());
     for (name, r) in renderers.iter_mut() {
         for (h, w) in [(128u32, 256u32), (64, 128)] {
             let cam = camera.with_resolution(h, w);

@@ -11,9 +11,7 @@ use crate::kitchen::ActiveScene;
 use crate::mesh::FaceTag;
 use crate::physics::SimClock;
 use crate::plugin::MandolineSystems;
-use crate::render::{
-    CameraModel, Frame, Lighting, RenderScene, Renderer, RendererChoice, create_renderer,
-};
+use crate::render::{CameraModel, Frame, Lighting, RenderScene, Renderer, RendererChoice, create_renderer};
 use crate::scene::Scene;
 use bevy_app::prelude::*;
 use bevy_ecs::intern::Interned;
@@ -32,20 +30,14 @@ pub struct CapturePlugin {
 
 impl Default for CapturePlugin {
     fn default() -> Self {
-        Self {
-            schedule: Update.intern(),
-            choice: RendererChoice::Auto,
-        }
+        Self { schedule: Update.intern(), choice: RendererChoice::Auto }
     }
 }
 
 impl CapturePlugin {
     /// Runs capture in `schedule` instead of `Update`.
     pub fn in_schedule(schedule: impl ScheduleLabel) -> Self {
-        Self {
-            schedule: schedule.intern(),
-            ..Default::default()
-        }
+        Self { schedule: schedule.intern(), ..Default::default() }
     }
 
     /// Which renderer to make when the app has no [`ActiveRenderer`] at the
@@ -66,9 +58,7 @@ impl Plugin for CapturePlugin {
             .init_resource::<CaptureSettings>()
             .add_systems(
                 self.schedule,
-                (capture_frames, write_frames)
-                    .chain()
-                    .in_set(MandolineSystems::Capture),
+                (capture_frames, write_frames).chain().in_set(MandolineSystems::Capture),
             );
     }
 }
@@ -92,10 +82,7 @@ pub struct CaptureSettings {
 
 impl Default for CaptureSettings {
     fn default() -> Self {
-        Self {
-            write_files: true,
-            keep_frames: true,
-        }
+        Self { write_files: true, keep_frames: true }
     }
 }
 
@@ -157,21 +144,13 @@ pub fn render_scene(scene: &Scene, fragments: &[(&Fragment, &Pose, &Material)]) 
     // Floor: a large square at z = 0.
     let f = 10.0f32;
     let floor = k.floor_colour.to_linear();
-    let c = [
-        Vec3::new(-f, -f, 0.0),
-        Vec3::new(f, -f, 0.0),
-        Vec3::new(f, f, 0.0),
-        Vec3::new(-f, f, 0.0),
-    ];
+    let c = [Vec3::new(-f, -f, 0.0), Vec3::new(f, -f, 0.0), Vec3::new(f, f, 0.0), Vec3::new(-f, f, 0.0)];
     out.push([c[0], c[1], c[2]], floor);
     out.push([c[0], c[2], c[3]], floor);
     for (_, mesh, pose, material) in crate::export::kitchen_items(scene) {
         let albedo = material.skin.to_linear();
         for i in 0..mesh.triangle_count() {
-            out.push(
-                mesh.corners(i).map(|p| pose.transform_point(p).as_vec3()),
-                albedo,
-            );
+            out.push(mesh.corners(i).map(|p| pose.transform_point(p).as_vec3()), albedo);
         }
     }
     let mut list = fragments.to_vec();
@@ -179,18 +158,8 @@ pub fn render_scene(scene: &Scene, fragments: &[(&Fragment, &Pose, &Material)]) 
     for (fragment, pose, material) in list {
         let (skin, flesh) = (material.skin.to_linear(), material.flesh.to_linear());
         for i in 0..fragment.mesh.triangle_count() {
-            let albedo = if fragment.mesh.tags[i] == FaceTag::Skin {
-                skin
-            } else {
-                flesh
-            };
-            out.push(
-                fragment
-                    .mesh
-                    .corners(i)
-                    .map(|p| pose.transform_point(p).as_vec3()),
-                albedo,
-            );
+            let albedo = if fragment.mesh.tags[i] == FaceTag::Skin { skin } else { flesh };
+            out.push(fragment.mesh.corners(i).map(|p| pose.transform_point(p).as_vec3()), albedo);
         }
     }
     out
@@ -221,11 +190,7 @@ fn capture_frames(
                 for req in requests {
                     let message = e.to_string();
                     log.failed.push((req.step, message.clone()));
-                    failed.write(CaptureFailed {
-                        name: req.name,
-                        step: req.step,
-                        message,
-                    });
+                    failed.write(CaptureFailed { name: req.name, step: req.step, message });
                 }
                 return;
             }
@@ -255,11 +220,7 @@ fn capture_frames(
             Err(e) => {
                 let message = e.to_string();
                 log.failed.push((req.step, message.clone()));
-                failed.write(CaptureFailed {
-                    name: req.name,
-                    step: req.step,
-                    message,
-                });
+                failed.write(CaptureFailed { name: req.name, step: req.step, message });
             }
         }
     }
@@ -285,10 +246,7 @@ fn write_frames(
         let files = [
             (format!("{}.png", f.name), rgb_png(&f.frame)),
             (format!("{}_depth.png", f.name), depth_png(&f.frame)),
-            (
-                format!("{}_preview.png", f.name),
-                encode_png(&preview(&f.frame)),
-            ),
+            (format!("{}_preview.png", f.name), encode_png(&preview(&f.frame))),
         ];
         for (file, bytes) in files {
             let path = export.out_dir.join(file);
@@ -297,11 +255,7 @@ fn write_frames(
                 Err(message) => {
                     tracing::error!("capture {}: {message}", f.name);
                     log.failed.push((f.step, message.clone()));
-                    failed.write(CaptureFailed {
-                        name: f.name.clone(),
-                        step: f.step,
-                        message,
-                    });
+                    failed.write(CaptureFailed { name: f.name.clone(), step: f.step, message });
                 }
             }
         }
@@ -310,19 +264,15 @@ fn write_frames(
 
 /// The frame's colour as an RGB PNG.
 pub fn rgb_png(frame: &Frame) -> Result<Vec<u8>, String> {
-    let img: RgbImage = ImageBuffer::from_raw(frame.width, frame.height, frame.rgb.clone())
-        .ok_or("frame size mismatch")?;
+    let img: RgbImage =
+        ImageBuffer::from_raw(frame.width, frame.height, frame.rgb.clone()).ok_or("frame size mismatch")?;
     encode_png(&img)
 }
 
 /// The frame's depth as a 16-bit grayscale PNG in millimetres (0: no return;
 /// 65535: 65.535 m or farther).
 pub fn depth_png(frame: &Frame) -> Result<Vec<u8>, String> {
-    let mm: Vec<u16> = frame
-        .depth
-        .iter()
-        .map(|d| (d * 1000.0).round().clamp(0.0, 65535.0) as u16)
-        .collect();
+    let mm: Vec<u16> = frame.depth.iter().map(|d| (d * 1000.0).round().clamp(0.0, 65535.0) as u16).collect();
     let img: ImageBuffer<Luma<u16>, Vec<u16>> =
         ImageBuffer::from_raw(frame.width, frame.height, mm).ok_or("frame size mismatch")?;
     let mut out = Vec::new();
@@ -341,46 +291,33 @@ pub fn depth_png(frame: &Frame) -> Result<Vec<u8>, String> {
 pub fn encode_png(img: &RgbImage) -> Result<Vec<u8>, String> {
     let mut out = Vec::new();
     image::codecs::png::PngEncoder::new(&mut out)
-        .write_image(
-            img.as_raw(),
-            img.width(),
-            img.height(),
-            image::ExtendedColorType::Rgb8,
-        )
+        .write_image(img.as_raw(), img.width(), img.height(), image::ExtendedColorType::Rgb8)
         .map_err(|e| e.to_string())?;
     Ok(out)
 }
 
-/// RGB beside colourised depth (near: warm, far: cool; no return: black).
-/// The colour range runs from the nearest hit to the 75th percentile of the
-/// hits, so the board and what lies on it use the map, not the far floor.
+/// RGB beside colourised depth: the colours span [`PREVIEW_DEPTH_SPAN`]
+/// from the nearest surface (near: red, far: blue; farther: the far colour;
+/// no return: black), so the board and what lies on it use the whole map.
 pub fn preview(frame: &Frame) -> RgbImage {
     let (w, h) = (frame.width, frame.height);
-    let mut hits: Vec<f32> = frame.depth.iter().copied().filter(|d| *d > 0.0).collect();
-    hits.sort_by(f32::total_cmp);
-    let lo = hits.first().copied().unwrap_or(0.0);
-    let hi = hits.get(hits.len() * 3 / 4).copied().unwrap_or(lo);
-    let span = (hi - lo).max(1e-6);
+    let lo = frame.depth.iter().copied().filter(|d| *d > 0.0).fold(f32::INFINITY, f32::min);
+    let span = PREVIEW_DEPTH_SPAN;
     let mut img = RgbImage::new(2 * w, h);
     for i in 0..h {
         for j in 0..w {
             let k = (i * w + j) as usize;
-            img.put_pixel(
-                j,
-                i,
-                Rgb([frame.rgb[3 * k], frame.rgb[3 * k + 1], frame.rgb[3 * k + 2]]),
-            );
+            img.put_pixel(j, i, Rgb([frame.rgb[3 * k], frame.rgb[3 * k + 1], frame.rgb[3 * k + 2]]));
             let d = frame.depth[k];
-            let c = if d > 0.0 {
-                turbo(1.0 - (d - lo) / span)
-            } else {
-                [0, 0, 0]
-            };
+            let c = if d > 0.0 { turbo(1.0 - (d - lo) / span) } else { [0, 0, 0] };
             img.put_pixel(w + j, i, Rgb(c));
         }
     }
     img
 }
+
+/// Depth range of the preview's colour map, metres.
+pub const PREVIEW_DEPTH_SPAN: f32 = 0.5;
 
 /// Every preview of a run in one image, in capture order, four to a row.
 pub fn contact_sheet(frames: &[&Frame]) -> Option<RgbImage> {
@@ -389,17 +326,11 @@ pub fn contact_sheet(frames: &[&Frame]) -> Option<RgbImage> {
     let cols = frames.len().min(4) as u32;
     let rows = (frames.len() as u32).div_ceil(cols);
     let pad = 4;
-    let mut sheet = RgbImage::from_pixel(
-        cols * (cw + pad) + pad,
-        rows * (ch + pad) + pad,
-        Rgb([255, 255, 255]),
-    );
+    let mut sheet =
+        RgbImage::from_pixel(cols * (cw + pad) + pad, rows * (ch + pad) + pad, Rgb([255, 255, 255]));
     for (n, f) in frames.iter().enumerate() {
         let p = preview(f);
-        let (x0, y0) = (
-            pad + (n as u32 % cols) * (cw + pad),
-            pad + (n as u32 / cols) * (ch + pad),
-        );
+        let (x0, y0) = (pad + (n as u32 % cols) * (cw + pad), pad + (n as u32 / cols) * (ch + pad));
         image::imageops::overlay(&mut sheet, &p, x0 as i64, y0 as i64);
     }
     Some(sheet)
@@ -409,11 +340,9 @@ pub fn contact_sheet(frames: &[&Frame]) -> Option<RgbImage> {
 fn turbo(t: f32) -> [u8; 3] {
     let t = t.clamp(0.0, 1.0);
     let r = 0.135_721_38
-        + t * (4.615_392_6
-            + t * (-42.660_324 + t * (132.131_08 + t * (-152.942_4 + t * 59.286_38))));
+        + t * (4.615_392_6 + t * (-42.660_324 + t * (132.131_08 + t * (-152.942_4 + t * 59.286_38))));
     let g = 0.091_402_61
-        + t * (2.194_188_4
-            + t * (4.842_966_6 + t * (-14.185_033 + t * (4.277_298_6 + t * 2.829_566))));
+        + t * (2.194_188_4 + t * (4.842_966_6 + t * (-14.185_033 + t * (4.277_298_6 + t * 2.829_566))));
     let b = 0.106_673_3
         + t * (12.641_946 + t * (-60.582_05 + t * (110.362_77 + t * (-89.903_11 + t * 27.348_25))));
     [r, g, b].map(|v| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8)

@@ -62,9 +62,7 @@ pub fn main() -> ExitCode {
                 || e.downcast_ref::<RenderError>().is_some()
             {
                 EXIT_BAD_INPUT
-            } else if e.downcast_ref::<RunError>().is_some()
-                || e.downcast_ref::<ExportError>().is_some()
-            {
+            } else if e.downcast_ref::<RunError>().is_some() || e.downcast_ref::<ExportError>().is_some() {
                 EXIT_SCRIPT
             } else {
                 1
@@ -98,11 +96,7 @@ fn init_logging(quiet: bool) {
     let default = if quiet { "warn" } else { "warn,mandoline=info" };
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
-    tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .with_target(false)
-        .init();
+    tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).init();
 }
 
 fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
@@ -110,10 +104,7 @@ fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
         anyhow::bail!("no scene given; try `mandoline scenes/cucumber.ron` (see --help)");
     };
     let scene = Scene::load(path)?;
-    let out = args
-        .out
-        .clone()
-        .unwrap_or_else(|| Path::new("out").join(&scene.file.name));
+    let out = args.out.clone().unwrap_or_else(|| Path::new("out").join(&scene.file.name));
     let steps = scene.file.script.len();
     tracing::info!(scene = %path.display(), steps, out = %out.display(), "running");
     let started = std::time::Instant::now();
@@ -137,12 +128,7 @@ fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     println!();
     println!(
         "{} cut(s) split {} fragment(s) into {} piece(s); {} refused; {:.2} s simulated in {} steps ({wall:.2} s wall)",
-        report
-            .fragments
-            .iter()
-            .filter_map(|f| f.cut)
-            .max()
-            .map_or(0, |c| c + 1),
+        report.fragments.iter().filter_map(|f| f.cut).max().map_or(0, |c| c + 1),
         report.cuts.splits,
         report.cuts.pieces,
         report.cuts.refused.values().sum::<u32>(),
@@ -175,11 +161,7 @@ fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
 }
 
 fn print_table(report: &RunReport) {
-    println!(
-        "scene {}: {} fragment(s)",
-        report.scene,
-        report.fragments.len()
-    );
+    println!("scene {}: {} fragment(s)", report.scene, report.fragments.len());
     println!(
         "{:>4} {:>6} {:>4} {:<12} {:>10} {:>8} {:>8} {:>8}  on board",
         "id", "parent", "cut", "ingredient", "volume cm3", "x m", "y m", "z m"

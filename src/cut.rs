@@ -26,18 +26,14 @@ pub struct CutPlugin {
 
 impl Default for CutPlugin {
     fn default() -> Self {
-        Self {
-            schedule: Update.intern(),
-        }
+        Self { schedule: Update.intern() }
     }
 }
 
 impl CutPlugin {
     /// Runs the CutSystem in `schedule` instead of `Update`.
     pub fn in_schedule(schedule: impl ScheduleLabel) -> Self {
-        Self {
-            schedule: schedule.intern(),
-        }
+        Self { schedule: schedule.intern() }
     }
 }
 
@@ -123,10 +119,7 @@ fn cut_fragments(
     let kerf = file.knife.thickness + 2e-4;
     for msg in crossed.read() {
         let Ok((fragment, pose, velocity, material, handle)) = fragments.get(msg.fragment) else {
-            tracing::warn!(
-                cut = msg.cut,
-                "a crossed fragment no longer exists; skipped"
-            );
+            tracing::warn!(cut = msg.cut, "a crossed fragment no longer exists; skipped");
             *stats.refused.entry("gone".into()).or_default() += 1;
             continue;
         };
@@ -145,15 +138,8 @@ fn cut_fragments(
             }
             Err(reason) => {
                 tracing::warn!(fragment = %fragment.id, cut = msg.cut, "cut refused: {reason}");
-                *stats
-                    .refused
-                    .entry(refusal_kind(&reason).into())
-                    .or_default() += 1;
-                refused.write(CutRefused {
-                    fragment: fragment.id,
-                    cut: msg.cut,
-                    reason,
-                });
+                *stats.refused.entry(refusal_kind(&reason).into()).or_default() += 1;
+                refused.write(CutRefused { fragment: fragment.id, cut: msg.cut, reason });
                 continue;
             }
         };
@@ -164,11 +150,7 @@ fn cut_fragments(
             .chain(pieces.positive.into_iter().map(|m| (m, 1.0)))
             .map(|(m, side)| {
                 let centroid = m.centroid();
-                Child {
-                    mesh: m.map_positions(|p| p - centroid),
-                    centroid,
-                    side,
-                }
+                Child { mesh: m.map_positions(|p| p - centroid), centroid, side }
             })
             .collect();
 
@@ -200,22 +182,12 @@ fn cut_fragments(
                     },
                 },
                 *material,
-                Pose {
-                    translation: translation.as_vec3(),
-                    rotation: pose.rotation,
-                },
-                Velocity {
-                    linear: linear.as_vec3(),
-                    angular: velocity.angular,
-                },
+                Pose { translation: translation.as_vec3(), rotation: pose.rotation },
+                Velocity { linear: linear.as_vec3(), angular: velocity.angular },
             ));
             stats.pieces += 1;
         }
         tracing::debug!(parent = %fragment.id, children = ?child_ids, cut = msg.cut, "fragment cut");
-        performed.write(CutPerformed {
-            parent: fragment.id,
-            children: child_ids,
-            cut: msg.cut,
-        });
+        performed.write(CutPerformed { parent: fragment.id, children: child_ids, cut: msg.cut });
     }
 }

@@ -27,18 +27,14 @@ pub struct ExportPlugin {
 
 impl Default for ExportPlugin {
     fn default() -> Self {
-        Self {
-            schedule: Update.intern(),
-        }
+        Self { schedule: Update.intern() }
     }
 }
 
 impl ExportPlugin {
     /// Runs the writer in `schedule` instead of `Update`.
     pub fn in_schedule(schedule: impl ScheduleLabel) -> Self {
-        Self {
-            schedule: schedule.intern(),
-        }
+        Self { schedule: schedule.intern() }
     }
 }
 
@@ -48,10 +44,7 @@ impl Plugin for ExportPlugin {
             .add_message::<ExportFailed>()
             .init_resource::<ExportSettings>()
             .init_resource::<ExportLog>()
-            .add_systems(
-                self.schedule,
-                write_exports.in_set(MandolineSystems::Export),
-            );
+            .add_systems(self.schedule, write_exports.in_set(MandolineSystems::Export));
     }
 }
 
@@ -82,9 +75,7 @@ pub struct ExportSettings {
 
 impl Default for ExportSettings {
     fn default() -> Self {
-        Self {
-            out_dir: PathBuf::from("out"),
-        }
+        Self { out_dir: PathBuf::from("out") }
     }
 }
 
@@ -135,13 +126,9 @@ pub fn encode_glb(items: &[ExportItem<'_>]) -> Result<Vec<u8>, ExportError> {
     let mut children = Vec::new();
     for item in items {
         let mut primitives = Vec::new();
-        for (tag, colour) in [
-            (FaceTag::Skin, item.material.skin),
-            (FaceTag::Flesh, item.material.flesh),
-        ] {
-            let tris: Vec<usize> = (0..item.mesh.triangles.len())
-                .filter(|&i| item.mesh.tags[i] == tag)
-                .collect();
+        for (tag, colour) in [(FaceTag::Skin, item.material.skin), (FaceTag::Flesh, item.material.flesh)] {
+            let tris: Vec<usize> =
+                (0..item.mesh.triangles.len()).filter(|&i| item.mesh.tags[i] == tag).collect();
             if tris.is_empty() {
                 continue;
             }
@@ -241,10 +228,10 @@ fn primitive(
             normals.push(n);
         }
     }
-    let (lo, hi) = positions.iter().fold(
-        (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),
-        |(l, h), p| (l.min(*p), h.max(*p)),
-    );
+    let (lo, hi) =
+        positions.iter().fold((Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)), |(l, h), p| {
+            (l.min(*p), h.max(*p))
+        });
     let pos = accessor(root, bin, &positions, Some((lo, hi)));
     let nor = accessor(root, bin, &normals, None);
     let mut attributes = std::collections::BTreeMap::new();
@@ -287,9 +274,7 @@ fn accessor(
         buffer_view: Some(view),
         byte_offset: None,
         count: USize64::from(data.len()),
-        component_type: Valid(json::accessor::GenericComponentType(
-            json::accessor::ComponentType::F32,
-        )),
+        component_type: Valid(json::accessor::GenericComponentType(json::accessor::ComponentType::F32)),
         extensions: None,
         extras: Default::default(),
         type_: Valid(json::accessor::Type::Vec3),
@@ -304,15 +289,9 @@ fn accessor(
 /// Writes `bytes` to `path` atomically: a temporary file in the same folder,
 /// synced, then renamed over the target.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ExportError> {
-    let io = |source| ExportError::Io {
-        path: path.to_path_buf(),
-        source,
-    };
+    let io = |source| ExportError::Io { path: path.to_path_buf(), source };
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(|source| ExportError::Io {
-            path: dir.to_path_buf(),
-            source,
-        })?;
+        std::fs::create_dir_all(dir).map_err(|source| ExportError::Io { path: dir.to_path_buf(), source })?;
     }
     let tmp = path.with_extension(format!("{}.tmp", std::process::id()));
     let result = (|| {
@@ -339,28 +318,12 @@ pub fn kitchen_items(scene: &crate::scene::Scene) -> Vec<(String, Mesh, Pose, Ma
             k.table_top - 0.5 * table_t,
             k.table_colour,
         ),
-        (
-            "board",
-            k.board_size,
-            k.table_top + 0.5 * k.board_size.z,
-            k.board_colour,
-        ),
+        ("board", k.board_size, k.table_top + 0.5 * k.board_size.z, k.board_colour),
     ];
     for (name, size, z, colour) in boxes {
         if let Ok(mesh) = (Shape::Cuboid { size }).mesh() {
-            let pose = Pose {
-                translation: Vec3::new(0.0, 0.0, z as f32),
-                rotation: Quat::IDENTITY,
-            };
-            out.push((
-                name.to_string(),
-                mesh,
-                pose,
-                Material {
-                    skin: colour,
-                    flesh: colour,
-                },
-            ));
+            let pose = Pose { translation: Vec3::new(0.0, 0.0, z as f32), rotation: Quat::IDENTITY };
+            out.push((name.to_string(), mesh, pose, Material { skin: colour, flesh: colour }));
         }
     }
     out
@@ -374,18 +337,10 @@ pub fn encode_scene(
     let kitchen = kitchen_items(scene);
     let mut list = fragments.to_vec();
     list.sort_by_key(|(f, _, _)| f.id);
-    let names: Vec<String> = list
-        .iter()
-        .map(|(f, _, _)| format!("fragment {}", f.id.0))
-        .collect();
+    let names: Vec<String> = list.iter().map(|(f, _, _)| format!("fragment {}", f.id.0)).collect();
     let mut items: Vec<ExportItem<'_>> = kitchen
         .iter()
-        .map(|(n, m, p, mat)| ExportItem {
-            name: n,
-            mesh: m,
-            pose: *p,
-            material: *mat,
-        })
+        .map(|(n, m, p, mat)| ExportItem { name: n, mesh: m, pose: *p, material: *mat })
         .collect();
     items.extend(list.iter().zip(&names).map(|((f, p, m), n)| ExportItem {
         name: n,
@@ -416,10 +371,7 @@ fn write_exports(
                 let message = e.to_string();
                 tracing::error!("{message}");
                 log.failed.push((req.step, message.clone()));
-                failed.write(ExportFailed {
-                    step: req.step,
-                    message,
-                });
+                failed.write(ExportFailed { step: req.step, message });
             }
         }
     }

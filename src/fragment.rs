@@ -9,9 +9,7 @@ use std::sync::Arc;
 
 /// A stable id for a fragment, unique within a run (never reused after a
 /// cut despawns the fragment).
-#[derive(
-    Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, serde::Serialize, serde::Deserialize,
-)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, serde::Serialize, serde::Deserialize)]
 pub struct FragmentId(pub u32);
 
 impl std::fmt::Display for FragmentId {

@@ -35,10 +35,8 @@ impl Plugin for ScenePlugin {
         } else {
             app.insert_resource(ActiveScene(self.scene.clone()));
         }
-        app.init_resource::<FragmentIds>().add_systems(
-            Startup,
-            spawn_ingredients.in_set(MandolineStartup::Ingredients),
-        );
+        app.init_resource::<FragmentIds>()
+            .add_systems(Startup, spawn_ingredients.in_set(MandolineStartup::Ingredients));
     }
 }
 
@@ -49,11 +47,7 @@ pub struct SpawnErrors(pub Vec<String>);
 
 /// Spawns one fragment per ingredient, its mesh centred on its centroid,
 /// resting on the board surface.
-pub fn spawn_ingredients(
-    mut commands: Commands,
-    scene: Res<ActiveScene>,
-    mut ids: ResMut<FragmentIds>,
-) {
+pub fn spawn_ingredients(mut commands: Commands, scene: Res<ActiveScene>, mut ids: ResMut<FragmentIds>) {
     let scene = &scene.0;
     let origin = scene.file.kitchen.board_origin();
     let mut errors = Vec::new();
@@ -77,20 +71,10 @@ pub fn spawn_ingredients(
                 id,
                 volume: body_mesh.volume(),
                 mesh: Arc::new(body_mesh),
-                lineage: Lineage {
-                    parent: None,
-                    cut: None,
-                    ingredient: i,
-                },
+                lineage: Lineage { parent: None, cut: None, ingredient: i },
             },
-            Material {
-                skin: ing.skin,
-                flesh: ing.flesh,
-            },
-            Pose {
-                translation: world.as_vec3(),
-                rotation: rot.as_quat(),
-            },
+            Material { skin: ing.skin, flesh: ing.flesh },
+            Pose { translation: world.as_vec3(), rotation: rot.as_quat() },
             Velocity::default(),
         ));
     }

@@ -26,18 +26,14 @@ pub struct KnifePlugin {
 
 impl Default for KnifePlugin {
     fn default() -> Self {
-        Self {
-            schedule: Update.intern(),
-        }
+        Self { schedule: Update.intern() }
     }
 }
 
 impl KnifePlugin {
     /// Runs the knife in `schedule` instead of `Update`.
     pub fn in_schedule(schedule: impl ScheduleLabel) -> Self {
-        Self {
-            schedule: schedule.intern(),
-        }
+        Self { schedule: schedule.intern() }
     }
 }
 
@@ -49,12 +45,7 @@ impl Plugin for KnifePlugin {
             .add_message::<StrokeFinished>()
             .init_resource::<KnifeMotion>()
             .add_systems(Startup, spawn_knife.in_set(MandolineStartup::Knife))
-            .add_systems(
-                self.schedule,
-                (start_strokes, move_knife)
-                    .chain()
-                    .in_set(MandolineSystems::Knife),
-            );
+            .add_systems(self.schedule, (start_strokes, move_knife).chain().in_set(MandolineSystems::Knife));
     }
 }
 
@@ -118,6 +109,10 @@ struct Segment {
 #[derive(Resource, Clone, Debug, Default)]
 pub struct KnifeMotion {
     stroke: Option<Stroke>,
+    /// The most recent rejection: the cut's index and why.
+    pub last_rejected: Option<(u32, Infeasible)>,
+    /// Strokes finished so far.
+    pub strokes_finished: u32,
 }
 
 impl KnifeMotion {
@@ -150,11 +145,7 @@ fn blade_collider(k: &KnifeSpec) -> ColliderBuilder {
         0.5 * k.blade_length as f32,
         0.5 * k.blade_height as f32,
     )
-    .translation(Vec3::new(
-        0.0,
-        centre_along as f32,
-        0.5 * k.blade_height as f32,
-    ))
+    .translation(Vec3::new(0.0, centre_along as f32, 0.5 * k.blade_height as f32))
     .sensor(true)
 }
 
@@ -165,9 +156,7 @@ fn spawn_knife(mut commands: Commands, scene: Res<ActiveScene>, mut physics: Res
         RigidBodyBuilder::kinematic_position_based().translation(PARK),
         blade_collider(&spec).friction(friction),
     );
-    commands.spawn(Knife {
-        handle: BodyHandle { body, collider },
-    });
+    commands.spawn(Knife { handle: BodyHandle { body, collider } });
 }
 
 /// Plans each requested cut; starts the stroke or rejects it with a reason.
@@ -182,14 +171,10 @@ fn start_strokes(
 ) {
     for req in requests.read() {
         if let Some(busy) = &motion.stroke {
-            let reason = Infeasible::KnifeBusy {
-                busy_with: busy.cut,
-            };
+            let reason = Infeasible::KnifeBusy { busy_with: busy.cut };
             tracing::warn!(cut = req.cut, "cut rejected: {reason}");
-            rejected.write(CutRejected {
-                cut: req.cut,
-                reason,
-            });
+            motion.last_rejected = Some((req.cut, reason.clone()));
+            rejected.write(CutRejected { cut: req.cut, reason });
             continue;
         }
         let file = &scene.0.file;
@@ -197,18 +182,10 @@ fn start_strokes(
         // Fragments in board coordinates, in id order (deterministic).
         let mut list: Vec<(&Fragment, &Pose)> = fragments.iter().collect();
         list.sort_by_key(|(f, _)| f.id);
-        let meshes: Vec<_> = list
-            .iter()
-            .map(|(f, pose)| f.mesh.map_positions(|p| pose.transform_point(p) - origin))
-            .collect();
-        let views: Vec<FragmentView<'_>> = list
-            .iter()
-            .zip(&meshes)
-            .map(|((f, _), mesh)| FragmentView {
-                id: f.id.0 as u64,
-                mesh,
-            })
-            .collect();
+        let meshes: Vec<_> =
+            list.iter().map(|(f, pose)| f.mesh.map_positions(|p| pose.transform_point(p) - origin)).collect();
+        let views: Vec<FragmentView<'_>> =
+            list.iter().zip(&meshes).map(|((f, _), mesh)| FragmentView { id: f.id.0 as u64, mesh }).collect();
         let plan = match plan_cut(
             &req.manipulation,
             &file.manipulation_ranges,
@@ -219,10 +196,8 @@ fn start_strokes(
             Ok(plan) => plan,
             Err(reason) => {
                 tracing::warn!(cut = req.cut, "cut rejected: {reason}");
-                rejected.write(CutRejected {
-                    cut: req.cut,
-                    reason,
-                });
+                motion.last_rejected = Some((req.cut, reason.clone()));
+                rejected.write(CutRejected { cut: req.cut, reason });
                 continue;
             }
         };
@@ -254,10 +229,7 @@ fn start_strokes(
         if let Ok(knife) = knife.single()
             && let Some(body) = physics.world.bodies.get_mut(knife.handle.body)
         {
-            body.set_position(
-                Pose3::from_parts(start.as_vec3(), plan.rotation.as_quat()),
-                true,
-            );
+            body.set_position(Pose3::from_parts(start.as_vec3(), plan.rotation.as_quat()), true);
         }
         tracing::debug!(cut = req.cut, severs = ?plan.severs, "stroke planned");
         motion.stroke = Some(Stroke {
@@ -290,11 +262,7 @@ fn move_knife(
     let dt = physics.spec.dt;
     let seg = stroke.segments[stroke.current];
     stroke.elapsed += dt;
-    let t = if seg.duration > 0.0 {
-        (stroke.elapsed / seg.duration).min(1.0)
-    } else {
-        1.0
-    };
+    let t = if seg.duration > 0.0 { (stroke.elapsed / seg.duration).min(1.0) } else { 1.0 };
     let position = stroke.from.lerp(seg.to, t);
     let rotation = stroke.rotation.as_quat();
     if let Some(body) = physics.world.bodies.get_mut(knife.handle.body) {
@@ -310,10 +278,8 @@ fn move_knife(
     }
     if seg.cuts_at_end {
         let origin = scene.0.file.kitchen.board_origin();
-        let plane = Plane::from_point_normal(
-            stroke.plan.manipulation.contact() + origin,
-            stroke.plan.plane.normal,
-        );
+        let plane =
+            Plane::from_point_normal(stroke.plan.manipulation.contact() + origin, stroke.plan.plane.normal);
         let mut targets: Vec<(Entity, u64)> = fragments
             .iter()
             .filter(|(_, f)| stroke.plan.severs.contains(&(f.id.0 as u64)))
@@ -321,11 +287,7 @@ fn move_knife(
             .collect();
         targets.sort_by_key(|(_, id)| *id);
         for (entity, _) in targets {
-            crossed.write(KnifeCrossed {
-                fragment: entity,
-                plane,
-                cut: stroke.cut,
-            });
+            crossed.write(KnifeCrossed { fragment: entity, plane, cut: stroke.cut });
         }
     }
     stroke.from = seg.to;
@@ -334,6 +296,7 @@ fn move_knife(
     if stroke.current == stroke.segments.len() {
         let cut = stroke.cut;
         motion.stroke = None;
+        motion.strokes_finished += 1;
         if let Some(body) = physics.world.bodies.get_mut(knife.handle.body) {
             body.set_position(Pose3::from_translation(PARK), true);
         }

@@ -51,23 +51,12 @@ pub struct Manipulation {
 impl Manipulation {
     /// The parameters in [`NAMES`] order.
     pub fn to_array(&self) -> [f64; DIM] {
-        [
-            self.x, self.y, self.z, self.roll, self.pitch, self.yaw, self.a, self.b,
-        ]
+        [self.x, self.y, self.z, self.roll, self.pitch, self.yaw, self.a, self.b]
     }
 
     /// From parameters in [`NAMES`] order.
     pub fn from_array(v: [f64; DIM]) -> Self {
-        Self {
-            x: v[0],
-            y: v[1],
-            z: v[2],
-            roll: v[3],
-            pitch: v[4],
-            yaw: v[5],
-            a: v[6],
-            b: v[7],
-        }
+        Self { x: v[0], y: v[1], z: v[2], roll: v[3], pitch: v[4], yaw: v[5], a: v[6], b: v[7] }
     }
 
     /// Knife orientation in board coordinates.
@@ -171,9 +160,7 @@ pub enum RangeError {
         max: f64,
     },
     /// A parameter lies outside its declared range.
-    #[error(
-        "{name} = {value} is outside its declared range ({min}, {max}) in manipulation_ranges.{name}"
-    )]
+    #[error("{name} = {value} is outside its declared range ({min}, {max}) in manipulation_ranges.{name}")]
     OutOfRange {
         /// Parameter name.
         name: &'static str,
@@ -189,20 +176,14 @@ pub enum RangeError {
 impl Ranges {
     /// The ranges in [`NAMES`] order.
     pub fn to_array(&self) -> [Range; DIM] {
-        [
-            self.x, self.y, self.z, self.roll, self.pitch, self.yaw, self.a, self.b,
-        ]
+        [self.x, self.y, self.z, self.roll, self.pitch, self.yaw, self.a, self.b]
     }
 
     /// Checks every range is non-empty and finite.
     pub fn validate(&self) -> Result<(), RangeError> {
         for (name, r) in NAMES.iter().zip(self.to_array()) {
             if !(r.0.is_finite() && r.1.is_finite() && r.0 < r.1) {
-                return Err(RangeError::BadRange {
-                    name,
-                    min: r.0,
-                    max: r.1,
-                });
+                return Err(RangeError::BadRange { name, min: r.0, max: r.1 });
             }
         }
         Ok(())
@@ -212,12 +193,7 @@ impl Ranges {
     pub fn check(&self, m: &Manipulation) -> Result<(), RangeError> {
         for ((name, r), v) in NAMES.iter().zip(self.to_array()).zip(m.to_array()) {
             if !r.contains(v) {
-                return Err(RangeError::OutOfRange {
-                    name,
-                    value: v,
-                    min: r.0,
-                    max: r.1,
-                });
+                return Err(RangeError::OutOfRange { name, value: v, min: r.0, max: r.1 });
             }
         }
         Ok(())
@@ -355,9 +331,7 @@ pub enum Infeasible {
         pitch: f64,
     },
     /// A cut was requested while the knife was still making another.
-    #[error(
-        "the knife is still making cut {busy_with}; request the next cut after its StrokeFinished"
-    )]
+    #[error("the knife is still making cut {busy_with}; request the next cut after its StrokeFinished")]
     KnifeBusy {
         /// The cut in progress.
         busy_with: u32,
@@ -411,11 +385,7 @@ pub fn plan_cut(
     ranges.check(m)?;
     let (along, edge, normal) = m.axes();
     if edge.z > -0.2 {
-        return Err(Infeasible::EdgeNotDown {
-            edge_z: edge.z,
-            roll: m.roll,
-            pitch: m.pitch,
-        });
+        return Err(Infeasible::EdgeNotDown { edge_z: edge.z, roll: m.roll, pitch: m.pitch });
     }
     let heel = -(knife.blade_length - knife.contact_from_tip);
     let tip = knife.contact_from_tip;
@@ -423,11 +393,7 @@ pub fn plan_cut(
     let lowest_offset = (heel * along.z).min(tip * along.z);
     let lowest = contact.z + lowest_offset;
     if lowest < 0.0 {
-        return Err(Infeasible::EntersBoard {
-            z: m.z,
-            pitch: m.pitch,
-            depth: -lowest,
-        });
+        return Err(Infeasible::EntersBoard { z: m.z, pitch: m.pitch, depth: -lowest });
     }
     // Lower along the edge direction until the lowest edge point meets z = 0.
     let t_bottom = lowest / -edge.z;
@@ -437,14 +403,10 @@ pub fn plan_cut(
     let mut grazes = Vec::new();
     let mut t_top = 0.0f64;
     for f in fragments {
-        let (lo_d, hi_d) =
-            f.mesh
-                .positions
-                .iter()
-                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
-                    let d = plane.distance(*p);
-                    (a.min(d), b.max(d))
-                });
+        let (lo_d, hi_d) = f.mesh.positions.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
+            let d = plane.distance(*p);
+            (a.min(d), b.max(d))
+        });
         if lo_d >= 0.0 || hi_d <= 0.0 {
             continue;
         }
@@ -454,10 +416,7 @@ pub fn plan_cut(
         let mut t_range = (f64::INFINITY, f64::NEG_INFINITY);
         for tri in &f.mesh.triangles {
             for k in 0..3 {
-                let (a, b) = (
-                    f.mesh.positions[tri[k] as usize],
-                    f.mesh.positions[tri[(k + 1) % 3] as usize],
-                );
+                let (a, b) = (f.mesh.positions[tri[k] as usize], f.mesh.positions[tri[(k + 1) % 3] as usize]);
                 let (da, db) = (plane.distance(a), plane.distance(b));
                 if (da > 0.0) == (db > 0.0) {
                     continue;
@@ -487,11 +446,7 @@ pub fn plan_cut(
             });
         }
         if t_range.1 > t_bottom + DEPTH_TOLERANCE {
-            return Err(Infeasible::TooShallow {
-                id: f.id,
-                gap: t_range.1 - t_bottom,
-                pitch: m.pitch,
-            });
+            return Err(Infeasible::TooShallow { id: f.id, gap: t_range.1 - t_bottom, pitch: m.pitch });
         }
         t_top = t_top.min(t_range.0);
         severs.push(f.id);
@@ -527,25 +482,11 @@ mod tests {
     use proptest::prelude::*;
 
     fn level(x: f64, z: f64) -> Manipulation {
-        Manipulation {
-            x,
-            y: 0.0,
-            z,
-            roll: 0.0,
-            pitch: 0.0,
-            yaw: 0.0,
-            a: 0.0,
-            b: 0.01,
-        }
+        Manipulation { x, y: 0.0, z, roll: 0.0, pitch: 0.0, yaw: 0.0, a: 0.0, b: 0.01 }
     }
 
     fn cucumber_on_board() -> Mesh {
-        let m = Shape::Cucumber {
-            length: 0.2,
-            radius: 0.02,
-        }
-        .mesh()
-        .expect("mesh");
+        let m = Shape::Cucumber { length: 0.2, radius: 0.02 }.mesh().expect("mesh");
         m.map_positions(|p| p + DVec3::new(0.0, 0.0, 0.02))
     }
 
@@ -585,21 +526,11 @@ mod tests {
     fn level_cut_through_a_cucumber_is_planned() {
         let mesh = cucumber_on_board();
         let frags = [FragmentView { id: 7, mesh: &mesh }];
-        let plan = plan_cut(
-            &level(0.03, 0.04),
-            &Ranges::default(),
-            &KnifeSpec::default(),
-            &frags,
-            1e-3,
-        )
-        .expect("feasible");
+        let plan = plan_cut(&level(0.03, 0.04), &Ranges::default(), &KnifeSpec::default(), &frags, 1e-3)
+            .expect("feasible");
         assert_eq!(plan.severs, vec![7]);
         assert!(plan.bottom.z.abs() < 1e-12, "stroke ends on the board");
-        assert!(
-            plan.start.z > 0.04 + 0.009,
-            "stroke starts above the cucumber: {}",
-            plan.start.z
-        );
+        assert!(plan.start.z > 0.04 + 0.009, "stroke starts above the cucumber: {}", plan.start.z);
         assert!((plan.slide - DVec3::new(0.01, 0.0, 0.0)).length() < 1e-12);
     }
 
@@ -612,64 +543,28 @@ mod tests {
         let miss = plan_cut(&level(0.15, 0.04), &r, &k, &frags, 1e-3).expect_err("miss");
         assert!(matches!(miss, Infeasible::Misses { .. }), "{miss}");
         let graze = plan_cut(&level(0.0999, 0.04), &r, &k, &frags, 2e-3).expect_err("graze");
-        assert!(
-            graze.to_string().contains("grazes fragment(s) [1]"),
-            "{graze}"
-        );
-        let tip_up = Manipulation {
-            pitch: 0.1,
-            ..level(0.0, 0.005)
-        };
+        assert!(graze.to_string().contains("grazes fragment(s) [1]"), "{graze}");
+        let tip_up = Manipulation { pitch: 0.1, ..level(0.0, 0.005) };
         let board = plan_cut(&tip_up, &r, &k, &frags, 1e-3).expect_err("board");
         // Heel down, tip up: the edge stops above the bottom of the section.
-        let shallow = plan_cut(
-            &Manipulation {
-                pitch: 0.1,
-                ..level(0.0, 0.04)
-            },
-            &r,
-            &k,
-            &frags,
-            1e-3,
-        )
-        .expect_err("shallow");
-        assert!(
-            matches!(shallow, Infeasible::TooShallow { id: 1, .. }),
-            "{shallow}"
-        );
+        let shallow = plan_cut(&Manipulation { pitch: 0.1, ..level(0.0, 0.04) }, &r, &k, &frags, 1e-3)
+            .expect_err("shallow");
+        assert!(matches!(shallow, Infeasible::TooShallow { id: 1, .. }), "{shallow}");
         // A slight pitch still severs (within the depth tolerance).
-        plan_cut(
-            &Manipulation {
-                pitch: -0.03,
-                ..level(0.0, 0.04)
-            },
-            &r,
-            &k,
-            &frags,
-            1e-3,
-        )
-        .expect("slight pitch");
+        plan_cut(&Manipulation { pitch: -0.03, ..level(0.0, 0.04) }, &r, &k, &frags, 1e-3)
+            .expect("slight pitch");
         assert!(matches!(board, Infeasible::EntersBoard { .. }), "{board}");
         let out = plan_cut(&level(0.5, 0.04), &r, &k, &frags, 1e-3).expect_err("range");
         assert!(out.to_string().contains("manipulation_ranges.x"), "{out}");
         // Cutting the cucumber lengthwise: a 13 cm blade cannot sever 20 cm.
-        let lengthwise = Manipulation {
-            yaw: std::f64::consts::FRAC_PI_2,
-            ..level(0.0, 0.04)
-        };
+        let lengthwise = Manipulation { yaw: std::f64::consts::FRAC_PI_2, ..level(0.0, 0.04) };
         let short = plan_cut(&lengthwise, &r, &k, &frags, 1e-3).expect_err("too long");
-        assert!(
-            matches!(short, Infeasible::NotSevered { id: 1, .. }),
-            "{short}"
-        );
+        assert!(matches!(short, Infeasible::NotSevered { id: 1, .. }), "{short}");
     }
 
     #[test]
     fn oblique_cut_plane_tilts_with_roll() {
-        let m = Manipulation {
-            roll: 0.4,
-            ..level(0.0, 0.04)
-        };
+        let m = Manipulation { roll: 0.4, ..level(0.0, 0.04) };
         let n = m.plane().normal;
         assert!((n.z.abs() - 0.4f64.sin()).abs() < 1e-12);
         let mesh = cucumber_on_board();

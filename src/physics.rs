@@ -21,18 +21,14 @@ pub struct PhysicsPlugin {
 
 impl Default for PhysicsPlugin {
     fn default() -> Self {
-        Self {
-            schedule: Update.intern(),
-        }
+        Self { schedule: Update.intern() }
     }
 }
 
 impl PhysicsPlugin {
     /// Runs the physics systems in `schedule` (one step per run) instead of `Update`.
     pub fn in_schedule(schedule: impl ScheduleLabel) -> Self {
-        Self {
-            schedule: schedule.intern(),
-        }
+        Self { schedule: schedule.intern() }
     }
 }
 
@@ -40,20 +36,13 @@ impl Plugin for PhysicsPlugin {
     fn build(&self, app: &mut App) {
         app.init_resource::<SimClock>()
             .init_resource::<PhysicsHealth>()
-            .add_systems(
-                Startup,
-                (setup_physics, setup_kitchen)
-                    .chain()
-                    .in_set(MandolineStartup::Physics),
-            )
+            .add_systems(Startup, (setup_physics, setup_kitchen).chain().in_set(MandolineStartup::Physics))
             .add_systems(
                 self.schedule,
                 (
                     init_fragment_bodies.in_set(MandolineSystems::SyncBodies),
                     step_simulation.in_set(MandolineSystems::Step),
-                    (writeback_fragments, check_health)
-                        .chain()
-                        .in_set(MandolineSystems::Writeback),
+                    (writeback_fragments, check_health).chain().in_set(MandolineSystems::Writeback),
                 ),
             );
     }
@@ -81,11 +70,7 @@ impl Physics {
 
     /// Whether every dynamic body is asleep.
     pub fn all_asleep(&self) -> bool {
-        self.world
-            .bodies
-            .iter()
-            .filter(|(_, b)| b.is_dynamic())
-            .all(|(_, b)| b.is_sleeping())
+        self.world.bodies.iter().filter(|(_, b)| b.is_dynamic()).all(|(_, b)| b.is_sleeping())
     }
 
     /// Removes a body and its colliders.
@@ -101,12 +86,7 @@ impl Physics {
         pose: &Pose,
         velocity: &Velocity,
     ) -> Option<BodyHandle> {
-        let points: Vec<Vec3> = fragment
-            .mesh
-            .positions
-            .iter()
-            .map(|p| p.as_vec3())
-            .collect();
+        let points: Vec<Vec3> = fragment.mesh.positions.iter().map(|p| p.as_vec3()).collect();
         let collider = ColliderBuilder::convex_hull(&points)?
             .density(self.spec.density as f32)
             .friction(self.spec.friction as f32)
@@ -189,32 +169,16 @@ fn setup_kitchen(mut commands: Commands, scene: Res<ActiveScene>, mut physics: R
         )
         .friction(friction),
     );
-    commands.spawn((
-        Table,
-        BodyHandle {
-            body: table.0,
-            collider: table.1,
-        },
-    ));
+    commands.spawn((Table, BodyHandle { body: table.0, collider: table.1 }));
     let extra = 0.02f32;
     let top = (k.table_top + k.board_size.z) as f32;
     let h = k.board_size.z as f32 + extra;
     let board = physics.world.insert(
         RigidBodyBuilder::fixed().translation(Vec3::new(0.0, 0.0, top - 0.5 * h)),
-        ColliderBuilder::cuboid(
-            0.5 * k.board_size.x as f32,
-            0.5 * k.board_size.y as f32,
-            0.5 * h,
-        )
-        .friction(friction),
+        ColliderBuilder::cuboid(0.5 * k.board_size.x as f32, 0.5 * k.board_size.y as f32, 0.5 * h)
+            .friction(friction),
     );
-    commands.spawn((
-        Board,
-        BodyHandle {
-            body: board.0,
-            collider: board.1,
-        },
-    ));
+    commands.spawn((Board, BodyHandle { body: board.0, collider: board.1 }));
 }
 
 fn init_fragment_bodies(
@@ -254,17 +218,11 @@ fn writeback_fragments(
     for (handle, mut pose, mut vel) in &mut q {
         if let Some(body) = physics.world.bodies.get(handle.body) {
             let p = body.position();
-            let new_pose = Pose {
-                translation: p.translation,
-                rotation: p.rotation,
-            };
+            let new_pose = Pose { translation: p.translation, rotation: p.rotation };
             if *pose != new_pose {
                 *pose = new_pose;
             }
-            let new_vel = Velocity {
-                linear: body.linvel(),
-                angular: body.angvel(),
-            };
+            let new_vel = Velocity { linear: body.linvel(), angular: body.angvel() };
             if *vel != new_vel {
                 *vel = new_vel;
             }
@@ -284,8 +242,7 @@ fn check_health(
     let top = (k.table_top + k.board_size.z) as f32;
     let (hx, hy) = (0.5 * k.board_size.x as f32, 0.5 * k.board_size.y as f32);
     for (f, pose, vel) in &q {
-        let finite =
-            pose.translation.is_finite() && pose.rotation.is_finite() && vel.linear.is_finite();
+        let finite = pose.translation.is_finite() && pose.rotation.is_finite() && vel.linear.is_finite();
         let t = pose.translation;
         let checks = [
             (0u8, !finite, "its pose or velocity is not finite"),
@@ -294,11 +251,7 @@ fn check_health(
                 finite && vel.linear.length() > physics.spec.max_speed as f32,
                 "it moves faster than physics.max_speed",
             ),
-            (
-                2,
-                finite && (t.z < top - 0.005 || t.x.abs() > hx || t.y.abs() > hy),
-                "it left the board",
-            ),
+            (2, finite && (t.z < top - 0.005 || t.x.abs() > hx || t.y.abs() > hy), "it left the board"),
         ];
         for (kind, failed, what) in checks {
             if failed && flagged.insert((f.id.0, kind)) {
@@ -307,9 +260,7 @@ fn check_health(
                     1 => health.too_fast += 1,
                     _ => health.off_board += 1,
                 }
-                health
-                    .notes
-                    .push(format!("fragment {} at {:?}: {what}", f.id, t));
+                health.notes.push(format!("fragment {} at {:?}: {what}", f.id, t));
                 tracing::warn!(fragment = %f.id, "physics fault: {what}");
             }
         }

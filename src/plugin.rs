@@ -60,11 +60,7 @@ impl MandolinePlugins {
     /// The plugins for `scene`, stepping in `Update` (one physics step per
     /// `App::update`).
     pub fn new(scene: Scene) -> Self {
-        Self {
-            scene,
-            schedule: Update.intern(),
-            renderer: RendererChoice::Auto,
-        }
+        Self { scene, schedule: Update.intern(), renderer: RendererChoice::Auto }
     }
 
     /// Runs every per-step system in `schedule` instead (for example a fixed
@@ -105,9 +101,7 @@ pub struct SetsPlugin {
 
 impl Default for SetsPlugin {
     fn default() -> Self {
-        Self {
-            schedule: Update.intern(),
-        }
+        Self { schedule: Update.intern() }
     }
 }
 
@@ -129,12 +123,7 @@ impl bevy_app::Plugin for SetsPlugin {
         )
         .configure_sets(
             Startup,
-            (
-                MandolineStartup::Physics,
-                MandolineStartup::Ingredients,
-                MandolineStartup::Knife,
-            )
-                .chain(),
+            (MandolineStartup::Physics, MandolineStartup::Ingredients, MandolineStartup::Knife).chain(),
         );
     }
 }

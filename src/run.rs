@@ -2,7 +2,13 @@
 //! of what is left on the board.
 
 use crate::capture::{ActiveRenderer, CaptureLog, contact_sheet, encode_png};
+use crate::capture::RequestCapture;
 use crate::cut::CutStats;
+use crate::knife::{KnifeMotion, RequestCut};
+use crate::manipulation::{Infeasible, Manipulation};
+use crate::mesh::Mesh;
+use crate::physics::Physics;
+use std::sync::Arc;
 use crate::export::{ExportError, ExportLog, ExportSettings, encode_scene, write_atomic};
 use crate::fragment::{Fragment, FragmentId, Material, Pose};
 use crate::kitchen::ActiveScene;
@@ -38,6 +44,17 @@ pub enum RunError {
         /// Seconds simulated.
         seconds: f64,
     },
+}
+
+/// What [`SceneRun::cut`] did.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct CutOutcome {
+    /// Fragments split.
+    pub splits: u32,
+    /// Crossed fragments left whole (too thin a piece, a capping failure, ...).
+    pub refused: u32,
+    /// Whether every body came to rest within the settle time.
+    pub rested: bool,
 }
 
 /// One fragment at the end of a run.
@@ -110,11 +127,7 @@ impl SceneRun {
         out_dir: impl Into<PathBuf>,
         choice: RendererChoice,
     ) -> Result<Self, RenderError> {
-        let captures = scene
-            .file
-            .script
-            .iter()
-            .any(|s| matches!(s, Step::Capture(_)));
+        let captures = scene.file.script.iter().any(|s| matches!(s, Step::Capture(_)));
         let renderer = if captures || choice == RendererChoice::Gpu {
             Some(create_renderer(choice, Lighting::default())?)
         } else {
@@ -137,17 +150,13 @@ impl SceneRun {
             .sum::<f64>()
             + 1.0;
         let mut app = App::new();
-        app.add_plugins(MandolinePlugins::new(scene))
-            .insert_resource(ExportSettings { out_dir });
+        app.add_plugins(MandolinePlugins::new(scene)).insert_resource(ExportSettings { out_dir });
         if let Some(r) = renderer {
             app.insert_resource(ActiveRenderer(r));
         }
         app.finish();
         app.cleanup();
-        Self {
-            app,
-            max_steps: (budget / dt).ceil() as u64 + 10,
-        }
+        Self { app, max_steps: (budget / dt).ceil() as u64 + 10 }
     }
 
     /// The app, for inspection or for adding systems.
@@ -163,14 +172,7 @@ impl SceneRun {
     /// Index of the script step running now, and the number of steps.
     pub fn progress(&self) -> (usize, usize) {
         let runner = self.app.world().resource::<ScriptRunner>();
-        let total = self
-            .app
-            .world()
-            .resource::<ActiveScene>()
-            .0
-            .file
-            .script
-            .len();
+        let total = self.app.world().resource::<ActiveScene>().0.file.script.len();
         (runner.current_step().min(total), total)
     }
 
@@ -191,31 +193,14 @@ impl SceneRun {
             }
             if steps > self.max_steps {
                 let clock = *self.app.world().resource::<SimClock>();
-                return Err(RunError::Stalled {
-                    steps: clock.steps,
-                    seconds: clock.time,
-                });
+                return Err(RunError::Stalled { steps: clock.steps, seconds: clock.time });
             }
         }
         // An export or capture requested by the last step is done in that same update.
-        if let Some((step, message)) = self
-            .app
-            .world()
-            .resource::<ExportLog>()
-            .failed
-            .first()
-            .cloned()
-        {
+        if let Some((step, message)) = self.app.world().resource::<ExportLog>().failed.first().cloned() {
             return Err(ScriptError::Export { step, message }.into());
         }
-        if let Some((step, message)) = self
-            .app
-            .world()
-            .resource::<CaptureLog>()
-            .failed
-            .first()
-            .cloned()
-        {
+        if let Some((step, message)) = self.app.world().resource::<CaptureLog>().failed.first().cloned() {
             return Err(ScriptError::Capture { step, message }.into());
         }
         self.write_contact_sheet()?;
@@ -231,20 +216,87 @@ impl SceneRun {
         let Some(sheet) = contact_sheet(&frames) else {
             return Ok(());
         };
-        let path = world
-            .resource::<ExportSettings>()
-            .out_dir
-            .join("contact_sheet.png");
-        let bytes = encode_png(&sheet).map_err(|message| ScriptError::Capture {
-            step: None,
-            message,
-        })?;
-        write_atomic(&path, &bytes).map_err(|e| ScriptError::Capture {
-            step: None,
-            message: e.to_string(),
-        })?;
+        let path = world.resource::<ExportSettings>().out_dir.join("contact_sheet.png");
+        let bytes = encode_png(&sheet).map_err(|message| ScriptError::Capture { step: None, message })?;
+        write_atomic(&path, &bytes)
+            .map_err(|e| ScriptError::Capture { step: None, message: e.to_string() })?;
         world.resource_mut::<CaptureLog>().written.push(path);
         Ok(())
+    }
+
+    /// Steps until every body sleeps, for at most `max_seconds` of simulated
+    /// time; returns whether everything came to rest.
+    pub fn settle(&mut self, max_seconds: f64) -> bool {
+        let dt = self.app.world().resource::<Physics>().spec.dt;
+        let steps = (max_seconds / dt).ceil() as u64;
+        for _ in 0..steps {
+            self.app.update();
+            if self.app.world().resource::<Physics>().all_asleep() {
+                return true;
+            }
+        }
+        false
+    }
+
+    /// Makes one cut now: requests it, steps through the stroke, then settles
+    /// for at most `settle_seconds`. Returns how the cut went.
+    pub fn cut(&mut self, manipulation: Manipulation, settle_seconds: f64) -> Result<CutOutcome, Infeasible> {
+        let world = self.app.world_mut();
+        let cut = world.resource::<KnifeMotion>().strokes_finished + 1000 * world.resource::<CutStats>().splits;
+        let before = world.resource::<CutStats>().clone();
+        let strokes = world.resource::<KnifeMotion>().strokes_finished;
+        world.write_message(RequestCut { manipulation, cut });
+        let dt = world.resource::<Physics>().spec.dt;
+        // A stroke lasts well under 20 s of simulated time.
+        for _ in 0..(20.0 / dt) as u64 {
+            self.app.update();
+            let motion = self.app.world().resource::<KnifeMotion>();
+            if let Some((c, reason)) = &motion.last_rejected
+                && *c == cut
+            {
+                return Err(reason.clone());
+            }
+            if motion.strokes_finished > strokes {
+                break;
+            }
+        }
+        let rested = self.settle(settle_seconds);
+        let after = self.app.world().resource::<CutStats>();
+        Ok(CutOutcome {
+            splits: after.splits - before.splits,
+            refused: after.refused.values().sum::<u32>() - before.refused.values().sum::<u32>(),
+            rested,
+        })
+    }
+
+    /// Captures a frame now (through the schedule's capture messages) and
+    /// returns it; `name` names its files if the writers are on.
+    pub fn capture(&mut self, name: &str) -> Result<Arc<Frame>, ScriptError> {
+        let world = self.app.world_mut();
+        let before = world.resource::<CaptureLog>().frames.len();
+        world.write_message(RequestCapture { name: name.to_string(), step: None });
+        self.app.update();
+        let log = self.app.world().resource::<CaptureLog>();
+        if let Some((_, message)) = log.failed.last() {
+            return Err(ScriptError::Capture { step: None, message: message.clone() });
+        }
+        log.frames.get(before).map(|(_, f)| f.clone()).ok_or_else(|| ScriptError::Capture {
+            step: None,
+            message: "the capture produced no frame (is the CapturePlugin disabled, or keep_frames off?)".into(),
+        })
+    }
+
+    /// The fragments now, their meshes in board coordinates, in id order.
+    pub fn fragments_on_board(&mut self) -> Vec<(FragmentId, f64, Mesh)> {
+        let world = self.app.world_mut();
+        let origin = world.resource::<ActiveScene>().0.file.kitchen.board_origin();
+        let mut list: Vec<(FragmentId, f64, Mesh)> = world
+            .query::<(&Fragment, &Pose)>()
+            .iter(world)
+            .map(|(f, p)| (f.id, f.volume, f.mesh.map_positions(|q| p.transform_point(q) - origin)))
+            .collect();
+        list.sort_by_key(|(id, _, _)| *id);
+        list
     }
 
     /// Writes the fragments as they are now to `path` (`.glb`), atomically.
@@ -268,24 +320,17 @@ impl SceneRun {
             .iter(world)
             .map(|(f, pose)| {
                 let centroid = pose.translation.as_dvec3() - origin;
-                let lowest = f
-                    .mesh
-                    .positions
-                    .iter()
-                    .map(|p| pose.transform_point(*p).z)
-                    .fold(f64::INFINITY, f64::min)
-                    - origin.z;
-                let inside = centroid.x.abs() <= 0.5 * k.board_size.x
-                    && centroid.y.abs() <= 0.5 * k.board_size.y;
+                let lowest =
+                    f.mesh.positions.iter().map(|p| pose.transform_point(*p).z).fold(f64::INFINITY, f64::min)
+                        - origin.z;
+                let inside =
+                    centroid.x.abs() <= 0.5 * k.board_size.x && centroid.y.abs() <= 0.5 * k.board_size.y;
                 let ing = &scene.file.ingredients[f.lineage.ingredient];
                 FragmentReport {
                     id: f.id,
                     parent: f.lineage.parent,
                     cut: f.lineage.cut,
-                    ingredient: ing
-                        .name
-                        .clone()
-                        .unwrap_or_else(|| ing.shape.kind().to_string()),
+                    ingredient: ing.name.clone().unwrap_or_else(|| ing.shape.kind().to_string()),
                     volume: f.volume,
                     centroid,
                     pose: *pose,

@@ -22,18 +22,14 @@ pub struct ScriptPlugin {
 
 impl Default for ScriptPlugin {
     fn default() -> Self {
-        Self {
-            schedule: Update.intern(),
-        }
+        Self { schedule: Update.intern() }
     }
 }
 
 impl ScriptPlugin {
     /// Runs the script in `schedule` instead of `Update`.
     pub fn in_schedule(schedule: impl ScheduleLabel) -> Self {
-        Self {
-            schedule: schedule.intern(),
-        }
+        Self { schedule: schedule.intern() }
     }
 }
 
@@ -41,10 +37,7 @@ impl Plugin for ScriptPlugin {
     fn build(&self, app: &mut App) {
         app.init_resource::<ScriptRunner>()
             .add_systems(Startup, load_script)
-            .add_systems(
-                self.schedule,
-                advance_script.in_set(MandolineSystems::Script),
-            );
+            .add_systems(self.schedule, advance_script.in_set(MandolineSystems::Script));
     }
 }
 
@@ -117,10 +110,7 @@ pub struct ScriptRunner {
 impl ScriptRunner {
     /// A runner for `steps`.
     pub fn new(steps: Vec<Step>) -> Self {
-        Self {
-            steps,
-            ..Default::default()
-        }
+        Self { steps, ..Default::default() }
     }
 
     /// Index of the step being run (or the number of steps when done).
@@ -162,17 +152,13 @@ fn advance_script(
         return;
     }
     if let Some(f) = export_failed.read().next() {
-        runner.status = ScriptStatus::Failed(ScriptError::Export {
-            step: f.step,
-            message: f.message.clone(),
-        });
+        runner.status =
+            ScriptStatus::Failed(ScriptError::Export { step: f.step, message: f.message.clone() });
         return;
     }
     if let Some(f) = capture_failed.read().next() {
-        runner.status = ScriptStatus::Failed(ScriptError::Capture {
-            step: f.step,
-            message: f.message.clone(),
-        });
+        runner.status =
+            ScriptStatus::Failed(ScriptError::Capture { step: f.step, message: f.message.clone() });
         return;
     }
     let rejections: Vec<CutRejected> = rejected.read().cloned().collect();
@@ -181,10 +167,7 @@ fn advance_script(
         Waiting::Cut(cut) => {
             if let Some(r) = rejections.into_iter().find(|r| r.cut == cut) {
                 let step = runner.next;
-                runner.status = ScriptStatus::Failed(ScriptError::Infeasible {
-                    step,
-                    reason: r.reason,
-                });
+                runner.status = ScriptStatus::Failed(ScriptError::Infeasible { step, reason: r.reason });
                 return;
             }
             if !strokes.contains(&cut) {
@@ -213,9 +196,7 @@ fn advance_script(
                 return;
             }
             Step::Settle(seconds) => {
-                runner.waiting = Waiting::Settle {
-                    until: clock.time + seconds,
-                };
+                runner.waiting = Waiting::Settle { until: clock.time + seconds };
                 return;
             }
             Step::Export(name) => {
@@ -223,10 +204,7 @@ fn advance_script(
                 runner.next += 1;
             }
             Step::Capture(name) => {
-                captures.write(RequestCapture {
-                    name,
-                    step: Some(step),
-                });
+                captures.write(RequestCapture { name, step: Some(step) });
                 runner.next += 1;
             }
         }

@@ -9,12 +9,7 @@ use mandoline::run::SceneRun;
 #[test]
 fn cucumber_scene_slices_into_five_pieces_that_rest_on_the_board() {
     let scene = common::scene("cucumber");
-    let cuts = scene
-        .file
-        .script
-        .iter()
-        .filter(|s| matches!(s, mandoline::scene::Step::Cut(_)))
-        .count();
+    let cuts = scene.file.script.iter().filter(|s| matches!(s, mandoline::scene::Step::Cut(_))).count();
     let dir = tempfile::tempdir().expect("temp dir");
     let mut sim = SceneRun::new(scene, dir.path());
     let report = sim.run(|_, _| {}).expect("the scene runs");
@@ -50,19 +45,10 @@ fn cucumber_scene_slices_into_five_pieces_that_rest_on_the_board() {
     let world = sim.app().world_mut();
     let mut q = world.query::<&Fragment>();
     for f in q.iter(world) {
-        f.mesh
-            .check_closed()
-            .unwrap_or_else(|e| panic!("fragment {}: {e}", f.id));
+        f.mesh.check_closed().unwrap_or_else(|e| panic!("fragment {}: {e}", f.id));
         assert!(f.mesh.area_of(FaceTag::Skin) > 0.0);
-        assert!(
-            f.lineage.parent.is_some(),
-            "every final piece comes from a cut"
-        );
-        assert!(
-            f.mesh.area_of(FaceTag::Flesh) > 0.0,
-            "fragment {} has no cut face",
-            f.id
-        );
+        assert!(f.lineage.parent.is_some(), "every final piece comes from a cut");
+        assert!(f.mesh.area_of(FaceTag::Flesh) > 0.0, "fragment {} has no cut face", f.id);
     }
 
     // The slices are ordered along the board as they were cut.
@@ -82,18 +68,10 @@ fn every_shipped_scene_runs_conserves_volume_and_keeps_pieces_on_the_board() {
     for name in ["carrot_and_potato", "block_and_cylinder"] {
         let (report, _dir) = common::run(common::scene(name));
         assert!(report.cuts.splits > 0, "{name}: nothing was cut");
-        assert!(
-            report.fragments.len() > 2,
-            "{name}: {} fragments",
-            report.fragments.len()
-        );
+        assert!(report.fragments.len() > 2, "{name}: {} fragments", report.fragments.len());
         let rel = (report.final_volume() - report.initial_volume).abs() / report.initial_volume;
         assert!(rel < 1e-9, "{name}: volume drifted by {rel:e}");
         assert!(report.health.is_ok(), "{name}: {:?}", report.health);
-        assert!(
-            report.fragments.iter().all(|f| f.on_board),
-            "{name}: {:#?}",
-            report.fragments
-        );
+        assert!(report.fragments.iter().all(|f| f.on_board), "{name}: {:#?}", report.fragments);
     }
 }

@@ -19,20 +19,14 @@ fn runs_the_cucumber_scene_and_writes_a_glb_and_a_table() {
         .output()
         .expect("runs");
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
     assert!(stdout.contains("scene cucumber: 5 fragment(s)"), "{stdout}");
     assert!(stdout.contains("volume cm3"), "{stdout}");
     let glb = std::fs::read(dir.path().join("final.glb")).expect("final.glb");
     let doc = gltf::Gltf::from_slice(&glb).expect("valid glTF");
     // Table, board and five fragments; each fragment has skin and flesh.
-    let fragments: Vec<_> = doc
-        .nodes()
-        .filter(|n| n.name().is_some_and(|s| s.starts_with("fragment")))
-        .collect();
+    let fragments: Vec<_> =
+        doc.nodes().filter(|n| n.name().is_some_and(|s| s.starts_with("fragment"))).collect();
     assert_eq!(fragments.len(), 5);
     for n in fragments {
         let mesh = n.mesh().expect("mesh");
@@ -50,10 +44,7 @@ fn bad_scenes_exit_non_zero_with_a_located_message() {
     let out = mandoline().arg(&path).arg("-q").output().expect("runs");
     assert_eq!(out.status.code(), Some(2));
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        stderr.contains(&format!("{}:7:", path.display())),
-        "{stderr}"
-    );
+    assert!(stderr.contains(&format!("{}:7:", path.display())), "{stderr}");
     assert!(!stderr.contains("panicked"), "{stderr}");
 
     let out = mandoline().arg("no-such-scene.ron").output().expect("runs");
@@ -65,24 +56,12 @@ fn bad_scenes_exit_non_zero_with_a_located_message() {
 fn an_infeasible_cut_exits_with_its_reason() {
     let dir = tempfile::tempdir().expect("tmp");
     let path = dir.path().join("miss.ron");
-    std::fs::write(
-        &path,
-        common::scene_text(common::CUCUMBER, "Cut((x: 0.15, z: 0.04))"),
-    )
-    .expect("write");
-    let out = mandoline()
-        .arg(&path)
-        .arg("-q")
-        .arg("--out")
-        .arg(dir.path().join("out"))
-        .output()
-        .expect("runs");
+    std::fs::write(&path, common::scene_text(common::CUCUMBER, "Cut((x: 0.15, z: 0.04))")).expect("write");
+    let out =
+        mandoline().arg(&path).arg("-q").arg("--out").arg(dir.path().join("out")).output().expect("runs");
     assert_eq!(out.status.code(), Some(3));
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        stderr.contains("script[0]: the cut is infeasible: the cut misses every fragment"),
-        "{stderr}"
-    );
+    assert!(stderr.contains("script[0]: the cut is infeasible: the cut misses every fragment"), "{stderr}");
 }
 
 #[test]
@@ -100,14 +79,8 @@ fn asking_for_the_gpu_without_an_adapter_names_the_fix() {
         .expect("runs");
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{stderr}");
-    assert!(
-        stderr.contains("no GPU adapter found") && stderr.contains("--renderer cpu"),
-        "{stderr}"
-    );
-    assert!(
-        !dir.path().join("final.glb").exists(),
-        "nothing is simulated"
-    );
+    assert!(stderr.contains("no GPU adapter found") && stderr.contains("--renderer cpu"), "{stderr}");
+    assert!(!dir.path().join("final.glb").exists(), "nothing is simulated");
 }
 
 #[test]

@@ -8,9 +8,7 @@ use bevy_ecs::prelude::*;
 use glam::Vec3;
 use mandoline::capture::{FrameCaptured, render_scene};
 use mandoline::fragment::{Fragment, Material, Pose};
-use mandoline::render::{
-    CameraModel, Frame, GpuRenderer, Lighting, RayCaster, RenderScene, Renderer,
-};
+use mandoline::render::{CameraModel, Frame, GpuRenderer, Lighting, RayCaster, RenderScene, Renderer};
 use mandoline::run::SceneRun;
 use mandoline::scene::Scene;
 
@@ -33,12 +31,8 @@ fn gpu() -> Option<GpuRenderer> {
 fn world_after_script(name: &str) -> (RenderScene, CameraModel, Scene) {
     let scene = common::scene(name);
     let dir = tempfile::tempdir().expect("tmp");
-    let mut sim = SceneRun::with_renderer(
-        scene.clone(),
-        dir.path(),
-        mandoline::render::RendererChoice::Cpu,
-    )
-    .expect("renderer");
+    let mut sim = SceneRun::with_renderer(scene.clone(), dir.path(), mandoline::render::RendererChoice::Cpu)
+        .expect("renderer");
     sim.run(|_, _| {}).expect("runs");
     let world = sim.app().world_mut();
     let list: Vec<(Fragment, Pose, Material)> = world
@@ -74,19 +68,9 @@ fn compare(a: &Frame, b: &Frame) -> Agreement {
             _ => mismatch += 1,
         }
     }
-    let mad = a
-        .rgb
-        .iter()
-        .zip(&b.rgb)
-        .map(|(x, y)| (*x as f64 - *y as f64).abs())
-        .sum::<f64>()
+    let mad = a.rgb.iter().zip(&b.rgb).map(|(x, y)| (*x as f64 - *y as f64).abs()).sum::<f64>()
         / a.rgb.len() as f64;
-    Agreement {
-        both,
-        depth_within_1mm: close,
-        coverage_mismatch: mismatch,
-        rgb_mad: mad,
-    }
+    Agreement { both, depth_within_1mm: close, coverage_mismatch: mismatch, rgb_mad: mad }
 }
 
 #[test]
@@ -97,17 +81,10 @@ fn gpu_and_ray_caster_agree_on_the_shipped_scenes() {
         let (soup, camera, _) = world_after_script(name);
         for (h, w) in [(128, 256), (64, 128)] {
             let cam = camera.with_resolution(h, w);
-            let (a, b) = (
-                cpu.render(&cam, &soup).expect("cpu"),
-                gpu.render(&cam, &soup).expect("gpu"),
-            );
+            let (a, b) = (cpu.render(&cam, &soup).expect("cpu"), gpu.render(&cam, &soup).expect("gpu"));
             let r = compare(&a, &b);
             let pixels = (h * w) as f64;
-            assert!(
-                r.both as f64 > 0.5 * pixels,
-                "{name} {h}x{w}: only {} pixels seen by both",
-                r.both
-            );
+            assert!(r.both as f64 > 0.5 * pixels, "{name} {h}x{w}: only {} pixels seen by both", r.both);
             assert!(
                 r.depth_within_1mm as f64 >= 0.999 * r.both as f64,
                 "{name} {h}x{w}: {} of {} within 1 mm",
@@ -120,23 +97,14 @@ fn gpu_and_ray_caster_agree_on_the_shipped_scenes() {
                 r.coverage_mismatch
             );
             // Stated bound: RGB differs by under one 8-bit level on average.
-            assert!(
-                r.rgb_mad < 1.0,
-                "{name} {h}x{w}: RGB mean absolute difference {}",
-                r.rgb_mad
-            );
+            assert!(r.rgb_mad < 1.0, "{name} {h}x{w}: RGB mean absolute difference {}", r.rgb_mad);
         }
     }
 }
 
 /// The z-depth at the pixel containing the board centre equals the distance
 /// along the optical axis to the board plane through that pixel's centre.
-fn check_board_centre(
-    renderer: &mut dyn Renderer,
-    soup: &RenderScene,
-    camera: &CameraModel,
-    board_top: f32,
-) {
+fn check_board_centre(renderer: &mut dyn Renderer, soup: &RenderScene, camera: &CameraModel, board_top: f32) {
     let centre = Vec3::new(0.0, 0.0, board_top);
     let (i, j, z) = camera.project(centre).expect("the board centre is in view");
     let (i, j) = (i.floor() as u32, j.floor() as u32);
@@ -149,22 +117,14 @@ fn check_board_centre(
         "{}: depth {got} at ({i}, {j}), geometry says {expected}",
         renderer.describe()
     );
-    assert!(
-        (z - expected).abs() < 0.01,
-        "projection z {z} vs pixel-centre depth {expected}"
-    );
+    assert!((z - expected).abs() < 0.01, "projection z {z} vs pixel-centre depth {expected}");
 }
 
 #[test]
 fn depth_at_the_board_centre_equals_the_geometry() {
     let (soup, camera, scene) = world_after_script("block_and_cylinder");
     let top = scene.file.kitchen.board_origin().z as f32;
-    check_board_centre(
-        &mut RayCaster::new(Lighting::default()),
-        &soup,
-        &camera,
-        top,
-    );
+    check_board_centre(&mut RayCaster::new(Lighting::default()), &soup, &camera, top);
     if let Some(mut g) = gpu() {
         check_board_centre(&mut g, &soup, &camera, top);
     }
@@ -181,74 +141,39 @@ fn cut_faces_show_the_flesh_colour() {
     let scene = Scene::parse(&text, "t.ron").expect("valid");
     let dir = tempfile::tempdir().expect("tmp");
     let mut sim =
-        SceneRun::with_renderer(scene, dir.path(), mandoline::render::RendererChoice::Cpu)
-            .expect("renderer");
+        SceneRun::with_renderer(scene, dir.path(), mandoline::render::RendererChoice::Cpu).expect("renderer");
     sim.run(|_, _| {}).expect("runs");
-    let log = sim
-        .app()
-        .world()
-        .resource::<mandoline::capture::CaptureLog>();
-    let blue = |f: &Frame| {
-        f.rgb
-            .chunks(3)
-            .filter(|p| p[2] > 120 && p[0] < 90 && p[1] < 130)
-            .count()
-    };
+    let log = sim.app().world().resource::<mandoline::capture::CaptureLog>();
+    let blue = |f: &Frame| f.rgb.chunks(3).filter(|p| p[2] > 120 && p[0] < 90 && p[1] < 130).count();
     let (before, after) = (&log.frames[0].1, &log.frames[1].1);
     assert_eq!(blue(before), 0, "no flesh shows before the cut");
-    assert!(
-        blue(after) > 20,
-        "the cut face shows: {} blue pixels",
-        blue(after)
-    );
+    assert!(blue(after) > 20, "the cut face shows: {} blue pixels", blue(after));
 }
 
 #[derive(Resource, Default)]
 struct Seen(Vec<(String, Option<usize>, f64, u32, u32)>);
 
 fn record(mut frames: MessageReader<FrameCaptured>, mut seen: ResMut<Seen>) {
-    seen.0.extend(frames.read().map(|f| {
-        (
-            f.name.clone(),
-            f.step,
-            f.time,
-            f.frame.height,
-            f.frame.width,
-        )
-    }));
+    seen.0.extend(frames.read().map(|f| (f.name.clone(), f.step, f.time, f.frame.height, f.frame.width)));
 }
 
 #[test]
 fn captures_flow_through_the_schedule_into_files() {
-    let text = common::scene_text(
-        common::CUCUMBER,
-        "Capture(\"a\"), Settle(0.2), Capture(\"b\"),",
-    )
-    .replace(
-        "name: \"t\",",
-        "name: \"t\",\n    camera: (resolution: (height: 64, width: 128)),",
-    );
+    let text = common::scene_text(common::CUCUMBER, "Capture(\"a\"), Settle(0.2), Capture(\"b\"),")
+        .replace("name: \"t\",", "name: \"t\",\n    camera: (resolution: (height: 64, width: 128)),");
     let scene = Scene::parse(&text, "t.ron").expect("valid");
     let dir = tempfile::tempdir().expect("tmp");
     let mut sim =
-        SceneRun::with_renderer(scene, dir.path(), mandoline::render::RendererChoice::Cpu)
-            .expect("renderer");
-    sim.app().init_resource::<Seen>().add_systems(
-        bevy_app::Update,
-        record.after(mandoline::plugin::MandolineSystems::Capture),
-    );
+        SceneRun::with_renderer(scene, dir.path(), mandoline::render::RendererChoice::Cpu).expect("renderer");
+    sim.app()
+        .init_resource::<Seen>()
+        .add_systems(bevy_app::Update, record.after(mandoline::plugin::MandolineSystems::Capture));
     let report = sim.run(|_, _| {}).expect("runs");
     let seen = &sim.app().world().resource::<Seen>().0;
     assert_eq!(seen.len(), 2);
-    assert_eq!(
-        (seen[0].0.as_str(), seen[0].1, seen[0].3, seen[0].4),
-        ("a", Some(0), 64, 128)
-    );
+    assert_eq!((seen[0].0.as_str(), seen[0].1, seen[0].3, seen[0].4), ("a", Some(0), 64, 128));
     assert_eq!((seen[1].0.as_str(), seen[1].1), ("b", Some(2)));
-    assert!(
-        seen[1].2 > seen[0].2,
-        "simulation time advances between captures"
-    );
+    assert!(seen[1].2 > seen[0].2, "simulation time advances between captures");
     for f in [
         "a.png",
         "a_depth.png",
@@ -258,28 +183,14 @@ fn captures_flow_through_the_schedule_into_files() {
         "b_preview.png",
         "contact_sheet.png",
     ] {
-        assert!(
-            dir.path().join(f).exists(),
-            "{f} missing; wrote {:?}",
-            report.captures
-        );
+        assert!(dir.path().join(f).exists(), "{f} missing; wrote {:?}", report.captures);
     }
-    let depth = image::open(dir.path().join("a_depth.png"))
-        .expect("decode")
-        .into_luma16();
+    let depth = image::open(dir.path().join("a_depth.png")).expect("decode").into_luma16();
     assert_eq!((depth.width(), depth.height()), (128, 64));
     let centre = depth.get_pixel(64, 40)[0];
-    assert!(
-        (900..2500).contains(&centre),
-        "depth of the table region in mm: {centre}"
-    );
-    let rgb = image::open(dir.path().join("a.png"))
-        .expect("decode")
-        .into_rgb8();
+    assert!((900..2500).contains(&centre), "depth of the table region in mm: {centre}");
+    let rgb = image::open(dir.path().join("a.png")).expect("decode").into_rgb8();
     assert_eq!((rgb.width(), rgb.height()), (128, 64));
     let sheet = image::open(dir.path().join("contact_sheet.png")).expect("decode");
-    assert!(
-        sheet.width() >= 2 * 2 * 128,
-        "two previews, each RGB beside depth"
-    );
+    assert!(sheet.width() >= 2 * 2 * 128, "two previews, each RGB beside depth");
 }

@@ -30,25 +30,15 @@ fn wrong_types_and_unknown_fields_are_located() {
     let typo = scene_text(&CUCUMBER.replace("radius", "radus"), "Settle(1.0)");
     let e = parse_err(&typo);
     let msg = e.to_string();
-    assert!(
-        msg.starts_with("bad.ron:4:") && msg.contains("radus"),
-        "{msg}"
-    );
+    assert!(msg.starts_with("bad.ron:4:") && msg.contains("radus"), "{msg}");
 
-    let unknown =
-        scene_text(CUCUMBER, "Settle(1.0)").replace("name: \"t\",", "name: \"t\",\n    colour: 3,");
+    let unknown = scene_text(CUCUMBER, "Settle(1.0)").replace("name: \"t\",", "name: \"t\",\n    colour: 3,");
     let msg = parse_err(&unknown).to_string();
-    assert!(
-        msg.starts_with("bad.ron:3:") && msg.contains("colour"),
-        "{msg}"
-    );
+    assert!(msg.starts_with("bad.ron:3:") && msg.contains("colour"), "{msg}");
 
     let bad_step = scene_text(CUCUMBER, "Chop(1.0)");
     let msg = parse_err(&bad_step).to_string();
-    assert!(
-        msg.starts_with("bad.ron:7:") && msg.contains("Chop"),
-        "{msg}"
-    );
+    assert!(msg.starts_with("bad.ron:7:") && msg.contains("Chop"), "{msg}");
 }
 
 #[test]
@@ -75,23 +65,17 @@ fn out_of_range_values_name_their_field() {
     ];
     for (text, field) in cases {
         match parse_err(&text) {
-            SceneError::Invalid {
-                field: f, message, ..
-            } => {
+            SceneError::Invalid { field: f, message, .. } => {
                 assert_eq!(f, field, "{message}");
                 assert!(!message.is_empty());
             }
             other => panic!("expected an invalid-field error for {field}, got {other}"),
         }
     }
-    let e = parse_err(&scene_text(
-        &CUCUMBER.replace("x: 0.0, y", "x: 0.3, y"),
-        "Settle(1.0)",
-    ));
+    let e = parse_err(&scene_text(&CUCUMBER.replace("x: 0.0, y", "x: 0.3, y"), "Settle(1.0)"));
     assert!(
-        e.to_string().starts_with(
-            "bad.ron: ingredients[0].pose.x: 0.3 puts the cucumber over the board's edge"
-        ),
+        e.to_string()
+            .starts_with("bad.ron: ingredients[0].pose.x: 0.3 puts the cucumber over the board's edge"),
         "{e}"
     );
 }
@@ -110,14 +94,9 @@ fn an_infeasible_cut_stops_the_script_with_its_reason_and_keeps_earlier_exports(
     );
     let scene = Scene::parse(&text, "t.ron").expect("valid");
     let dir = tempfile::tempdir().expect("tmp");
-    let err = SceneRun::new(scene, dir.path())
-        .run(|_, _| {})
-        .expect_err("misses");
+    let err = SceneRun::new(scene, dir.path()).run(|_, _| {}).expect_err("misses");
     assert!(matches!(err, RunError::Script(_)), "{err}");
-    assert_eq!(
-        err.to_string(),
-        "script[2]: the cut is infeasible: the cut misses every fragment"
-    );
+    assert_eq!(err.to_string(), "script[2]: the cut is infeasible: the cut misses every fragment");
     let before = dir.path().join("before.glb");
     assert!(before.exists(), "the earlier export survives");
     gltf::Gltf::from_slice(&std::fs::read(&before).expect("read")).expect("a valid glb");
@@ -127,10 +106,7 @@ fn an_infeasible_cut_stops_the_script_with_its_reason_and_keeps_earlier_exports(
         .filter_map(Result::ok)
         .filter(|e| e.path().extension().is_some_and(|x| x == "tmp"))
         .collect();
-    assert!(
-        leftovers.is_empty(),
-        "temporary files left behind: {leftovers:?}"
-    );
+    assert!(leftovers.is_empty(), "temporary files left behind: {leftovers:?}");
 }
 
 #[test]
@@ -138,11 +114,6 @@ fn a_cut_into_the_board_is_rejected_with_its_reason() {
     let text = scene_text(CUCUMBER, "Cut((x: 0.0, z: 0.002, pitch: 0.1))");
     let scene = Scene::parse(&text, "t.ron").expect("valid");
     let dir = tempfile::tempdir().expect("tmp");
-    let err = SceneRun::new(scene, dir.path())
-        .run(|_, _| {})
-        .expect_err("board");
-    assert!(
-        err.to_string().contains("the blade would enter the board"),
-        "{err}"
-    );
+    let err = SceneRun::new(scene, dir.path()).run(|_, _| {}).expect_err("board");
+    assert!(err.to_string().contains("the blade would enter the board"), "{err}");
 }

@@ -25,21 +25,14 @@ fn record_rejections(mut r: MessageReader<CutRejected>, mut log: ResMut<Rejectio
 struct Lcg(u64);
 impl Lcg {
     fn range(&mut self, lo: f64, hi: f64) -> f64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
+        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
         lo + (hi - lo) * (((self.0 >> 11) as f64) / ((1u64 << 53) as f64))
     }
 }
 
 fn total_volume(sim: &mut SceneRun) -> f64 {
     let world = sim.app().world_mut();
-    world
-        .query::<&Fragment>()
-        .iter(world)
-        .map(|f| f.volume)
-        .sum()
+    world.query::<&Fragment>().iter(world).map(|f| f.volume).sum()
 }
 
 #[test]
@@ -55,13 +48,9 @@ fn sequential_cuts_at_random_orientations() {
     .iter()
     .enumerate()
     {
-        let ingredient =
-            format!("(shape: {shape}, skin: (0.6, 0.4, 0.2), flesh: (0.9, 0.9, 0.7)),");
-        let scene = Scene::parse(
-            &common::scene_text(&ingredient, "Settle(0.3),"),
-            "trial.ron",
-        )
-        .expect("valid");
+        let ingredient = format!("(shape: {shape}, skin: (0.6, 0.4, 0.2), flesh: (0.9, 0.9, 0.7)),");
+        let scene =
+            Scene::parse(&common::scene_text(&ingredient, "Settle(0.3),"), "trial.ron").expect("valid");
         let origin = scene.file.kitchen.board_origin();
         let dir = tempfile::tempdir().expect("tmp");
         let mut sim = SceneRun::new(scene, dir.path());
@@ -80,12 +69,8 @@ fn sequential_cuts_at_random_orientations() {
                 .iter(world)
                 .max_by(|a, b| a.0.volume.total_cmp(&b.0.volume))
                 .map(|(f, p)| {
-                    let top = f
-                        .mesh
-                        .positions
-                        .iter()
-                        .map(|q| p.transform_point(*q).z)
-                        .fold(f64::MIN, f64::max);
+                    let top =
+                        f.mesh.positions.iter().map(|q| p.transform_point(*q).z).fold(f64::MIN, f64::max);
                     (p.translation.as_dvec3() - origin, top - origin.z)
                 })
                 .expect("a fragment");
@@ -102,18 +87,13 @@ fn sequential_cuts_at_random_orientations() {
                 b: rng.range(-0.012, 0.012),
             };
             let before = sim.app().world().resource::<CutStats>().splits;
-            sim.app().world_mut().write_message(RequestCut {
-                manipulation: m,
-                cut: requested,
-            });
+            sim.app().world_mut().write_message(RequestCut { manipulation: m, cut: requested });
             requested += 1;
             // Stroke, then settle (at most 2 s).
             for _ in 0..2000 {
                 sim.step();
                 let world = sim.app().world();
-                if world.resource::<KnifeMotion>().is_idle()
-                    && world.resource::<Physics>().all_asleep()
-                {
+                if world.resource::<KnifeMotion>().is_idle() && world.resource::<Physics>().all_asleep() {
                     break;
                 }
             }
@@ -139,10 +119,7 @@ fn sequential_cuts_at_random_orientations() {
             assert!(health.is_ok(), "trial {trial} cut {k} ({m:?}): {health:?}");
         }
         let end = total_volume(&mut sim);
-        assert!(
-            ((end - start) / start).abs() < 1e-9,
-            "trial {trial}: volume {start} -> {end}"
-        );
+        assert!(((end - start) / start).abs() < 1e-9, "trial {trial}: volume {start} -> {end}");
         let world = sim.app().world();
         for r in &world.resource::<Rejections>().0 {
             eprintln!("trial {trial}: rejected: {r}");
@@ -152,8 +129,5 @@ fn sequential_cuts_at_random_orientations() {
             );
         }
     }
-    assert!(
-        made * 2 >= requested,
-        "only {made} of {requested} aimed cuts were made"
-    );
+    assert!(made * 2 >= requested, "only {made} of {requested} aimed cuts were made");
 }

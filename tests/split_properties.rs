@@ -39,8 +39,7 @@ fn grid_mesh(nu: usize, nv: usize, periodic_v: bool, f: impl Fn(f64, f64) -> DVe
         m.positions.push(f(0.0, 1.0));
         for i in 0..nu {
             m.triangles.push([0, idx(0, i + 1), idx(0, i)]);
-            m.triangles
-                .push([south, idx(rows - 1, i), idx(rows - 1, i + 1)]);
+            m.triangles.push([south, idx(rows - 1, i), idx(rows - 1, i + 1)]);
         }
     }
     m.tags = vec![FaceTag::Skin; m.triangles.len()];
@@ -61,11 +60,7 @@ fn bumpy(seed: [f64; 6], n: usize) -> Mesh {
             * (1.0
                 + 0.35 * (seed[0] * th + seed[1]).sin() * (seed[2] * ph + seed[3]).sin()
                 + 0.2 * (seed[4] * th).cos() * (seed[5] * ph).sin());
-        DVec3::new(
-            r * ph.sin() * th.cos(),
-            r * ph.sin() * th.sin(),
-            r * ph.cos(),
-        )
+        DVec3::new(r * ph.sin() * th.cos(), r * ph.sin() * th.sin(), r * ph.cos())
     })
 }
 
@@ -83,11 +78,7 @@ fn hull(points: &[DVec3]) -> Mesh {
     let pts: Vec<_> = points.iter().map(|p| p.as_vec3()).collect();
     let (v, t) = convex_hull(&pts);
     let positions: Vec<DVec3> = v.iter().map(|p| p.as_dvec3()).collect();
-    Mesh {
-        tags: vec![FaceTag::Skin; t.len()],
-        positions,
-        triangles: t,
-    }
+    Mesh { tags: vec![FaceTag::Skin; t.len()], positions, triangles: t }
 }
 
 fn unit(theta: f64, phi: f64) -> DVec3 {
@@ -95,48 +86,28 @@ fn unit(theta: f64, phi: f64) -> DVec3 {
 }
 
 fn check_split(mesh: &Mesh, plane: &Plane) -> Result<(), TestCaseError> {
-    mesh.check_closed()
-        .map_err(|e| TestCaseError::fail(format!("input not closed: {e}")))?;
+    mesh.check_closed().map_err(|e| TestCaseError::fail(format!("input not closed: {e}")))?;
     let opts = SplitOptions::default();
     let parent = mesh.volume();
     match split(mesh, plane, &opts) {
         Ok(SplitResult::Pair { negative, positive }) => {
-            negative
-                .check_closed()
-                .map_err(|e| TestCaseError::fail(format!("negative: {e}")))?;
-            positive
-                .check_closed()
-                .map_err(|e| TestCaseError::fail(format!("positive: {e}")))?;
+            negative.check_closed().map_err(|e| TestCaseError::fail(format!("negative: {e}")))?;
+            positive.check_closed().map_err(|e| TestCaseError::fail(format!("positive: {e}")))?;
             let sum = negative.volume() + positive.volume();
-            prop_assert!(
-                ((sum - parent) / parent).abs() < 1e-9,
-                "volumes {sum} vs parent {parent}"
-            );
+            prop_assert!(((sum - parent) / parent).abs() < 1e-9, "volumes {sum} vs parent {parent}");
             for p in &negative.positions {
-                prop_assert!(
-                    plane.distance(*p) <= opts.epsilon,
-                    "negative vertex on the positive side"
-                );
+                prop_assert!(plane.distance(*p) <= opts.epsilon, "negative vertex on the positive side");
             }
             for p in &positive.positions {
-                prop_assert!(
-                    plane.distance(*p) >= -opts.epsilon,
-                    "positive vertex on the negative side"
-                );
+                prop_assert!(plane.distance(*p) >= -opts.epsilon, "positive vertex on the negative side");
             }
             // Caps: the new flesh is the same section on both sides; earlier
             // flesh (sequential cuts) is shared between the halves.
-            let (fa, fb) = (
-                negative.area_of(FaceTag::Flesh),
-                positive.area_of(FaceTag::Flesh),
-            );
+            let (fa, fb) = (negative.area_of(FaceTag::Flesh), positive.area_of(FaceTag::Flesh));
             let old = mesh.area_of(FaceTag::Flesh);
             let skin = mesh.area_of(FaceTag::Skin);
             let skin_after = negative.area_of(FaceTag::Skin) + positive.area_of(FaceTag::Skin);
-            prop_assert!(
-                ((skin_after - skin) / skin).abs() < 1e-9,
-                "skin area {skin_after} vs {skin}"
-            );
+            prop_assert!(((skin_after - skin) / skin).abs() < 1e-9, "skin area {skin_after} vs {skin}");
             let new_flesh = fa + fb - old;
             prop_assert!(new_flesh > 0.0, "no cap");
             if old == 0.0 {
@@ -144,18 +115,10 @@ fn check_split(mesh: &Mesh, plane: &Plane) -> Result<(), TestCaseError> {
             }
         }
         Ok(SplitResult::Negative) => {
-            prop_assert!(
-                mesh.positions
-                    .iter()
-                    .all(|p| plane.distance(*p) <= opts.epsilon)
-            );
+            prop_assert!(mesh.positions.iter().all(|p| plane.distance(*p) <= opts.epsilon));
         }
         Ok(SplitResult::Positive) => {
-            prop_assert!(
-                mesh.positions
-                    .iter()
-                    .all(|p| plane.distance(*p) >= -opts.epsilon)
-            );
+            prop_assert!(mesh.positions.iter().all(|p| plane.distance(*p) >= -opts.epsilon));
         }
         Err(e) => return Err(TestCaseError::fail(format!("split failed: {e}"))),
     }
@@ -167,13 +130,8 @@ fn plane_through(mesh: &Mesh, theta: f64, phi: f64, t: f64) -> Plane {
     let (lo, hi) = mesh
         .positions
         .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
-            (a.min(n.dot(*p)), b.max(n.dot(*p)))
-        });
-    Plane {
-        normal: n,
-        offset: lo + (hi - lo) * t,
-    }
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(n.dot(*p)), b.max(n.dot(*p))));
+    Plane { normal: n, offset: lo + (hi - lo) * t }
 }
 
 proptest! {
@@ -250,10 +208,7 @@ proptest! {
 #[test]
 fn torus_cut_through_its_hole_gives_an_annulus_cap() {
     let m = torus(0.05, 0.015, 32);
-    let plane = Plane {
-        normal: DVec3::Z,
-        offset: 0.0,
-    };
+    let plane = Plane { normal: DVec3::Z, offset: 0.0 };
     match split(&m, &plane, &SplitOptions::default()).expect("split") {
         SplitResult::Pair { negative, positive } => {
             negative.check_closed().expect("closed");
@@ -261,10 +216,7 @@ fn torus_cut_through_its_hole_gives_an_annulus_cap() {
             // The cap is an annulus: area between the two circles (as tessellated).
             let area = positive.area_of(FaceTag::Flesh);
             let exact = PI * ((0.065f64).powi(2) - (0.035f64).powi(2));
-            assert!(
-                (area / exact - 1.0).abs() < 0.02,
-                "annulus area {area} vs {exact}"
-            );
+            assert!((area / exact - 1.0).abs() < 0.02, "annulus area {area} vs {exact}");
         }
         other => panic!("expected a pair, got {other:?}"),
     }
@@ -274,30 +226,18 @@ fn torus_cut_through_its_hole_gives_an_annulus_cap() {
 fn a_c_shaped_half_ring_cut_near_its_back_falls_into_two_arms() {
     let m = torus(0.05, 0.015, 32);
     let opts = SplitOptions::default();
-    let across = Plane {
-        normal: DVec3::X,
-        offset: 0.0,
-    };
+    let across = Plane { normal: DVec3::X, offset: 0.0 };
     let c_shape = match split(&m, &across, &opts).expect("split") {
         SplitResult::Pair { negative, .. } => negative,
         other => panic!("expected a pair, got {other:?}"),
     };
     assert_eq!(c_shape.connected_components().len(), 1);
-    let near_back = Plane {
-        normal: DVec3::X,
-        offset: -0.03,
-    };
-    let pieces = mandoline::mesh::split_into_pieces(&c_shape, &near_back, &opts)
-        .expect("split")
-        .expect("crosses");
+    let near_back = Plane { normal: DVec3::X, offset: -0.03 };
+    let pieces =
+        mandoline::mesh::split_into_pieces(&c_shape, &near_back, &opts).expect("split").expect("crosses");
     assert_eq!(pieces.negative.len(), 1, "the back of the C");
     assert_eq!(pieces.positive.len(), 2, "the two arms of the C");
-    let total: f64 = pieces
-        .negative
-        .iter()
-        .chain(&pieces.positive)
-        .map(Mesh::volume)
-        .sum();
+    let total: f64 = pieces.negative.iter().chain(&pieces.positive).map(Mesh::volume).sum();
     assert!(((total - c_shape.volume()) / total).abs() < 1e-9);
     for p in pieces.negative.iter().chain(&pieces.positive) {
         p.check_closed().expect("closed piece");

@@ -46,9 +46,7 @@ pub enum TopologyError {
     OpenEdge(u32, u32),
     /// The same directed edge appears twice: two neighbours wind the same way,
     /// or more than two triangles share the edge.
-    #[error(
-        "edge {0}-{1} is used twice in the same direction (inconsistent winding or a non-manifold edge)"
-    )]
+    #[error("edge {0}-{1} is used twice in the same direction (inconsistent winding or a non-manifold edge)")]
     RepeatedEdge(u32, u32),
     /// A triangle repeats a vertex or refers to a vertex that does not exist.
     #[error("triangle {0} is degenerate or indexes a missing vertex")]
@@ -75,11 +73,7 @@ impl Mesh {
     /// The three corners of triangle `i`.
     pub fn corners(&self, i: usize) -> [DVec3; 3] {
         let [a, b, c] = self.triangles[i];
-        [
-            self.positions[a as usize],
-            self.positions[b as usize],
-            self.positions[c as usize],
-        ]
+        [self.positions[a as usize], self.positions[b as usize], self.positions[c as usize]]
     }
 
     /// A reference point inside the vertex cloud (the mean vertex); volume
@@ -161,14 +155,10 @@ impl Mesh {
     /// is positive.
     pub fn check_closed(&self) -> Result<(), TopologyError> {
         if self.tags.len() != self.triangles.len() {
-            return Err(TopologyError::TagCount {
-                tags: self.tags.len(),
-                triangles: self.triangles.len(),
-            });
+            return Err(TopologyError::TagCount { tags: self.tags.len(), triangles: self.triangles.len() });
         }
         let n = self.positions.len() as u32;
-        let mut directed: HashMap<(u32, u32), u32> =
-            HashMap::with_capacity(self.triangles.len() * 3);
+        let mut directed: HashMap<(u32, u32), u32> = HashMap::with_capacity(self.triangles.len() * 3);
         for (i, t) in self.triangles.iter().enumerate() {
             if t[0] == t[1] || t[1] == t[2] || t[0] == t[2] || t.iter().any(|&v| v >= n) {
                 return Err(TopologyError::BadTriangle(i));
@@ -182,11 +172,8 @@ impl Mesh {
                 }
             }
         }
-        let mut open: Vec<(u32, u32)> = directed
-            .keys()
-            .filter(|(a, b)| !directed.contains_key(&(*b, *a)))
-            .copied()
-            .collect();
+        let mut open: Vec<(u32, u32)> =
+            directed.keys().filter(|(a, b)| !directed.contains_key(&(*b, *a))).copied().collect();
         open.sort_unstable();
         if let Some(&(a, b)) = open.first() {
             return Err(TopologyError::OpenEdge(a, b));
@@ -268,11 +255,7 @@ mod tests {
 
     #[test]
     fn unit_cube_volume_centroid_and_closedness() {
-        let m = Shape::Cuboid {
-            size: DVec3::new(1.0, 2.0, 3.0),
-        }
-        .mesh()
-        .expect("cuboid");
+        let m = Shape::Cuboid { size: DVec3::new(1.0, 2.0, 3.0) }.mesh().expect("cuboid");
         m.check_closed().expect("closed");
         assert!((m.volume() - 6.0).abs() < 1e-12);
         assert!(m.centroid().length() < 1e-12);
@@ -285,10 +268,7 @@ mod tests {
         for t in &mut flipped.triangles {
             t.swap(1, 2);
         }
-        assert!(matches!(
-            flipped.check_closed(),
-            Err(TopologyError::NonPositiveVolume(_))
-        ));
+        assert!(matches!(flipped.check_closed(), Err(TopologyError::NonPositiveVolume(_))));
         m.triangles.pop();
         m.tags.pop();
         assert!(matches!(m.check_closed(), Err(TopologyError::OpenEdge(..))));

@@ -85,10 +85,7 @@ pub struct Tessellation {
 
 impl Default for Tessellation {
     fn default() -> Self {
-        Self {
-            segments: 32,
-            rings: 24,
-        }
+        Self { segments: 32, rings: 24 }
     }
 }
 
@@ -119,11 +116,7 @@ impl Shape {
                 }
                 Ok(())
             }
-            Shape::Carrot {
-                length,
-                radius,
-                tip_radius,
-            } => {
+            Shape::Carrot { length, radius, tip_radius } => {
                 positive("length", length)?;
                 positive("radius", radius)?;
                 positive("tip_radius", tip_radius)?;
@@ -164,18 +157,10 @@ impl Shape {
     pub fn mesh_with(&self, tess: Tessellation) -> Result<Mesh, ShapeError> {
         self.validate()?;
         if tess.segments < 3 {
-            return Err(ShapeError::TooCoarse {
-                field: "segments",
-                value: tess.segments,
-                min: 3,
-            });
+            return Err(ShapeError::TooCoarse { field: "segments", value: tess.segments, min: 3 });
         }
         if tess.rings < 2 {
-            return Err(ShapeError::TooCoarse {
-                field: "rings",
-                value: tess.rings,
-                min: 2,
-            });
+            return Err(ShapeError::TooCoarse { field: "rings", value: tess.rings, min: 2 });
         }
         let seg = tess.segments as usize;
         let rings = tess.rings as usize;
@@ -192,11 +177,7 @@ impl Shape {
                 let r = |u: f64| radius * 1f64.min((u / u0).sqrt()).min(((1.0 - u) / u0).sqrt());
                 lathe(&sampled_profile(length, rings, r), seg, DVec3::ONE)
             }
-            Shape::Carrot {
-                length,
-                radius,
-                tip_radius,
-            } => {
+            Shape::Carrot { length, radius, tip_radius } => {
                 let u0 = (0.5 * radius / length).min(0.5);
                 let u1 = (tip_radius / length).min(0.5);
                 let r = |u: f64| {
@@ -256,20 +237,11 @@ fn lathe(profile: &[(f64, f64)], segments: usize, scale: DVec3) -> Mesh {
     let ring = |i: usize, j: usize| (1 + i * segments + j % segments) as u32;
     for j in 0..segments {
         m.triangles.push([0, ring(0, j), ring(0, j + 1)]);
-        m.triangles.push([
-            last_pole,
-            ring(ring_count - 1, j + 1),
-            ring(ring_count - 1, j),
-        ]);
+        m.triangles.push([last_pole, ring(ring_count - 1, j + 1), ring(ring_count - 1, j)]);
     }
     for i in 0..ring_count - 1 {
         for j in 0..segments {
-            let (a, b, c, d) = (
-                ring(i, j),
-                ring(i, j + 1),
-                ring(i + 1, j),
-                ring(i + 1, j + 1),
-            );
+            let (a, b, c, d) = (ring(i, j), ring(i, j + 1), ring(i + 1, j), ring(i + 1, j + 1));
             m.triangles.push([a, c, d]);
             m.triangles.push([a, d, b]);
         }
@@ -305,15 +277,8 @@ fn cuboid(size: DVec3) -> Mesh {
         [0, 4, 6, 2], // -x
         [1, 3, 7, 5], // +x
     ];
-    let triangles = quads
-        .iter()
-        .flat_map(|q| [[q[0], q[1], q[2]], [q[0], q[2], q[3]]])
-        .collect::<Vec<_>>();
-    Mesh {
-        tags: vec![FaceTag::Skin; triangles.len()],
-        positions,
-        triangles,
-    }
+    let triangles = quads.iter().flat_map(|q| [[q[0], q[1], q[2]], [q[0], q[2], q[3]]]).collect::<Vec<_>>();
+    Mesh { tags: vec![FaceTag::Skin; triangles.len()], positions, triangles }
 }
 
 #[cfg(test)]
@@ -322,25 +287,11 @@ mod tests {
 
     fn all_shapes() -> Vec<Shape> {
         vec![
-            Shape::Cuboid {
-                size: DVec3::new(0.1, 0.05, 0.03),
-            },
-            Shape::Cylinder {
-                length: 0.12,
-                radius: 0.025,
-            },
-            Shape::Cucumber {
-                length: 0.2,
-                radius: 0.02,
-            },
-            Shape::Carrot {
-                length: 0.16,
-                radius: 0.018,
-                tip_radius: 0.004,
-            },
-            Shape::Potato {
-                size: DVec3::new(0.09, 0.06, 0.05),
-            },
+            Shape::Cuboid { size: DVec3::new(0.1, 0.05, 0.03) },
+            Shape::Cylinder { length: 0.12, radius: 0.025 },
+            Shape::Cucumber { length: 0.2, radius: 0.02 },
+            Shape::Carrot { length: 0.16, radius: 0.018, tip_radius: 0.004 },
+            Shape::Potato { size: DVec3::new(0.09, 0.06, 0.05) },
         ]
     }
 
@@ -348,8 +299,7 @@ mod tests {
     fn every_shape_is_closed_and_outward() {
         for s in all_shapes() {
             let m = s.mesh().expect("mesh");
-            m.check_closed()
-                .unwrap_or_else(|e| panic!("{}: {e}", s.kind()));
+            m.check_closed().unwrap_or_else(|e| panic!("{}: {e}", s.kind()));
             let (lo, hi) = m.bounds();
             assert!((lo + hi).length() < 1e-9, "{} not centred", s.kind());
         }
@@ -357,50 +307,24 @@ mod tests {
 
     #[test]
     fn volumes_match_formulas() {
-        let cyl = Shape::Cylinder {
-            length: 0.12,
-            radius: 0.025,
-        }
-        .mesh_with(Tessellation {
-            segments: 256,
-            rings: 4,
-        });
+        let cyl = Shape::Cylinder { length: 0.12, radius: 0.025 }
+            .mesh_with(Tessellation { segments: 256, rings: 4 });
         let exact = PI * 0.025f64.powi(2) * 0.12;
         assert!((cyl.expect("cyl").volume() / exact - 1.0).abs() < 1e-3);
-        let pot = Shape::Potato {
-            size: DVec3::new(0.09, 0.06, 0.05),
-        }
-        .mesh_with(Tessellation {
-            segments: 256,
-            rings: 256,
-        })
-        .expect("potato");
+        let pot = Shape::Potato { size: DVec3::new(0.09, 0.06, 0.05) }
+            .mesh_with(Tessellation { segments: 256, rings: 256 })
+            .expect("potato");
         let exact = 4.0 / 3.0 * PI * 0.045 * 0.03 * 0.025;
         assert!((pot.volume() / exact - 1.0).abs() < 1e-3);
     }
 
     #[test]
     fn bad_sizes_name_the_parameter() {
-        let e = Shape::Cylinder {
-            length: 0.1,
-            radius: -0.01,
-        }
-        .validate()
-        .expect_err("negative");
+        let e = Shape::Cylinder { length: 0.1, radius: -0.01 }.validate().expect_err("negative");
         assert!(e.to_string().contains("radius"), "{e}");
-        let e = Shape::Carrot {
-            length: 0.1,
-            radius: 0.01,
-            tip_radius: 0.02,
-        }
-        .validate()
-        .expect_err("tip");
+        let e = Shape::Carrot { length: 0.1, radius: 0.01, tip_radius: 0.02 }.validate().expect_err("tip");
         assert!(e.to_string().contains("tip_radius"), "{e}");
-        let e = Shape::Cuboid {
-            size: DVec3::new(0.1, 0.0, 0.1),
-        }
-        .mesh()
-        .expect_err("zero");
+        let e = Shape::Cuboid { size: DVec3::new(0.1, 0.0, 0.1) }.mesh().expect_err("zero");
         assert!(e.to_string().contains("size.y"), "{e}");
     }
 }

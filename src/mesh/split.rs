@@ -36,10 +36,7 @@ impl Plane {
     /// The plane through `point` with normal `normal` (normalised here).
     pub fn from_point_normal(point: DVec3, normal: DVec3) -> Plane {
         let n = normal.normalize();
-        Plane {
-            normal: n,
-            offset: n.dot(point),
-        }
+        Plane { normal: n, offset: n.dot(point) }
     }
 
     /// Signed distance of `p` from the plane, metres (positive on the normal side).
@@ -87,11 +84,7 @@ pub struct SplitOptions {
 
 impl Default for SplitOptions {
     fn default() -> Self {
-        Self {
-            epsilon: 1e-9,
-            min_thickness: 1e-3,
-            min_volume: 1e-8,
-        }
+        Self { epsilon: 1e-9, min_thickness: 1e-3, min_volume: 1e-8 }
     }
 }
 
@@ -131,9 +124,7 @@ pub enum SplitError {
         min: f64,
     },
     /// A piece would be smaller than the minimum volume.
-    #[error(
-        "a {side} piece would be {volume:.3e} m^3, under the minimum of {min:.3e} m^3 (a crumb)"
-    )]
+    #[error("a {side} piece would be {volume:.3e} m^3, under the minimum of {min:.3e} m^3 (a crumb)")]
     TooSmall {
         /// Which piece.
         side: Side,
@@ -144,9 +135,7 @@ pub enum SplitError {
     },
     /// The section could not be capped into a closed piece (a degenerate or
     /// self-touching section beyond the tolerances).
-    #[error(
-        "the cross-section could not be capped ({0}); nudge the cut plane by a fraction of a millimetre"
-    )]
+    #[error("the cross-section could not be capped ({0}); nudge the cut plane by a fraction of a millimetre")]
     Capping(String),
     /// The plane is not finite or its normal is not unit length.
     #[error("the cut plane is invalid (normal {0:?}); its normal must be finite and non-zero")]
@@ -163,15 +152,8 @@ enum Class {
 /// Splits `mesh` by `plane` into two closed halves (each possibly several
 /// connected pieces). Halves are not checked against the minimum sizes; see
 /// [`split_into_pieces`].
-pub fn split(
-    mesh: &Mesh,
-    plane: &Plane,
-    opts: &SplitOptions,
-) -> Result<SplitResult<Mesh>, SplitError> {
-    if !plane.normal.is_finite()
-        || (plane.normal.length() - 1.0).abs() > 1e-6
-        || !plane.offset.is_finite()
-    {
+pub fn split(mesh: &Mesh, plane: &Plane, opts: &SplitOptions) -> Result<SplitResult<Mesh>, SplitError> {
+    if !plane.normal.is_finite() || (plane.normal.length() - 1.0).abs() > 1e-6 || !plane.offset.is_finite() {
         return Err(SplitError::BadPlane(plane.normal));
     }
     let dist: Vec<f64> = mesh.positions.iter().map(|p| plane.distance(*p)).collect();
@@ -202,11 +184,7 @@ pub fn split(
 
     for (ti, tri) in mesh.triangles.iter().enumerate() {
         let tag = mesh.tags[ti];
-        let c = [
-            class[tri[0] as usize],
-            class[tri[1] as usize],
-            class[tri[2] as usize],
-        ];
+        let c = [class[tri[0] as usize], class[tri[1] as usize], class[tri[2] as usize]];
         let has_pos = c.contains(&Class::Pos);
         let has_neg = c.contains(&Class::Neg);
         match (has_pos, has_neg) {
@@ -227,10 +205,7 @@ pub fn split(
                         if ci == keep || ci == Class::On {
                             poly.push(i);
                         }
-                        let crosses = matches!(
-                            (ci, cj),
-                            (Class::Pos, Class::Neg) | (Class::Neg, Class::Pos)
-                        );
+                        let crosses = matches!((ci, cj), (Class::Pos, Class::Neg) | (Class::Neg, Class::Pos));
                         if crosses {
                             let key = (i.min(j), i.max(j));
                             let v = *edge_point.entry(key).or_insert_with(|| {
@@ -286,55 +261,30 @@ pub fn split_into_pieces(
         return Ok(None);
     }
     if hi < opts.min_thickness {
-        return Err(SplitError::TooThin {
-            side: Side::Positive,
-            thickness: hi,
-            min: opts.min_thickness,
-        });
+        return Err(SplitError::TooThin { side: Side::Positive, thickness: hi, min: opts.min_thickness });
     }
     if -lo < opts.min_thickness {
-        return Err(SplitError::TooThin {
-            side: Side::Negative,
-            thickness: -lo,
-            min: opts.min_thickness,
-        });
+        return Err(SplitError::TooThin { side: Side::Negative, thickness: -lo, min: opts.min_thickness });
     }
     let (negative, positive) = match split(mesh, plane, opts)? {
         SplitResult::Pair { negative, positive } => (negative, positive),
         SplitResult::Negative | SplitResult::Positive => return Ok(None),
     };
-    let mut out = Pieces {
-        negative: negative.connected_components(),
-        positive: positive.connected_components(),
-    };
-    for (side, list) in [
-        (Side::Negative, &mut out.negative),
-        (Side::Positive, &mut out.positive),
-    ] {
+    let mut out =
+        Pieces { negative: negative.connected_components(), positive: positive.connected_components() };
+    for (side, list) in [(Side::Negative, &mut out.negative), (Side::Positive, &mut out.positive)] {
         for piece in list.iter() {
-            let (a, b) =
-                piece
-                    .positions
-                    .iter()
-                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
-                        let d = plane.distance(*p);
-                        (a.min(d), b.max(d))
-                    });
+            let (a, b) = piece.positions.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
+                let d = plane.distance(*p);
+                (a.min(d), b.max(d))
+            });
             let thickness = b - a;
             if thickness < opts.min_thickness {
-                return Err(SplitError::TooThin {
-                    side,
-                    thickness,
-                    min: opts.min_thickness,
-                });
+                return Err(SplitError::TooThin { side, thickness, min: opts.min_thickness });
             }
             let volume = piece.volume();
             if volume < opts.min_volume {
-                return Err(SplitError::TooSmall {
-                    side,
-                    volume,
-                    min: opts.min_volume,
-                });
+                return Err(SplitError::TooSmall { side, volume, min: opts.min_volume });
             }
         }
     }
@@ -369,11 +319,8 @@ fn close_side(
     if let Some((&(a, b), _)) = planar.iter().find(|(_, n)| **n > 1) {
         return Err(SplitError::OpenInput(TopologyError::RepeatedEdge(a, b)));
     }
-    let mut boundary: Vec<(u32, u32)> = planar
-        .keys()
-        .filter(|(a, b)| !planar.contains_key(&(*b, *a)))
-        .copied()
-        .collect();
+    let mut boundary: Vec<(u32, u32)> =
+        planar.keys().filter(|(a, b)| !planar.contains_key(&(*b, *a))).copied().collect();
     boundary.sort_unstable();
 
     let mut all: Vec<([u32; 3], FaceTag)> = tris.to_vec();
@@ -384,8 +331,7 @@ fn close_side(
             Side::Negative => plane.normal,
         };
         let cap_tris = cap(positions, &boundary, outward)?;
-        verify_cap(&boundary, &cap_tris)
-            .map_err(|e| SplitError::Capping(format!("{side} half: {e}")))?;
+        verify_cap(&boundary, &cap_tris).map_err(|e| SplitError::Capping(format!("{side} half: {e}")))?;
         all.extend(cap_tris.into_iter().map(|t| (t, FaceTag::Flesh)));
     }
 
@@ -414,8 +360,7 @@ fn close_side(
 /// exactly one cap edge (b, a), and every other cap edge by its reverse in
 /// the cap.
 fn verify_cap(boundary: &[(u32, u32)], cap: &[[u32; 3]]) -> Result<(), TopologyError> {
-    let mut edges: HashMap<(u32, u32), u32> =
-        HashMap::with_capacity(cap.len() * 3 + boundary.len());
+    let mut edges: HashMap<(u32, u32), u32> = HashMap::with_capacity(cap.len() * 3 + boundary.len());
     for t in cap {
         if t[0] == t[1] || t[1] == t[2] || t[0] == t[2] {
             return Err(TopologyError::BadTriangle(0));
@@ -440,11 +385,7 @@ fn verify_cap(boundary: &[(u32, u32)], cap: &[[u32; 3]]) -> Result<(), TopologyE
 
 /// Triangulates the region bounded by `boundary` (directed edges in the
 /// plane), wound so that each triangle's normal is `outward`.
-fn cap(
-    positions: &[DVec3],
-    boundary: &[(u32, u32)],
-    outward: DVec3,
-) -> Result<Vec<[u32; 3]>, SplitError> {
+fn cap(positions: &[DVec3], boundary: &[(u32, u32)], outward: DVec3) -> Result<Vec<[u32; 3]>, SplitError> {
     // A right-handed basis (u, v) of the plane seen from `outward`.
     let w = outward.normalize();
     let helper = if w.x.abs() < 0.9 { DVec3::X } else { DVec3::Y };
@@ -480,9 +421,7 @@ fn cap(
         )));
     }
     if conflicts > 0 {
-        return Err(SplitError::Capping(format!(
-            "{conflicts} section edges cross each other"
-        )));
+        return Err(SplitError::Capping(format!("{conflicts} section edges cross each other")));
     }
 
     // Inside = odd number of constraint edges crossed from the outer face.
@@ -561,36 +500,17 @@ mod tests {
         assert!((p.volume() - 0.5).abs() < 1e-12);
         // A face of the cube lying in the plane: nothing to cut.
         let face = Plane::from_point_normal(DVec3::new(0.5, 0.0, 0.0), DVec3::X);
-        assert_eq!(
-            split(&m, &face, &SplitOptions::default()).expect("split"),
-            SplitResult::Negative
-        );
+        assert_eq!(split(&m, &face, &SplitOptions::default()).expect("split"), SplitResult::Negative);
     }
 
     #[test]
     fn grazing_cuts_are_refused_with_a_reason() {
-        let m = Shape::Cuboid {
-            size: DVec3::splat(0.02),
-        }
-        .mesh()
-        .expect("cube");
+        let m = Shape::Cuboid { size: DVec3::splat(0.02) }.mesh().expect("cube");
         let plane = Plane::from_point_normal(DVec3::new(0.0099, 0.0, 0.0), DVec3::X);
         let e = split_into_pieces(&m, &plane, &SplitOptions::default()).expect_err("thin");
-        assert!(
-            matches!(
-                e,
-                SplitError::TooThin {
-                    side: Side::Positive,
-                    ..
-                }
-            ),
-            "{e}"
-        );
+        assert!(matches!(e, SplitError::TooThin { side: Side::Positive, .. }), "{e}");
         assert!(e.to_string().contains("grazing"));
         let miss = Plane::from_point_normal(DVec3::new(0.5, 0.0, 0.0), DVec3::X);
-        assert_eq!(
-            split_into_pieces(&m, &miss, &SplitOptions::default()).expect("miss"),
-            None
-        );
+        assert_eq!(split_into_pieces(&m, &miss, &SplitOptions::default()).expect("miss"), None);
     }
 }

@@ -96,8 +96,7 @@ impl CameraModel {
     pub fn view_projection(&self) -> Mat4 {
         let aspect = self.width as f32 / self.height as f32;
         // wgpu's NDC: y up, depth in [0, 1] (the Direct3D convention).
-        let proj =
-            glam::camera::rh::proj::directx::perspective(self.fov_y(), aspect, self.near, self.far);
+        let proj = glam::camera::rh::proj::directx::perspective(self.fov_y(), aspect, self.near, self.far);
         proj * glam::camera::rh::view::look_to_mat4(self.eye, self.forward, self.up)
     }
 }

@@ -74,10 +74,7 @@ impl GpuRenderer {
             required_limits: wgpu::Limits::downlevel_defaults().using_resolution(adapter.limits()),
             ..Default::default()
         }))
-        .map_err(|e| RenderError::Device {
-            adapter: info.name.clone(),
-            message: e.to_string(),
-        })?;
+        .map_err(|e| RenderError::Device { adapter: info.name.clone(), message: e.to_string() })?;
 
         let shader = device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some("mandoline shader"),
@@ -105,10 +102,7 @@ impl GpuRenderer {
         let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("uniforms"),
             layout: &layout,
-            entries: &[wgpu::BindGroupEntry {
-                binding: 0,
-                resource: uniforms.as_entire_binding(),
-            }],
+            entries: &[wgpu::BindGroupEntry { binding: 0, resource: uniforms.as_entire_binding() }],
         });
         let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
             label: Some("mandoline"),
@@ -177,16 +171,9 @@ impl GpuRenderer {
     }
 
     fn targets(&mut self, height: u32, width: u32) -> &Targets {
-        let fits = self
-            .targets
-            .as_ref()
-            .is_some_and(|t| t.height == height && t.width == width);
+        let fits = self.targets.as_ref().is_some_and(|t| t.height == height && t.width == width);
         if !fits {
-            let size = wgpu::Extent3d {
-                width,
-                height,
-                depth_or_array_layers: 1,
-            };
+            let size = wgpu::Extent3d { width, height, depth_or_array_layers: 1 };
             let texture = |format, usage, label| {
                 self.device.create_texture(&wgpu::TextureDescriptor {
                     label: Some(label),
@@ -200,8 +187,8 @@ impl GpuRenderer {
                 })
             };
             let out = wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::COPY_SRC;
-            let padded_row = (4 * width).div_ceil(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT)
-                * wgpu::COPY_BYTES_PER_ROW_ALIGNMENT;
+            let padded_row =
+                (4 * width).div_ceil(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT) * wgpu::COPY_BYTES_PER_ROW_ALIGNMENT;
             let readback = |label| {
                 self.device.create_buffer(&wgpu::BufferDescriptor {
                     label: Some(label),
@@ -215,11 +202,7 @@ impl GpuRenderer {
                 width,
                 colour: texture(COLOUR_FORMAT, out, "colour"),
                 depth: texture(DEPTH_FORMAT, out, "metric depth"),
-                zbuffer: texture(
-                    ZBUFFER_FORMAT,
-                    wgpu::TextureUsages::RENDER_ATTACHMENT,
-                    "z-buffer",
-                ),
+                zbuffer: texture(ZBUFFER_FORMAT, wgpu::TextureUsages::RENDER_ATTACHMENT, "z-buffer"),
                 colour_readback: readback("colour readback"),
                 depth_readback: readback("depth readback"),
                 padded_row,
@@ -247,11 +230,7 @@ impl Renderer for GpuRenderer {
             .zip(&scene.normals)
             .zip(&scene.albedo)
             .flat_map(|((tri, n), c)| {
-                tri.map(|p| Vertex {
-                    position: p.to_array(),
-                    normal: n.to_array(),
-                    albedo: *c,
-                })
+                tri.map(|p| Vertex { position: p.to_array(), normal: n.to_array(), albedo: *c })
             })
             .collect();
         let bytes: &[u8] = bytemuck::cast_slice(&vertices);
@@ -274,8 +253,7 @@ impl Renderer for GpuRenderer {
             towards_light: l.towards_light.extend(0.0).to_array(),
             weights: [l.ambient, l.diffuse, 0.0, 0.0],
         };
-        self.queue
-            .write_buffer(&self.uniforms, 0, bytemuck::bytes_of(&uniforms));
+        self.queue.write_buffer(&self.uniforms, 0, bytemuck::bytes_of(&uniforms));
         if let Some((buf, _)) = &self.vertices {
             self.queue.write_buffer(buf, 0, bytes);
         }
@@ -286,11 +264,8 @@ impl Renderer for GpuRenderer {
             t.depth.create_view(&Default::default()),
             t.zbuffer.create_view(&Default::default()),
         );
-        let mut encoder = self
-            .device
-            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                label: Some("frame"),
-            });
+        let mut encoder =
+            self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("frame") });
         {
             let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
                 label: Some("frame"),
@@ -335,10 +310,7 @@ impl Renderer for GpuRenderer {
                 pass.draw(0..vertices.len() as u32, 0..1);
             }
         }
-        for (texture, buffer) in [
-            (&t.colour, &t.colour_readback),
-            (&t.depth, &t.depth_readback),
-        ] {
+        for (texture, buffer) in [(&t.colour, &t.colour_readback), (&t.depth, &t.depth_readback)] {
             encoder.copy_texture_to_buffer(
                 wgpu::TexelCopyTextureInfo {
                     texture,
@@ -354,11 +326,7 @@ impl Renderer for GpuRenderer {
                         rows_per_image: Some(h),
                     },
                 },
-                wgpu::Extent3d {
-                    width: w,
-                    height: h,
-                    depth_or_array_layers: 1,
-                },
+                wgpu::Extent3d { width: w, height: h, depth_or_array_layers: 1 },
             );
         }
         self.queue.submit([encoder.finish()]);
@@ -370,9 +338,7 @@ impl Renderer for GpuRenderer {
                 let _ = tx.send(r);
             });
         }
-        self.device
-            .poll(wgpu::PollType::wait_indefinitely())
-            .map_err(|e| RenderError::Gpu(e.to_string()))?;
+        self.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| RenderError::Gpu(e.to_string()))?;
         for _ in 0..2 {
             rx.recv()
                 .map_err(|e| RenderError::Gpu(e.to_string()))?
@@ -385,11 +351,8 @@ impl Renderer for GpuRenderer {
                 .slice(..)
                 .get_mapped_range()
                 .map_err(|e| RenderError::Gpu(e.to_string()))?;
-            let depth = t
-                .depth_readback
-                .slice(..)
-                .get_mapped_range()
-                .map_err(|e| RenderError::Gpu(e.to_string()))?;
+            let depth =
+                t.depth_readback.slice(..).get_mapped_range().map_err(|e| RenderError::Gpu(e.to_string()))?;
             for i in 0..h as usize {
                 let row = i * t.padded_row as usize;
                 for j in 0..w as usize {
@@ -411,9 +374,6 @@ impl Renderer for GpuRenderer {
     }
 
     fn describe(&self) -> String {
-        format!(
-            "wgpu {:?} on {} ({:?})",
-            self.adapter.backend, self.adapter.name, self.adapter.device_type
-        )
+        format!("wgpu {:?} on {} ({:?})", self.adapter.backend, self.adapter.name, self.adapter.device_type)
     }
 }

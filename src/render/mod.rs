@@ -33,11 +33,7 @@ pub struct Lighting {
 impl Default for Lighting {
     /// A light above and in front of the board, on the camera's side.
     fn default() -> Self {
-        Self {
-            towards_light: Vec3::new(0.25, -0.45, 1.0).normalize(),
-            ambient: 0.35,
-            diffuse: 0.65,
-        }
+        Self { towards_light: Vec3::new(0.25, -0.45, 1.0).normalize(), ambient: 0.35, diffuse: 0.65 }
     }
 }
 
@@ -98,12 +94,7 @@ impl Frame {
     /// An empty (black, no-hit) frame.
     pub fn blank(height: u32, width: u32) -> Self {
         let n = (height * width) as usize;
-        Self {
-            height,
-            width,
-            rgb: vec![0; n * 3],
-            depth: vec![0.0; n],
-        }
+        Self { height, width, rgb: vec![0; n * 3], depth: vec![0.0; n] }
     }
 
     /// Depth at row `i`, column `j`, metres.
@@ -186,10 +177,7 @@ pub trait Renderer: Send + Sync {
 
 /// Makes the renderer `choice` asks for. `Auto` takes the GPU path when an
 /// adapter exists, else the ray caster, and logs which one and why.
-pub fn create_renderer(
-    choice: RendererChoice,
-    lighting: Lighting,
-) -> Result<Box<dyn Renderer>, RenderError> {
+pub fn create_renderer(choice: RendererChoice, lighting: Lighting) -> Result<Box<dyn Renderer>, RenderError> {
     match choice {
         RendererChoice::Cpu => {
             let r = RayCaster::new(lighting);
@@ -218,10 +206,6 @@ pub fn create_renderer(
 /// Linear to sRGB, one channel, rounded to 8 bits.
 pub fn linear_to_srgb8(c: f32) -> u8 {
     let c = c.clamp(0.0, 1.0);
-    let s = if c <= 0.003_130_8 {
-        12.92 * c
-    } else {
-        1.055 * c.powf(1.0 / 2.4) - 0.055
-    };
+    let s = if c <= 0.003_130_8 { 12.92 * c } else { 1.055 * c.powf(1.0 / 2.4) - 0.055 };
     (s * 255.0 + 0.5) as u8
 }

@@ -23,23 +23,16 @@ impl Renderer for RayCaster {
     fn render(&mut self, camera: &CameraModel, scene: &RenderScene) -> Result<Frame, RenderError> {
         let (h, w) = (camera.height, camera.width);
         if h == 0 || w == 0 {
-            return Err(RenderError::Resolution {
-                height: h,
-                width: w,
-                why: "a side is zero".into(),
-            });
+            return Err(RenderError::Resolution { height: h, width: w, why: "a side is zero".into() });
         }
         let mut frame = Frame::blank(h, w);
         if scene.is_empty() {
             return Ok(frame);
         }
         let vertices: Vec<_> = scene.triangles.iter().flatten().copied().collect();
-        let indices: Vec<[u32; 3]> = (0..scene.len() as u32)
-            .map(|i| [3 * i, 3 * i + 1, 3 * i + 2])
-            .collect();
-        let mesh = TriMesh::new(vertices, indices).map_err(|e| {
-            RenderError::Scene(format!("the ray caster cannot index the triangles: {e:?}"))
-        })?;
+        let indices: Vec<[u32; 3]> = (0..scene.len() as u32).map(|i| [3 * i, 3 * i + 1, 3 * i + 2]).collect();
+        let mesh = TriMesh::new(vertices, indices)
+            .map_err(|e| RenderError::Scene(format!("the ray caster cannot index the triangles: {e:?}")))?;
         let lighting = self.lighting;
         frame
             .rgb
@@ -51,11 +44,9 @@ impl Renderer for RayCaster {
                     let dir = camera.pixel_ray(i as u32, j);
                     let ray = Ray::new(camera.eye, dir);
                     // The ray's parameter is z-depth (dir . forward = 1).
-                    let Some(hit) = mesh.cast_local_ray_with_culling(
-                        &ray,
-                        camera.far,
-                        RayCullingMode::IgnoreBackfaces,
-                    ) else {
+                    let Some(hit) =
+                        mesh.cast_local_ray_with_culling(&ray, camera.far, RayCullingMode::IgnoreBackfaces)
+                    else {
                         continue;
                     };
                     if hit.time_of_impact < camera.near {
@@ -72,9 +63,6 @@ impl Renderer for RayCaster {
     }
 
     fn describe(&self) -> String {
-        format!(
-            "CPU ray caster (parry BVH, rayon, {} threads)",
-            rayon::current_num_threads()
-        )
+        format!("CPU ray caster (parry BVH, rayon, {} threads)", rayon::current_num_threads())
     }
 }

@@ -97,13 +97,7 @@ impl Rgb {
 
     /// Linear-light channels (for glTF base colours and shading).
     pub fn to_linear(self) -> [f32; 3] {
-        self.to_array().map(|c| {
-            if c <= 0.04045 {
-                c / 12.92
-            } else {
-                ((c + 0.055) / 1.055).powf(2.4)
-            }
-        })
+        self.to_array().map(|c| if c <= 0.04045 { c / 12.92 } else { ((c + 0.055) / 1.055).powf(2.4) })
     }
 }
 
@@ -166,10 +160,7 @@ impl Default for CameraSpec {
             height: 1.15,
             tilt: 0.27,
             fov: FieldOfView::Horizontal(0.45),
-            resolution: Resolution {
-                height: 128,
-                width: 256,
-            },
+            resolution: Resolution { height: 128, width: 256 },
             near: 0.05,
             far: 10.0,
         }
@@ -232,10 +223,7 @@ pub struct MinPiece {
 
 impl Default for MinPiece {
     fn default() -> Self {
-        Self {
-            thickness: 0.002,
-            volume: 2e-8,
-        }
+        Self { thickness: 0.002, volume: 2e-8 }
     }
 }
 
@@ -336,25 +324,20 @@ impl Scene {
     /// Reads and validates a scene file.
     pub fn load(path: impl AsRef<Path>) -> Result<Scene, SceneError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| SceneError::Read {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| SceneError::Read { path: path.to_path_buf(), source })?;
         Scene::parse(&text, path)
     }
 
     /// Parses and validates scene text; `path` is only used in messages.
     pub fn parse(text: &str, path: impl AsRef<Path>) -> Result<Scene, SceneError> {
         let path = path.as_ref().to_path_buf();
-        let file: SceneFile =
-            ron::Options::default()
-                .from_str(text)
-                .map_err(|e| SceneError::Parse {
-                    path: path.clone(),
-                    line: e.span.start.line,
-                    col: e.span.start.col,
-                    message: e.code.to_string(),
-                })?;
+        let file: SceneFile = ron::Options::default().from_str(text).map_err(|e| SceneError::Parse {
+            path: path.clone(),
+            line: e.span.start.line,
+            col: e.span.start.col,
+            message: e.code.to_string(),
+        })?;
         validate(&file).map_err(|(field, message)| SceneError::Invalid {
             path: path.clone(),
             field,
@@ -376,9 +359,7 @@ impl Scene {
 
     /// Ingredient `i`'s mesh in its body frame (bounding-box centred).
     pub fn ingredient_mesh(&self, i: usize) -> Result<Mesh, crate::mesh::ShapeError> {
-        self.file.ingredients[i]
-            .shape
-            .mesh_with(self.file.tessellation)
+        self.file.ingredients[i].shape.mesh_with(self.file.tessellation)
     }
 
     /// The board-frame pose of ingredient `i`'s mesh: rotation about z by its
@@ -386,11 +367,7 @@ impl Scene {
     pub fn ingredient_placement(&self, i: usize, mesh: &Mesh) -> (DQuat, DVec3) {
         let pose = self.file.ingredients[i].pose;
         let rot = DQuat::from_rotation_z(pose.yaw);
-        let lowest = mesh
-            .positions
-            .iter()
-            .map(|p| (rot * *p).z)
-            .fold(f64::INFINITY, f64::min);
+        let lowest = mesh.positions.iter().map(|p| (rot * *p).z).fold(f64::INFINITY, f64::min);
         (rot, DVec3::new(pose.x, pose.y, -lowest))
     }
 }
@@ -414,9 +391,7 @@ fn unit_colour(field: &str, c: Rgb) -> Result<(), Invalid> {
         if !(0.0..=1.0).contains(&v) {
             return Err(bad(
                 field,
-                format!(
-                    "colour channel {v} is outside [0, 1]; write sRGB as (r, g, b) with each in [0, 1]"
-                ),
+                format!("colour channel {v} is outside [0, 1]; write sRGB as (r, g, b) with each in [0, 1]"),
             ));
         }
     }
@@ -454,17 +429,11 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
     positive("camera.distance", c.distance)?;
     positive("camera.height", c.height)?;
     if !c.tilt.is_finite() || c.tilt.abs() >= std::f64::consts::FRAC_PI_2 {
-        return Err(bad(
-            "camera.tilt",
-            format!("{} rad must be finite and within (-pi/2, pi/2)", c.tilt),
-        ));
+        return Err(bad("camera.tilt", format!("{} rad must be finite and within (-pi/2, pi/2)", c.tilt)));
     }
     let fov = c.fov.horizontal();
     if !(fov.is_finite() && fov > 0.01 && fov < 3.0) {
-        return Err(bad(
-            "camera.fov",
-            format!("{fov} rad horizontal must lie in (0.01, 3.0)"),
-        ));
+        return Err(bad("camera.fov", format!("{fov} rad horizontal must lie in (0.01, 3.0)")));
     }
     let r = c.resolution;
     if r.height < 8 || r.width < 8 || r.height > 4096 || r.width > 4096 {
@@ -480,10 +449,7 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
     if !(c.far > c.near && c.far.is_finite()) {
         return Err(bad(
             "camera.far",
-            format!(
-                "{} must be finite and greater than camera.near = {}",
-                c.far, c.near
-            ),
+            format!("{} must be finite and greater than camera.near = {}", c.far, c.near),
         ));
     }
 
@@ -502,10 +468,7 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
     if !(kn.contact_from_tip >= 0.0 && kn.contact_from_tip <= kn.blade_length) {
         return Err(bad(
             "knife.contact_from_tip",
-            format!(
-                "{} must lie in [0, blade_length = {}]",
-                kn.contact_from_tip, kn.blade_length
-            ),
+            format!("{} must lie in [0, blade_length = {}]", kn.contact_from_tip, kn.blade_length),
         ));
     }
 
@@ -523,30 +486,18 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
     if !(p.gravity.is_finite() && p.gravity >= 0.0) {
         return Err(bad(
             "physics.gravity",
-            format!(
-                "{} must be a finite, non-negative acceleration (m/s^2, pointing down)",
-                p.gravity
-            ),
+            format!("{} must be a finite, non-negative acceleration (m/s^2, pointing down)", p.gravity),
         ));
     }
     positive("physics.length_unit", p.length_unit)?;
     if p.solver_iterations == 0 || p.solver_iterations > 100 {
-        return Err(bad(
-            "physics.solver_iterations",
-            format!("{} must be in 1..=100", p.solver_iterations),
-        ));
+        return Err(bad("physics.solver_iterations", format!("{} must be in 1..=100", p.solver_iterations)));
     }
     if !(p.friction.is_finite() && p.friction >= 0.0) {
-        return Err(bad(
-            "physics.friction",
-            format!("{} must be finite and non-negative", p.friction),
-        ));
+        return Err(bad("physics.friction", format!("{} must be finite and non-negative", p.friction)));
     }
     if !(0.0..=1.0).contains(&p.restitution) {
-        return Err(bad(
-            "physics.restitution",
-            format!("{} must lie in [0, 1]", p.restitution),
-        ));
+        return Err(bad("physics.restitution", format!("{} must lie in [0, 1]", p.restitution)));
     }
     positive("physics.density", p.density)?;
     positive("physics.min_piece.thickness", p.min_piece.thickness)?;
@@ -554,21 +505,13 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
     positive("physics.max_speed", p.max_speed)?;
     positive("physics.sleep_time", p.sleep_time)?;
 
-    f.manipulation_ranges
-        .validate()
-        .map_err(|e| bad("manipulation_ranges", e.to_string()))?;
+    f.manipulation_ranges.validate().map_err(|e| bad("manipulation_ranges", e.to_string()))?;
     if f.tessellation.segments < 3 || f.tessellation.rings < 2 {
-        return Err(bad(
-            "tessellation",
-            "segments must be at least 3 and rings at least 2",
-        ));
+        return Err(bad("tessellation", "segments must be at least 3 and rings at least 2"));
     }
 
     if f.ingredients.is_empty() {
-        return Err(bad(
-            "ingredients",
-            "the scene has no ingredient; add at least one",
-        ));
+        return Err(bad("ingredients", "the scene has no ingredient; add at least one"));
     }
     let (hx, hy) = (0.5 * k.board_size.x, 0.5 * k.board_size.y);
     let mut footprints: Vec<(DVec3, DVec3)> = Vec::new();
@@ -588,16 +531,11 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
         let pose = ing.pose;
         for (name, v) in [("x", pose.x), ("y", pose.y), ("yaw", pose.yaw)] {
             if !v.is_finite() {
-                return Err(bad(
-                    format!("{field}.pose.{name}"),
-                    format!("{v} must be finite"),
-                ));
+                return Err(bad(format!("{field}.pose.{name}"), format!("{v} must be finite")));
             }
         }
-        let mesh = ing
-            .shape
-            .mesh_with(f.tessellation)
-            .map_err(|e| bad(format!("{field}.shape"), e.to_string()))?;
+        let mesh =
+            ing.shape.mesh_with(f.tessellation).map_err(|e| bad(format!("{field}.shape"), e.to_string()))?;
         let rot = DQuat::from_rotation_z(pose.yaw);
         let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
         for q in &mesh.positions {
@@ -633,9 +571,8 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
                 ),
             ));
         }
-        if let Some(j) = footprints
-            .iter()
-            .position(|(a, b)| lo.x < b.x && hi.x > a.x && lo.y < b.y && hi.y > a.y)
+        if let Some(j) =
+            footprints.iter().position(|(a, b)| lo.x < b.x && hi.x > a.x && lo.y < b.y && hi.y > a.y)
         {
             return Err(bad(
                 format!("{field}.pose"),
@@ -667,11 +604,7 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
     for (i, ing) in f.ingredients.iter().enumerate() {
         if let Ok(mesh) = ing.shape.mesh_with(f.tessellation) {
             let rot = DQuat::from_rotation_z(ing.pose.yaw);
-            let lowest = mesh
-                .positions
-                .iter()
-                .map(|p| (rot * *p).z)
-                .fold(f64::INFINITY, f64::min);
+            let lowest = mesh.positions.iter().map(|p| (rot * *p).z).fold(f64::INFINITY, f64::min);
             let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
             for q in &mesh.positions {
                 let w = rot * *q + DVec3::new(ing.pose.x, ing.pose.y, -lowest) + board;
@@ -701,18 +634,11 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
             })?,
             Step::Settle(s) => {
                 if !(s.is_finite() && *s >= 0.0 && *s <= 600.0) {
-                    return Err(bad(
-                        format!("script[{i}].Settle"),
-                        format!("{s} s must be in [0, 600]"),
-                    ));
+                    return Err(bad(format!("script[{i}].Settle"), format!("{s} s must be in [0, 600]")));
                 }
             }
             Step::Export(name) | Step::Capture(name) => {
-                let kind = if matches!(step, Step::Export(_)) {
-                    "Export"
-                } else {
-                    "Capture"
-                };
+                let kind = if matches!(step, Step::Export(_)) { "Export" } else { "Capture" };
                 if name.is_empty() || name.contains(['/', '\\']) || name.starts_with('.') {
                     return Err(bad(
                         format!("script[{i}].{kind}"),

@@ -18,9 +18,7 @@ pub fn scene(name: &str) -> Scene {
 /// Runs a scene to the end of its script, exporting into a fresh temp dir.
 pub fn run(scene: Scene) -> (RunReport, tempfile::TempDir) {
     let dir = tempfile::tempdir().expect("temp dir");
-    let report = SceneRun::new(scene, dir.path())
-        .run(|_, _| {})
-        .unwrap_or_else(|e| panic!("{e}"));
+    let report = SceneRun::new(scene, dir.path()).run(|_, _| {}).unwrap_or_else(|e| panic!("{e}"));
     (report, dir)
 }
 
