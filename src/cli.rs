@@ -2,6 +2,7 @@
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
+use mandoline::dataset::{ConfigError, Dataset, GenerateConfig, GenerateOptions, ShardSelection};
 use mandoline::export::ExportError;
 use mandoline::export::write_atomic;
 use mandoline::render::{RenderError, RendererChoice};
@@ -24,6 +25,43 @@ struct Cli {
 enum Command {
     /// Run a scene's script and report the fragments (the default command).
     Run(RunArgs),
+    /// Generate a randomised data set of cuts (sharded, resumable).
+    Generate(GenerateArgs),
+    /// Check a data set: every shard present, its checksum right, readable.
+    Verify {
+        /// The data-set folder.
+        dir: PathBuf,
+    },
+}
+
+#[derive(clap::Args, Debug)]
+struct GenerateArgs {
+    /// Generation config (RON), e.g. scenes/cuts_64x128.ron.
+    config: PathBuf,
+    /// Output folder.
+    #[arg(long)]
+    out: PathBuf,
+    /// Number of samples (overrides the config's `samples`).
+    #[arg(long)]
+    samples: Option<u64>,
+    /// Make only shard job I of N (I in 0..N), e.g. 3/8.
+    #[arg(long, default_value = "0/1")]
+    shard: ShardSelection,
+    /// Worker threads [default: the number of cores].
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Seed (overrides the config's `seed`).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Renderer: auto, gpu or cpu.
+    #[arg(long, default_value = "auto")]
+    renderer: RendererChoice,
+    /// Samples shown in preview.png.
+    #[arg(long, default_value_t = 8)]
+    preview: usize,
+    /// No progress bar.
+    #[arg(long, short)]
+    quiet: bool,
 }
 
 #[derive(clap::Args, Debug)]
@@ -49,17 +87,33 @@ const EXIT_PHYSICS: u8 = 4;
 pub fn main() -> ExitCode {
     private_runtime_dir();
     let cli = Cli::parse();
-    let args = match cli.command {
-        Some(Command::Run(a)) => a,
-        None => cli.run,
+    let result = match cli.command {
+        Some(Command::Generate(g)) => {
+            // Rejected draws are counted in the report; per-event warnings
+            // of the worlds would only bury the progress bar.
+            init_logging_with("error");
+            generate(&g)
+        }
+        Some(Command::Verify { dir }) => {
+            init_logging(true);
+            verify(&dir)
+        }
+        Some(Command::Run(a)) => {
+            init_logging(a.quiet);
+            run(&a)
+        }
+        None => {
+            init_logging(cli.run.quiet);
+            run(&cli.run)
+        }
     };
-    init_logging(args.quiet);
-    match run(&args) {
+    match result {
         Ok(code) => code,
         Err(e) => {
             eprintln!("error: {e:#}");
             let code = if e.downcast_ref::<SceneError>().is_some()
                 || e.downcast_ref::<RenderError>().is_some()
+                || e.downcast_ref::<ConfigError>().is_some()
             {
                 EXIT_BAD_INPUT
             } else if e.downcast_ref::<RunError>().is_some() || e.downcast_ref::<ExportError>().is_some() {
@@ -93,7 +147,10 @@ fn private_runtime_dir() {
 }
 
 fn init_logging(quiet: bool) {
-    let default = if quiet { "warn" } else { "warn,mandoline=info" };
+    init_logging_with(if quiet { "warn" } else { "warn,mandoline=info" });
+}
+
+fn init_logging_with(default: &str) {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
     tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).init();
@@ -158,6 +215,90 @@ fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
         return Ok(ExitCode::from(EXIT_PHYSICS));
     }
     Ok(ExitCode::SUCCESS)
+}
+
+fn generate(args: &GenerateArgs) -> anyhow::Result<ExitCode> {
+    let (mut cfg, mut text) = GenerateConfig::load(&args.config)?;
+    // Overrides become part of the recorded config, so the manifest names them.
+    if let Some(n) = args.samples {
+        anyhow::ensure!(n > 0, "--samples 0: give at least 1");
+        cfg.samples = n;
+        text.push_str(&format!("\n// --samples {n}\n"));
+    }
+    if let Some(s) = args.seed {
+        cfg.seed = s;
+        text.push_str(&format!("\n// --seed {s}\n"));
+    }
+    let jobs = args.jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    anyhow::ensure!(jobs > 0, "--jobs 0: give at least 1");
+    let opts = GenerateOptions {
+        out_dir: args.out.clone(),
+        jobs,
+        shard: args.shard,
+        renderer: args.renderer,
+        preview_samples: args.preview,
+    };
+    let bar = indicatif::ProgressBar::new(0);
+    if args.quiet {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} samples  {per_sec}  ETA {eta}  {msg}",
+        )?
+        .progress_chars("=> "),
+    );
+    let report = mandoline::dataset::generate(&cfg, &text, &opts, &|p| {
+        bar.set_length(p.total);
+        bar.set_position(p.done);
+        if p.rejected > 0 {
+            bar.set_message(format!("{} rejected draws", p.rejected));
+        }
+    })?;
+    bar.finish_and_clear();
+    println!(
+        "data set {} in {}: shard job {}/{} with {jobs} job(s), renderer {}",
+        cfg.name,
+        args.out.display(),
+        args.shard.index,
+        args.shard.count,
+        report.renderer
+    );
+    println!(
+        "accepted {} sample(s) in {} new shard(s) ({} kept from an earlier run); {:.1} samples/s ({:.1} s)",
+        report.accepted,
+        report.written_shards,
+        report.resumed_shards,
+        report.samples_per_second(),
+        report.seconds
+    );
+    let total_rejected: u64 = report.rejected.values().sum();
+    println!("rejected draws (each redrawn): {total_rejected}");
+    for (reason, n) in &report.rejected {
+        println!("  {reason}: {n}");
+    }
+    if report.missing > 0 {
+        println!("sample ids that failed every draw (not stored): {}", report.missing);
+    }
+    if let Some(p) = &report.preview {
+        println!("preview: {}", p.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn verify(dir: &Path) -> anyhow::Result<ExitCode> {
+    let ds = Dataset::open(dir)?;
+    let bad = ds.verify();
+    let n = ds.manifest.shards.len();
+    if bad.is_empty() {
+        println!("{}: {n} shard(s) verified ({} sample ids)", dir.display(), ds.manifest.samples);
+        return Ok(ExitCode::SUCCESS);
+    }
+    for (file, problem) in &bad {
+        eprintln!("bad shard {}: {problem}", dir.join(file).display());
+    }
+    eprintln!("{} of {n} shard(s) are bad", bad.len());
+    Ok(ExitCode::from(EXIT_SCRIPT))
 }
 
 fn print_table(report: &RunReport) {

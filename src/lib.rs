@@ -5,6 +5,7 @@ pub extern crate rapier3d as rapier;
 
 pub mod capture;
 pub mod cut;
+pub mod dataset;
 pub mod export;
 pub mod fragment;
 pub mod kitchen;

@@ -97,6 +97,8 @@ impl Physics {
             .pose(Pose3::from_parts(pose.translation, pose.rotation))
             .linvel(velocity.linear)
             .angvel(velocity.angular)
+            .linear_damping(self.spec.linear_damping as f32)
+            .angular_damping(self.spec.angular_damping as f32)
             .user_data(fragment.id.0 as u128)
             .build();
         body.activation_mut().time_until_sleep = self.spec.sleep_time as f32;
@@ -261,7 +263,7 @@ fn check_health(
                     _ => health.off_board += 1,
                 }
                 health.notes.push(format!("fragment {} at {:?}: {what}", f.id, t));
-                tracing::warn!(fragment = %f.id, "physics fault: {what}");
+                tracing::warn!(fragment = %f.id, position = ?t, "physics fault: {what}");
             }
         }
     }

@@ -3,6 +3,7 @@
 
 use crate::capture::CapturePlugin;
 use crate::cut::CutPlugin;
+use crate::dataset::DatasetPlugin;
 use crate::export::ExportPlugin;
 use crate::kitchen::ScenePlugin;
 use crate::knife::KnifePlugin;
@@ -90,6 +91,7 @@ impl PluginGroup for MandolinePlugins {
             .add(ScriptPlugin::in_schedule(s))
             .add(ExportPlugin::in_schedule(s))
             .add(CapturePlugin::in_schedule(s).with_renderer(self.renderer))
+            .add(DatasetPlugin::in_schedule(s))
     }
 }
 

@@ -1,17 +1,16 @@
 //! Running a scene headless from start to end of its script, and the report
 //! of what is left on the board.
 
-use crate::capture::{ActiveRenderer, CaptureLog, contact_sheet, encode_png};
 use crate::capture::RequestCapture;
+use crate::capture::{ActiveRenderer, CaptureLog, contact_sheet, encode_png};
 use crate::cut::CutStats;
+use crate::export::{ExportError, ExportLog, ExportSettings, encode_scene, write_atomic};
+use crate::fragment::{Fragment, FragmentId, Material, Pose};
+use crate::kitchen::ActiveScene;
 use crate::knife::{KnifeMotion, RequestCut};
 use crate::manipulation::{Infeasible, Manipulation};
 use crate::mesh::Mesh;
 use crate::physics::Physics;
-use std::sync::Arc;
-use crate::export::{ExportError, ExportLog, ExportSettings, encode_scene, write_atomic};
-use crate::fragment::{Fragment, FragmentId, Material, Pose};
-use crate::kitchen::ActiveScene;
 use crate::physics::{PhysicsHealth, SimClock};
 use crate::plugin::MandolinePlugins;
 use crate::render::{Frame, Lighting, RenderError, Renderer, RendererChoice, create_renderer};
@@ -20,6 +19,7 @@ use crate::script::{ScriptError, ScriptRunner, ScriptStatus};
 use bevy_app::App;
 use glam::DVec3;
 use std::path::PathBuf;
+use std::sync::Arc;
 
 /// A headless world built from a scene, stepped until its script ends.
 pub struct SceneRun {
@@ -145,7 +145,7 @@ impl SceneRun {
             .map(|s| match s {
                 Step::Settle(t) => *t,
                 Step::Cut(_) => 20.0,
-                Step::Export(_) | Step::Capture(_) => 0.0,
+                Step::Export(_) | Step::Capture(_) | Step::Generate(_) => 0.0,
             })
             .sum::<f64>()
             + 1.0;
@@ -227,7 +227,7 @@ impl SceneRun {
     /// Steps until every body sleeps, for at most `max_seconds` of simulated
     /// time; returns whether everything came to rest.
     pub fn settle(&mut self, max_seconds: f64) -> bool {
-        let dt = self.app.world().resource::<Physics>().spec.dt;
+        let dt = self.app.world().resource::<ActiveScene>().0.file.physics.dt;
         let steps = (max_seconds / dt).ceil() as u64;
         for _ in 0..steps {
             self.app.update();
@@ -242,11 +242,12 @@ impl SceneRun {
     /// for at most `settle_seconds`. Returns how the cut went.
     pub fn cut(&mut self, manipulation: Manipulation, settle_seconds: f64) -> Result<CutOutcome, Infeasible> {
         let world = self.app.world_mut();
-        let cut = world.resource::<KnifeMotion>().strokes_finished + 1000 * world.resource::<CutStats>().splits;
+        let cut =
+            world.resource::<KnifeMotion>().strokes_finished + 1000 * world.resource::<CutStats>().splits;
         let before = world.resource::<CutStats>().clone();
         let strokes = world.resource::<KnifeMotion>().strokes_finished;
         world.write_message(RequestCut { manipulation, cut });
-        let dt = world.resource::<Physics>().spec.dt;
+        let dt = world.resource::<ActiveScene>().0.file.physics.dt;
         // A stroke lasts well under 20 s of simulated time.
         for _ in 0..(20.0 / dt) as u64 {
             self.app.update();
@@ -282,7 +283,8 @@ impl SceneRun {
         }
         log.frames.get(before).map(|(_, f)| f.clone()).ok_or_else(|| ScriptError::Capture {
             step: None,
-            message: "the capture produced no frame (is the CapturePlugin disabled, or keep_frames off?)".into(),
+            message: "the capture produced no frame (is the CapturePlugin disabled, or keep_frames off?)"
+                .into(),
         })
     }
 

@@ -3,6 +3,7 @@
 //! physics, advancing when the step's work is done.
 
 use crate::capture::{CaptureFailed, RequestCapture};
+use crate::dataset::{GenerateFinished, RequestGenerate};
 use crate::export::{ExportFailed, RequestExport};
 use crate::kitchen::{ActiveScene, SpawnErrors};
 use crate::knife::{CutRejected, RequestCut, StrokeFinished};
@@ -69,6 +70,14 @@ pub enum ScriptError {
         /// What went wrong.
         message: String,
     },
+    /// A data-set generation failed.
+    #[error("script[{step}]: data generation failed: {message}")]
+    Generate {
+        /// Step index.
+        step: usize,
+        /// What went wrong.
+        message: String,
+    },
     /// An ingredient could not be built.
     #[error("{0}")]
     Spawn(String),
@@ -94,6 +103,7 @@ enum Waiting {
     Settle {
         until: f64,
     },
+    Generate,
 }
 
 /// The script and its progress.
@@ -137,6 +147,8 @@ fn advance_script(
     mut exports: MessageWriter<RequestExport>,
     mut captures: MessageWriter<RequestCapture>,
     mut capture_failed: MessageReader<CaptureFailed>,
+    mut generations: MessageWriter<RequestGenerate>,
+    mut generated: MessageReader<GenerateFinished>,
     mut rejected: MessageReader<CutRejected>,
     mut finished: MessageReader<StrokeFinished>,
     mut export_failed: MessageReader<ExportFailed>,
@@ -181,6 +193,17 @@ fn advance_script(
             }
             runner.next += 1;
         }
+        Waiting::Generate => {
+            let step = runner.next;
+            match generated.read().find(|g| g.step == Some(step)).map(|g| g.result.clone()) {
+                None => return,
+                Some(Err(message)) => {
+                    runner.status = ScriptStatus::Failed(ScriptError::Generate { step, message });
+                    return;
+                }
+                Some(Ok(_)) => runner.next += 1,
+            }
+        }
         Waiting::Nothing => {}
     }
     runner.waiting = Waiting::Nothing;
@@ -206,6 +229,11 @@ fn advance_script(
             Step::Capture(name) => {
                 captures.write(RequestCapture { name, step: Some(step) });
                 runner.next += 1;
+            }
+            Step::Generate(config) => {
+                generations.write(RequestGenerate { config, step: Some(step) });
+                runner.waiting = Waiting::Generate;
+                return;
             }
         }
     }

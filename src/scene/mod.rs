@@ -191,6 +191,11 @@ pub struct PhysicsSpec {
     pub max_speed: f64,
     /// How long a body must stay still before it sleeps, seconds.
     pub sleep_time: f64,
+    /// Linear damping of fragments, 1/s (air and contact losses).
+    pub linear_damping: f64,
+    /// Angular damping of fragments, 1/s: the rolling resistance of soft food
+    /// on a board (without it, round pieces roll for seconds).
+    pub angular_damping: f64,
 }
 
 impl Default for PhysicsSpec {
@@ -206,6 +211,8 @@ impl Default for PhysicsSpec {
             min_piece: MinPiece::default(),
             max_speed: 5.0,
             sleep_time: 0.25,
+            linear_damping: 0.2,
+            angular_damping: 1.0,
         }
     }
 }
@@ -271,6 +278,9 @@ pub enum Step {
     /// Capture an RGB-D frame from the scene's camera as `<name>.png`,
     /// `<name>_depth.png` (16-bit, millimetres) and `<name>_preview.png`.
     Capture(String),
+    /// Generate a data set from a generation config (a path relative to this
+    /// scene file), into `<output folder>/<config name>/`.
+    Generate(String),
 }
 
 /// A scene file that could not be used.
@@ -504,6 +514,13 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
     positive("physics.min_piece.volume", p.min_piece.volume)?;
     positive("physics.max_speed", p.max_speed)?;
     positive("physics.sleep_time", p.sleep_time)?;
+    for (name, v) in
+        [("physics.linear_damping", p.linear_damping), ("physics.angular_damping", p.angular_damping)]
+    {
+        if !(v.is_finite() && v >= 0.0) {
+            return Err(bad(name, format!("{v} must be finite and non-negative (1/s)")));
+        }
+    }
 
     f.manipulation_ranges.validate().map_err(|e| bad("manipulation_ranges", e.to_string()))?;
     if f.tessellation.segments < 3 || f.tessellation.rings < 2 {
@@ -635,6 +652,14 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
             Step::Settle(s) => {
                 if !(s.is_finite() && *s >= 0.0 && *s <= 600.0) {
                     return Err(bad(format!("script[{i}].Settle"), format!("{s} s must be in [0, 600]")));
+                }
+            }
+            Step::Generate(config) => {
+                if config.trim().is_empty() {
+                    return Err(bad(
+                        format!("script[{i}].Generate"),
+                        "give the path of a generation config".to_string(),
+                    ));
                 }
             }
             Step::Export(name) | Step::Capture(name) => {

@@ -1,0 +1,282 @@
+//! The generation config (RON): what to randomise and how much to make.
+
+use crate::manipulation::{KnifeSpec, Range, Ranges};
+use crate::mesh::Tessellation;
+use crate::scene::{CameraSpec, Kitchen, PhysicsSpec, Rgb};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// An ingredient kind the generator may draw.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+pub enum Kind {
+    /// A box.
+    Cuboid,
+    /// A flat-ended cylinder.
+    Cylinder,
+    /// A cylinder with rounded ends.
+    Cucumber,
+    /// A tapered root.
+    Carrot,
+    /// An ellipsoid.
+    Potato,
+}
+
+/// Ranges the ingredient is drawn from (uniformly), metres and radians.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IngredientRanges {
+    /// Kinds to draw from, uniformly.
+    pub kinds: Vec<Kind>,
+    /// Length along the long axis (cuboid x, cylinder, cucumber, carrot, potato x), metres.
+    pub length: Range,
+    /// Radius (cylinder, cucumber, carrot thick end), metres.
+    pub radius: Range,
+    /// Carrot tip radius as a fraction of its radius.
+    pub tip_fraction: Range,
+    /// Cuboid and potato width (y) and height (z) as fractions of the length.
+    pub cross_fraction: Range,
+    /// Skin colour: each channel drawn from its range (sRGB).
+    pub skin: ColourRange,
+    /// Flesh colour.
+    pub flesh: ColourRange,
+    /// Centre position on the board, x (metres, board coordinates).
+    pub x: Range,
+    /// Centre position on the board, y.
+    pub y: Range,
+    /// Heading, radians.
+    pub yaw: Range,
+}
+
+/// A colour range per sRGB channel.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ColourRange {
+    /// Lowest colour.
+    pub min: Rgb,
+    /// Highest colour.
+    pub max: Rgb,
+}
+
+impl Default for IngredientRanges {
+    fn default() -> Self {
+        Self {
+            kinds: vec![Kind::Cuboid, Kind::Cylinder, Kind::Cucumber, Kind::Carrot, Kind::Potato],
+            length: Range(0.07, 0.16),
+            radius: Range(0.014, 0.025),
+            tip_fraction: Range(0.2, 0.45),
+            cross_fraction: Range(0.35, 0.6),
+            skin: ColourRange { min: Rgb(0.1, 0.1, 0.05), max: Rgb(0.9, 0.7, 0.4) },
+            flesh: ColourRange { min: Rgb(0.75, 0.7, 0.45), max: Rgb(1.0, 0.95, 0.85) },
+            x: Range(-0.04, 0.04),
+            y: Range(-0.03, 0.03),
+            yaw: Range(-0.5, 0.5),
+        }
+    }
+}
+
+/// A data-set generation config.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename = "Generate", deny_unknown_fields)]
+pub struct GenerateConfig {
+    /// Name of the data set.
+    pub name: String,
+    /// Seed of everything random; with the config it fixes every byte.
+    #[serde(default)]
+    pub seed: u64,
+    /// Number of samples.
+    pub samples: u64,
+    /// Samples per shard file.
+    #[serde(default = "default_shard_size")]
+    pub shard_size: u64,
+    /// Table and board.
+    #[serde(default)]
+    pub kitchen: Kitchen,
+    /// Camera (its resolution is the data set's).
+    #[serde(default)]
+    pub camera: CameraSpec,
+    /// Knife.
+    #[serde(default)]
+    pub knife: KnifeSpec,
+    /// Physics.
+    #[serde(default)]
+    pub physics: PhysicsSpec,
+    /// Tessellation of round ingredients.
+    #[serde(default)]
+    pub tessellation: Tessellation,
+    /// Ranges of the manipulation parameters (what the network sees as [-1, 1]).
+    #[serde(default)]
+    pub manipulation_ranges: Ranges,
+    /// How ingredients are drawn.
+    #[serde(default)]
+    pub ingredients: IngredientRanges,
+    /// Earlier random cuts before the recorded one: drawn uniformly from
+    /// `min..=max` (0: single cuts only).
+    #[serde(default)]
+    pub earlier_cuts: (u32, u32),
+    /// Longest settle after placing and after each cut, seconds (a settle
+    /// ends as soon as every body sleeps).
+    #[serde(default = "default_settle")]
+    pub settle_seconds: f64,
+    /// Draws of a sample before it is given up (each rejected draw is counted).
+    #[serde(default = "default_attempts")]
+    pub max_attempts: u32,
+    /// Draws of a manipulation before a cut is given up as infeasible.
+    #[serde(default = "default_cut_attempts")]
+    pub max_cut_attempts: u32,
+}
+
+fn default_shard_size() -> u64 {
+    256
+}
+fn default_settle() -> f64 {
+    2.0
+}
+fn default_attempts() -> u32 {
+    10
+}
+fn default_cut_attempts() -> u32 {
+    40
+}
+
+/// A config that cannot be used.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("cannot read config {path}: {source}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        #[source]
+        source: std::io::Error,
+    },
+    /// Not valid RON for the schema.
+    #[error("{path}:{line}:{col}: {message}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line.
+        line: usize,
+        /// 1-based column.
+        col: usize,
+        /// What is wrong.
+        message: String,
+    },
+    /// A value is unusable.
+    #[error("{path}: {field}: {message}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// The field.
+        field: String,
+        /// What is wrong and how to fix it.
+        message: String,
+    },
+}
+
+impl GenerateConfig {
+    /// Reads and validates a config file.
+    pub fn load(path: impl AsRef<Path>) -> Result<(Self, String), ConfigError> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| ConfigError::Read { path: path.into(), source })?;
+        let cfg = Self::parse(&text, path)?;
+        Ok((cfg, text))
+    }
+
+    /// Parses and validates config text; `path` is only used in messages.
+    pub fn parse(text: &str, path: impl AsRef<Path>) -> Result<Self, ConfigError> {
+        let path = path.as_ref().to_path_buf();
+        let cfg: GenerateConfig = ron::Options::default().from_str(text).map_err(|e| ConfigError::Parse {
+            path: path.clone(),
+            line: e.span.start.line,
+            col: e.span.start.col,
+            message: e.code.to_string(),
+        })?;
+        cfg.validate().map_err(|(field, message)| ConfigError::Invalid { path, field, message })?;
+        Ok(cfg)
+    }
+
+    fn validate(&self) -> Result<(), (String, String)> {
+        let bad = |f: &str, m: String| Err((f.to_string(), m));
+        if self.samples == 0 {
+            return bad("samples", "0 samples asked for; give at least 1 (or use --samples N)".into());
+        }
+        if self.shard_size == 0 {
+            return bad("shard_size", "must be at least 1 sample per shard".into());
+        }
+        if self.ingredients.kinds.is_empty() {
+            return bad("ingredients.kinds", "no ingredient kind to draw from; list at least one of Cuboid, Cylinder, Cucumber, Carrot, Potato".into());
+        }
+        let i = &self.ingredients;
+        for (name, r) in [
+            ("ingredients.length", i.length),
+            ("ingredients.radius", i.radius),
+            ("ingredients.tip_fraction", i.tip_fraction),
+            ("ingredients.cross_fraction", i.cross_fraction),
+            ("ingredients.x", i.x),
+            ("ingredients.y", i.y),
+            ("ingredients.yaw", i.yaw),
+        ] {
+            if !(r.0.is_finite() && r.1.is_finite() && r.0 <= r.1) {
+                return bad(
+                    name,
+                    format!(
+                        "range ({}, {}) is empty or not finite; give (min, max) with min <= max",
+                        r.0, r.1
+                    ),
+                );
+            }
+        }
+        if i.length.0 <= 0.0
+            || i.radius.0 <= 0.0
+            || i.cross_fraction.0 <= 0.0
+            || i.tip_fraction.0 <= 0.0
+            || i.tip_fraction.1 >= 1.0
+        {
+            return bad("ingredients", "sizes must be positive and tip_fraction below 1".into());
+        }
+        if self.earlier_cuts.0 > self.earlier_cuts.1 {
+            return bad(
+                "earlier_cuts",
+                format!(
+                    "({}, {}) is empty; give (min, max) with min <= max",
+                    self.earlier_cuts.0, self.earlier_cuts.1
+                ),
+            );
+        }
+        if !(self.settle_seconds > 0.0 && self.settle_seconds <= 60.0) {
+            return bad("settle_seconds", format!("{} must be in (0, 60]", self.settle_seconds));
+        }
+        if self.max_attempts == 0 || self.max_cut_attempts == 0 {
+            return bad("max_attempts", "attempts must be at least 1".into());
+        }
+        self.manipulation_ranges
+            .validate()
+            .map_err(|e| ("manipulation_ranges".to_string(), e.to_string()))?;
+        // Everything else is checked as a scene (kitchen, camera, knife, physics).
+        let probe = crate::scene::SceneFile {
+            name: self.name.clone(),
+            seed: self.seed,
+            kitchen: self.kitchen,
+            camera: self.camera,
+            knife: self.knife,
+            physics: self.physics,
+            tessellation: self.tessellation,
+            manipulation_ranges: self.manipulation_ranges,
+            ingredients: vec![crate::scene::IngredientSpec {
+                name: None,
+                shape: crate::mesh::Shape::Cuboid { size: glam::DVec3::splat(0.02) },
+                skin: Rgb(0.5, 0.5, 0.5),
+                flesh: Rgb(0.5, 0.5, 0.5),
+                pose: Default::default(),
+            }],
+            script: vec![],
+        };
+        crate::scene::Scene::from_file(probe).map_err(|e| match e {
+            crate::scene::SceneError::Invalid { field, message, .. } => (field, message),
+            other => ("config".to_string(), other.to_string()),
+        })?;
+        Ok(())
+    }
+}

@@ -1,0 +1,594 @@
+//! Making samples and writing shards.
+
+use super::config::{GenerateConfig, Kind};
+use super::shard::{
+    FORMAT, Manifest, Sample, SampleMeta, ShardError, ShardInfo, ShardReader, Split, encode_shard,
+    sha256_hex, shard_name, splitmix,
+};
+use super::{ConfigError, read_info};
+use crate::capture::{ActiveRenderer, CaptureSettings, preview};
+use crate::export::write_atomic;
+use crate::manipulation::{FragmentView, Manipulation, Range, plan_cut};
+use crate::mesh::Shape;
+use crate::physics::PhysicsHealth;
+use crate::render::{Lighting, RenderError, Renderer, RendererChoice, create_renderer};
+use crate::run::SceneRun;
+use crate::scene::{BoardPose, IngredientSpec, Rgb, Scene, SceneFile};
+use glam::DVec3;
+use image::RgbImage;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// Which part of the data set this run makes: shard job `index` of `count`.
+/// The shard files are divided into `count` contiguous groups; this run
+/// makes group `index`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ShardSelection {
+    /// 0-based job index.
+    pub index: u64,
+    /// Number of jobs.
+    pub count: u64,
+}
+
+impl Default for ShardSelection {
+    fn default() -> Self {
+        Self { index: 0, count: 1 }
+    }
+}
+
+impl std::str::FromStr for ShardSelection {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let (i, n) = s.split_once('/').ok_or_else(|| format!("{s:?} is not I/N (for example 0/4)"))?;
+        let index: u64 = i.trim().parse().map_err(|_| format!("{i:?} in {s:?} is not a shard index"))?;
+        let count: u64 = n.trim().parse().map_err(|_| format!("{n:?} in {s:?} is not a shard count"))?;
+        if count == 0 || index >= count {
+            return Err(format!(
+                "shard {index}/{count}: the index must be in 0..{count}, and the count at least 1"
+            ));
+        }
+        Ok(Self { index, count })
+    }
+}
+
+/// How to run a generation.
+#[derive(Clone, Debug)]
+pub struct GenerateOptions {
+    /// Output folder.
+    pub out_dir: PathBuf,
+    /// Worker threads (each with its own world and renderer).
+    pub jobs: usize,
+    /// Which shard files to make.
+    pub shard: ShardSelection,
+    /// Renderer for the captures.
+    pub renderer: RendererChoice,
+    /// Samples shown in the preview image (0: no preview).
+    pub preview_samples: usize,
+}
+
+/// Progress after each sample.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Progress {
+    /// Sample ids finished (stored or given up) by this run.
+    pub done: u64,
+    /// Sample ids this run makes (excluding resumed shards).
+    pub total: u64,
+    /// Rejected draws so far.
+    pub rejected: u64,
+}
+
+/// What a generation did.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GenerateReport {
+    /// Samples stored by this run.
+    pub accepted: u64,
+    /// Sample ids that failed every draw (not stored).
+    pub missing: u64,
+    /// Rejected draws by reason (each was redrawn).
+    pub rejected: BTreeMap<String, u64>,
+    /// Shards this run found complete and kept.
+    pub resumed_shards: u64,
+    /// Shards this run wrote.
+    pub written_shards: u64,
+    /// Wall time, seconds.
+    pub seconds: f64,
+    /// The renderer used.
+    pub renderer: String,
+    /// The preview image, if one was made.
+    pub preview: Option<PathBuf>,
+}
+
+impl GenerateReport {
+    /// Stored samples per second of wall time.
+    pub fn samples_per_second(&self) -> f64 {
+        if self.seconds > 0.0 { self.accepted as f64 / self.seconds } else { 0.0 }
+    }
+}
+
+/// Why a generation or a data set failed.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum DatasetError {
+    /// A filesystem error.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file or folder.
+        path: PathBuf,
+        /// Why.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A file is not what it should be.
+    #[error("{path}: {message}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// The config is unusable.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// A shard is unreadable.
+    #[error(transparent)]
+    Shard(#[from] ShardError),
+    /// The renderer could not be made.
+    #[error(transparent)]
+    Render(#[from] RenderError),
+}
+
+fn uniform(rng: &mut ChaCha8Rng, r: Range) -> f64 {
+    if r.1 > r.0 { rng.random_range(r.0..=r.1) } else { r.0 }
+}
+
+/// Draws the ingredient of one sample.
+fn draw_ingredient(cfg: &GenerateConfig, rng: &mut ChaCha8Rng) -> IngredientSpec {
+    let i = &cfg.ingredients;
+    let kind = i.kinds[rng.random_range(0..i.kinds.len())];
+    let length = uniform(rng, i.length);
+    let radius = uniform(rng, i.radius).min(0.45 * length);
+    let cross = uniform(rng, i.cross_fraction);
+    let shape = match kind {
+        Kind::Cuboid => Shape::Cuboid { size: DVec3::new(length, length * cross, length * cross * 0.8) },
+        Kind::Cylinder => Shape::Cylinder { length, radius },
+        Kind::Cucumber => Shape::Cucumber { length: length.max(2.0 * radius), radius },
+        Kind::Carrot => Shape::Carrot {
+            length: length.max(2.0 * radius),
+            radius,
+            tip_radius: radius * uniform(rng, i.tip_fraction),
+        },
+        Kind::Potato => Shape::Potato { size: DVec3::new(length, length * cross, length * cross * 0.85) },
+    };
+    let colour = |rng: &mut ChaCha8Rng, c: super::config::ColourRange| {
+        let ch = |rng: &mut ChaCha8Rng, a: f32, b: f32| if b > a { rng.random_range(a..=b) } else { a };
+        Rgb(ch(rng, c.min.0, c.max.0), ch(rng, c.min.1, c.max.1), ch(rng, c.min.2, c.max.2))
+    };
+    let skin = colour(rng, i.skin);
+    let flesh = colour(rng, i.flesh);
+    let pose = BoardPose { x: uniform(rng, i.x), y: uniform(rng, i.y), yaw: uniform(rng, i.yaw) };
+    IngredientSpec { name: Some(format!("{kind:?}").to_lowercase()), shape, skin, flesh, pose }
+}
+
+/// Draws a feasible cut of one of the fragments on the board, aimed so the
+/// blade spans it; `None` after `max_cut_attempts` infeasible draws.
+fn draw_cut(cfg: &GenerateConfig, rng: &mut ChaCha8Rng, sim: &mut SceneRun) -> Option<Manipulation> {
+    let frags = sim.fragments_on_board();
+    let total: f64 = frags.iter().map(|(_, v, _)| v).sum();
+    let views: Vec<FragmentView<'_>> =
+        frags.iter().map(|(id, _, mesh)| FragmentView { id: id.0 as u64, mesh }).collect();
+    let r = &cfg.manipulation_ranges;
+    for _ in 0..cfg.max_cut_attempts {
+        // A fragment, chosen in proportion to its volume.
+        let mut pick = rng.random_range(0.0..total.max(f64::MIN_POSITIVE));
+        let (_, _, mesh) = frags.iter().find(|(_, v, _)| {
+            pick -= v;
+            pick <= 0.0
+        })?;
+        let (lo, hi) = mesh.bounds();
+        let target =
+            lo + (hi - lo) * DVec3::new(rng.random_range(0.25..0.75), rng.random_range(0.3..0.7), 1.0);
+        let yaw = uniform(rng, r.yaw);
+        // The blade reaches `contact_from_tip` beyond the contact point and
+        // the rest of its length behind it: centre its reach on the target.
+        let reach = 0.5 * cfg.knife.blade_length - cfg.knife.contact_from_tip;
+        let along = DVec3::new(-yaw.sin(), yaw.cos(), 0.0);
+        let contact = target + along * reach;
+        let m = Manipulation {
+            x: contact.x,
+            y: contact.y,
+            z: hi.z + rng.random_range(0.0..0.005),
+            roll: uniform(rng, r.roll),
+            pitch: uniform(rng, Range(r.pitch.0.max(-0.02), r.pitch.1.min(0.02))),
+            yaw,
+            a: uniform(rng, r.a),
+            b: uniform(rng, r.b),
+        };
+        if r.check(&m).is_err() {
+            continue;
+        }
+        if plan_cut(&m, r, &cfg.knife, &views, cfg.physics.min_piece.thickness).is_ok() {
+            return Some(m);
+        }
+    }
+    None
+}
+
+/// The outcome of making one sample id.
+pub struct SampleOutcome {
+    /// The sample, or `None` if every draw was rejected.
+    pub sample: Option<Sample>,
+    /// Rejected draws, by reason.
+    pub rejected: Vec<String>,
+}
+
+/// Makes sample `id`: draws an ingredient and cuts until one draw passes
+/// every check (up to `max_attempts`). `renderer` is lent to each draw's
+/// world and handed back.
+pub fn make_sample(cfg: &GenerateConfig, id: u64, renderer: &mut Option<Box<dyn Renderer>>) -> SampleOutcome {
+    let mut rejected = Vec::new();
+    for attempt in 0..cfg.max_attempts {
+        let seed = splitmix(splitmix(cfg.seed ^ splitmix(id)) ^ u64::from(attempt));
+        match draw_sample(cfg, id, attempt, seed, renderer) {
+            Ok(sample) => return SampleOutcome { sample: Some(sample), rejected },
+            Err(reason) => rejected.push(reason),
+        }
+    }
+    SampleOutcome { sample: None, rejected }
+}
+
+fn draw_sample(
+    cfg: &GenerateConfig,
+    id: u64,
+    attempt: u32,
+    seed: u64,
+    renderer: &mut Option<Box<dyn Renderer>>,
+) -> Result<Sample, String> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let ingredient = draw_ingredient(cfg, &mut rng);
+    let description = ron::to_string(&ingredient.shape).unwrap_or_default();
+    let file = SceneFile {
+        name: "sample".into(),
+        seed,
+        kitchen: cfg.kitchen,
+        camera: cfg.camera,
+        knife: cfg.knife,
+        physics: cfg.physics,
+        tessellation: cfg.tessellation,
+        manipulation_ranges: cfg.manipulation_ranges,
+        ingredients: vec![ingredient],
+        script: vec![],
+    };
+    let scene = Scene::from_file(file).map_err(|_| "ingredient does not fit on the board".to_string())?;
+    let mut sim = SceneRun::new(scene, std::env::temp_dir());
+    sim.app().insert_resource(CaptureSettings { write_files: false, keep_frames: true });
+    if let Some(r) = renderer.take() {
+        sim.app().insert_resource(ActiveRenderer(r));
+    }
+    let result = run_draw(cfg, id, attempt, seed, &mut rng, &mut sim, description);
+    *renderer = sim.app().world_mut().remove_resource::<ActiveRenderer>().map(|r| r.0);
+    result
+}
+
+fn run_draw(
+    cfg: &GenerateConfig,
+    id: u64,
+    attempt: u32,
+    seed: u64,
+    rng: &mut ChaCha8Rng,
+    sim: &mut SceneRun,
+    ingredient: String,
+) -> Result<Sample, String> {
+    let settle = cfg.settle_seconds;
+    sim.settle(settle);
+    let earlier = rng.random_range(cfg.earlier_cuts.0..=cfg.earlier_cuts.1);
+    for _ in 0..earlier {
+        let m = draw_cut(cfg, rng, sim).ok_or("no feasible earlier cut")?;
+        let outcome = sim.cut(m, settle).map_err(|_| "earlier cut rejected")?;
+        if outcome.splits == 0 {
+            return Err("earlier cut refused".into());
+        }
+    }
+    let volumes_before: Vec<f64> = sim.fragments_on_board().iter().map(|(_, v, _)| *v).collect();
+    let pre = sim.capture("pre").map_err(|e| format!("capture failed: {e}"))?;
+    let m = draw_cut(cfg, rng, sim).ok_or("no feasible cut")?;
+    let outcome = sim.cut(m, settle).map_err(|_| "cut rejected")?;
+    if outcome.splits == 0 || outcome.refused > 0 {
+        return Err("cut refused (a sliver or crumb)".into());
+    }
+    let post = sim.capture("post").map_err(|e| format!("capture failed: {e}"))?;
+    let report = sim.report();
+    check_health(&report.health)?;
+    if report.fragments.iter().any(|f| !f.on_board) {
+        return Err("a piece left the board".into());
+    }
+    let volumes_after: Vec<f64> = report.fragments.iter().map(|f| f.volume).collect();
+    let (vb, va): (f64, f64) = (volumes_before.iter().sum(), volumes_after.iter().sum());
+    if ((va - vb) / vb).abs() > 1e-9 {
+        return Err("volume not conserved".into());
+    }
+    let raw = m.to_array();
+    let norm = cfg.manipulation_ranges.normalize(&m);
+    Ok(Sample {
+        meta: SampleMeta {
+            id,
+            attempt,
+            seed,
+            ingredient,
+            volumes_before,
+            volumes_after,
+            earlier_cuts: earlier,
+            split: Split::of(id),
+        },
+        pre: (*pre).clone(),
+        post: (*post).clone(),
+        manipulation: raw.map(|v| v as f32),
+        normalized: norm.map(|v| v as f32),
+    })
+}
+
+fn check_health(h: &PhysicsHealth) -> Result<(), String> {
+    if h.non_finite > 0 {
+        Err("physics: non-finite pose or velocity".into())
+    } else if h.too_fast > 0 {
+        Err("physics: exploding velocity".into())
+    } else if h.off_board > 0 {
+        Err("a piece left the board".into())
+    } else if h.no_collider > 0 {
+        Err("physics: degenerate piece".into())
+    } else {
+        Ok(())
+    }
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> DatasetError + '_ {
+    move |source| DatasetError::Io { path: path.to_path_buf(), source }
+}
+
+/// Generates this run's shards of the data set `cfg` into `opts.out_dir`,
+/// keeping shards already complete; `progress` is called after each sample.
+pub fn generate(
+    cfg: &GenerateConfig,
+    config_text: &str,
+    opts: &GenerateOptions,
+    progress: &(dyn Fn(Progress) + Sync),
+) -> Result<GenerateReport, DatasetError> {
+    let started = std::time::Instant::now();
+    let dir = &opts.out_dir;
+    std::fs::create_dir_all(dir).map_err(io(dir))?;
+    let files = cfg.samples.div_ceil(cfg.shard_size);
+    let shards: Vec<(String, u64, u64)> = (0..files)
+        .map(|k| {
+            let first = k * cfg.shard_size;
+            (shard_name(k), first, cfg.shard_size.min(cfg.samples - first))
+        })
+        .collect();
+    let manifest = Manifest {
+        format: FORMAT.into(),
+        name: cfg.name.clone(),
+        seed: cfg.seed,
+        samples: cfg.samples,
+        shard_size: cfg.shard_size,
+        height: cfg.camera.resolution.height,
+        width: cfg.camera.resolution.width,
+        fov_x: cfg.camera.fov.horizontal(),
+        config_sha256: sha256_hex(config_text.as_bytes()),
+        config: config_text.to_string(),
+        shards: shards.clone(),
+        split: "80/10/10 by splitmix64(id ^ 0x5eed5eed5eed5eed) % 10: 0-7 train, 8 validation, 9 test".into(),
+        tensors: BTreeMap::from([
+            ("id".into(), "u64 [n]".into()),
+            ("pre_rgb".into(), "u8 [n, H, W, 3], sRGB".into()),
+            ("post_rgb".into(), "u8 [n, H, W, 3], sRGB".into()),
+            ("pre_depth".into(), "f16 [n, H, W], metric z-depth in metres, 0 = no return".into()),
+            ("post_depth".into(), "f16 [n, H, W], metric z-depth in metres, 0 = no return".into()),
+            (
+                "manipulation".into(),
+                "f32 [n, 8]: x, y, z, roll, pitch, yaw, a, b (board coordinates, m, rad)".into(),
+            ),
+            ("manipulation_normalized".into(), "f32 [n, 8] in [-1, 1] by manipulation_ranges".into()),
+            ("earlier_cuts".into(), "u32 [n]".into()),
+        ]),
+    };
+    let manifest_path = dir.join("manifest.json");
+    let manifest_json = serde_json::to_string_pretty(&manifest)
+        .map_err(|e| DatasetError::Invalid { path: manifest_path.clone(), message: e.to_string() })?
+        + "\n";
+    match std::fs::read_to_string(&manifest_path) {
+        Ok(existing) if existing != manifest_json => {
+            let old: Option<Manifest> = serde_json::from_str(&existing).ok();
+            let what = match old {
+                Some(o) => format!(
+                    "it holds data set {:?} (seed {}, {} samples, config {}…), not this one (seed {}, {} samples, config {}…)",
+                    o.name,
+                    o.seed,
+                    o.samples,
+                    &o.config_sha256[..12.min(o.config_sha256.len())],
+                    cfg.seed,
+                    cfg.samples,
+                    &manifest.config_sha256[..12]
+                ),
+                None => "its manifest.json is not a mandoline manifest".into(),
+            };
+            return Err(DatasetError::Invalid {
+                path: manifest_path,
+                message: format!("{what}; use another --out folder"),
+            });
+        }
+        Ok(_) => {}
+        Err(_) => write_atomic(&manifest_path, manifest_json.as_bytes())
+            .map_err(|e| DatasetError::Invalid { path: manifest_path.clone(), message: e.to_string() })?,
+    }
+    // Stale temporary files of a killed run.
+    if let Ok(entries) = std::fs::read_dir(dir) {
+        for e in entries.flatten() {
+            if e.path().extension().is_some_and(|x| x == "tmp") {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
+    }
+
+    let sel = opts.shard;
+    let mine =
+        &shards[(sel.index * files / sel.count) as usize..((sel.index + 1) * files / sel.count) as usize];
+    let mut todo = Vec::new();
+    let mut resumed = 0;
+    for shard in mine {
+        let complete = read_info(dir, &shard.0).ok().is_some_and(|info| {
+            std::fs::read(dir.join(&shard.0)).is_ok_and(|b| sha256_hex(&b) == info.sha256)
+        });
+        if complete {
+            resumed += 1;
+        } else {
+            todo.push(shard.clone());
+        }
+    }
+    if resumed > 0 {
+        tracing::info!(resumed, "kept shards already complete");
+    }
+
+    let jobs = opts.jobs.max(1);
+    let mut pool: Vec<Option<Box<dyn Renderer>>> = Vec::with_capacity(jobs);
+    for _ in 0..jobs {
+        pool.push(Some(create_renderer(opts.renderer, Lighting::default())?));
+    }
+    let renderer_name = pool[0].as_ref().map(|r| r.describe()).unwrap_or_default();
+    let pool = Mutex::new(pool);
+    let total: u64 = todo.iter().map(|s| s.2).sum();
+    let done = AtomicU64::new(0);
+    let rejected_count = AtomicU64::new(0);
+    let mut report = GenerateReport {
+        accepted: 0,
+        missing: 0,
+        rejected: BTreeMap::new(),
+        resumed_shards: resumed,
+        written_shards: 0,
+        seconds: 0.0,
+        renderer: renderer_name,
+        preview: None,
+    };
+    for (file, first, range) in &todo {
+        let next = AtomicU64::new(*first);
+        let end = first + range;
+        let slots: Mutex<Vec<Option<SampleOutcome>>> = Mutex::new((0..*range).map(|_| None).collect());
+        std::thread::scope(|s| {
+            for _ in 0..jobs {
+                s.spawn(|| {
+                    let mut renderer = pool.lock().ok().and_then(|mut p| p.pop()).flatten();
+                    loop {
+                        let id = next.fetch_add(1, Ordering::Relaxed);
+                        if id >= end {
+                            break;
+                        }
+                        let outcome = make_sample(cfg, id, &mut renderer);
+                        let rej = rejected_count.fetch_add(outcome.rejected.len() as u64, Ordering::Relaxed)
+                            + outcome.rejected.len() as u64;
+                        if let Ok(mut slots) = slots.lock() {
+                            slots[(id - first) as usize] = Some(outcome);
+                        }
+                        let d = done.fetch_add(1, Ordering::Relaxed) + 1;
+                        progress(Progress { done: d, total, rejected: rej });
+                    }
+                    if let Ok(mut p) = pool.lock() {
+                        p.push(renderer);
+                    }
+                });
+            }
+        });
+        let slots = slots.into_inner().unwrap_or_default();
+        let mut samples = Vec::new();
+        let mut info = ShardInfo {
+            format: FORMAT.into(),
+            file: file.clone(),
+            first_id: *first,
+            range: *range,
+            stored: 0,
+            missing: Vec::new(),
+            rejected: BTreeMap::new(),
+            sha256: String::new(),
+        };
+        for (k, slot) in slots.into_iter().enumerate() {
+            let Some(outcome) = slot else { continue };
+            for r in &outcome.rejected {
+                *info.rejected.entry(r.clone()).or_default() += 1;
+                *report.rejected.entry(r.clone()).or_default() += 1;
+            }
+            match outcome.sample {
+                Some(s) => samples.push(s),
+                None => {
+                    let last = outcome.rejected.last().cloned().unwrap_or_default();
+                    tracing::warn!(id = first + k as u64, "sample failed every draw: {last}");
+                    info.missing.push((first + k as u64, last));
+                }
+            }
+        }
+        let (h, w) = (cfg.camera.resolution.height, cfg.camera.resolution.width);
+        let path = dir.join(file);
+        let bytes = encode_shard(&samples, h, w)
+            .map_err(|message| DatasetError::Invalid { path: path.clone(), message })?;
+        info.stored = samples.len() as u64;
+        info.sha256 = sha256_hex(&bytes);
+        write_atomic(&path, &bytes)
+            .map_err(|e| DatasetError::Invalid { path: path.clone(), message: e.to_string() })?;
+        let sidecar = dir.join(format!("{file}.json"));
+        let json = serde_json::to_string_pretty(&info)
+            .map_err(|e| DatasetError::Invalid { path: sidecar.clone(), message: e.to_string() })?
+            + "\n";
+        write_atomic(&sidecar, json.as_bytes())
+            .map_err(|e| DatasetError::Invalid { path: sidecar.clone(), message: e.to_string() })?;
+        report.accepted += info.stored;
+        report.missing += info.missing.len() as u64;
+        report.written_shards += 1;
+    }
+    report.seconds = started.elapsed().as_secs_f64();
+
+    if opts.preview_samples > 0 {
+        let name = if sel.count == 1 {
+            "preview.png".to_string()
+        } else {
+            format!("preview-{}-of-{}.png", sel.index, sel.count)
+        };
+        let path = dir.join(name);
+        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+        let mut picked = Vec::new();
+        for (file, _, _) in mine {
+            let reader = ShardReader::open(dir.join(file))?;
+            for k in 0..reader.len() {
+                picked.push((rng.random::<u64>(), file.clone(), k));
+            }
+        }
+        picked.sort();
+        picked.truncate(opts.preview_samples);
+        picked.sort_by(|a, b| (&a.1, a.2).cmp(&(&b.1, b.2)));
+        let mut samples = Vec::new();
+        for (_, file, k) in picked {
+            samples.push(ShardReader::open(dir.join(&file))?.sample(k)?);
+        }
+        if let Some(img) = preview_image(&samples) {
+            let bytes = crate::capture::encode_png(&img)
+                .map_err(|message| DatasetError::Invalid { path: path.clone(), message })?;
+            write_atomic(&path, &bytes)
+                .map_err(|e| DatasetError::Invalid { path: path.clone(), message: e.to_string() })?;
+            report.preview = Some(path);
+        }
+    }
+    Ok(report)
+}
+
+/// One row per sample: pre RGB | pre depth | post RGB | post depth.
+pub fn preview_image(samples: &[Sample]) -> Option<RgbImage> {
+    let first = samples.first()?;
+    let (w, h) = (first.pre.width, first.pre.height);
+    let pad = 4;
+    let mut img =
+        RgbImage::from_pixel(4 * w + 3 * pad, samples.len() as u32 * (h + pad), image::Rgb([255, 255, 255]));
+    for (n, s) in samples.iter().enumerate() {
+        let y = n as u32 * (h + pad);
+        image::imageops::overlay(&mut img, &preview(&s.pre), 0, y as i64);
+        image::imageops::overlay(&mut img, &preview(&s.post), (2 * w + 2 * pad) as i64, y as i64);
+    }
+    Some(img)
+}

@@ -1,0 +1,264 @@
+//! Data sets: byte-identical across --jobs, resumable after a kill, shard jobs
+//! merge into the single-run data set, the loader round-trips, verify names a
+//! bad shard, and bad configs are named.
+
+mod common;
+
+use mandoline::dataset::{Dataset, GenerateConfig, GenerateOptions, ShardSelection, Split, generate};
+use mandoline::render::RendererChoice;
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::process::Command;
+
+/// A tiny data set: 24x48 images, 10 samples in shards of 4 (the last one short).
+const TINY: &str = r#"Generate(
+    name: "tiny",
+    seed: 11,
+    samples: 10,
+    shard_size: 4,
+    camera: (resolution: (height: 24, width: 48)),
+    physics: (dt: 0.008333333, sleep_time: 0.15),
+    manipulation_ranges: (x: (-0.19, 0.19), y: (-0.12, 0.12), z: (0.0, 0.1), roll: (-0.5, 0.5),
+        pitch: (-0.1, 0.1), yaw: (-1.5708, 1.5708), a: (-0.02, 0.02), b: (-0.03, 0.03)),
+    earlier_cuts: (0, 1),
+    settle_seconds: 1.0,
+)"#;
+
+fn opts(dir: &Path, jobs: usize, shard: ShardSelection) -> GenerateOptions {
+    GenerateOptions {
+        out_dir: dir.to_path_buf(),
+        jobs,
+        shard,
+        renderer: RendererChoice::Cpu,
+        preview_samples: 0,
+    }
+}
+
+fn make(dir: &Path, jobs: usize, shard: ShardSelection) -> mandoline::dataset::GenerateReport {
+    let cfg = GenerateConfig::parse(TINY, "tiny.ron").expect("valid config");
+    generate(&cfg, TINY, &opts(dir, jobs, shard), &|_| {}).expect("generates")
+}
+
+/// Every file of a folder (name -> bytes), temporary files excluded.
+fn files(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+    std::fs::read_dir(dir)
+        .expect("ls")
+        .filter_map(Result::ok)
+        .filter(|e| e.path().is_file())
+        .map(|e| (e.file_name().to_string_lossy().into_owned(), std::fs::read(e.path()).expect("read")))
+        .collect()
+}
+
+#[test]
+fn same_config_and_seed_give_the_same_bytes_whatever_the_jobs() {
+    let (a, b) = (tempfile::tempdir().expect("tmp"), tempfile::tempdir().expect("tmp"));
+    let ra = make(a.path(), 1, ShardSelection::default());
+    let rb = make(b.path(), 2, ShardSelection::default());
+    assert_eq!(ra.accepted + ra.missing, 10);
+    assert_eq!((ra.accepted, &ra.rejected), (rb.accepted, &rb.rejected));
+    let (fa, fb) = (files(a.path()), files(b.path()));
+    assert_eq!(fa.keys().collect::<Vec<_>>(), fb.keys().collect::<Vec<_>>());
+    assert!(fa.contains_key("manifest.json") && fa.contains_key("shard-00002.safetensors"));
+    for (name, bytes) in &fa {
+        assert!(bytes == &fb[name], "{name} differs between --jobs 1 and --jobs 2");
+    }
+}
+
+#[test]
+fn shard_jobs_merge_into_the_single_run_data_set() {
+    let (whole, part0, part1) = (
+        tempfile::tempdir().expect("tmp"),
+        tempfile::tempdir().expect("tmp"),
+        tempfile::tempdir().expect("tmp"),
+    );
+    make(whole.path(), 2, ShardSelection::default());
+    make(part0.path(), 1, ShardSelection { index: 0, count: 2 });
+    make(part1.path(), 1, ShardSelection { index: 1, count: 2 });
+    let mut merged = files(part0.path());
+    for (name, bytes) in files(part1.path()) {
+        if let Some(existing) = merged.get(&name) {
+            assert_eq!(existing, &bytes, "{name} differs between the two shard jobs");
+        }
+        merged.insert(name, bytes);
+    }
+    assert_eq!(merged, files(whole.path()), "merged shard jobs differ from one run");
+}
+
+#[test]
+fn a_damaged_or_partial_data_set_resumes_to_the_uninterrupted_one() {
+    let (full, partial) = (tempfile::tempdir().expect("tmp"), tempfile::tempdir().expect("tmp"));
+    make(full.path(), 1, ShardSelection::default());
+    make(partial.path(), 1, ShardSelection::default());
+    // As a kill leaves it: a shard missing, a shard half-written (its sidecar
+    // then disagrees), and a stale temporary file.
+    std::fs::remove_file(partial.path().join("shard-00001.safetensors")).expect("rm");
+    std::fs::remove_file(partial.path().join("shard-00001.safetensors.json")).expect("rm");
+    let shard2 = partial.path().join("shard-00002.safetensors");
+    let bytes = std::fs::read(&shard2).expect("read");
+    std::fs::write(&shard2, &bytes[..bytes.len() / 2]).expect("truncate");
+    std::fs::write(partial.path().join("shard-00003.safetensors.123.tmp"), b"junk").expect("tmp");
+    let bad = Dataset::open(partial.path()).expect("open").verify();
+    assert_eq!(
+        bad.iter().map(|(f, _)| f.as_str()).collect::<Vec<_>>(),
+        ["shard-00001.safetensors", "shard-00002.safetensors"]
+    );
+    let report = make(partial.path(), 2, ShardSelection::default());
+    assert_eq!((report.resumed_shards, report.written_shards), (1, 2));
+    assert_eq!(files(partial.path()), files(full.path()));
+    assert!(Dataset::open(partial.path()).expect("open").verify().is_empty());
+}
+
+#[test]
+fn a_killed_run_resumes_without_lost_or_duplicated_samples() {
+    let (full, killed) = (tempfile::tempdir().expect("tmp"), tempfile::tempdir().expect("tmp"));
+    let config = full.path().join("tiny.ron");
+    let text = TINY.replace("samples: 10", "samples: 24");
+    std::fs::write(&config, &text).expect("write config");
+    let run = |dir: &Path| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_mandoline"));
+        c.args(["generate", "-q", "--renderer", "cpu", "--jobs", "1", "--preview", "0", "--out"])
+            .arg(dir)
+            .arg(&config);
+        c
+    };
+    assert!(run(full.path()).status().expect("runs").success());
+    // Kill the second run once its first shard is complete.
+    let mut child = run(killed.path()).spawn().expect("spawns");
+    let first = killed.path().join("shard-00000.safetensors.json");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    while !first.exists() && std::time::Instant::now() < deadline {
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+    assert!(run(killed.path()).status().expect("runs").success());
+    let (a, b) = (files(full.path()), files(killed.path()));
+    let b: BTreeMap<_, _> = b.into_iter().filter(|(k, _)| k != "tiny.ron").collect();
+    let a: BTreeMap<_, _> = a.into_iter().filter(|(k, _)| k != "tiny.ron").collect();
+    assert_eq!(a, b, "the resumed data set differs from the uninterrupted one");
+}
+
+#[test]
+fn the_loader_round_trips_and_splits_by_id() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let report = make(dir.path(), 2, ShardSelection::default());
+    let ds = Dataset::open(dir.path()).expect("open");
+    assert_eq!((ds.manifest.height, ds.manifest.width, ds.manifest.samples), (24, 48, 10));
+    let cfg = GenerateConfig::parse(TINY, "tiny.ron").expect("valid");
+    let all: Vec<_> = ds.samples(None).collect::<Result<_, _>>().expect("reads");
+    assert_eq!(all.len() as u64, report.accepted);
+    let ids: Vec<u64> = all.iter().map(|s| s.meta.id).collect();
+    let mut sorted = ids.clone();
+    sorted.sort_unstable();
+    sorted.dedup();
+    assert_eq!(ids, sorted, "ids in order, none repeated");
+    for s in &all {
+        assert_eq!((s.pre.height, s.pre.width, s.pre.rgb.len()), (24, 48, 24 * 48 * 3));
+        assert!(s.pre.depth.iter().any(|d| *d > 0.5 && *d < 3.0), "depth in metres");
+        assert!(s.normalized.iter().all(|v| (-1.0..=1.0).contains(v)));
+        let back = cfg.manipulation_ranges.denormalize(s.normalized.map(f64::from)).to_array();
+        for (b, r) in back.iter().zip(s.manipulation) {
+            assert!((b - f64::from(r)).abs() < 1e-5, "normalised manipulation round trip");
+        }
+        let (vb, va): (f64, f64) = (s.meta.volumes_before.iter().sum(), s.meta.volumes_after.iter().sum());
+        assert!(((va - vb) / vb).abs() < 1e-9 && s.meta.volumes_after.len() > s.meta.volumes_before.len());
+        assert!(s.meta.earlier_cuts <= 1 && s.meta.split == Split::of(s.meta.id));
+    }
+    let by_split: usize =
+        [Split::Train, Split::Validation, Split::Test].iter().map(|sp| ds.samples(Some(*sp)).count()).sum();
+    assert_eq!(by_split, all.len(), "the splits partition the data set");
+    // 80/10/10 over many ids.
+    let train = (0..10_000).filter(|id| Split::of(*id) == Split::Train).count();
+    assert!((7800..8200).contains(&train), "{train} of 10000 in train");
+}
+
+#[test]
+fn verify_names_a_corrupted_shard() {
+    let dir = tempfile::tempdir().expect("tmp");
+    make(dir.path(), 2, ShardSelection::default());
+    let shard = dir.path().join("shard-00001.safetensors");
+    let mut bytes = std::fs::read(&shard).expect("read");
+    let k = bytes.len() - 10;
+    bytes[k] ^= 0xff;
+    std::fs::write(&shard, bytes).expect("write");
+    let out =
+        Command::new(env!("CARGO_BIN_EXE_mandoline")).arg("verify").arg(dir.path()).output().expect("runs");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(3), "{stderr}");
+    assert!(
+        stderr.contains("bad shard")
+            && stderr.contains("shard-00001.safetensors")
+            && stderr.contains("checksum"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("shard-00000"), "{stderr}");
+}
+
+#[test]
+fn a_different_data_set_in_the_same_folder_is_refused() {
+    let dir = tempfile::tempdir().expect("tmp");
+    make(dir.path(), 1, ShardSelection::default());
+    let other = TINY.replace("seed: 11", "seed: 12");
+    let cfg = GenerateConfig::parse(&other, "other.ron").expect("valid");
+    let err = generate(&cfg, &other, &opts(dir.path(), 1, ShardSelection::default()), &|_| {})
+        .expect_err("refused");
+    assert!(err.to_string().contains("use another --out folder"), "{err}");
+}
+
+#[test]
+fn bad_configs_are_named() {
+    let cases = [
+        (TINY.replace("seed: 11,", "seed: 11,\n    ingredients: (kinds: [Cuboid, Tomato]),"), "tiny.ron:4:"),
+        (TINY.replace("samples: 10", "samples: 0"), "samples"),
+        (TINY.replace("earlier_cuts: (0, 1)", "earlier_cuts: (2, 1)"), "earlier_cuts"),
+        (
+            TINY.replace("seed: 11,", "seed: 11,\n    ingredients: (length: (0.2, 0.1)),"),
+            "ingredients.length",
+        ),
+        (TINY.replace("seed: 11,", "seed: 11,\n    ingredients: (kinds: []),"), "ingredients.kinds"),
+        (TINY.replace("height: 24", "height: 0"), "camera.resolution"),
+    ];
+    for (text, needle) in cases {
+        let err = GenerateConfig::parse(&text, "tiny.ron").expect_err("invalid");
+        assert!(err.to_string().contains(needle), "{needle}: {err}");
+    }
+    let e = GenerateConfig::parse(
+        &TINY.replace("seed: 11,", "seed: 11,\n    ingredients: (kinds: [Cuboid, Tomato]),"),
+        "tiny.ron",
+    )
+    .expect_err("kind");
+    assert!(e.to_string().contains("Tomato"), "{e}");
+    let out = Command::new(env!("CARGO_BIN_EXE_mandoline"))
+        .args(["generate", "no-such-config.ron", "--out", "/tmp/never"])
+        .output()
+        .expect("runs");
+    assert_eq!(out.status.code(), Some(2));
+    let out = Command::new(env!("CARGO_BIN_EXE_mandoline"))
+        .args(["generate", "x.ron", "--out", "/tmp/never", "--shard", "3/2"])
+        .output()
+        .expect("runs");
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("the index must be in 0..2"));
+}
+
+#[test]
+fn a_scene_script_can_generate_a_data_set() {
+    let dir = tempfile::tempdir().expect("tmp");
+    std::fs::write(dir.path().join("tiny.ron"), TINY.replace("samples: 10", "samples: 3")).expect("config");
+    let scene_path = dir.path().join("scene.ron");
+    std::fs::write(&scene_path, common::scene_text(common::CUCUMBER, "Generate(\"tiny.ron\"),"))
+        .expect("scene");
+    let scene = mandoline::scene::Scene::load(&scene_path).expect("valid");
+    let out = dir.path().join("out");
+    mandoline::run::SceneRun::new(scene, &out).run(|_, _| {}).expect("runs");
+    let ds = Dataset::open(out.join("tiny")).expect("a data set");
+    assert_eq!(ds.manifest.samples, 3);
+    assert!(ds.verify().is_empty());
+
+    let missing = dir.path().join("missing.ron");
+    std::fs::write(&missing, common::scene_text(common::CUCUMBER, "Generate(\"nope.ron\"),")).expect("scene");
+    let err = mandoline::run::SceneRun::new(mandoline::scene::Scene::load(&missing).expect("valid"), &out)
+        .run(|_, _| {})
+        .expect_err("no config");
+    assert!(err.to_string().starts_with("script[0]: data generation failed: cannot read config"), "{err}");
+}
