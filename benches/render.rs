@@ -4,8 +4,6 @@
 //! adapter exists) and the CPU ray caster (on rayon's threads).
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use mandoline::capture::render_scene;
-use mandoline::fragment::{Fragment, Material, Pose};
 use mandoline::render::{
     CameraModel, GpuRenderer, Lighting, RayCaster, RenderScene, Renderer, RendererChoice,
 };
@@ -16,16 +14,9 @@ fn cut_cucumber() -> (RenderScene, CameraModel) {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/cucumber.ron");
     let scene = Scene::load(path).expect("scene");
     let dir = tempfile::tempdir().expect("tmp");
-    let mut sim = SceneRun::with_renderer(scene.clone(), dir.path(), RendererChoice::Cpu).expect("renderer");
+    let mut sim = SceneRun::with_renderer(scene, dir.path(), RendererChoice::Cpu).expect("renderer");
     sim.run(|_, _| {}).expect("runs");
-    let world = sim.app().world_mut();
-    let list: Vec<(Fragment, Pose, Material)> = world
-        .query::<(&Fragment, &Pose, &Material)>()
-        .iter(world)
-        .map(|(f, p, m)| (f.clone(), *p, *m))
-        .collect();
-    let refs: Vec<_> = list.iter().map(|(f, p, m)| (f, p, m)).collect();
-    (render_scene(&scene, &refs), CameraModel::from_spec(&scene.file.camera, &scene.file.kitchen))
+    sim.render_scene()
 }
 
 fn render_bench(c: &mut Criterion) {

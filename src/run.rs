@@ -2,7 +2,7 @@
 //! of what is left on the board.
 
 use crate::capture::RequestCapture;
-use crate::capture::{ActiveRenderer, CaptureLog, contact_sheet, encode_png};
+use crate::capture::{ActiveRenderer, CaptureLog, contact_sheet, encode_png, render_scene};
 use crate::cut::CutStats;
 use crate::export::{ExportError, ExportLog, ExportSettings, encode_scene, write_atomic};
 use crate::fragment::{Fragment, FragmentId, Material, Pose};
@@ -13,7 +13,9 @@ use crate::mesh::Mesh;
 use crate::physics::Physics;
 use crate::physics::{PhysicsHealth, SimClock};
 use crate::plugin::MandolinePlugins;
-use crate::render::{Frame, Lighting, RenderError, Renderer, RendererChoice, create_renderer};
+use crate::render::{
+    CameraModel, Frame, Lighting, RenderError, RenderScene, Renderer, RendererChoice, create_renderer,
+};
 use crate::scene::{Scene, Step};
 use crate::script::{ScriptError, ScriptRunner, ScriptStatus};
 use bevy_app::App;
@@ -286,6 +288,17 @@ impl SceneRun {
             message: "the capture produced no frame (is the CapturePlugin disabled, or keep_frames off?)"
                 .into(),
         })
+    }
+
+    /// What the camera would draw now: the kitchen and every fragment, as
+    /// world-space triangles, with the scene's camera.
+    pub fn render_scene(&mut self) -> (RenderScene, CameraModel) {
+        let world = self.app.world_mut();
+        let scene = world.resource::<ActiveScene>().0.clone();
+        let mut q = world.query::<(&Fragment, &Pose, &Material)>();
+        let list: Vec<_> = q.iter(world).collect();
+        let camera = CameraModel::from_spec(&scene.file.camera, &scene.file.kitchen);
+        (render_scene(&scene, &list), camera)
     }
 
     /// The fragments now, their meshes in board coordinates, in id order.

@@ -260,5 +260,9 @@ fn a_scene_script_can_generate_a_data_set() {
     let err = mandoline::run::SceneRun::new(mandoline::scene::Scene::load(&missing).expect("valid"), &out)
         .run(|_, _| {})
         .expect_err("no config");
-    assert!(err.to_string().starts_with("script[0]: data generation failed: cannot read config"), "{err}");
+    let msg = err.to_string();
+    assert!(
+        msg.starts_with("script[0]: data generation failed: cannot read") && msg.contains("nope.ron"),
+        "{msg}"
+    );
 }

@@ -6,8 +6,7 @@ mod common;
 
 use bevy_ecs::prelude::*;
 use glam::Vec3;
-use mandoline::capture::{FrameCaptured, render_scene};
-use mandoline::fragment::{Fragment, Material, Pose};
+use mandoline::capture::FrameCaptured;
 use mandoline::render::{CameraModel, Frame, GpuRenderer, Lighting, RayCaster, RenderScene, Renderer};
 use mandoline::run::SceneRun;
 use mandoline::scene::Scene;
@@ -34,15 +33,8 @@ fn world_after_script(name: &str) -> (RenderScene, CameraModel, Scene) {
     let mut sim = SceneRun::with_renderer(scene.clone(), dir.path(), mandoline::render::RendererChoice::Cpu)
         .expect("renderer");
     sim.run(|_, _| {}).expect("runs");
-    let world = sim.app().world_mut();
-    let list: Vec<(Fragment, Pose, Material)> = world
-        .query::<(&Fragment, &Pose, &Material)>()
-        .iter(world)
-        .map(|(f, p, m)| (f.clone(), *p, *m))
-        .collect();
-    let refs: Vec<_> = list.iter().map(|(f, p, m)| (f, p, m)).collect();
-    let camera = CameraModel::from_spec(&scene.file.camera, &scene.file.kitchen);
-    (render_scene(&scene, &refs), camera, scene)
+    let (soup, camera) = sim.render_scene();
+    (soup, camera, scene)
 }
 
 struct Agreement {

@@ -4,7 +4,7 @@ use crate::manipulation::{KnifeSpec, Range, Ranges};
 use crate::mesh::Tessellation;
 use crate::scene::{CameraSpec, Kitchen, PhysicsSpec, Rgb};
 use serde::{Deserialize, Serialize};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// An ingredient kind the generator may draw.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
@@ -137,49 +137,15 @@ fn default_cut_attempts() -> u32 {
     40
 }
 
-/// A config that cannot be used.
-#[derive(Debug, thiserror::Error)]
-#[non_exhaustive]
-pub enum ConfigError {
-    /// The file could not be read.
-    #[error("cannot read config {path}: {source}")]
-    Read {
-        /// The file.
-        path: PathBuf,
-        /// Why.
-        #[source]
-        source: std::io::Error,
-    },
-    /// Not valid RON for the schema.
-    #[error("{path}:{line}:{col}: {message}")]
-    Parse {
-        /// The file.
-        path: PathBuf,
-        /// 1-based line.
-        line: usize,
-        /// 1-based column.
-        col: usize,
-        /// What is wrong.
-        message: String,
-    },
-    /// A value is unusable.
-    #[error("{path}: {field}: {message}")]
-    Invalid {
-        /// The file.
-        path: PathBuf,
-        /// The field.
-        field: String,
-        /// What is wrong and how to fix it.
-        message: String,
-    },
-}
+/// A config that cannot be used: the same errors as a scene file's
+/// (`path:line:col` for syntax and types, `path: field: ...` for values).
+pub type ConfigError = crate::scene::SceneError;
 
 impl GenerateConfig {
     /// Reads and validates a config file.
     pub fn load(path: impl AsRef<Path>) -> Result<(Self, String), ConfigError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| ConfigError::Read { path: path.into(), source })?;
+        let text = crate::scene::read_text(path)?;
         let cfg = Self::parse(&text, path)?;
         Ok((cfg, text))
     }
@@ -187,12 +153,7 @@ impl GenerateConfig {
     /// Parses and validates config text; `path` is only used in messages.
     pub fn parse(text: &str, path: impl AsRef<Path>) -> Result<Self, ConfigError> {
         let path = path.as_ref().to_path_buf();
-        let cfg: GenerateConfig = ron::Options::default().from_str(text).map_err(|e| ConfigError::Parse {
-            path: path.clone(),
-            line: e.span.start.line,
-            col: e.span.start.col,
-            message: e.code.to_string(),
-        })?;
+        let cfg: GenerateConfig = crate::scene::parse_ron(text, &path)?;
         cfg.validate().map_err(|(field, message)| ConfigError::Invalid { path, field, message })?;
         Ok(cfg)
     }

@@ -288,7 +288,7 @@ pub enum Step {
 #[non_exhaustive]
 pub enum SceneError {
     /// The file could not be read.
-    #[error("cannot read scene {path}: {source}")]
+    #[error("cannot read {path}: {source}")]
     Read {
         /// The file.
         path: PathBuf,
@@ -334,20 +334,13 @@ impl Scene {
     /// Reads and validates a scene file.
     pub fn load(path: impl AsRef<Path>) -> Result<Scene, SceneError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| SceneError::Read { path: path.to_path_buf(), source })?;
-        Scene::parse(&text, path)
+        Scene::parse(&read_text(path)?, path)
     }
 
     /// Parses and validates scene text; `path` is only used in messages.
     pub fn parse(text: &str, path: impl AsRef<Path>) -> Result<Scene, SceneError> {
         let path = path.as_ref().to_path_buf();
-        let file: SceneFile = ron::Options::default().from_str(text).map_err(|e| SceneError::Parse {
-            path: path.clone(),
-            line: e.span.start.line,
-            col: e.span.start.col,
-            message: e.code.to_string(),
-        })?;
+        let file: SceneFile = parse_ron(text, &path)?;
         validate(&file).map_err(|(field, message)| SceneError::Invalid {
             path: path.clone(),
             field,
@@ -380,6 +373,21 @@ impl Scene {
         let lowest = mesh.positions.iter().map(|p| (rot * *p).z).fold(f64::INFINITY, f64::min);
         (rot, DVec3::new(pose.x, pose.y, -lowest))
     }
+}
+
+/// Reads a RON input file (a scene or a generation config).
+pub(crate) fn read_text(path: &Path) -> Result<String, SceneError> {
+    std::fs::read_to_string(path).map_err(|source| SceneError::Read { path: path.to_path_buf(), source })
+}
+
+/// Parses RON text, reporting errors as `path:line:col: message`.
+pub(crate) fn parse_ron<T: serde::de::DeserializeOwned>(text: &str, path: &Path) -> Result<T, SceneError> {
+    ron::Options::default().from_str(text).map_err(|e| SceneError::Parse {
+        path: path.to_path_buf(),
+        line: e.span.start.line,
+        col: e.span.start.col,
+        message: e.code.to_string(),
+    })
 }
 
 type Invalid = (String, String);
@@ -560,33 +568,18 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
             lo = lo.min(w);
             hi = hi.max(w);
         }
-        if lo.x < -hx || hi.x > hx {
-            return Err(bad(
-                format!("{field}.pose.x"),
-                format!(
-                    "{} puts the {} over the board's edge (it spans x {:.3}..{:.3} m; the board spans {:.3}..{:.3})",
-                    pose.x,
-                    ing.shape.kind(),
-                    lo.x,
-                    hi.x,
-                    -hx,
-                    hx
-                ),
-            ));
-        }
-        if lo.y < -hy || hi.y > hy {
-            return Err(bad(
-                format!("{field}.pose.y"),
-                format!(
-                    "{} puts the {} over the board's edge (it spans y {:.3}..{:.3} m; the board spans {:.3}..{:.3})",
-                    pose.y,
-                    ing.shape.kind(),
-                    lo.y,
-                    hi.y,
-                    -hy,
-                    hy
-                ),
-            ));
+        for (axis, value, (l, h), half) in [("x", pose.x, (lo.x, hi.x), hx), ("y", pose.y, (lo.y, hi.y), hy)]
+        {
+            if l < -half || h > half {
+                return Err(bad(
+                    format!("{field}.pose.{axis}"),
+                    format!(
+                        "{value} puts the {} over the board's edge (it spans {axis} {l:.3}..{h:.3} m; the board spans {:.3}..{half:.3})",
+                        ing.shape.kind(),
+                        -half
+                    ),
+                ));
+            }
         }
         if let Some(j) =
             footprints.iter().position(|(a, b)| lo.x < b.x && hi.x > a.x && lo.y < b.y && hi.y > a.y)
