@@ -27,6 +27,7 @@ use std::sync::Arc;
 pub struct SceneRun {
     app: App,
     max_steps: u64,
+    next_cut: u32,
 }
 
 /// Why a run stopped early.
@@ -140,6 +141,7 @@ impl SceneRun {
 
     fn build(scene: Scene, out_dir: PathBuf, renderer: Option<Box<dyn Renderer>>) -> Self {
         let dt = scene.file.physics.dt;
+        let script_cuts = scene.file.script.iter().filter(|s| matches!(s, Step::Cut(_))).count() as u32;
         let budget: f64 = scene
             .file
             .script
@@ -158,7 +160,7 @@ impl SceneRun {
         }
         app.finish();
         app.cleanup();
-        Self { app, max_steps: (budget / dt).ceil() as u64 + 10 }
+        Self { app, max_steps: (budget / dt).ceil() as u64 + 10, next_cut: script_cuts }
     }
 
     /// The app, for inspection or for adding systems.
@@ -244,8 +246,9 @@ impl SceneRun {
     /// for at most `settle_seconds`. Returns how the cut went.
     pub fn cut(&mut self, manipulation: Manipulation, settle_seconds: f64) -> Result<CutOutcome, Infeasible> {
         let world = self.app.world_mut();
-        let cut =
-            world.resource::<KnifeMotion>().strokes_finished + 1000 * world.resource::<CutStats>().splits;
+        // Cuts made here are numbered after the script's own.
+        let cut = self.next_cut;
+        self.next_cut += 1;
         let before = world.resource::<CutStats>().clone();
         let strokes = world.resource::<KnifeMotion>().strokes_finished;
         world.write_message(RequestCut { manipulation, cut });

@@ -184,10 +184,13 @@ fn draw_cut(cfg: &GenerateConfig, rng: &mut ChaCha8Rng, sim: &mut SceneRun) -> O
     for _ in 0..cfg.max_cut_attempts {
         // A fragment, chosen in proportion to its volume.
         let mut pick = rng.random_range(0.0..total.max(f64::MIN_POSITIVE));
-        let (_, _, mesh) = frags.iter().find(|(_, v, _)| {
-            pick -= v;
-            pick <= 0.0
-        })?;
+        let (_, _, mesh) = frags
+            .iter()
+            .find(|(_, v, _)| {
+                pick -= v;
+                pick <= 0.0
+            })
+            .or(frags.last())?;
         let (lo, hi) = mesh.bounds();
         let target =
             lo + (hi - lo) * DVec3::new(rng.random_range(0.25..0.75), rng.random_range(0.3..0.7), 1.0);
@@ -249,7 +252,8 @@ fn draw_sample(
 ) -> Result<Sample, String> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let ingredient = draw_ingredient(cfg, &mut rng);
-    let description = ron::to_string(&ingredient.shape).unwrap_or_default();
+    let description =
+        ron::to_string(&ingredient.shape).map_err(|e| format!("cannot describe the ingredient: {e}"))?;
     let file = SceneFile {
         name: "sample".into(),
         seed,
@@ -452,10 +456,13 @@ pub fn generate(
 
     let jobs = opts.jobs.max(1);
     let mut pool: Vec<Option<Box<dyn Renderer>>> = Vec::with_capacity(jobs);
-    for _ in 0..jobs {
+    for _ in 0..if todo.is_empty() { 0 } else { jobs } {
         pool.push(Some(create_renderer(opts.renderer, Lighting::default())?));
     }
-    let renderer_name = pool[0].as_ref().map(|r| r.describe()).unwrap_or_default();
+    let renderer_name = pool
+        .first()
+        .and_then(|r| r.as_ref())
+        .map_or_else(|| "none (every shard was already complete)".to_string(), |r| r.describe());
     let pool = Mutex::new(pool);
     let total: u64 = todo.iter().map(|s| s.2).sum();
     let done = AtomicU64::new(0);
