@@ -62,6 +62,10 @@ fn out_of_range_values_name_their_field() {
             "manipulation_ranges",
         ),
         (scene_text(CUCUMBER, "Settle(1.0)").replace("name: \"t\",", "name: \"t\",\n    physics: (dt: 0.5),"), "physics.dt"),
+        (
+            scene_text(CUCUMBER, "Settle(1.0)").replace("name: \"t\",", "name: \"t\",\n    camera: (distance: 0.2, height: 0.5),"),
+            "camera",
+        ),
     ];
     for (text, field) in cases {
         match parse_err(&text) {

@@ -516,6 +516,7 @@ pub fn generate(
             missing: Vec::new(),
             rejected: BTreeMap::new(),
             sha256: String::new(),
+            renderer: report.renderer.clone(),
         };
         for (k, slot) in slots.into_iter().enumerate() {
             let Some(outcome) = slot else { continue };

@@ -111,6 +111,9 @@ pub struct ShardInfo {
     pub rejected: BTreeMap<String, u64>,
     /// SHA-256 of the shard file, hex.
     pub sha256: String,
+    /// The renderer that drew its frames (shard jobs on other machines may
+    /// use another; the manifest holds the camera and resolution).
+    pub renderer: String,
 }
 
 /// The data set's manifest (`manifest.json`), the same for every shard job.
