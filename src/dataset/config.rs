@@ -73,7 +73,10 @@ impl Default for IngredientRanges {
     }
 }
 
-/// A data-set generation config.
+/// A data-set generation config. The world settings (kitchen, camera,
+/// knife, physics, tessellation, ranges) repeat the scene file's fields
+/// rather than nest a shared struct with `#[serde(flatten)]`, which serde
+/// cannot combine with `deny_unknown_fields` (a typo must fail loudly).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename = "Generate", deny_unknown_fields)]
 pub struct GenerateConfig {
