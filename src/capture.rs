@@ -247,6 +247,7 @@ fn write_frames(
             (format!("{}.png", f.name), rgb_png(&f.frame)),
             (format!("{}_depth.png", f.name), depth_png(&f.frame)),
             (format!("{}_preview.png", f.name), encode_png(&preview(&f.frame))),
+            (format!("{}.json", f.name), capture_record(f)),
         ];
         for (file, bytes) in files {
             let path = export.out_dir.join(file);
@@ -260,6 +261,21 @@ fn write_frames(
             }
         }
     }
+}
+
+/// What a capture was taken with, as JSON beside its images: the camera
+/// (pose, field of view, resolution, clipping), simulated time, script step
+/// and renderer.
+pub fn capture_record(f: &FrameCaptured) -> Result<Vec<u8>, String> {
+    let record = serde_json::json!({
+        "name": f.name,
+        "step": f.step,
+        "time_s": f.time,
+        "renderer": f.renderer,
+        "camera": f.camera,
+        "depth": "metric z-depth along camera.forward; <name>_depth.png is 16-bit millimetres, 0 = no return",
+    });
+    serde_json::to_vec_pretty(&record).map_err(|e| e.to_string())
 }
 
 /// The frame's colour as an RGB PNG.

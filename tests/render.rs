@@ -170,9 +170,11 @@ fn captures_flow_through_the_schedule_into_files() {
         "a.png",
         "a_depth.png",
         "a_preview.png",
+        "a.json",
         "b.png",
         "b_depth.png",
         "b_preview.png",
+        "b.json",
         "contact_sheet.png",
     ] {
         assert!(dir.path().join(f).exists(), "{f} missing; wrote {:?}", report.captures);
@@ -181,6 +183,11 @@ fn captures_flow_through_the_schedule_into_files() {
     assert_eq!((depth.width(), depth.height()), (128, 64));
     let centre = depth.get_pixel(64, 40)[0];
     assert!((900..2500).contains(&centre), "depth of the table region in mm: {centre}");
+    let record: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.path().join("b.json")).expect("read")).expect("json");
+    assert_eq!(record["step"], 2);
+    assert_eq!(record["camera"]["width"], 128);
+    assert!((record["camera"]["fov_x"].as_f64().expect("fov") - 0.45).abs() < 1e-6);
     let rgb = image::open(dir.path().join("a.png")).expect("decode").into_rgb8();
     assert_eq!((rgb.width(), rgb.height()), (128, 64));
     let sheet = image::open(dir.path().join("contact_sheet.png")).expect("decode");

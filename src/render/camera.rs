@@ -5,7 +5,7 @@ use crate::scene::{CameraSpec, Kitchen};
 use glam::{Mat4, Vec3};
 
 /// A pinhole camera in the world frame (z up), metres and radians.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct CameraModel {
     /// Centre of projection, world frame.
     pub eye: Vec3,
