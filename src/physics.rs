@@ -268,8 +268,3 @@ fn check_health(
         }
     }
 }
-
-/// A pose as rapier's type.
-pub fn to_pose3(translation: Vec3, rotation: Quat) -> Pose3 {
-    Pose3::from_parts(translation, rotation)
-}
