@@ -10,7 +10,7 @@ use bevy_app::prelude::*;
 use bevy_ecs::intern::Interned;
 use bevy_ecs::prelude::*;
 use bevy_ecs::schedule::ScheduleLabel;
-use glam::{Quat, Vec3};
+use glam::Vec3;
 use rapier3d::prelude::*;
 
 /// Wraps rapier3d: adds [`Physics`], [`SimClock`], [`PhysicsHealth`]; creates
