@@ -353,7 +353,7 @@ pub fn contact_sheet(frames: &[&Frame]) -> Option<RgbImage> {
 }
 
 /// Google's Turbo colour map (polynomial approximation), `t` in [0, 1].
-fn turbo(t: f32) -> [u8; 3] {
+pub(crate) fn turbo(t: f32) -> [u8; 3] {
     let t = t.clamp(0.0, 1.0);
     let r = 0.135_721_38
         + t * (4.615_392_6 + t * (-42.660_324 + t * (132.131_08 + t * (-152.942_4 + t * 59.286_38))));

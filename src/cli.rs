@@ -2,12 +2,13 @@
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
-use mandoline::dataset::{ConfigError, Dataset, GenerateConfig, GenerateOptions, ShardSelection};
+use mandoline::dataset::{ConfigError, Dataset, GenerateConfig, GenerateOptions, ShardSelection, Split};
 use mandoline::export::ExportError;
 use mandoline::export::write_atomic;
 use mandoline::render::{RenderError, RendererChoice};
 use mandoline::run::{RunError, RunReport, SceneRun};
 use mandoline::scene::{Scene, SceneError};
+use mandoline::train::{DeviceChoice, TrainConfig, TrainError, TrainEvent, TrainOptions};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -32,6 +33,88 @@ enum Command {
         /// The data-set folder.
         dir: PathBuf,
     },
+    /// Train the EMD-net (resumes from the run folder's last checkpoint).
+    Train(TrainArgs),
+    /// Write a figure of predictions: one row per sample, initial | goal | prediction.
+    Predict(PredictArgs),
+    /// Test-set losses and the cut-discrimination accuracy @1cm (re-simulates distractor cuts).
+    EvalPredict(EvalArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct TrainArgs {
+    /// Training config (RON), e.g. scenes/train_64x128.ron.
+    config: PathBuf,
+    /// Data-set folder (overrides the config's `data`).
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// Run folder (overrides the config's `out`).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Total steps (overrides `max_steps`).
+    #[arg(long)]
+    steps: Option<u64>,
+    /// Wall-clock budget of this invocation, minutes (overrides `max_minutes`).
+    #[arg(long)]
+    minutes: Option<f64>,
+    /// Device: flex (CPU), cuda, cuda:N or wgpu (overrides `device`).
+    #[arg(long)]
+    device: Option<DeviceChoice>,
+    /// Threads of the CPU backend [default: the number of cores].
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Ignore the run folder's checkpoint and start from step 0.
+    #[arg(long)]
+    fresh: bool,
+    /// No progress bar.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+#[derive(clap::Args, Debug)]
+struct ModelDataArgs {
+    /// A run folder of `mandoline train` (uses its best/ checkpoint) or a checkpoint folder.
+    #[arg(long)]
+    model: PathBuf,
+    /// Data-set folder.
+    #[arg(long)]
+    data: PathBuf,
+    /// Split: train, validation or test.
+    #[arg(long, default_value = "test")]
+    split: Split,
+    /// Device: flex (CPU), cuda, cuda:N or wgpu.
+    #[arg(long, default_value = "flex")]
+    device: DeviceChoice,
+}
+
+#[derive(clap::Args, Debug)]
+struct PredictArgs {
+    #[command(flatten)]
+    common: ModelDataArgs,
+    /// Samples (rows) in the figure.
+    #[arg(long, default_value_t = 8)]
+    n: usize,
+    /// Output PNG [default: <model>/predictions_<split>.png].
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+#[derive(clap::Args, Debug)]
+struct EvalArgs {
+    #[command(flatten)]
+    common: ModelDataArgs,
+    /// Evaluate only the first N samples of the split.
+    #[arg(long)]
+    limit: Option<usize>,
+    /// Renderer of the re-simulated distractors: auto, gpu or cpu.
+    #[arg(long, default_value = "auto")]
+    renderer: RendererChoice,
+    /// Also write the report as JSON here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// No progress bar.
+    #[arg(long, short)]
+    quiet: bool,
 }
 
 #[derive(clap::Args, Debug)]
@@ -98,6 +181,18 @@ pub fn main() -> ExitCode {
             init_logging(true);
             verify(&dir)
         }
+        Some(Command::Train(a)) => {
+            init_logging(a.quiet);
+            train(&a)
+        }
+        Some(Command::Predict(a)) => {
+            init_logging(false);
+            predict(&a)
+        }
+        Some(Command::EvalPredict(a)) => {
+            init_logging_with("error");
+            eval_predict(&a)
+        }
         Some(Command::Run(a)) => {
             init_logging(a.quiet);
             run(&a)
@@ -114,7 +209,18 @@ pub fn main() -> ExitCode {
             let code = if e.downcast_ref::<SceneError>().is_some()
                 || e.downcast_ref::<RenderError>().is_some()
                 || e.downcast_ref::<ConfigError>().is_some()
-            {
+                || e.downcast_ref::<TrainError>().is_some_and(|t| {
+                    matches!(
+                        t,
+                        TrainError::Config(_)
+                            | TrainError::Model(_)
+                            | TrainError::Resolution { .. }
+                            | TrainError::TooFewSamples { .. }
+                            | TrainError::Device(_)
+                            | TrainError::Checkpoint { .. }
+                            | TrainError::Data(_)
+                    )
+                }) {
                 EXIT_BAD_INPUT
             } else if e.downcast_ref::<RunError>().is_some() || e.downcast_ref::<ExportError>().is_some() {
                 EXIT_SCRIPT
@@ -299,6 +405,204 @@ fn verify(dir: &Path) -> anyhow::Result<ExitCode> {
     }
     eprintln!("{} of {n} shard(s) are bad", bad.len());
     Ok(ExitCode::from(EXIT_SCRIPT))
+}
+
+/// Runs `f` on a rayon pool of `threads` threads (burn's CPU backend uses
+/// rayon's current pool).
+fn with_threads<T: Send>(threads: Option<usize>, f: impl FnOnce() -> T + Send) -> anyhow::Result<T> {
+    match threads {
+        None => Ok(f()),
+        Some(n) => {
+            anyhow::ensure!(n > 0, "--threads 0: give at least 1");
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(n).build()?;
+            Ok(pool.install(f))
+        }
+    }
+}
+
+fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
+    let (mut cfg, mut text) = TrainConfig::load(&args.config)?;
+    let mut note = |s: String| text.push_str(&format!("\n// {s}\n"));
+    if let Some(d) = &args.data {
+        cfg.data = d.clone();
+        note(format!("--data {}", d.display()));
+    }
+    if let Some(o) = &args.out {
+        cfg.out = o.clone();
+        note(format!("--out {}", o.display()));
+    }
+    if let Some(n) = args.steps {
+        anyhow::ensure!(n > 0, "--steps 0: give at least 1");
+        cfg.max_steps = n;
+        note(format!("--steps {n}"));
+    }
+    if let Some(m) = args.minutes {
+        anyhow::ensure!(m > 0.0, "--minutes must be positive");
+        cfg.max_minutes = Some(m);
+    }
+    if let Some(d) = args.device {
+        cfg.device = d;
+    }
+    let bar = indicatif::ProgressBar::new(cfg.max_steps);
+    if args.quiet {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "[{elapsed_precise}] {bar:30} {pos}/{len} steps  {per_sec}  ETA {eta}  {msg}",
+        )?
+        .progress_chars("=> "),
+    );
+    let mut last_val = String::new();
+    let opts = TrainOptions { fresh: args.fresh };
+    let report = with_threads(args.threads, || {
+        mandoline::train::train(&cfg, &text, &opts, &mut |e| match e {
+            TrainEvent::Started { step, max_steps, train_samples, validation_samples, parameters } => {
+                bar.set_position(*step);
+                bar.set_length(*max_steps);
+                bar.println(format!(
+                    "training {} ({parameters} parameters) on {train_samples} samples, validating on {validation_samples}{}",
+                    cfg.name,
+                    if *step > 0 { format!(", resumed at step {step}") } else { String::new() }
+                ));
+            }
+            TrainEvent::Step { step, losses, .. } => {
+                bar.set_position(*step);
+                bar.set_message(format!(
+                    "loss_s {:.5} loss_c {:.5} loss_r {:.5}{last_val}",
+                    losses.loss_s, losses.loss_c, losses.loss_r
+                ));
+            }
+            TrainEvent::Validated { step, losses, best } => {
+                last_val = format!("  | val loss_s {:.5}", losses.loss_s);
+                bar.println(format!(
+                    "step {step}: validation loss_s {:.6} loss_c {:.6} loss_r {:.6}{}",
+                    losses.loss_s,
+                    losses.loss_c,
+                    losses.loss_r,
+                    if *best { "  (best: saved)" } else { "" }
+                ));
+            }
+        })
+    })??;
+    bar.finish_and_clear();
+    println!(
+        "{}: {} step(s) this run ({} in all), median {:.0} ms a step, {:.1} min; stopped: {}",
+        cfg.name,
+        report.steps_this_run,
+        report.steps,
+        report.median_step_ms,
+        report.seconds / 60.0,
+        report.stopped
+    );
+    if let Some((step, l)) = report.best {
+        println!(
+            "best validation at step {step}: loss_s {:.6} loss_c {:.6} loss_r {:.6}",
+            l.loss_s, l.loss_c, l.loss_r
+        );
+    }
+    let out = &report.out_dir;
+    for f in ["best", "last", "losses.csv", "loss_curve.png"] {
+        println!("wrote {}", out.join(f).display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn predict(args: &PredictArgs) -> anyhow::Result<ExitCode> {
+    let c = &args.common;
+    anyhow::ensure!(args.n > 0, "--n 0: give at least 1 sample");
+    let device = c.device.device()?;
+    let (model, config, info) = mandoline::train::load_model(&c.model, &device)?;
+    let data = Dataset::open(&c.data)?;
+    let mut pairs =
+        mandoline::train::Pairs { height: config.height, width: config.width, ..Default::default() };
+    for s in data.samples(Some(c.split)).take(args.n) {
+        pairs.push(&s?, &config.depth)?;
+    }
+    anyhow::ensure!(!pairs.is_empty(), "the {:?} split of {} has no samples", c.split, c.data.display());
+    let idx: Vec<usize> = (0..pairs.len()).collect();
+    let fig = mandoline::eval::prediction_figure(&model, &pairs, &idx, &device);
+    let split = format!("{:?}", c.split).to_lowercase();
+    let out = args.out.clone().unwrap_or_else(|| c.model.join(format!("predictions_{split}.png")));
+    let png = mandoline::capture::encode_png(&fig).map_err(anyhow::Error::msg)?;
+    write_atomic(&out, &png).with_context(|| format!("writing {}", out.display()))?;
+    println!(
+        "{} sample(s) of the {split} split, model at step {} : wrote {}",
+        pairs.len(),
+        info.step,
+        out.display()
+    );
+    println!(
+        "rows: samples; columns: initial | goal | prediction; RGB above depth ({})",
+        mandoline::eval::depth_note(&config.depth)
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
+    let c = &args.common;
+    let device = c.device.device()?;
+    let (model, config, info) = mandoline::train::load_model(&c.model, &device)?;
+    let data = Dataset::open(&c.data)?;
+    let opts = mandoline::eval::EvalOptions {
+        split: c.split,
+        limit: args.limit,
+        renderer: args.renderer,
+        ..Default::default()
+    };
+    let bar = indicatif::ProgressBar::new(0);
+    if args.quiet {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    bar.set_style(indicatif::ProgressStyle::with_template(
+        "[{elapsed_precise}] {bar:30} {pos}/{len} samples  ETA {eta}",
+    )?);
+    let r = mandoline::eval::eval_predict(&model, &config, &data, &opts, &device, &mut |done, total| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    })?;
+    bar.finish_and_clear();
+    let split = format!("{:?}", c.split).to_lowercase();
+    println!(
+        "model {} (step {}), data {}, {split} split: {} samples",
+        c.model.display(),
+        info.step,
+        c.data.display(),
+        r.samples
+    );
+    println!("loss_s {:.6}", r.losses.loss_s);
+    println!("loss_c {:.6}", r.losses.loss_c);
+    println!("loss_r {:.6}", r.losses.loss_r);
+    let pct =
+        |t: &mandoline::eval::Tally| format!("{:.1} % ({}/{})", 100.0 * t.accuracy(), t.correct, t.judged);
+    println!("cut-discrimination accuracy @1cm: {}", pct(&r.cut_discrimination_1cm));
+    println!("  single cuts: {}", pct(&r.single_cuts));
+    println!("  sequential cuts: {}", pct(&r.sequential_cuts));
+    for (shift, t) in &r.by_shift {
+        println!("  beats both distractors at +-{:.0} cm: {}", shift * 100.0, pct(t));
+    }
+    println!(
+        "distractors: {} simulated, {} missed every piece (judged as the initial state), {} left out",
+        r.distractors_simulated,
+        r.distractors_missed,
+        r.distractors_left_out.values().sum::<usize>()
+    );
+    for (why, n) in &r.distractors_left_out {
+        println!("  left out ({why}): {n}");
+    }
+    if r.samples_without_distractors > 0 {
+        println!("samples with no usable distractor (not judged): {}", r.samples_without_distractors);
+    }
+    println!(
+        "replay check: largest mean |replayed - stored| of a true cut {:.2e}",
+        r.replay_max_mean_abs_diff
+    );
+    if let Some(p) = &args.json {
+        let json = serde_json::to_string_pretty(&r)?;
+        write_atomic(p, json.as_bytes()).with_context(|| format!("writing {}", p.display()))?;
+        println!("wrote {}", p.display());
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 fn print_table(report: &RunReport) {

@@ -6,18 +6,21 @@ pub extern crate rapier3d as rapier;
 pub mod capture;
 pub mod cut;
 pub mod dataset;
+pub mod eval;
 pub mod export;
 pub mod fragment;
 pub mod kitchen;
 pub mod knife;
 pub mod manipulation;
 pub mod mesh;
+pub mod model;
 pub mod physics;
 pub mod plugin;
 pub mod render;
 pub mod run;
 pub mod scene;
 pub mod script;
+pub mod train;
 
 /// The types most users need.
 pub mod prelude {

@@ -8,10 +8,10 @@ use super::shard::{
 use super::{ConfigError, read_info};
 use crate::capture::{ActiveRenderer, CaptureSettings, preview};
 use crate::export::write_atomic;
-use crate::manipulation::{FragmentView, Manipulation, Range, plan_cut};
+use crate::manipulation::{FragmentView, Infeasible, Manipulation, Range, plan_cut};
 use crate::mesh::Shape;
 use crate::physics::PhysicsHealth;
-use crate::render::{Lighting, RenderError, Renderer, RendererChoice, create_renderer};
+use crate::render::{Frame, Lighting, RenderError, Renderer, RendererChoice, create_renderer};
 use crate::run::SceneRun;
 use crate::scene::{BoardPose, IngredientSpec, Rgb, Scene, SceneFile};
 use glam::DVec3;
@@ -243,13 +243,13 @@ pub fn make_sample(cfg: &GenerateConfig, id: u64, renderer: &mut Option<Box<dyn 
     SampleOutcome { sample: None, rejected }
 }
 
-fn draw_sample(
+/// Builds the world of draw `seed`: its ingredient placed on the board, the
+/// draw's random stream positioned after the ingredient, `renderer` lent.
+fn build_world(
     cfg: &GenerateConfig,
-    id: u64,
-    attempt: u32,
     seed: u64,
     renderer: &mut Option<Box<dyn Renderer>>,
-) -> Result<Sample, String> {
+) -> Result<(SceneRun, ChaCha8Rng, String), String> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let ingredient = draw_ingredient(cfg, &mut rng);
     let description =
@@ -272,9 +272,94 @@ fn draw_sample(
     if let Some(r) = renderer.take() {
         sim.app().insert_resource(ActiveRenderer(r));
     }
-    let result = run_draw(cfg, id, attempt, seed, &mut rng, &mut sim, description);
+    Ok((sim, rng, description))
+}
+
+/// Hands the renderer lent to `sim` back.
+fn take_renderer(sim: &mut SceneRun, renderer: &mut Option<Box<dyn Renderer>>) {
     *renderer = sim.app().world_mut().remove_resource::<ActiveRenderer>().map(|r| r.0);
+}
+
+fn draw_sample(
+    cfg: &GenerateConfig,
+    id: u64,
+    attempt: u32,
+    seed: u64,
+    renderer: &mut Option<Box<dyn Renderer>>,
+) -> Result<Sample, String> {
+    let (mut sim, mut rng, description) = build_world(cfg, seed, renderer)?;
+    let result = run_draw(cfg, id, attempt, seed, &mut rng, &mut sim, description);
+    take_renderer(&mut sim, renderer);
     result
+}
+
+/// Settles the world and makes the draw's earlier cuts: the state the
+/// recorded cut starts from. Returns the number of earlier cuts.
+fn prepare_initial_state(
+    cfg: &GenerateConfig,
+    rng: &mut ChaCha8Rng,
+    sim: &mut SceneRun,
+) -> Result<u32, String> {
+    let settle = cfg.settle_seconds;
+    sim.settle(settle);
+    let earlier = rng.random_range(cfg.earlier_cuts.0..=cfg.earlier_cuts.1);
+    for _ in 0..earlier {
+        let m = draw_cut(cfg, rng, sim).ok_or("no feasible earlier cut")?;
+        let outcome = sim.cut(m, settle).map_err(|_| "earlier cut rejected")?;
+        if outcome.splits == 0 {
+            return Err("earlier cut refused".into());
+        }
+    }
+    Ok(earlier)
+}
+
+/// What another cut than the recorded one does to a sample's initial state.
+#[derive(Clone, Debug)]
+pub enum Counterfactual {
+    /// The state after the cut has settled.
+    Outcome(Frame),
+    /// The cut misses every piece: the state stays the initial one.
+    Missed,
+    /// The cut cannot be made (into the board, a sliver, ...): why.
+    Infeasible(String),
+}
+
+/// Re-simulates sample `meta` (made with `cfg`) from its initial state once
+/// per cut in `cuts`, each in a fresh copy of its world, and captures what
+/// each cut leaves. The replay is deterministic, so the recorded cut gives
+/// the recorded post-state again.
+pub fn resimulate(
+    cfg: &GenerateConfig,
+    meta: &SampleMeta,
+    cuts: &[Manipulation],
+    renderer: &mut Option<Box<dyn Renderer>>,
+) -> Result<Vec<Counterfactual>, String> {
+    let mut out = Vec::with_capacity(cuts.len());
+    for m in cuts {
+        let (mut sim, mut rng, _) = build_world(cfg, meta.seed, renderer)?;
+        let result = (|| {
+            let earlier = prepare_initial_state(cfg, &mut rng, &mut sim)?;
+            if earlier != meta.earlier_cuts {
+                return Err(format!(
+                    "replay of sample {} made {earlier} earlier cuts, the sample records {}: the data set was made with another config or version",
+                    meta.id, meta.earlier_cuts
+                ));
+            }
+            Ok(match sim.cut(*m, cfg.settle_seconds) {
+                Err(Infeasible::Misses { .. }) => Counterfactual::Missed,
+                Err(e) => Counterfactual::Infeasible(e.to_string()),
+                Ok(o) if o.splits == 0 || o.refused > 0 => {
+                    Counterfactual::Infeasible("the cut was refused (a sliver or crumb)".into())
+                }
+                Ok(_) => Counterfactual::Outcome(
+                    (*sim.capture("post").map_err(|e| format!("capture failed: {e}"))?).clone(),
+                ),
+            })
+        })();
+        take_renderer(&mut sim, renderer);
+        out.push(result?);
+    }
+    Ok(out)
 }
 
 fn run_draw(
@@ -287,15 +372,7 @@ fn run_draw(
     ingredient: String,
 ) -> Result<Sample, String> {
     let settle = cfg.settle_seconds;
-    sim.settle(settle);
-    let earlier = rng.random_range(cfg.earlier_cuts.0..=cfg.earlier_cuts.1);
-    for _ in 0..earlier {
-        let m = draw_cut(cfg, rng, sim).ok_or("no feasible earlier cut")?;
-        let outcome = sim.cut(m, settle).map_err(|_| "earlier cut rejected")?;
-        if outcome.splits == 0 {
-            return Err("earlier cut refused".into());
-        }
-    }
+    let earlier = prepare_initial_state(cfg, rng, sim)?;
     let volumes_before: Vec<f64> = sim.fragments_on_board().iter().map(|(_, v, _)| *v).collect();
     let pre = sim.capture("pre").map_err(|e| format!("capture failed: {e}"))?;
     let m = draw_cut(cfg, rng, sim).ok_or("no feasible cut")?;
@@ -326,6 +403,7 @@ fn run_draw(
             volumes_after,
             earlier_cuts: earlier,
             split: Split::of(id),
+            cut: Some(raw),
         },
         pre: (*pre).clone(),
         post: (*post).clone(),

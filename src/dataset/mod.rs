@@ -15,8 +15,8 @@ mod shard;
 
 pub use config::{ColourRange, ConfigError, GenerateConfig, IngredientRanges, Kind};
 pub use generate::{
-    DatasetError, GenerateOptions, GenerateReport, Progress, SampleOutcome, ShardSelection, generate,
-    make_sample, preview_image,
+    Counterfactual, DatasetError, GenerateOptions, GenerateReport, Progress, SampleOutcome, ShardSelection,
+    generate, make_sample, preview_image, resimulate,
 };
 pub use plugin::{DatasetPlugin, GenerateFinished, RequestGenerate};
 pub use shard::{

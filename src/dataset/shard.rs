@@ -32,6 +32,11 @@ pub struct SampleMeta {
     pub earlier_cuts: u32,
     /// Which split the sample belongs to.
     pub split: Split,
+    /// The recorded cut at full precision (board coordinates, metres,
+    /// radians; the shard's tensors hold it as f32). Replaying the sample
+    /// in the simulator needs the exact cut. Absent in older data sets.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cut: Option<[f64; 8]>,
 }
 
 /// One generated sample.

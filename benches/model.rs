@@ -1,0 +1,98 @@
+//! EMD-net timings at the paper's sizes, to set beside
+//! `../shared/reference/emd_torch.py` run in the same window with the same
+//! thread count (README, "Benchmarks"):
+//!
+//! - `emd_train_step/<HxW>`: one Adam step on batch 16 with
+//!   `loss_s + loss_c + 2 loss_r` (the reference's `train` mode);
+//! - `emd_forward/<HxW>`: one prediction D(M(E(s0), m)) of batch 16, no
+//!   gradients;
+//! - `emd_plan_iteration/<HxW>`: one planning iteration for 10 candidates:
+//!   M and D forward from a latent encoded once, the loss to the goal, and
+//!   the gradient with respect to the manipulation only (the reference's
+//!   `plan` mode).
+//!
+//! Threads: rayon's pool (`RAYON_NUM_THREADS`, default all cores).
+
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::prelude::*;
+use burn::tensor::Distribution;
+use criterion::{Criterion, criterion_group, criterion_main};
+use mandoline::model::{EmdConfig, LossWeights, MANIPULATION_DIM};
+use std::time::Duration;
+
+// As in the binary: glibc's malloc maps and unmaps every tensor over 32 MB
+// afresh (page faults were a fifth of a training step); mimalloc reuses them.
+#[global_allocator]
+static ALLOC: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+const SIZES: [(usize, usize); 2] = [(64, 128), (128, 256)];
+
+fn inputs(b: usize, h: usize, w: usize, device: &Device) -> (Tensor<4>, Tensor<4>, Tensor<2>) {
+    (
+        Tensor::random([b, 4, h, w], Distribution::Uniform(0.0, 1.0), device),
+        Tensor::random([b, 4, h, w], Distribution::Uniform(0.0, 1.0), device),
+        Tensor::random([b, MANIPULATION_DIM], Distribution::Uniform(-1.0, 1.0), device),
+    )
+}
+
+fn train_step(c: &mut Criterion) {
+    let mut g = c.benchmark_group("emd_train_step");
+    g.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(20));
+    for (h, w) in SIZES {
+        let device = Device::flex().autodiff();
+        device.seed(0);
+        let mut model = Some(EmdConfig::new().with_height(h).with_width(w).init(&device).expect("valid"));
+        let mut optim = AdamConfig::new().init();
+        let (s0, s1, m) = inputs(16, h, w, &device);
+        let weights = LossWeights::new();
+        g.bench_function(format!("{h}x{w}"), |b| {
+            b.iter(|| {
+                let net = model.take().expect("model");
+                let l = net.losses(s0.clone(), s1.clone(), m.clone(), &weights);
+                let grads = GradientsParams::from_grads(l.total.backward(), &net);
+                model = Some(optim.step(1e-4, net, grads));
+                l.loss_s.into_scalar::<f32>()
+            })
+        });
+    }
+    g.finish();
+}
+
+fn forward(c: &mut Criterion) {
+    let mut g = c.benchmark_group("emd_forward");
+    g.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(5));
+    for (h, w) in SIZES {
+        let device = Device::flex();
+        device.seed(0);
+        let model = EmdConfig::new().with_height(h).with_width(w).init(&device).expect("valid");
+        let (s0, _, m) = inputs(16, h, w, &device);
+        g.bench_function(format!("{h}x{w}"), |b| b.iter(|| model.predict(s0.clone(), m.clone()).into_data()));
+    }
+    g.finish();
+}
+
+fn plan_iteration(c: &mut Criterion) {
+    let mut g = c.benchmark_group("emd_plan_iteration");
+    g.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(10));
+    for (h, w) in SIZES {
+        let device = Device::flex().autodiff();
+        device.seed(0);
+        let model = EmdConfig::new().with_height(h).with_width(w).init(&device).expect("valid");
+        let (s_init, goal, _) = inputs(1, h, w, &device);
+        let goal = goal.repeat_dim(0, 10);
+        // Encode the initial state once and repeat its latent per candidate.
+        let c0 = model.encode(s_init).detach().repeat_dim(0, 10);
+        let mut m = Tensor::<2>::random([10, MANIPULATION_DIM], Distribution::Uniform(-1.0, 1.0), &device);
+        g.bench_function(format!("{h}x{w}_10_candidates"), |b| {
+            b.iter(|| {
+                let (losses, grad) = model.manipulation_gradient(c0.clone(), m.clone(), goal.clone());
+                m = (m.clone().inner() - grad.mul_scalar(0.1)).autodiff();
+                losses
+            })
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, train_step, forward, plan_iteration);
+criterion_main!(benches);

@@ -1,0 +1,224 @@
+//! Samples as network inputs: frames to `[4, h, w]` states in `[0, 1]`,
+//! whole splits held in memory, batches with random-contrast augmentation.
+
+use super::TrainError;
+use crate::dataset::{Dataset, Sample, Split};
+use crate::model::{DepthRange, MANIPULATION_DIM, STATE_CHANNELS};
+use crate::render::Frame;
+use burn::prelude::*;
+use rand::Rng;
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
+use rand_chacha::rand_core::SeedableRng;
+
+/// A frame as a network state: channel-major `[4, h, w]` (R, G, B in
+/// `[0, 1]`, then depth normalised by `depth`). A frame larger than
+/// `h x w` by a whole factor is averaged down (box filter); any other size
+/// is an error that says so.
+pub fn frame_to_state(frame: &Frame, h: usize, w: usize, depth: &DepthRange) -> Result<Vec<f32>, TrainError> {
+    let (fh, fw) = (frame.height as usize, frame.width as usize);
+    if fh % h != 0 || fw % w != 0 || fh / h != fw / w || fh < h {
+        return Err(TrainError::Resolution { data: (fh, fw), model: (h, w) });
+    }
+    let f = fh / h;
+    let plane = h * w;
+    let mut out = vec![0.0f32; STATE_CHANNELS * plane];
+    let inv = 1.0 / (f * f) as f32;
+    for i in 0..h {
+        for j in 0..w {
+            let mut acc = [0.0f32; 4];
+            for di in 0..f {
+                for dj in 0..f {
+                    let p = (i * f + di) * fw + (j * f + dj);
+                    for (c, a) in acc.iter_mut().take(3).enumerate() {
+                        *a += f32::from(frame.rgb[3 * p + c]) / 255.0;
+                    }
+                    acc[3] += depth.normalize(frame.depth[p]);
+                }
+            }
+            for (c, a) in acc.iter().enumerate() {
+                out[c * plane + i * w + j] = a * inv;
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// Every sample of one split, as states, in memory.
+#[derive(Clone, Debug, Default)]
+pub struct Pairs {
+    /// Rows of the states.
+    pub height: usize,
+    /// Columns.
+    pub width: usize,
+    /// States before the cut, `len * 4 * h * w`.
+    pub pre: Vec<f32>,
+    /// States after the cut.
+    pub post: Vec<f32>,
+    /// Normalised manipulations, `len * 8`.
+    pub manipulation: Vec<f32>,
+    /// Sample ids.
+    pub ids: Vec<u64>,
+    /// Earlier cuts of each sample (0: a single cut).
+    pub earlier_cuts: Vec<u32>,
+}
+
+impl Pairs {
+    /// Reads `split` of `data` at `h x w`.
+    pub fn load(
+        data: &Dataset,
+        split: Split,
+        h: usize,
+        w: usize,
+        depth: &DepthRange,
+    ) -> Result<Self, TrainError> {
+        let mut pairs = Pairs { height: h, width: w, ..Default::default() };
+        for sample in data.samples(Some(split)) {
+            pairs.push(&sample?, depth)?;
+        }
+        Ok(pairs)
+    }
+
+    /// Appends one sample.
+    pub fn push(&mut self, s: &Sample, depth: &DepthRange) -> Result<(), TrainError> {
+        self.pre.extend(frame_to_state(&s.pre, self.height, self.width, depth)?);
+        self.post.extend(frame_to_state(&s.post, self.height, self.width, depth)?);
+        self.manipulation.extend_from_slice(&s.normalized);
+        self.ids.push(s.meta.id);
+        self.earlier_cuts.push(s.meta.earlier_cuts);
+        Ok(())
+    }
+
+    /// Number of samples.
+    pub fn len(&self) -> usize {
+        self.ids.len()
+    }
+
+    /// Whether there are none.
+    pub fn is_empty(&self) -> bool {
+        self.ids.is_empty()
+    }
+
+    fn state_len(&self) -> usize {
+        STATE_CHANNELS * self.height * self.width
+    }
+
+    /// State `k` before the cut.
+    pub fn pre_state(&self, k: usize) -> &[f32] {
+        let n = self.state_len();
+        &self.pre[k * n..(k + 1) * n]
+    }
+
+    /// State `k` after the cut.
+    pub fn post_state(&self, k: usize) -> &[f32] {
+        let n = self.state_len();
+        &self.post[k * n..(k + 1) * n]
+    }
+
+    /// Samples `idx` as tensors on `device`: (s0, s1, m). With `contrast`,
+    /// each sample's RGB channels (of both states alike) are scaled about
+    /// their mean by a factor drawn from `contrast.0..=contrast.1`.
+    pub fn batch(
+        &self,
+        idx: &[usize],
+        contrast: Option<((f32, f32), &mut ChaCha8Rng)>,
+        device: &Device,
+    ) -> (Tensor<4>, Tensor<4>, Tensor<2>) {
+        let n = self.state_len();
+        let (h, w) = (self.height, self.width);
+        let mut s0 = Vec::with_capacity(idx.len() * n);
+        let mut s1 = Vec::with_capacity(idx.len() * n);
+        let mut m = Vec::with_capacity(idx.len() * MANIPULATION_DIM);
+        let mut contrast = contrast;
+        for &k in idx {
+            let (a, b) = (s0.len(), s1.len());
+            s0.extend_from_slice(self.pre_state(k));
+            s1.extend_from_slice(self.post_state(k));
+            m.extend_from_slice(&self.manipulation[k * MANIPULATION_DIM..(k + 1) * MANIPULATION_DIM]);
+            if let Some(((lo, hi), rng)) = contrast.as_mut() {
+                let factor = if *hi > *lo { rng.random_range(*lo..=*hi) } else { *lo };
+                random_contrast(&mut s0[a..a + 3 * h * w], factor);
+                random_contrast(&mut s1[b..b + 3 * h * w], factor);
+            }
+        }
+        let b = idx.len();
+        (
+            Tensor::from_data(TensorData::new(s0, [b, STATE_CHANNELS, h, w]), device),
+            Tensor::from_data(TensorData::new(s1, [b, STATE_CHANNELS, h, w]), device),
+            Tensor::from_data(TensorData::new(m, [b, MANIPULATION_DIM]), device),
+        )
+    }
+}
+
+/// Scales `rgb` (the colour planes of one state) about its mean by `factor`,
+/// clamped to `[0, 1]`.
+pub fn random_contrast(rgb: &mut [f32], factor: f32) {
+    if rgb.is_empty() {
+        return;
+    }
+    let mean = rgb.iter().sum::<f32>() / rgb.len() as f32;
+    for v in rgb {
+        *v = ((*v - mean) * factor + mean).clamp(0.0, 1.0);
+    }
+}
+
+/// The order of training samples in `epoch`: a permutation seeded by the
+/// run's seed and the epoch, so a resumed run sees the batches an
+/// uninterrupted one would.
+pub fn epoch_order(len: usize, seed: u64, epoch: u64) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..len).collect();
+    let mut rng = ChaCha8Rng::seed_from_u64(crate::dataset::splitmix(seed ^ crate::dataset::splitmix(epoch)));
+    order.shuffle(&mut rng);
+    order
+}
+
+/// The samples of training step `step` (0-based) with batch size `batch`:
+/// consecutive slices of each epoch's permutation; the last partial batch
+/// of an epoch is dropped.
+pub fn step_batch(len: usize, batch: usize, seed: u64, step: u64) -> (u64, Vec<usize>) {
+    let per_epoch = (len / batch).max(1) as u64;
+    let epoch = step / per_epoch;
+    let k = (step % per_epoch) as usize;
+    let order = epoch_order(len, seed, epoch);
+    let end = ((k + 1) * batch).min(len);
+    (epoch, order[k * batch..end].to_vec())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frames_downsample_by_whole_factors_only() {
+        let mut f = Frame::blank(4, 8);
+        f.rgb.iter_mut().enumerate().for_each(|(i, v)| *v = (i % 256) as u8);
+        f.depth.iter_mut().for_each(|d| *d = 1.5);
+        let d = DepthRange::new();
+        let s = frame_to_state(&f, 2, 4, &d).unwrap();
+        assert_eq!(s.len(), 4 * 2 * 4);
+        // Red of pixels (0,0), (0,1), (1,0), (1,1): bytes 0, 3, 24, 27.
+        let expect = (3 + 24 + 27) as f32 / 4.0 / 255.0;
+        assert!((s[0] - expect).abs() < 1e-6);
+        assert!((s[3 * 8] - d.normalize(1.5)).abs() < 1e-6);
+        let e = frame_to_state(&f, 3, 4, &d).unwrap_err();
+        assert!(e.to_string().contains("4x8") && e.to_string().contains("3x4"), "{e}");
+    }
+
+    #[test]
+    fn contrast_keeps_the_mean_and_range() {
+        let mut v = vec![0.2, 0.4, 0.6, 0.8];
+        random_contrast(&mut v, 1.5);
+        assert!((v.iter().sum::<f32>() / 4.0 - 0.5).abs() < 1e-6);
+        assert!(v.iter().all(|x| (0.0..=1.0).contains(x)));
+        assert!((v[0] - 0.05).abs() < 1e-6);
+    }
+
+    #[test]
+    fn batches_cover_each_epoch_once() {
+        let mut seen: Vec<usize> = (0..5).flat_map(|s| step_batch(80, 16, 3, s).1).collect();
+        seen.sort_unstable();
+        assert_eq!(seen, (0..80).collect::<Vec<_>>());
+        assert_eq!(step_batch(80, 16, 3, 5).0, 1);
+        assert_ne!(step_batch(80, 16, 3, 0).1, step_batch(80, 16, 3, 5).1);
+    }
+}

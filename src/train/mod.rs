@@ -1,0 +1,401 @@
+//! Training the EMD-net: a RON config, batches of 16 with random-contrast
+//! augmentation, Adam, validation every N steps, the best-validation
+//! checkpoint kept, resumable from the last checkpoint, losses per step in
+//! a CSV and a loss-curve PNG.
+//!
+//! Every random choice is seeded: weights by the run's seed, the batches of
+//! step k by (seed, epoch of k), the augmentation of step k by (seed, k). So
+//! a run resumed from its checkpoint at step k takes the steps the
+//! uninterrupted run would have taken.
+
+mod checkpoint;
+mod config;
+mod data;
+mod plot;
+
+pub use checkpoint::{Checkpoint, CheckpointInfo, load_model};
+pub use config::{DeviceChoice, ModelSpec, TrainConfig};
+pub use data::{Pairs, epoch_order, frame_to_state, random_contrast, step_batch};
+pub use plot::loss_curve_png;
+pub(crate) use plot::register_font;
+
+use crate::dataset::{Dataset, DatasetError, Split};
+use crate::model::{Emd, EmdConfig, LossWeights, ModelError};
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::prelude::*;
+use rand_chacha::ChaCha8Rng;
+use rand_chacha::rand_core::SeedableRng;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Errors of training, checkpoints and evaluation.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    /// The config file cannot be used.
+    #[error(transparent)]
+    Config(#[from] crate::scene::SceneError),
+    /// The network's sizes do not fit together.
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    /// The data set cannot be read.
+    #[error("data set: {0}")]
+    Data(#[from] DatasetError),
+    /// The data set's images do not fit the network.
+    #[error(
+        "the data set's images are {}x{}, the model takes {}x{}: generate the data at the model's size (camera.resolution) or set model height/width to the data's size divided by a whole factor",
+        data.0, data.1, model.0, model.1
+    )]
+    Resolution {
+        /// Data set rows and columns.
+        data: (usize, usize),
+        /// Model rows and columns.
+        model: (usize, usize),
+    },
+    /// A split has too few samples.
+    #[error("the data set's {split} split has {found} samples, {needed} needed: generate more samples")]
+    TooFewSamples {
+        /// Which split.
+        split: &'static str,
+        /// How many it has.
+        found: usize,
+        /// How many are needed.
+        needed: usize,
+    },
+    /// Reading or writing a file failed.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A checkpoint is missing, damaged or of another network.
+    #[error("checkpoint {}: {message}", path.display())]
+    Checkpoint {
+        /// The checkpoint folder or file.
+        path: PathBuf,
+        /// What is wrong and how to fix it.
+        message: String,
+    },
+    /// The requested device is not built in or not present.
+    #[error("device {0}")]
+    Device(String),
+    /// A loss became NaN or infinite.
+    #[error("loss became {value} at step {step}: lower learning_rate (the last good checkpoint is kept)")]
+    NonFinite {
+        /// The step.
+        step: u64,
+        /// The value.
+        value: f64,
+    },
+    /// The loss-curve figure could not be drawn.
+    #[error("plot {}: {message}", path.display())]
+    Plot {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        message: String,
+    },
+}
+
+pub(crate) fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
+    move |source| TrainError::Io { path: path.to_path_buf(), source }
+}
+
+/// Mean losses over a set of batches.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct LossValues {
+    /// Prediction loss.
+    pub loss_s: f64,
+    /// Latent transition loss.
+    pub loss_c: f64,
+    /// Reconstruction loss (mean over s0 and s1).
+    pub loss_r: f64,
+    /// Weighted total.
+    pub total: f64,
+}
+
+impl LossValues {
+    fn add(&mut self, o: &LossValues, weight: f64) {
+        self.loss_s += o.loss_s * weight;
+        self.loss_c += o.loss_c * weight;
+        self.loss_r += o.loss_r * weight;
+        self.total += o.total * weight;
+    }
+}
+
+fn scalar(t: Tensor<1>) -> f64 {
+    t.into_scalar::<f32>() as f64
+}
+
+/// The losses of `model` on every sample of `pairs` (no augmentation,
+/// no gradients), in batches of `batch`.
+pub fn evaluate_losses(
+    model: &Emd,
+    pairs: &Pairs,
+    batch: usize,
+    w: &LossWeights,
+    device: &Device,
+) -> LossValues {
+    let model = model.valid();
+    let device = device.clone().inner();
+    let mut mean = LossValues::default();
+    let n = pairs.len();
+    let mut start = 0;
+    while start < n {
+        let idx: Vec<usize> = (start..(start + batch).min(n)).collect();
+        let (s0, s1, m) = pairs.batch(&idx, None, &device);
+        let l = model.losses(s0, s1, m, w);
+        let v = LossValues {
+            loss_s: scalar(l.loss_s),
+            loss_c: scalar(l.loss_c),
+            loss_r: scalar(l.loss_r),
+            total: scalar(l.total),
+        };
+        mean.add(&v, idx.len() as f64 / n as f64);
+        start += batch;
+    }
+    mean
+}
+
+/// What happened at one step (for progress bars and logs).
+#[derive(Clone, Debug)]
+pub enum TrainEvent {
+    /// Training is about to start (or resume) at `step` of `max_steps`.
+    Started {
+        /// First step this run takes.
+        step: u64,
+        /// Last step.
+        max_steps: u64,
+        /// Training samples.
+        train_samples: usize,
+        /// Validation samples.
+        validation_samples: usize,
+        /// Trainable parameters.
+        parameters: usize,
+    },
+    /// One training step done.
+    Step {
+        /// Steps done.
+        step: u64,
+        /// Its losses.
+        losses: LossValues,
+        /// Its wall time, seconds.
+        seconds: f64,
+    },
+    /// A validation pass done.
+    Validated {
+        /// After this many steps.
+        step: u64,
+        /// Mean validation losses.
+        losses: LossValues,
+        /// Whether it is the best so far (and so was saved as `best/`).
+        best: bool,
+    },
+}
+
+/// How a training run ended.
+#[derive(Clone, Debug)]
+pub struct TrainReport {
+    /// Steps taken in all (including resumed ones).
+    pub steps: u64,
+    /// Steps this run took.
+    pub steps_this_run: u64,
+    /// The step training resumed from (0: a fresh run).
+    pub resumed_from: u64,
+    /// Best validation losses and their step.
+    pub best: Option<(u64, LossValues)>,
+    /// Wall time of this run, seconds.
+    pub seconds: f64,
+    /// Median wall time of a training step this run, milliseconds.
+    pub median_step_ms: f64,
+    /// The run folder.
+    pub out_dir: PathBuf,
+    /// Why it stopped.
+    pub stopped: String,
+}
+
+/// Options that override the config.
+#[derive(Clone, Debug, Default)]
+pub struct TrainOptions {
+    /// Ignore any checkpoint in the run folder and start from step 0.
+    pub fresh: bool,
+}
+
+const CSV_HEADER: &str = "step,epoch,split,loss_s,loss_c,loss_r,total,seconds";
+
+/// Trains as `cfg` says, resuming from `cfg.out/last` if it holds a
+/// checkpoint of the same network (unless `opts.fresh`).
+pub fn train(
+    cfg: &TrainConfig,
+    config_text: &str,
+    opts: &TrainOptions,
+    on_event: &mut dyn FnMut(&TrainEvent),
+) -> Result<TrainReport, TrainError> {
+    let t0 = Instant::now();
+    let emd_cfg = cfg.model.to_config();
+    emd_cfg.validate()?;
+    let device = cfg.device.device()?.autodiff();
+    let data = Dataset::open(&cfg.data)?;
+    let (h, w) = (emd_cfg.height, emd_cfg.width);
+    let train_set = Pairs::load(&data, Split::Train, h, w, &emd_cfg.depth)?;
+    let val_set = Pairs::load(&data, Split::Validation, h, w, &emd_cfg.depth)?;
+    if train_set.len() < cfg.batch_size {
+        return Err(TrainError::TooFewSamples {
+            split: "train",
+            found: train_set.len(),
+            needed: cfg.batch_size,
+        });
+    }
+    if val_set.is_empty() {
+        return Err(TrainError::TooFewSamples { split: "validation", found: 0, needed: 1 });
+    }
+    let out = cfg.out.clone();
+    std::fs::create_dir_all(&out).map_err(io_err(&out))?;
+    let weights = cfg.loss_weights.clone();
+
+    let resume = if opts.fresh { None } else { Checkpoint::find_last(&out)? };
+    let (mut model, mut optim, start, mut best) = match resume {
+        Some(ck) => {
+            let (model, optim, info) = ck.load_for_training(&emd_cfg, &device)?;
+            tracing::info!(step = info.step, dir = %ck.dir.display(), "resuming");
+            let best = info.best_step.zip(info.best_validation);
+            (model, optim, info.step, best)
+        }
+        None => {
+            device.seed(cfg.seed);
+            let model = emd_cfg.init(&device)?;
+            (model, AdamConfig::new().init(), 0, None)
+        }
+    };
+    let csv_path = out.join("losses.csv");
+    let mut csv = open_csv(&csv_path, start)?;
+    std::fs::write(out.join("train.ron"), config_text).map_err(io_err(&out.join("train.ron")))?;
+
+    on_event(&TrainEvent::Started {
+        step: start,
+        max_steps: cfg.max_steps,
+        train_samples: train_set.len(),
+        validation_samples: val_set.len(),
+        parameters: model.num_params(),
+    });
+    let deadline = cfg.max_minutes.map(|m| t0 + std::time::Duration::from_secs_f64(m * 60.0));
+    let mut step = start;
+    let mut times = Vec::new();
+    let mut stopped = format!("reached max_steps = {}", cfg.max_steps);
+    let save_last =
+        |model: &Emd, optim: &burn::optim::ModuleOptimizer, step, best: Option<(u64, LossValues)>| {
+            Checkpoint::save(
+                &out.join("last"),
+                model,
+                Some(optim),
+                &emd_cfg,
+                &CheckpointInfo::new(cfg, config_text, step, best),
+            )
+        };
+    while step < cfg.max_steps {
+        if deadline.is_some_and(|d| Instant::now() >= d) {
+            stopped = format!("reached max_minutes = {}", cfg.max_minutes.unwrap_or_default());
+            break;
+        }
+        let ts = Instant::now();
+        let (epoch, idx) = step_batch(train_set.len(), cfg.batch_size, cfg.seed, step);
+        let mut rng = ChaCha8Rng::seed_from_u64(crate::dataset::splitmix(cfg.seed ^ 0xa06 ^ (step << 8)));
+        let contrast = ((cfg.contrast.0 as f32, cfg.contrast.1 as f32), &mut rng);
+        let (s0, s1, m) = train_set.batch(&idx, Some(contrast), &device);
+        let l = model.losses(s0, s1, m, &weights);
+        let grads = GradientsParams::from_grads(l.total.backward(), &model);
+        model = optim.step(cfg.learning_rate, model, grads);
+        let v = LossValues {
+            loss_s: scalar(l.loss_s),
+            loss_c: scalar(l.loss_c),
+            loss_r: scalar(l.loss_r),
+            total: scalar(l.total),
+        };
+        step += 1;
+        if !v.total.is_finite() {
+            return Err(TrainError::NonFinite { step, value: v.total });
+        }
+        let secs = ts.elapsed().as_secs_f64();
+        times.push(secs);
+        writeln!(csv, "{step},{epoch},train,{},{},{},{},{secs:.4}", v.loss_s, v.loss_c, v.loss_r, v.total)
+            .map_err(io_err(&csv_path))?;
+        on_event(&TrainEvent::Step { step, losses: v, seconds: secs });
+        let last = step == cfg.max_steps;
+        if step.is_multiple_of(cfg.validate_every) || last {
+            let vl = evaluate_losses(&model, &val_set, cfg.batch_size, &weights, &device);
+            let is_best = best.is_none_or(|(_, b): (u64, LossValues)| vl.loss_s < b.loss_s);
+            writeln!(
+                csv,
+                "{step},{epoch},validation,{},{},{},{},0",
+                vl.loss_s, vl.loss_c, vl.loss_r, vl.total
+            )
+            .map_err(io_err(&csv_path))?;
+            csv.flush().map_err(io_err(&csv_path))?;
+            if is_best {
+                best = Some((step, vl));
+                Checkpoint::save(
+                    &out.join("best"),
+                    &model,
+                    None,
+                    &emd_cfg,
+                    &CheckpointInfo::new(cfg, config_text, step, best),
+                )?;
+            }
+            on_event(&TrainEvent::Validated { step, losses: vl, best: is_best });
+            save_last(&model, &optim, step, best)?;
+            loss_curve_png(&csv_path, &out.join("loss_curve.png"), &cfg.name)?;
+        }
+    }
+    csv.flush().map_err(io_err(&csv_path))?;
+    if step > start && !step.is_multiple_of(cfg.validate_every) && step != cfg.max_steps {
+        // Stopped by the time budget between validations: keep the progress.
+        save_last(&model, &optim, step, best)?;
+    }
+    if step > start {
+        loss_curve_png(&csv_path, &out.join("loss_curve.png"), &cfg.name)?;
+    }
+    times.sort_by(f64::total_cmp);
+    Ok(TrainReport {
+        steps: step,
+        steps_this_run: step - start,
+        resumed_from: start,
+        best,
+        seconds: t0.elapsed().as_secs_f64(),
+        median_step_ms: times.get(times.len() / 2).map_or(0.0, |t| t * 1e3),
+        out_dir: out,
+        stopped,
+    })
+}
+
+/// Opens the loss CSV for appending, dropping any rows after `start` (a
+/// run resumed from step `start` rewrites what came after it).
+fn open_csv(path: &Path, start: u64) -> Result<std::io::BufWriter<std::fs::File>, TrainError> {
+    let mut kept = String::from(CSV_HEADER);
+    kept.push('\n');
+    if start > 0
+        && let Ok(old) = std::fs::read_to_string(path)
+    {
+        for line in old.lines().skip(1) {
+            let s: Option<u64> = line.split(',').next().and_then(|s| s.parse().ok());
+            if s.is_some_and(|s| s <= start) {
+                kept.push_str(line);
+                kept.push('\n');
+            }
+        }
+    }
+    std::fs::write(path, kept).map_err(io_err(path))?;
+    let f = std::fs::OpenOptions::new().append(true).open(path).map_err(io_err(path))?;
+    Ok(std::io::BufWriter::new(f))
+}
+
+/// A model and its config loaded for inference from a run folder (its
+/// `best/`), or from a checkpoint folder.
+pub fn load_for_inference(
+    dir: &Path,
+    device: &Device,
+) -> Result<(Emd, EmdConfig, CheckpointInfo), TrainError> {
+    load_model(dir, device)
+}

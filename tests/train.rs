@@ -1,0 +1,224 @@
+//! Training, checkpoints and evaluation end to end on a tiny generated data
+//! set and a tiny network: a resumed run takes the steps the uninterrupted
+//! one takes, the best checkpoint and the figures are written, the
+//! evaluation's replay of the simulator reproduces the data exactly, and
+//! bad configs are named.
+
+use mandoline::dataset::{Dataset, GenerateConfig, GenerateOptions, ShardSelection, Split, generate};
+use mandoline::eval::{EvalOptions, eval_predict};
+use mandoline::render::RendererChoice;
+use mandoline::train::{TrainConfig, TrainEvent, TrainOptions, load_model, train};
+use std::path::Path;
+use std::process::Command;
+use std::sync::OnceLock;
+
+/// 40 samples at 16x32, single and sequential cuts.
+const DATA: &str = r#"Generate(
+    name: "tiny_train",
+    seed: 5,
+    samples: 40,
+    shard_size: 20,
+    camera: (resolution: (height: 16, width: 32)),
+    physics: (dt: 0.008333333, sleep_time: 0.15),
+    manipulation_ranges: (x: (-0.19, 0.19), y: (-0.12, 0.12), z: (0.0, 0.1), roll: (-0.5, 0.5),
+        pitch: (-0.1, 0.1), yaw: (-1.5708, 1.5708), a: (-0.02, 0.02), b: (-0.03, 0.03)),
+    earlier_cuts: (0, 1),
+    settle_seconds: 1.0,
+)"#;
+
+/// The data set, made once for every test of this file.
+fn data() -> &'static Path {
+    static DIR: OnceLock<tempfile::TempDir> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = tempfile::tempdir().expect("tmp");
+        let cfg = GenerateConfig::parse(DATA, "tiny_train.ron").expect("valid");
+        let opts = GenerateOptions {
+            out_dir: dir.path().to_path_buf(),
+            jobs: 2,
+            shard: ShardSelection::default(),
+            renderer: RendererChoice::Cpu,
+            preview_samples: 0,
+        };
+        generate(&cfg, DATA, &opts, &|_| {}).expect("generates");
+        dir
+    })
+    .path()
+}
+
+fn config(out: &Path, max_steps: u64) -> String {
+    format!(
+        r#"Train(
+    name: "tiny",
+    data: "{}",
+    out: "{}",
+    seed: 3,
+    model: (height: 16, width: 32, channels: [8, 8, 16, 16], strides: [1, 2, 2, 2], manipulation_layers: 2),
+    batch_size: 4,
+    learning_rate: 0.001,
+    max_steps: {max_steps},
+    validate_every: 3,
+)"#,
+        data().display(),
+        out.display()
+    )
+}
+
+fn run(text: &str, fresh: bool) -> mandoline::train::TrainReport {
+    let cfg = TrainConfig::parse(text, "tiny.ron").unwrap_or_else(|e| panic!("{e}"));
+    let mut validations = 0;
+    let report = train(&cfg, text, &TrainOptions { fresh }, &mut |e| {
+        if let TrainEvent::Validated { .. } = e {
+            validations += 1;
+        }
+    })
+    .unwrap_or_else(|e| panic!("{e}"));
+    assert!(validations >= 1, "no validation ran");
+    report
+}
+
+fn csv_rows(dir: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(dir.join("losses.csv")).expect("csv");
+    // Wall times differ from run to run: compare everything else.
+    text.lines().map(|l| l.rsplit_once(',').map_or(l, |(a, _)| a).to_string()).collect()
+}
+
+fn predictions(run: &Path, sub: &str) -> Vec<u32> {
+    use burn::prelude::*;
+    let device = Device::flex();
+    let (model, cfg, _) = load_model(&run.join(sub), &device).expect("loads");
+    let data = Dataset::open(data()).expect("opens");
+    let pairs =
+        mandoline::train::Pairs::load(&data, Split::Train, cfg.height, cfg.width, &cfg.depth).expect("loads");
+    let idx: Vec<usize> = (0..4).collect();
+    mandoline::eval::predict_states(&model, &pairs, &idx, &device)
+        .into_iter()
+        .flatten()
+        .map(f32::to_bits)
+        .collect()
+}
+
+#[test]
+fn a_resumed_run_takes_the_steps_of_the_uninterrupted_one() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let (whole, split) = (tmp.path().join("whole"), tmp.path().join("split"));
+    let a = run(&config(&whole, 6), true);
+    assert_eq!((a.steps, a.steps_this_run, a.resumed_from), (6, 6, 0));
+    let b1 = run(&config(&split, 4), true);
+    assert_eq!(b1.steps, 4);
+    let b2 = run(&config(&split, 6), false);
+    assert_eq!((b2.steps, b2.steps_this_run, b2.resumed_from), (6, 2, 4));
+    // The same losses at every step (the split run also validated at its stop, step 4).
+    let train_rows =
+        |d: &Path| csv_rows(d).into_iter().filter(|r| !r.contains(",validation,")).collect::<Vec<_>>();
+    assert_eq!(train_rows(&whole), train_rows(&split), "the loss logs differ");
+    assert_eq!(predictions(&whole, "last"), predictions(&split, "last"), "resumed weights differ");
+    // Everything a run leaves behind.
+    for f in ["best/model.bpk", "best/model.json", "best/checkpoint.json", "last/optim.bpk", "train.ron"] {
+        assert!(whole.join(f).is_file(), "{f} missing");
+    }
+    let png = image::open(whole.join("loss_curve.png")).expect("loss curve is a PNG");
+    assert_eq!((png.width(), png.height()), (960, 540));
+    let info: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(whole.join("best/checkpoint.json")).expect("json"))
+            .expect("json");
+    assert_eq!(info["seed"], 3);
+    assert!(info["best_validation"]["loss_s"].as_f64().is_some_and(f64::is_finite));
+    // The CSV has one train row per step and a validation row every 3 steps.
+    let rows = csv_rows(&whole);
+    assert_eq!(rows.iter().filter(|r| r.contains(",train,")).count(), 6);
+    assert_eq!(rows.iter().filter(|r| r.contains(",validation,")).count(), 2);
+}
+
+#[test]
+fn evaluation_replays_the_simulator_exactly_and_counts_every_distractor() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let out = tmp.path().join("run");
+    run(&config(&out, 3), true);
+    let device = burn::prelude::Device::flex();
+    let (model, cfg, _) = load_model(&out, &device).expect("loads");
+    let data = Dataset::open(data()).expect("opens");
+    let opts = EvalOptions {
+        split: Split::Train,
+        limit: Some(3),
+        renderer: RendererChoice::Cpu,
+        ..Default::default()
+    };
+    let mut calls = 0;
+    let r = eval_predict(&model, &cfg, &data, &opts, &device, &mut |_, _| calls += 1).expect("evaluates");
+    assert_eq!(r.samples, 3);
+    assert_eq!(calls, 3);
+    assert_eq!(r.replay_max_mean_abs_diff, 0.0, "the replay must reproduce the stored post-state");
+    let left_out: usize = r.distractors_left_out.values().sum();
+    assert_eq!(r.distractors_simulated + r.distractors_missed + left_out, 3 * 6, "6 distractors a sample");
+    assert_eq!(r.cut_discrimination_1cm.judged + r.samples_without_distractors, 3);
+    assert_eq!(r.single_cuts.judged + r.sequential_cuts.judged, r.cut_discrimination_1cm.judged);
+    assert!(r.losses.loss_s.is_finite() && r.losses.loss_s > 0.0);
+}
+
+#[test]
+fn the_commands_write_a_figure_and_report_the_metrics() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let out = tmp.path().join("run");
+    let cfg_path = tmp.path().join("tiny.ron");
+    std::fs::write(&cfg_path, config(&out, 3)).expect("write");
+    let bin = env!("CARGO_BIN_EXE_mandoline");
+    let t = Command::new(bin).args(["train", "-q"]).arg(&cfg_path).output().expect("runs");
+    assert!(t.status.success(), "{}", String::from_utf8_lossy(&t.stderr));
+    let fig = tmp.path().join("fig.png");
+    let p = Command::new(bin)
+        .args(["predict", "--split", "train", "--n", "3", "--model"])
+        .arg(&out)
+        .arg("--data")
+        .arg(data())
+        .arg("--out")
+        .arg(&fig)
+        .output()
+        .expect("runs");
+    assert!(p.status.success(), "{}", String::from_utf8_lossy(&p.stderr));
+    let img = image::open(&fig).expect("a PNG");
+    // Three columns of 256x256 tiles (16x32 scaled by 8, RGB above depth), three rows.
+    assert_eq!((img.width(), img.height()), (3 * (256 + 6) + 6, 28 + 3 * (256 + 6) + 6));
+    let e = Command::new(bin)
+        .args(["eval-predict", "-q", "--split", "train", "--limit", "2", "--renderer", "cpu", "--model"])
+        .arg(&out)
+        .arg("--data")
+        .arg(data())
+        .output()
+        .expect("runs");
+    let stdout = String::from_utf8_lossy(&e.stdout);
+    assert!(e.status.success(), "{}", String::from_utf8_lossy(&e.stderr));
+    for key in ["loss_s", "loss_c", "loss_r", "cut-discrimination accuracy @1cm"] {
+        assert!(stdout.contains(key), "{key} missing from:\n{stdout}");
+    }
+}
+
+#[test]
+fn bad_training_input_is_named_and_exits_2() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let out = tmp.path().join("run");
+    let good = config(&out, 3);
+    let cases = [
+        (good.replace("batch_size: 4", "batch_sise: 4"), "tiny.ron:7:"),
+        (good.replace("height: 16", "height: 20"), "model.height"),
+        (good.replace("learning_rate: 0.001", "learning_rate: -1.0"), "learning_rate"),
+        (good.replace("height: 16, width: 32", "height: 32, width: 64"), "16x32"),
+        (good.replace(&data().display().to_string(), "/nonexistent/data"), "/nonexistent/data"),
+    ];
+    let bin = env!("CARGO_BIN_EXE_mandoline");
+    for (text, needle) in cases {
+        let p = tmp.path().join("tiny.ron");
+        std::fs::write(&p, &text).expect("write");
+        let o = Command::new(bin).args(["train", "-q"]).arg(&p).output().expect("runs");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "expected exit 2 for {needle}: {err}");
+        assert!(err.contains(needle), "{needle} not named in: {err}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+    // A checkpoint of another network is refused, not overwritten.
+    run(&good, true);
+    let other = good.replace("channels: [8, 8, 16, 16]", "channels: [8, 8, 16, 32]");
+    let cfg = TrainConfig::parse(&other, "other.ron").expect("valid");
+    let e = train(&cfg, &other, &TrainOptions::default(), &mut |_| {}).expect_err("another network");
+    assert!(e.to_string().contains("--fresh"), "{e}");
+    assert!(out.join("last/model.bpk").is_file());
+}
