@@ -4,6 +4,9 @@
 //!
 //! - `emd_train_step/<HxW>`: one Adam step on batch 16 with
 //!   `loss_s + loss_c + 2 loss_r` (the reference's `train` mode);
+//! - `emd_train_step_unbatched/64x128`: the same step with s0 and s1
+//!   encoded apart and the three latents decoded apart, as the reference
+//!   does;
 //! - `emd_forward/<HxW>`: one prediction D(M(E(s0), m)) of batch 16, no
 //!   gradients;
 //! - `emd_plan_iteration/<HxW>`: one planning iteration for 10 candidates:
@@ -58,6 +61,35 @@ fn train_step(c: &mut Criterion) {
     g.finish();
 }
 
+/// The same step written as the reference writes it (two encoder passes,
+/// three decoder passes), to show what batching them saves.
+fn train_step_unbatched(c: &mut Criterion) {
+    let mut g = c.benchmark_group("emd_train_step_unbatched");
+    g.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(20));
+    let (h, w) = (64, 128);
+    let device = Device::flex().autodiff();
+    device.seed(0);
+    let mut model = Some(EmdConfig::new().with_height(h).with_width(w).init(&device).expect("valid"));
+    let mut optim = AdamConfig::new().init();
+    let (s0, s1, m) = inputs(16, h, w, &device);
+    g.bench_function(format!("{h}x{w}"), |b| {
+        b.iter(|| {
+            let net = model.take().expect("model");
+            let c0 = net.encode(s0.clone());
+            let c1 = net.encode(s1.clone());
+            let c1p = net.manipulate(c0.clone(), m.clone());
+            let mse4 = |a: Tensor<4>, b: Tensor<4>| (a - b).square().mean();
+            let loss = mse4(net.decode(c1p.clone()), s1.clone())
+                + (c1p - c1.clone()).square().mean()
+                + mse4(net.decode(c0), s0.clone())
+                + mse4(net.decode(c1), s1.clone());
+            let grads = GradientsParams::from_grads(loss.backward(), &net);
+            model = Some(optim.step(1e-4, net, grads));
+        })
+    });
+    g.finish();
+}
+
 fn forward(c: &mut Criterion) {
     let mut g = c.benchmark_group("emd_forward");
     g.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(5));
@@ -94,5 +126,5 @@ fn plan_iteration(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, train_step, forward, plan_iteration);
+criterion_group!(benches, train_step, train_step_unbatched, forward, plan_iteration);
 criterion_main!(benches);

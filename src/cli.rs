@@ -594,8 +594,15 @@ fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
         println!("samples with no usable distractor (not judged): {}", r.samples_without_distractors);
     }
     println!(
-        "replay check: largest mean |replayed - stored| of a true cut {:.2e}",
-        r.replay_max_mean_abs_diff
+        "replay check: {} of {} true cuts replayed differently from the stored post-state (largest mean |difference| {:.2e}){}",
+        r.replay_mismatches,
+        r.samples,
+        r.replay_max_mean_abs_diff,
+        if r.replay_mismatch_ids.is_empty() {
+            String::new()
+        } else {
+            format!("; sample ids {:?}", r.replay_mismatch_ids)
+        }
     );
     if let Some(p) = &args.json {
         let json = serde_json::to_string_pretty(&r)?;

@@ -345,6 +345,9 @@ pub fn resimulate(
                     meta.id, meta.earlier_cuts
                 ));
             }
+            // The recording captured the initial state, and a capture is
+            // one schedule update (one physics step): so does the replay.
+            sim.capture("pre").map_err(|e| format!("capture failed: {e}"))?;
             Ok(match sim.cut(*m, cfg.settle_seconds) {
                 Err(Infeasible::Misses { .. }) => Counterfactual::Missed,
                 Err(e) => Counterfactual::Infeasible(e.to_string()),

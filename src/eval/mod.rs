@@ -115,6 +115,11 @@ pub struct PredictEval {
     /// Largest mean absolute difference between a replayed true cut and
     /// the stored post-state (0: the replay reproduces the data exactly).
     pub replay_max_mean_abs_diff: f64,
+    /// Samples whose replayed true cut differed from the stored post-state
+    /// at all, and the ids of the first few.
+    pub replay_mismatches: usize,
+    /// Ids of up to 8 mismatched samples.
+    pub replay_mismatch_ids: Vec<u64>,
 }
 
 /// The sample's cut with its contact point moved `d` metres along the cut
@@ -212,6 +217,12 @@ pub fn eval_predict(
             let diff = replay.iter().zip(truth).map(|(a, b)| f64::from((a - b).abs())).sum::<f64>()
                 / truth.len() as f64;
             report.replay_max_mean_abs_diff = report.replay_max_mean_abs_diff.max(diff);
+            if diff > 0.0 {
+                report.replay_mismatches += 1;
+                if report.replay_mismatch_ids.len() < 8 {
+                    report.replay_mismatch_ids.push(meta.id);
+                }
+            }
         }
         let to_truth = mse(pred, truth);
         let mut beaten = Vec::new();
@@ -311,4 +322,26 @@ fn draw_headings(fig: &mut RgbImage, names: &[&str], step: u32, pad: u32) {
 /// channel: red at `near_m`, blue half-way to `far_m`).
 pub fn depth_note(d: &DepthRange) -> String {
     format!("depth tiles: red {:.2} m to blue {:.2} m", d.near_m, d.near_m + 0.5 * (d.far_m - d.near_m))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn distractors_move_the_contact_point_across_the_blade() {
+        let m = Manipulation::from_array([0.01, -0.02, 0.05, 0.1, 0.0, 0.7, 0.01, 0.0]);
+        let s = shifted(&m, 0.02);
+        let (dx, dy) = (s.x - m.x, s.y - m.y);
+        assert!(((dx * dx + dy * dy).sqrt() - 0.02).abs() < 1e-12);
+        // The blade runs along (-sin yaw, cos yaw): the shift is normal to it.
+        assert!((dx * -m.yaw.sin() + dy * m.yaw.cos()).abs() < 1e-12);
+        assert_eq!((s.z, s.roll, s.pitch, s.yaw, s.a, s.b), (m.z, m.roll, m.pitch, m.yaw, m.a, m.b));
+    }
+
+    #[test]
+    fn tallies_divide_safely() {
+        assert_eq!(Tally::default().accuracy(), 0.0);
+        assert_eq!(Tally { judged: 4, correct: 3 }.accuracy(), 0.75);
+    }
 }

@@ -265,6 +265,15 @@ pub fn train(
             (model, optim, info.step, best)
         }
         None => {
+            // A fresh start must not leave an older run's checkpoints
+            // looking like this run's.
+            for old in ["best", "last", "last.old"] {
+                let dir = out.join(old);
+                if dir.exists() {
+                    tracing::warn!(dir = %dir.display(), "starting fresh: removing the earlier run's checkpoint");
+                    std::fs::remove_dir_all(&dir).map_err(io_err(&dir))?;
+                }
+            }
             device.seed(cfg.seed);
             let model = emd_cfg.init(&device)?;
             (model, AdamConfig::new().init(), 0, None)

@@ -91,7 +91,10 @@ pub fn loss_curve_png(csv: &Path, png: &Path, title: &str) -> Result<(), TrainEr
             .configure_mesh()
             .x_desc("training step")
             .y_desc("MSE")
-            .y_label_formatter(&|v| format!("{v:.0e}"))
+            .y_labels(8)
+            .light_line_style(RGBColor(240, 240, 240))
+            .x_label_formatter(&|v| format!("{v:.0}"))
+            .y_label_formatter(&|v| format!("{v:.1e}"))
             .draw()
             .map_err(|e| plot_err(e.to_string()))?;
         let window = (s.train_s.len() / 50).clamp(1, 200);
@@ -105,6 +108,12 @@ pub fn loss_curve_png(csv: &Path, png: &Path, title: &str) -> Result<(), TrainEr
             if pts.is_empty() {
                 continue;
             }
+            if label.starts_with("validation") {
+                // Few points: mark each one.
+                chart
+                    .draw_series(pts.iter().map(|&p| Circle::new(p, 3, colour.filled())))
+                    .map_err(|e| plot_err(e.to_string()))?;
+            }
             chart
                 .draw_series(LineSeries::new(pts, colour.stroke_width(width)))
                 .map_err(|e| plot_err(e.to_string()))?
@@ -113,6 +122,7 @@ pub fn loss_curve_png(csv: &Path, png: &Path, title: &str) -> Result<(), TrainEr
         }
         chart
             .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
             .background_style(WHITE.mix(0.85))
             .border_style(BLACK)
             .draw()
