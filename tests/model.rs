@@ -165,3 +165,20 @@ fn bad_sizes_are_refused_with_the_field_named() {
     let e = EmdConfig::tiny().with_manipulation_layers(0).init(&d).expect_err("no layers");
     assert!(e.to_string().contains("manipulation_layers"), "{e}");
 }
+
+#[test]
+fn the_untrained_paper_network_passes_its_input_through() {
+    // With the frameworks' default initialisation the 14 convolutions shrink
+    // the signal ~6x each, and the untrained net is a constant function
+    // (mean difference ~3e-8 here): training then sits on the mean image.
+    use burn::tensor::Distribution;
+    let d = Device::flex();
+    d.seed(1);
+    let model = EmdConfig::new().with_height(64).with_width(128).init(&d).expect("valid");
+    let x1 = Tensor::<4>::random([2, 4, 64, 128], Distribution::Uniform(0.0, 1.0), &d);
+    let x2 = Tensor::<4>::random([2, 4, 64, 128], Distribution::Uniform(0.0, 1.0), &d);
+    let y1 = model.decode(model.encode(x1));
+    let y2 = model.decode(model.encode(x2));
+    let diff: f32 = (y1 - y2).abs().mean().into_scalar();
+    assert!(diff > 1e-3, "the untrained network ignores its input (mean |difference| {diff:e})");
+}

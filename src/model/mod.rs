@@ -14,7 +14,7 @@
 //! encodes its initial state once ([`Emd::predict_from_latent`]).
 
 use burn::nn::conv::{Conv2d, Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfig};
-use burn::nn::{Linear, LinearConfig, PaddingConfig2d};
+use burn::nn::{Initializer, Linear, LinearConfig, PaddingConfig2d};
 use burn::prelude::*;
 use burn::tensor::activation::{leaky_relu, relu, sigmoid};
 
@@ -181,26 +181,41 @@ impl EmdConfig {
     pub fn init(&self, device: &Device) -> Result<Emd, ModelError> {
         self.validate()?;
         let pad = PaddingConfig2d::Explicit(1, 1, 1, 1);
+        let n = self.channels.len();
         let mut encoder = Vec::new();
         let mut decoder = Vec::new();
         let mut c_in = STATE_CHANNELS;
-        for (&c_out, &s) in self.channels.iter().zip(&self.strides) {
+        for (i, (&c_out, &s)) in self.channels.iter().zip(&self.strides).enumerate() {
+            // He initialisation (variance kept through the ReLUs). The
+            // frameworks' default (burn's and PyTorch's) shrinks the signal
+            // about 6x a layer, so through 14 convolutions the untrained
+            // net outputs its biases and training sat for thousands of
+            // steps on the mean image.
             encoder.push(
                 Conv2dConfig::new([c_in, c_out], [3, 3])
                     .with_stride([s, s])
                     .with_padding(pad.clone())
+                    .with_initializer(kaiming(2f64.sqrt()))
                     .init(device),
             );
             let out_pad = if s == 2 { 1 } else { 0 };
+            // A transposed convolution's output sums about c_out_of_E * 9 /
+            // s^2 taps, while burn's fan-in for it is c_in_of_E * 9: scale the
+            // gain so the decoder keeps the variance too. Its last layer (the
+            // first here, decoder runs in reverse) feeds the sigmoid: default.
+            let gain =
+                if i == 0 { 1.0 / 3f64.sqrt() } else { (2.0 * (s * s * c_in) as f64 / c_out as f64).sqrt() };
             decoder.push(
                 ConvTranspose2dConfig::new([c_out, c_in], [3, 3])
                     .with_stride([s, s])
                     .with_padding([1, 1])
                     .with_padding_out([out_pad, out_pad])
+                    .with_initializer(kaiming(gain))
                     .init(device),
             );
             c_in = c_out;
         }
+        debug_assert_eq!(encoder.len(), n);
         decoder.reverse();
         let latent = self.latent_dim();
         let manipulation = (0..self.manipulation_layers)
@@ -225,6 +240,10 @@ impl EmdConfig {
             leaky_slope: self.leaky_slope,
         })
     }
+}
+
+fn kaiming(gain: f64) -> Initializer {
+    Initializer::KaimingUniform { gain, fan_out_only: false }
 }
 
 /// One residual step of M: `z + f(W [z; m] + b)`.
