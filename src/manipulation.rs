@@ -341,6 +341,21 @@ pub enum Infeasible {
     Range(#[from] RangeError),
 }
 
+impl Infeasible {
+    /// A short, stable name of the reason (for counting reasons by kind).
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Self::EntersBoard { .. } => "the blade would enter the board",
+            Self::EdgeNotDown { .. } => "the edge does not face down",
+            Self::Misses { .. } => "the cut misses every piece",
+            Self::NotSevered { .. } => "the blade would not sever a piece it crosses",
+            Self::TooShallow { .. } => "too shallow for its pitch",
+            Self::KnifeBusy { .. } => "the knife was busy",
+            Self::Range(_) => "outside the manipulation ranges",
+        }
+    }
+}
+
 /// How far a section may reach below the stroke's end and still count as
 /// severed: resting pieces sink slightly into the board, metres.
 pub const DEPTH_TOLERANCE: f64 = 0.002;

@@ -320,8 +320,9 @@ pub enum Counterfactual {
     Outcome(Frame),
     /// The cut misses every piece: the state stays the initial one.
     Missed,
-    /// The cut cannot be made (into the board, a sliver, ...): why.
-    Infeasible(String),
+    /// The cut cannot be made (into the board, a sliver, ...): the kind of
+    /// reason ([`Infeasible::kind`]) and the full message.
+    Infeasible(&'static str, String),
 }
 
 /// Re-simulates sample `meta` (made with `cfg`) from its initial state once
@@ -350,10 +351,11 @@ pub fn resimulate(
             sim.capture("pre").map_err(|e| format!("capture failed: {e}"))?;
             Ok(match sim.cut(*m, cfg.settle_seconds) {
                 Err(Infeasible::Misses { .. }) => Counterfactual::Missed,
-                Err(e) => Counterfactual::Infeasible(e.to_string()),
-                Ok(o) if o.splits == 0 || o.refused > 0 => {
-                    Counterfactual::Infeasible("the cut was refused (a sliver or crumb)".into())
-                }
+                Err(e) => Counterfactual::Infeasible(e.kind(), e.to_string()),
+                Ok(o) if o.splits == 0 || o.refused > 0 => Counterfactual::Infeasible(
+                    "a piece would be a sliver or crumb",
+                    "the cut was refused (a sliver or crumb)".into(),
+                ),
                 Ok(_) => Counterfactual::Outcome(
                     (*sim.capture("post").map_err(|e| format!("capture failed: {e}"))?).clone(),
                 ),

@@ -236,9 +236,8 @@ pub fn eval_predict(
                     report.distractors_missed += 1;
                     pairs.pre_state(k).to_vec()
                 }
-                Counterfactual::Infeasible(why) => {
-                    let key = why.split(':').next().unwrap_or(why).to_string();
-                    *report.distractors_left_out.entry(key).or_default() += 1;
+                Counterfactual::Infeasible(kind, _) => {
+                    *report.distractors_left_out.entry(kind.to_string()).or_default() += 1;
                     continue;
                 }
             };
