@@ -13,6 +13,7 @@
 //! latents a training step decodes are decoded as one batch, and planning
 //! encodes its initial state once ([`Emd::predict_from_latent`]).
 
+use burn::module::{ModuleVisitor, Param};
 use burn::nn::conv::{Conv2d, Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfig};
 use burn::nn::{Initializer, Linear, LinearConfig, PaddingConfig2d};
 use burn::prelude::*;
@@ -177,7 +178,22 @@ impl EmdConfig {
         self.latent_shape().iter().product()
     }
 
-    /// Builds the network on `device`, checking the sizes first.
+    /// Builds the network with weights drawn from `seed` alone: the
+    /// device's random stream is seeded and every parameter drawn at once,
+    /// under a lock (burn draws parameters lazily from one stream per
+    /// device, so two networks made at the same time in one process would
+    /// otherwise take each other's numbers).
+    pub fn init_seeded(&self, device: &Device, seed: u64) -> Result<Emd, ModelError> {
+        static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+        let _guard = LOCK.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+        device.seed(seed);
+        let model = self.init(device)?;
+        model.visit(&mut Materialize);
+        Ok(model)
+    }
+
+    /// Builds the network on `device`, checking the sizes first. Its
+    /// parameters are drawn when first used (see [`EmdConfig::init_seeded`]).
     pub fn init(&self, device: &Device) -> Result<Emd, ModelError> {
         self.validate()?;
         let pad = PaddingConfig2d::Explicit(1, 1, 1, 1);
@@ -239,6 +255,15 @@ impl EmdConfig {
             image: [self.height, self.width],
             leaky_slope: self.leaky_slope,
         })
+    }
+}
+
+/// Draws every lazily initialised parameter.
+struct Materialize;
+
+impl ModuleVisitor for Materialize {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let _ = param.val();
     }
 }
 

@@ -120,7 +120,9 @@ impl Checkpoint {
     /// Its network, built from `model.json` and loaded on `device`.
     pub fn load_model(&self, device: &Device) -> Result<(Emd, EmdConfig), TrainError> {
         let config = self.config()?;
-        let model = config.init(device)?;
+        // Drawn under the init lock (and then overwritten), so a load never
+        // takes random numbers from a network being initialised elsewhere.
+        let model = config.init_seeded(device, 0)?;
         let p = self.dir.join("model.bpk");
         let model = model.try_load_file(&p).map_err(|e| bad(&p, format!("cannot load weights: {e}")))?;
         Ok((model, config))

@@ -274,8 +274,7 @@ pub fn train(
                     std::fs::remove_dir_all(&dir).map_err(io_err(&dir))?;
                 }
             }
-            device.seed(cfg.seed);
-            let model = emd_cfg.init(&device)?;
+            let model = emd_cfg.init_seeded(&device, cfg.seed)?;
             (model, AdamConfig::new().init(), 0, None)
         }
     };
