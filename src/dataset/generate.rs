@@ -356,9 +356,20 @@ pub fn resimulate(
                     "a piece would be a sliver or crumb",
                     "the cut was refused (a sliver or crumb)".into(),
                 ),
-                Ok(_) => Counterfactual::Outcome(
-                    (*sim.capture("post").map_err(|e| format!("capture failed: {e}"))?).clone(),
-                ),
+                Ok(_) => {
+                    let h = sim.report().health;
+                    // A piece off the board is an outcome; a failed simulation is not.
+                    if h.non_finite > 0 || h.too_fast > 0 || h.no_collider > 0 {
+                        Counterfactual::Infeasible(
+                            "the simulation failed (NaN, exploding speed or a degenerate piece)",
+                            format!("{:?}", h.notes),
+                        )
+                    } else {
+                        Counterfactual::Outcome(
+                            (*sim.capture("post").map_err(|e| format!("capture failed: {e}"))?).clone(),
+                        )
+                    }
+                }
             })
         })();
         take_renderer(&mut sim, renderer);
