@@ -197,7 +197,6 @@ impl EmdConfig {
     pub fn init(&self, device: &Device) -> Result<Emd, ModelError> {
         self.validate()?;
         let pad = PaddingConfig2d::Explicit(1, 1, 1, 1);
-        let n = self.channels.len();
         let mut encoder = Vec::new();
         let mut decoder = Vec::new();
         let mut c_in = STATE_CHANNELS;
@@ -231,7 +230,6 @@ impl EmdConfig {
             );
             c_in = c_out;
         }
-        debug_assert_eq!(encoder.len(), n);
         decoder.reverse();
         let latent = self.latent_dim();
         let manipulation = (0..self.manipulation_layers)
@@ -453,11 +451,6 @@ impl Emd {
         let g =
             m.grad(&grads).unwrap_or_else(|| Tensor::zeros([k, MANIPULATION_DIM], &device.clone().inner()));
         (losses, g)
-    }
-
-    /// Number of trainable scalars.
-    pub fn parameter_count(&self) -> usize {
-        self.num_params()
     }
 }
 

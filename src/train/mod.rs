@@ -20,7 +20,7 @@ pub use plot::loss_curve_png;
 pub(crate) use plot::register_font;
 
 use crate::dataset::{Dataset, DatasetError, Split};
-use crate::model::{Emd, EmdConfig, LossWeights, ModelError};
+use crate::model::{Emd, LossWeights, ModelError};
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
 use rand_chacha::ChaCha8Rng;
@@ -397,13 +397,4 @@ fn open_csv(path: &Path, start: u64) -> Result<std::io::BufWriter<std::fs::File>
     std::fs::write(path, kept).map_err(io_err(path))?;
     let f = std::fs::OpenOptions::new().append(true).open(path).map_err(io_err(path))?;
     Ok(std::io::BufWriter::new(f))
-}
-
-/// A model and its config loaded for inference from a run folder (its
-/// `best/`), or from a checkpoint folder.
-pub fn load_for_inference(
-    dir: &Path,
-    device: &Device,
-) -> Result<(Emd, EmdConfig, CheckpointInfo), TrainError> {
-    load_model(dir, device)
 }
