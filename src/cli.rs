@@ -2,7 +2,7 @@
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
-use mandoline::dataset::{ConfigError, Dataset, GenerateConfig, GenerateOptions, ShardSelection, Split};
+use mandoline::dataset::{Dataset, GenerateConfig, GenerateOptions, ShardSelection, Split};
 use mandoline::export::ExportError;
 use mandoline::export::write_atomic;
 use mandoline::render::{RenderError, RendererChoice};
@@ -206,30 +206,64 @@ pub fn main() -> ExitCode {
         Ok(code) => code,
         Err(e) => {
             eprintln!("error: {e:#}");
-            let code = if e.downcast_ref::<SceneError>().is_some()
-                || e.downcast_ref::<RenderError>().is_some()
-                || e.downcast_ref::<ConfigError>().is_some()
-                || e.downcast_ref::<TrainError>().is_some_and(|t| {
-                    matches!(
-                        t,
-                        TrainError::Config(_)
-                            | TrainError::Model(_)
-                            | TrainError::Resolution { .. }
-                            | TrainError::TooFewSamples { .. }
-                            | TrainError::Device(_)
-                            | TrainError::Checkpoint { .. }
-                            | TrainError::Data(_)
-                    )
-                }) {
-                EXIT_BAD_INPUT
-            } else if e.downcast_ref::<RunError>().is_some() || e.downcast_ref::<ExportError>().is_some() {
-                EXIT_SCRIPT
-            } else {
-                1
-            };
-            ExitCode::from(code)
+            ExitCode::from(exit_code(&e))
         }
     }
+}
+
+/// Bad input given on the command line (exit 2).
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+struct BadInput(String);
+
+/// Fails with [`BadInput`] unless `ok`.
+fn require(ok: bool, message: impl Into<String>) -> anyhow::Result<()> {
+    if ok { Ok(()) } else { Err(BadInput(message.into()).into()) }
+}
+
+/// The exit code of a failure: 2 bad input (a file, a flag, a folder),
+/// 4 physics failed, 3 a script step or a data set failed, 1 anything else
+/// (an I/O error while writing, a bug).
+fn exit_code(e: &anyhow::Error) -> u8 {
+    use mandoline::dataset::DatasetError;
+    use mandoline::script::ScriptError;
+    for cause in e.chain() {
+        let bad_input = cause.is::<BadInput>()
+            || cause.is::<SceneError>()
+            || cause.is::<RenderError>()
+            || cause.downcast_ref::<DatasetError>().is_some_and(|d| {
+                matches!(
+                    d,
+                    DatasetError::Config(_)
+                        | DatasetError::BadOutput { .. }
+                        | DatasetError::OtherDataset { .. }
+                        | DatasetError::NoDataset { .. }
+                        | DatasetError::BadManifest { .. }
+                )
+            })
+            || cause.downcast_ref::<TrainError>().is_some_and(|t| {
+                matches!(
+                    t,
+                    TrainError::Config(_)
+                        | TrainError::Model(_)
+                        | TrainError::Resolution { .. }
+                        | TrainError::TooFewSamples { .. }
+                        | TrainError::Device(_)
+                        | TrainError::Checkpoint { .. }
+                        | TrainError::Data(_)
+                )
+            });
+        if bad_input {
+            return EXIT_BAD_INPUT;
+        }
+        if let Some(RunError::Script(ScriptError::Physics { .. })) = cause.downcast_ref::<RunError>() {
+            return EXIT_PHYSICS;
+        }
+        if cause.is::<RunError>() || cause.is::<ExportError>() {
+            return EXIT_SCRIPT;
+        }
+    }
+    1
 }
 
 /// Mesa's drivers complain ("XDG_RUNTIME_DIR is invalid") unless the
@@ -264,7 +298,9 @@ fn init_logging_with(default: &str) {
 
 fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     let Some(path) = &args.scene else {
-        anyhow::bail!("no scene given; try `mandoline scenes/cucumber.ron` (see --help)");
+        return Err(
+            BadInput("no scene given; try `mandoline scenes/cucumber.ron` (see --help)".into()).into()
+        );
     };
     let scene = Scene::load(path)?;
     let out = args.out.clone().unwrap_or_else(|| Path::new("out").join(&scene.file.name));
@@ -301,6 +337,13 @@ fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     for (reason, n) in &report.cuts.refused {
         println!("  refused ({reason}): {n}");
     }
+    if report.health.depenetrations > 0 {
+        println!(
+            "pieces lifted back out of the board: {} time(s), deepest {:.2} mm (a solver error, corrected)",
+            report.health.depenetrations,
+            report.health.deepest_penetration * 1e3
+        );
+    }
     let drift = (report.final_volume() - report.initial_volume) / report.initial_volume;
     println!(
         "volume: {:.3} cm^3 at start, {:.3} cm^3 at end (relative change {drift:.1e})",
@@ -324,19 +367,19 @@ fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
 }
 
 fn generate(args: &GenerateArgs) -> anyhow::Result<ExitCode> {
-    let (mut cfg, mut text) = GenerateConfig::load(&args.config)?;
+    let (cfg, mut text) = GenerateConfig::load(&args.config)?;
+    let cfg = cfg.with_overrides(args.samples, args.seed, &args.config)?;
     // Overrides become part of the recorded config, so the manifest names them.
     if let Some(n) = args.samples {
-        anyhow::ensure!(n > 0, "--samples 0: give at least 1");
-        cfg.samples = n;
         text.push_str(&format!("\n// --samples {n}\n"));
     }
     if let Some(s) = args.seed {
-        cfg.seed = s;
         text.push_str(&format!("\n// --seed {s}\n"));
     }
     let jobs = args.jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    anyhow::ensure!(jobs > 0, "--jobs 0: give at least 1");
+    require(jobs > 0, "--jobs 0: give at least 1")?;
+    require(jobs <= 1024, format!("--jobs {jobs}: at most 1024 (each job holds a world and a renderer)"))?;
+    require(args.preview <= 64, format!("--preview {}: at most 64 samples in preview.png", args.preview))?;
     let opts = GenerateOptions {
         out_dir: args.out.clone(),
         jobs,
@@ -386,6 +429,10 @@ fn generate(args: &GenerateArgs) -> anyhow::Result<ExitCode> {
     if report.missing > 0 {
         println!("sample ids that failed every draw (not stored): {}", report.missing);
     }
+    let (samples, lifts) = report.depenetrated;
+    println!(
+        "stored samples in which a piece was lifted back out of the board: {samples} ({lifts} correction(s))"
+    );
     if let Some(p) = &report.preview {
         println!("preview: {}", p.display());
     }
@@ -413,7 +460,7 @@ fn with_threads<T: Send>(threads: Option<usize>, f: impl FnOnce() -> T + Send) -
     match threads {
         None => Ok(f()),
         Some(n) => {
-            anyhow::ensure!(n > 0, "--threads 0: give at least 1");
+            require(n > 0, "--threads 0: give at least 1")?;
             let pool = rayon::ThreadPoolBuilder::new().num_threads(n).build()?;
             Ok(pool.install(f))
         }
@@ -432,12 +479,12 @@ fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
         note(format!("--out {}", o.display()));
     }
     if let Some(n) = args.steps {
-        anyhow::ensure!(n > 0, "--steps 0: give at least 1");
+        require(n > 0, "--steps 0: give at least 1")?;
         cfg.max_steps = n;
         note(format!("--steps {n}"));
     }
     if let Some(m) = args.minutes {
-        anyhow::ensure!(m > 0.0, "--minutes must be positive");
+        require(m > 0.0 && m.is_finite(), "--minutes must be a positive number")?;
         cfg.max_minutes = Some(m);
     }
     if let Some(d) = args.device {
@@ -510,7 +557,7 @@ fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
 
 fn predict(args: &PredictArgs) -> anyhow::Result<ExitCode> {
     let c = &args.common;
-    anyhow::ensure!(args.n > 0, "--n 0: give at least 1 sample");
+    require(args.n > 0, "--n 0: give at least 1 sample")?;
     let device = c.device.device()?;
     let (model, config, info) = mandoline::train::load_model(&c.model, &device)?;
     let data = Dataset::open(&c.data)?;
@@ -519,7 +566,7 @@ fn predict(args: &PredictArgs) -> anyhow::Result<ExitCode> {
     for s in data.samples(Some(c.split)).take(args.n) {
         pairs.push(&s?, &config.depth)?;
     }
-    anyhow::ensure!(!pairs.is_empty(), "the {:?} split of {} has no samples", c.split, c.data.display());
+    require(!pairs.is_empty(), format!("the {:?} split of {} has no samples", c.split, c.data.display()))?;
     let idx: Vec<usize> = (0..pairs.len()).collect();
     let fig = mandoline::eval::prediction_figure(&model, &pairs, &idx, &device);
     let split = format!("{:?}", c.split).to_lowercase();

@@ -77,7 +77,14 @@ pub struct CutStats {
     pub pieces: u32,
     /// Refusals by reason (`too thin`, `too small`, `capping`, `missed`, ...).
     pub refused: BTreeMap<String, u32>,
+    /// Pieces that would have started more than [`SPAWN_DEPTH`] inside the
+    /// board and were raised onto its surface.
+    pub raised: u32,
 }
+
+/// How far a new piece may start inside the board before it is raised onto
+/// its surface, metres: resting pieces sit 0.04-0.3 mm in.
+pub const SPAWN_DEPTH: f64 = 0.5e-3;
 
 fn refusal_kind(e: &SplitError) -> &'static str {
     match e {
@@ -117,6 +124,7 @@ fn cut_fragments(
         min_volume: file.physics.min_piece.volume,
     };
     let kerf = file.knife.thickness + 2e-4;
+    let board_top = file.kitchen.board_origin().z;
     for msg in crossed.read() {
         let Ok((fragment, pose, velocity, material, handle)) = fragments.get(msg.fragment) else {
             tracing::warn!(cut = msg.cut, "a crossed fragment no longer exists; skipped");
@@ -164,11 +172,20 @@ fn cut_fragments(
         for child in children {
             let id = ids.allocate();
             child_ids.push(id);
-            // Part the pieces by the blade's thickness, never into the board.
+            // Part the pieces by the blade's thickness, never into the board:
+            // a piece whose lowest point would start inside it is raised to
+            // its surface (a resting parent sits a fraction of a millimetre in).
             let mut shift = msg.plane.normal * (0.5 * kerf * child.side);
             shift.z = shift.z.max(0.0);
             let offset = rot * child.centroid;
-            let translation = t + offset + shift;
+            let mut translation = t + offset + shift;
+            let lowest = child.mesh.positions.iter().map(|p| (rot * *p).z).fold(f64::INFINITY, f64::min)
+                + translation.z
+                - board_top;
+            if lowest < -SPAWN_DEPTH {
+                translation.z -= lowest;
+                stats.raised += 1;
+            }
             let linear = velocity.linear.as_dvec3() + velocity.angular.as_dvec3().cross(offset);
             commands.spawn((
                 Fragment {

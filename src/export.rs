@@ -293,7 +293,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ExportError> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|source| ExportError::Io { path: dir.to_path_buf(), source })?;
     }
-    let tmp = path.with_extension(format!("{}.tmp", std::process::id()));
+    let tmp = temporary_path(path);
     let result = (|| {
         let mut f = std::fs::File::create(&tmp)?;
         f.write_all(bytes)?;
@@ -304,6 +304,20 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ExportError> {
         let _ = std::fs::remove_file(&tmp);
     }
     result.map_err(io)
+}
+
+/// The temporary name [`write_atomic`] writes `path` under before the
+/// rename: its extension replaced by `<pid>.tmp`.
+pub fn temporary_path(path: &Path) -> std::path::PathBuf {
+    path.with_extension(format!("{}.tmp", std::process::id()))
+}
+
+/// If `name` has the shape of a [`temporary_path`] file name,
+/// `<stem>.<pid>.tmp`, its stem.
+pub fn is_temporary_name(name: &str) -> Option<&str> {
+    let rest = name.strip_suffix(".tmp")?;
+    let (stem, pid) = rest.rsplit_once('.')?;
+    (!stem.is_empty() && !pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit())).then_some(stem)
 }
 
 /// The board and table as boxes, with their world poses.

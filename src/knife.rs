@@ -147,6 +147,8 @@ fn blade_collider(k: &KnifeSpec) -> ColliderBuilder {
     )
     .translation(Vec3::new(0.0, centre_along as f32, 0.5 * k.blade_height as f32))
     .sensor(true)
+    .user_data(crate::physics::BLADE_USER_DATA)
+    .active_hooks(rapier3d::prelude::ActiveHooks::MODIFY_SOLVER_CONTACTS)
 }
 
 fn spawn_knife(mut commands: Commands, scene: Res<ActiveScene>, mut physics: ResMut<Physics>) {

@@ -159,6 +159,19 @@ pub enum RangeError {
         /// Upper bound.
         max: f64,
     },
+    /// A range reaches past what the kitchen can hold: 2 m for positions
+    /// and slides, 2 pi for angles.
+    #[error("range {name} = ({min}, {max}) reaches past +-{limit}; keep it within [-{limit}, {limit}]")]
+    TooWide {
+        /// Parameter name.
+        name: &'static str,
+        /// Lower bound.
+        min: f64,
+        /// Upper bound.
+        max: f64,
+        /// The largest magnitude allowed (metres or radians).
+        limit: f64,
+    },
     /// A parameter lies outside its declared range.
     #[error("{name} = {value} is outside its declared range ({min}, {max}) in manipulation_ranges.{name}")]
     OutOfRange {
@@ -173,6 +186,15 @@ pub enum RangeError {
     },
 }
 
+/// The largest magnitude a range of parameter `name` may reach: metres for
+/// positions and slides, radians for angles.
+fn range_limit(name: &str) -> f64 {
+    match name {
+        "roll" | "pitch" | "yaw" => std::f64::consts::TAU,
+        _ => 2.0,
+    }
+}
+
 impl Ranges {
     /// The ranges in [`NAMES`] order.
     pub fn to_array(&self) -> [Range; DIM] {
@@ -184,6 +206,10 @@ impl Ranges {
         for (name, r) in NAMES.iter().zip(self.to_array()) {
             if !(r.0.is_finite() && r.1.is_finite() && r.0 < r.1) {
                 return Err(RangeError::BadRange { name, min: r.0, max: r.1 });
+            }
+            let limit = range_limit(name);
+            if r.0 < -limit || r.1 > limit {
+                return Err(RangeError::TooWide { name, min: r.0, max: r.1, limit });
             }
         }
         Ok(())
@@ -252,6 +278,21 @@ impl Default for KnifeSpec {
             slide_speed: 0.15,
             lift_speed: 0.5,
         }
+    }
+}
+
+impl KnifeSpec {
+    /// An upper bound on the simulated time of one stroke (lower, slide,
+    /// lift) of any cut within `ranges` through pieces at most `max_height`
+    /// metres tall, seconds. The edge is at least 0.2 from horizontal
+    /// ([`Infeasible::EdgeNotDown`]), so lowering from above the tallest
+    /// piece to the board is at most (z + blade + height) / 0.2 plus the
+    /// clearance; the lift retraces it. One second is added for the steps
+    /// that end each segment.
+    pub fn stroke_time_budget(&self, ranges: &Ranges, max_height: f64) -> f64 {
+        let lower = (ranges.z.1.max(0.0) + self.blade_length + max_height) / 0.2 + self.clearance;
+        let slide = ranges.a.0.abs().max(ranges.a.1.abs()).hypot(ranges.b.0.abs().max(ranges.b.1.abs()));
+        lower / self.lower_speed + slide / self.slide_speed + lower / self.lift_speed + 1.0
     }
 }
 

@@ -5,12 +5,13 @@
 use crate::fragment::{Board, Fragment, Pose, Table, Velocity};
 use crate::kitchen::ActiveScene;
 use crate::plugin::{MandolineStartup, MandolineSystems};
+use crate::scene::Kitchen;
 use crate::scene::PhysicsSpec;
 use bevy_app::prelude::*;
 use bevy_ecs::intern::Interned;
 use bevy_ecs::prelude::*;
 use bevy_ecs::schedule::ScheduleLabel;
-use glam::Vec3;
+use glam::{DVec3, Vec3};
 use rapier3d::prelude::*;
 
 /// Wraps rapier3d: adds [`Physics`], [`SimClock`], [`PhysicsHealth`]; creates
@@ -42,7 +43,9 @@ impl Plugin for PhysicsPlugin {
                 (
                     init_fragment_bodies.in_set(MandolineSystems::SyncBodies),
                     step_simulation.in_set(MandolineSystems::Step),
-                    (writeback_fragments, check_health).chain().in_set(MandolineSystems::Writeback),
+                    (depenetrate_fragments, writeback_fragments, check_health)
+                        .chain()
+                        .in_set(MandolineSystems::Writeback),
                 ),
             );
     }
@@ -65,6 +68,13 @@ impl Physics {
         world.integration_parameters.dt = spec.dt as f32;
         world.integration_parameters.length_unit = spec.length_unit as f32;
         world.integration_parameters.num_solver_iterations = spec.solver_iterations as usize;
+        // rapier reuses a pair's contact points while the pair has moved less
+        // than 0.05 length units since its last full contact update: 2.5 mm at
+        // our 0.05 m length unit, more than a blade's thickness and several
+        // steps of a sliding piece. With those stale contacts a slice the
+        // blade pushes was driven 10-20 mm into the board (issue 12). Every
+        // contact is recomputed each step instead.
+        world.integration_parameters.contact_recycling = false;
         Self { world, spec }
     }
 
@@ -132,18 +142,27 @@ pub struct PhysicsHealth {
     pub non_finite: u32,
     /// Fragments faster than `physics.max_speed`.
     pub too_fast: u32,
-    /// Fragments found off the board (below its surface or beyond its edges).
+    /// Fragments found off the board (their centroid beyond its edges).
     pub off_board: u32,
+    /// Fragments found partly inside the board: their lowest point more
+    /// than [`BOARD_PENETRATION_TOLERANCE`] below its top surface.
+    pub below_board: u32,
     /// Fragments that got no collider (degenerate hull).
     pub no_collider: u32,
     /// Human-readable notes, one per event.
     pub notes: Vec<String>,
+    /// Times a piece reached more than [`DEPENETRATE_AT`] into the board
+    /// (or table) after a step and was lifted back onto it. Not a failure:
+    /// the correction of a solver error, counted so it is never silent.
+    pub depenetrations: u32,
+    /// The deepest such reach before its correction, metres.
+    pub deepest_penetration: f64,
 }
 
 impl PhysicsHealth {
     /// Whether anything went wrong.
     pub fn is_ok(&self) -> bool {
-        self.non_finite + self.too_fast + self.off_board + self.no_collider == 0
+        self.non_finite + self.too_fast + self.off_board + self.below_board + self.no_collider == 0
     }
 }
 
@@ -151,9 +170,15 @@ fn setup_physics(mut commands: Commands, scene: Res<ActiveScene>) {
     commands.insert_resource(Physics::new(scene.0.file.physics));
 }
 
+/// How far the board's collider reaches below its top surface, metres
+/// (the board itself is `kitchen.board_size.z` thick). A thin slice cannot
+/// tunnel through it, and a piece pushed into it is always pushed back out
+/// of the top: it would have to be this deep before the bottom is nearer.
+pub const BOARD_COLLIDER_DEPTH: f64 = 0.1;
+
 /// Fixed colliders for the table and the board; the board's collider is
-/// thickened downward into the table (same top surface) so thin slices
-/// cannot tunnel through a 1 mm plate.
+/// thickened downward into the table (same top surface, see
+/// [`BOARD_COLLIDER_DEPTH`]).
 fn setup_kitchen(mut commands: Commands, scene: Res<ActiveScene>, mut physics: ResMut<Physics>) {
     let k = scene.0.file.kitchen;
     let friction = physics.spec.friction as f32;
@@ -172,9 +197,8 @@ fn setup_kitchen(mut commands: Commands, scene: Res<ActiveScene>, mut physics: R
         .friction(friction),
     );
     commands.spawn((Table, BodyHandle { body: table.0, collider: table.1 }));
-    let extra = 0.02f32;
     let top = (k.table_top + k.board_size.z) as f32;
-    let h = k.board_size.z as f32 + extra;
+    let h = BOARD_COLLIDER_DEPTH.max(k.board_size.z) as f32;
     let board = physics.world.insert(
         RigidBodyBuilder::fixed().translation(Vec3::new(0.0, 0.0, top - 0.5 * h)),
         ColliderBuilder::cuboid(0.5 * k.board_size.x as f32, 0.5 * k.board_size.y as f32, 0.5 * h)
@@ -207,10 +231,94 @@ fn init_fragment_bodies(
     }
 }
 
+/// `user_data` of the knife's blade collider (fragments carry their id).
+pub const BLADE_USER_DATA: u128 = u128::MAX;
+
+/// The blade pushes pieces in the board plane only. A kinematic blade has
+/// infinite mass: where its face is tilted (an oblique or pitched cut) a
+/// contact normal with a downward part squeezes the piece between the blade
+/// and the fixed board, and the solver, unable to satisfy both, drives the
+/// piece into the board (seen: 31 mm). With the normal made horizontal the
+/// slide still parts the pieces; a contact whose normal is near vertical
+/// (the edge riding over a piece) is dropped, so the blade passes over it.
+struct BladePushesSideways;
+
+impl PhysicsHooks for BladePushesSideways {
+    fn modify_solver_contacts(&self, context: &mut ContactModificationContext) {
+        let blade =
+            |h: ColliderHandle| context.colliders.get(h).is_some_and(|c| c.user_data == BLADE_USER_DATA);
+        if !(blade(context.collider1) || blade(context.collider2)) {
+            return;
+        }
+        let Some(rigid) = context.rigid_mut() else { return };
+        let n = *rigid.normal;
+        let flat = Vec3::new(n.x, n.y, 0.0);
+        if flat.length() < 0.2 {
+            rigid.solver_contacts.clear();
+        } else {
+            *rigid.normal = flat.normalize();
+        }
+    }
+}
+
 fn step_simulation(mut physics: ResMut<Physics>, mut clock: ResMut<SimClock>) {
-    physics.world.step();
+    physics.world.step_with_events(&BladePushesSideways, &());
     clock.steps += 1;
     clock.time = clock.steps as f64 * physics.spec.dt;
+}
+
+/// How far a piece may reach into the board after a step before it is
+/// lifted back onto it, metres. Resting hulls sit 0.04-0.3 mm in (up to
+/// 0.6 mm at the data sets' 120 Hz), and landing pieces briefly ~1 mm:
+/// this corrects only what is sinking.
+pub const DEPENETRATE_AT: f64 = 1e-3;
+
+/// Lifts every awake piece that reaches more than [`DEPENETRATE_AT`] into
+/// what supports it back to its surface, and stops it moving down.
+///
+/// rapier lets a small fraction of resting pieces sink slowly into a fixed
+/// box (measured on 1,024 random data-set draws at 240 Hz: 1.7 % of the
+/// stored states more than 2 mm in, up to 32 mm, whatever the solver
+/// iterations, stabilisation or prediction distance). The board is rigid:
+/// its constraint is enforced here, and each correction is counted in
+/// [`PhysicsHealth::depenetrations`].
+fn depenetrate_fragments(
+    scene: Res<ActiveScene>,
+    mut physics: ResMut<Physics>,
+    mut health: ResMut<PhysicsHealth>,
+    q: Query<(&Fragment, &BodyHandle)>,
+) {
+    let k = scene.0.file.kitchen;
+    let origin = k.board_origin();
+    for (f, h) in &q {
+        let Some(lowest) =
+            physics.world.colliders.get(h.collider).map(|c| f64::from(c.compute_aabb().mins.z))
+        else {
+            continue;
+        };
+        if lowest - origin.z >= -DEPENETRATE_AT {
+            continue;
+        }
+        let Some(body) = physics.world.bodies.get_mut(h.body) else { continue };
+        if body.is_sleeping() {
+            continue;
+        }
+        let p = *body.position();
+        let pose = Pose { translation: p.translation, rotation: p.rotation };
+        let depth =
+            support_penetration(&k, f.mesh.positions.iter().map(|v| pose.transform_point(*v) - origin));
+        if !(depth > DEPENETRATE_AT && depth.is_finite()) {
+            continue;
+        }
+        body.set_translation(p.translation + Vec3::new(0.0, 0.0, depth as f32), true);
+        let v = body.linvel();
+        if v.z < 0.0 {
+            body.set_linvel(Vec3::new(v.x, v.y, 0.0), true);
+        }
+        health.depenetrations += 1;
+        health.deepest_penetration = health.deepest_penetration.max(depth);
+        tracing::debug!(fragment = %f.id, depth_mm = depth * 1e3, "piece lifted out of the board");
+    }
 }
 
 fn writeback_fragments(
@@ -232,35 +340,118 @@ fn writeback_fragments(
     }
 }
 
-/// Counts each fragment's first failure of each kind.
+/// How far a piece may reach into the board (or the table beside it) before
+/// it is a health failure, metres. Every awake piece deeper than
+/// [`DEPENETRATE_AT`] is lifted out after each step, so this guards what the
+/// correction cannot reach (a piece whose body or collider is missing) and
+/// any regression of it; the tests hold every piece to it at every step.
+pub const BOARD_PENETRATION_TOLERANCE: f64 = 0.0015;
+
+/// Where a piece is relative to the board.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BoardContact {
+    /// On the board: centroid within its edges, and no point more than
+    /// [`BOARD_PENETRATION_TOLERANCE`] inside what supports it.
+    On,
+    /// Within its edges but partly inside the board (or the table).
+    Below,
+    /// Its centroid is beyond the board's edges (it fell off).
+    Off,
+}
+
+/// How deep a piece reaches into what supports it, metres (zero or less:
+/// nowhere): below the board's top surface where a point is over the
+/// board, below the table top (the board's thickness lower) where it is
+/// over the table beside the board. A piece tipping over the board's edge
+/// is leaving the board, not inside it. `points` are in board coordinates.
+pub fn support_penetration(kitchen: &Kitchen, points: impl IntoIterator<Item = DVec3>) -> f64 {
+    let (hx, hy) = (0.5 * kitchen.board_size.x, 0.5 * kitchen.board_size.y);
+    let (tx, ty) = (0.5 * kitchen.table_size.0, 0.5 * kitchen.table_size.1);
+    let mut depth = f64::NEG_INFINITY;
+    for p in points {
+        let (x, y) = (p.x.abs(), p.y.abs());
+        if x <= hx && y <= hy {
+            depth = depth.max(-p.z);
+        } else if x <= tx && y <= ty {
+            depth = depth.max(-(p.z + kitchen.board_size.z));
+        }
+    }
+    depth
+}
+
+/// Classifies a piece by its centroid (board coordinates, metres) and its
+/// [`support_penetration`]. The one place that decides "on the board".
+pub fn board_contact(board_size: DVec3, centroid: DVec3, penetration: f64) -> BoardContact {
+    if !(centroid.x.abs() <= 0.5 * board_size.x && centroid.y.abs() <= 0.5 * board_size.y) {
+        BoardContact::Off
+    } else if penetration.is_nan() || penetration > BOARD_PENETRATION_TOLERANCE {
+        BoardContact::Below
+    } else {
+        BoardContact::On
+    }
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, Hash)]
+enum Fault {
+    NonFinite,
+    TooFast,
+    Off,
+    Below,
+}
+
+/// Counts each fragment's first failure of each kind. Sleeping bodies do
+/// not move, so only awake ones are checked for the board.
 fn check_health(
     scene: Res<ActiveScene>,
     physics: Res<Physics>,
     mut health: ResMut<PhysicsHealth>,
-    mut flagged: Local<std::collections::HashSet<(u32, u8)>>,
-    q: Query<(&Fragment, &Pose, &Velocity)>,
+    mut flagged: Local<std::collections::HashSet<(u32, Fault)>>,
+    q: Query<(&Fragment, &Pose, &Velocity, Option<&BodyHandle>)>,
 ) {
     let k = scene.0.file.kitchen;
-    let top = (k.table_top + k.board_size.z) as f32;
-    let (hx, hy) = (0.5 * k.board_size.x as f32, 0.5 * k.board_size.y as f32);
-    for (f, pose, vel) in &q {
+    let origin = k.board_origin();
+    for (f, pose, vel, handle) in &q {
         let finite = pose.translation.is_finite() && pose.rotation.is_finite() && vel.linear.is_finite();
         let t = pose.translation;
-        let checks = [
-            (0u8, !finite, "its pose or velocity is not finite"),
-            (
-                1,
-                finite && vel.linear.length() > physics.spec.max_speed as f32,
-                "it moves faster than physics.max_speed",
-            ),
-            (2, finite && (t.z < top - 0.005 || t.x.abs() > hx || t.y.abs() > hy), "it left the board"),
-        ];
-        for (kind, failed, what) in checks {
-            if failed && flagged.insert((f.id.0, kind)) {
+        let mut faults = Vec::new();
+        if !finite {
+            faults.push((Fault::NonFinite, "its pose or velocity is not finite".to_string()));
+        } else {
+            if vel.linear.length() > physics.spec.max_speed as f32 {
+                faults.push((Fault::TooFast, "it moves faster than physics.max_speed".to_string()));
+            }
+            let collider = handle
+                .filter(|h| physics.world.bodies.get(h.body).is_some_and(|b| !b.is_sleeping()))
+                .and_then(|h| physics.world.colliders.get(h.collider));
+            if let Some(c) = collider {
+                // The hull's box is exact for its lowest point: only a piece
+                // that reaches below the board's top is looked at closely.
+                let lowest = f64::from(c.compute_aabb().mins.z) - origin.z;
+                let penetration = if lowest >= -BOARD_PENETRATION_TOLERANCE {
+                    lowest.min(0.0).abs()
+                } else {
+                    support_penetration(
+                        &k,
+                        f.mesh.positions.iter().map(|p| pose.transform_point(*p) - origin),
+                    )
+                };
+                match board_contact(k.board_size, t.as_dvec3() - origin, penetration) {
+                    BoardContact::On => {}
+                    BoardContact::Off => faults.push((Fault::Off, "it left the board".to_string())),
+                    BoardContact::Below => faults.push((
+                        Fault::Below,
+                        format!("it reaches {:.2} mm into the board", penetration * 1e3),
+                    )),
+                }
+            }
+        }
+        for (kind, what) in faults {
+            if flagged.insert((f.id.0, kind)) {
                 match kind {
-                    0 => health.non_finite += 1,
-                    1 => health.too_fast += 1,
-                    _ => health.off_board += 1,
+                    Fault::NonFinite => health.non_finite += 1,
+                    Fault::TooFast => health.too_fast += 1,
+                    Fault::Off => health.off_board += 1,
+                    Fault::Below => health.below_board += 1,
                 }
                 health.notes.push(format!("fragment {} at {:?}: {what}", f.id, t));
                 tracing::warn!(fragment = %f.id, position = ?t, "physics fault: {what}");

@@ -10,18 +10,22 @@ use crate::kitchen::ActiveScene;
 use crate::knife::{KnifeMotion, RequestCut};
 use crate::manipulation::{Infeasible, Manipulation};
 use crate::mesh::Mesh;
-use crate::physics::Physics;
-use crate::physics::{PhysicsHealth, SimClock};
+use crate::physics::{BoardContact, Physics, PhysicsHealth, SimClock, board_contact, support_penetration};
 use crate::plugin::MandolinePlugins;
 use crate::render::{
     CameraModel, Frame, Lighting, RenderError, RenderScene, Renderer, RendererChoice, create_renderer,
 };
-use crate::scene::{Scene, Step};
+use crate::scene::{MAX_INGREDIENT_HEIGHT, Scene, SceneFile, Step, step_budget};
 use crate::script::{ScriptError, ScriptRunner, ScriptStatus};
 use bevy_app::App;
 use glam::DVec3;
 use std::path::PathBuf;
 use std::sync::Arc;
+
+/// The longest a stroke of this scene's knife may take, seconds.
+fn stroke_seconds(f: &SceneFile) -> f64 {
+    f.knife.stroke_time_budget(&f.manipulation_ranges, MAX_INGREDIENT_HEIGHT)
+}
 
 /// A headless world built from a scene, stepped until its script ends.
 pub struct SceneRun {
@@ -140,19 +144,10 @@ impl SceneRun {
     }
 
     fn build(scene: Scene, out_dir: PathBuf, renderer: Option<Box<dyn Renderer>>) -> Self {
-        let dt = scene.file.physics.dt;
-        let script_cuts = scene.file.script.iter().filter(|s| matches!(s, Step::Cut(_))).count() as u32;
-        let budget: f64 = scene
-            .file
-            .script
-            .iter()
-            .map(|s| match s {
-                Step::Settle(t) => *t,
-                Step::Cut(_) => 20.0,
-                Step::Export(_) | Step::Capture(_) | Step::Generate(_) => 0.0,
-            })
-            .sum::<f64>()
-            + 1.0;
+        let f = &scene.file;
+        let script_cuts = f.script.iter().filter(|s| matches!(s, Step::Cut(_))).count() as u32;
+        let stroke = stroke_seconds(f);
+        let budget: f64 = f.script.iter().map(|s| step_budget(s, f.physics.dt, stroke)).sum();
         let mut app = App::new();
         app.add_plugins(MandolinePlugins::new(scene)).insert_resource(ExportSettings { out_dir });
         if let Some(r) = renderer {
@@ -160,7 +155,7 @@ impl SceneRun {
         }
         app.finish();
         app.cleanup();
-        Self { app, max_steps: (budget / dt).ceil() as u64 + 10, next_cut: script_cuts }
+        Self { app, max_steps: budget as u64 + 10, next_cut: script_cuts }
     }
 
     /// The app, for inspection or for adding systems.
@@ -252,9 +247,9 @@ impl SceneRun {
         let before = world.resource::<CutStats>().clone();
         let strokes = world.resource::<KnifeMotion>().strokes_finished;
         world.write_message(RequestCut { manipulation, cut });
-        let dt = world.resource::<ActiveScene>().0.file.physics.dt;
-        // A stroke lasts well under 20 s of simulated time.
-        for _ in 0..(20.0 / dt) as u64 {
+        let file = &world.resource::<ActiveScene>().0.file;
+        let stroke_steps = (stroke_seconds(file) / file.physics.dt).ceil() as u64 + 1;
+        for _ in 0..stroke_steps {
             self.app.update();
             let motion = self.app.world().resource::<KnifeMotion>();
             if let Some((c, reason)) = &motion.last_rejected
@@ -341,8 +336,7 @@ impl SceneRun {
                 let lowest =
                     f.mesh.positions.iter().map(|p| pose.transform_point(*p).z).fold(f64::INFINITY, f64::min)
                         - origin.z;
-                let inside =
-                    centroid.x.abs() <= 0.5 * k.board_size.x && centroid.y.abs() <= 0.5 * k.board_size.y;
+
                 let ing = &scene.file.ingredients[f.lineage.ingredient];
                 FragmentReport {
                     id: f.id,
@@ -352,7 +346,14 @@ impl SceneRun {
                     volume: f.volume,
                     centroid,
                     pose: *pose,
-                    on_board: inside && lowest > -0.003,
+                    on_board: board_contact(
+                        k.board_size,
+                        centroid,
+                        support_penetration(
+                            &k,
+                            f.mesh.positions.iter().map(|p| pose.transform_point(*p) - origin),
+                        ),
+                    ) == BoardContact::On,
                     lowest,
                     triangles: f.mesh.triangle_count(),
                 }

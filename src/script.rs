@@ -8,7 +8,7 @@ use crate::export::{ExportFailed, RequestExport};
 use crate::kitchen::{ActiveScene, SpawnErrors};
 use crate::knife::{CutRejected, RequestCut, StrokeFinished};
 use crate::manipulation::Infeasible;
-use crate::physics::{Physics, SimClock};
+use crate::physics::{Physics, PhysicsHealth, SimClock};
 use crate::plugin::MandolineSystems;
 use crate::scene::Step;
 use bevy_app::prelude::*;
@@ -81,6 +81,17 @@ pub enum ScriptError {
     /// An ingredient could not be built.
     #[error("{0}")]
     Spawn(String),
+    /// The simulation failed (a NaN, an exploding speed, a piece in or off
+    /// the board): the script stops at the step that was running.
+    #[error("script[{step}]: physics failed at {time:.3} s simulated: {}", notes.join("; "))]
+    Physics {
+        /// Step index running when it failed.
+        step: usize,
+        /// Simulated time, seconds.
+        time: f64,
+        /// One note per failure seen.
+        notes: Vec<String>,
+    },
 }
 
 /// Where the script is.
@@ -155,8 +166,18 @@ fn advance_script(
     spawn_errors: Option<Res<SpawnErrors>>,
     clock: Res<SimClock>,
     physics: Res<Physics>,
+    health: Res<PhysicsHealth>,
 ) {
     if runner.is_done() {
+        return;
+    }
+    if !health.is_ok() {
+        let step = runner.next.min(runner.steps.len().saturating_sub(1));
+        runner.status = ScriptStatus::Failed(ScriptError::Physics {
+            step,
+            time: clock.time,
+            notes: health.notes.clone(),
+        });
         return;
     }
     if let Some(e) = spawn_errors {

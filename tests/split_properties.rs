@@ -2,7 +2,7 @@
 //! closed meshes and random planes.
 
 use glam::DVec3;
-use mandoline::mesh::{FaceTag, Mesh, Plane, Shape, SplitOptions, SplitResult, split};
+use mandoline::mesh::{FaceTag, MIN_EDGE, Mesh, Plane, Shape, SplitOptions, SplitResult, split};
 use mandoline::rapier::parry::transformation::convex_hull;
 use proptest::prelude::*;
 use std::f64::consts::PI;
@@ -85,6 +85,25 @@ fn unit(theta: f64, phi: f64) -> DVec3 {
     DVec3::new(phi.sin() * theta.cos(), phi.sin() * theta.sin(), phi.cos())
 }
 
+/// Area change an edge collapse may make, m^2 (areas are otherwise exact to
+/// rounding): an edge under MIN_EDGE (100 nm) between neighbours a few
+/// centimetres long moves well under 1 µm x 1 cm.
+const AREA_TOLERANCE_M2: f64 = 1e-8;
+
+fn shortest_edge(m: &Mesh) -> f64 {
+    m.triangles
+        .iter()
+        .flat_map(|t| (0..3).map(move |k| (t[k], t[(k + 1) % 3])))
+        .map(|(a, b)| (m.positions[a as usize] - m.positions[b as usize]).length())
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// Whether collapsing would still change `m` (an edge under MIN_EDGE that
+/// passes the link condition); a short edge that fails it may stay.
+fn collapsible_left(m: &Mesh) -> bool {
+    m.clone().collapse_short_edges(MIN_EDGE) > 0
+}
+
 fn check_split(mesh: &Mesh, plane: &Plane) -> Result<(), TestCaseError> {
     mesh.check_closed().map_err(|e| TestCaseError::fail(format!("input not closed: {e}")))?;
     let opts = SplitOptions::default();
@@ -95,11 +114,20 @@ fn check_split(mesh: &Mesh, plane: &Plane) -> Result<(), TestCaseError> {
             positive.check_closed().map_err(|e| TestCaseError::fail(format!("positive: {e}")))?;
             let sum = negative.volume() + positive.volume();
             prop_assert!(((sum - parent) / parent).abs() < 1e-9, "volumes {sum} vs parent {parent}");
+            // Collapsing a sub-micrometre edge moves its merged vertex by
+            // less than MIN_EDGE (keeping the volume): that much slack here.
+            let slack = opts.epsilon + MIN_EDGE;
             for p in &negative.positions {
-                prop_assert!(plane.distance(*p) <= opts.epsilon, "negative vertex on the positive side");
+                prop_assert!(plane.distance(*p) <= slack, "negative vertex on the positive side");
             }
             for p in &positive.positions {
-                prop_assert!(plane.distance(*p) >= -opts.epsilon, "positive vertex on the negative side");
+                prop_assert!(plane.distance(*p) >= -slack, "positive vertex on the negative side");
+            }
+            for half in [&negative, &positive] {
+                prop_assert!(
+                    shortest_edge(half) >= MIN_EDGE || !collapsible_left(half),
+                    "an edge under MIN_EDGE was left"
+                );
             }
             // Caps: the new flesh is the same section on both sides; earlier
             // flesh (sequential cuts) is shared between the halves.
@@ -107,11 +135,15 @@ fn check_split(mesh: &Mesh, plane: &Plane) -> Result<(), TestCaseError> {
             let old = mesh.area_of(FaceTag::Flesh);
             let skin = mesh.area_of(FaceTag::Skin);
             let skin_after = negative.area_of(FaceTag::Skin) + positive.area_of(FaceTag::Skin);
-            prop_assert!(((skin_after - skin) / skin).abs() < 1e-9, "skin area {skin_after} vs {skin}");
+            // Areas move by at most an edge collapse's sliver.
+            prop_assert!(
+                (skin_after - skin).abs() < 1e-9 * skin + AREA_TOLERANCE_M2,
+                "skin area {skin_after} vs {skin}"
+            );
             let new_flesh = fa + fb - old;
             prop_assert!(new_flesh > 0.0, "no cap");
             if old == 0.0 {
-                prop_assert!(((fa - fb) / fa).abs() < 1e-9, "cap areas {fa} vs {fb}");
+                prop_assert!((fa - fb).abs() < 1e-9 * fa + AREA_TOLERANCE_M2, "cap areas {fa} vs {fb}");
             }
         }
         Ok(SplitResult::Negative) => {

@@ -127,6 +127,15 @@ pub struct GenerateConfig {
     pub max_cut_attempts: u32,
 }
 
+/// Most samples in one data set.
+pub const MAX_SAMPLES: u64 = 100_000_000;
+/// Most shard files in one data set (the manifest lists each).
+pub const MAX_SHARDS: u64 = 100_000;
+/// Most memory one shard may take while it is assembled, bytes.
+const MAX_SHARD_BYTES: f64 = 2e9;
+/// Most earlier cuts before the recorded one.
+pub const MAX_EARLIER_CUTS: u32 = 16;
+
 fn default_shard_size() -> u64 {
     256
 }
@@ -161,13 +170,72 @@ impl GenerateConfig {
         Ok(cfg)
     }
 
+    /// The config with the command line's `--samples` and `--seed` applied,
+    /// validated again (`path` names the config in messages).
+    pub fn with_overrides(
+        mut self,
+        samples: Option<u64>,
+        seed: Option<u64>,
+        path: impl AsRef<Path>,
+    ) -> Result<Self, ConfigError> {
+        if let Some(n) = samples {
+            self.samples = n;
+        }
+        if let Some(s) = seed {
+            self.seed = s;
+        }
+        let path = path.as_ref().to_path_buf();
+        self.validate().map_err(|(field, message)| {
+            let field = match field.as_str() {
+                "samples" if samples.is_some() => "--samples".to_string(),
+                _ => field,
+            };
+            ConfigError::Invalid { path, field, message }
+        })?;
+        Ok(self)
+    }
+
     fn validate(&self) -> Result<(), (String, String)> {
         let bad = |f: &str, m: String| Err((f.to_string(), m));
-        if self.samples == 0 {
-            return bad("samples", "0 samples asked for; give at least 1 (or use --samples N)".into());
+        if self.samples == 0 || self.samples > MAX_SAMPLES {
+            return bad(
+                "samples",
+                format!(
+                    "{} samples asked for; give 1 to {MAX_SAMPLES} (make larger sets as several data sets)",
+                    self.samples
+                ),
+            );
         }
         if self.shard_size == 0 {
             return bad("shard_size", "must be at least 1 sample per shard".into());
+        }
+        let shards = self.samples.div_ceil(self.shard_size);
+        if shards > MAX_SHARDS {
+            return bad(
+                "shard_size",
+                format!(
+                    "{} samples in shards of {} make {shards} shard files, over the limit of {MAX_SHARDS}; raise shard_size",
+                    self.samples, self.shard_size
+                ),
+            );
+        }
+        let r = self.camera.resolution;
+        // A shard is assembled in memory: RGB (3 + 3 bytes) and f32 depth
+        // (4 + 4) per pixel, pre and post.
+        let shard_bytes =
+            self.shard_size.min(self.samples) as f64 * f64::from(r.height) * f64::from(r.width) * 14.0;
+        if shard_bytes > MAX_SHARD_BYTES {
+            return bad(
+                "shard_size",
+                format!(
+                    "{} samples of {}x{} a shard need {:.1} GB of memory while the shard is made; at most {:.0} GB: lower shard_size",
+                    self.shard_size,
+                    r.height,
+                    r.width,
+                    shard_bytes / 1e9,
+                    MAX_SHARD_BYTES / 1e9
+                ),
+            );
         }
         if self.ingredients.kinds.is_empty() {
             return bad("ingredients.kinds", "no ingredient kind to draw from; list at least one of Cuboid, Cylinder, Cucumber, Carrot, Potato".into());
@@ -200,6 +268,27 @@ impl GenerateConfig {
         {
             return bad("ingredients", "sizes must be positive and tip_fraction below 1".into());
         }
+        for (name, r, limit) in [
+            ("ingredients.length", i.length, 1.0),
+            ("ingredients.radius", i.radius, 0.5),
+            ("ingredients.x", i.x, 2.0),
+            ("ingredients.y", i.y, 2.0),
+            ("ingredients.yaw", i.yaw, std::f64::consts::TAU),
+            ("ingredients.cross_fraction", i.cross_fraction, 10.0),
+        ] {
+            if r.0 < -limit || r.1 > limit {
+                return bad(
+                    name,
+                    format!("range ({}, {}) reaches past +-{limit}; keep it within it", r.0, r.1),
+                );
+            }
+        }
+        if self.earlier_cuts.1 > MAX_EARLIER_CUTS {
+            return bad(
+                "earlier_cuts",
+                format!("at most {MAX_EARLIER_CUTS} earlier cuts, not {}", self.earlier_cuts.1),
+            );
+        }
         if self.earlier_cuts.0 > self.earlier_cuts.1 {
             return bad(
                 "earlier_cuts",
@@ -212,8 +301,11 @@ impl GenerateConfig {
         if !(self.settle_seconds > 0.0 && self.settle_seconds <= 60.0) {
             return bad("settle_seconds", format!("{} must be in (0, 60]", self.settle_seconds));
         }
-        if self.max_attempts == 0 || self.max_cut_attempts == 0 {
-            return bad("max_attempts", "attempts must be at least 1".into());
+        if self.max_attempts == 0 || self.max_attempts > 1000 {
+            return bad("max_attempts", format!("{} must be in 1..=1000", self.max_attempts));
+        }
+        if self.max_cut_attempts == 0 || self.max_cut_attempts > 10_000 {
+            return bad("max_cut_attempts", format!("{} must be in 1..=10000", self.max_cut_attempts));
         }
         self.manipulation_ranges
             .validate()
@@ -241,6 +333,23 @@ impl GenerateConfig {
             crate::scene::SceneError::Invalid { field, message, .. } => (field, message),
             other => ("config".to_string(), other.to_string()),
         })?;
+        // One draw: a settle after placing and after each cut, and a stroke per cut.
+        let dt = self.physics.dt;
+        let stroke =
+            self.knife.stroke_time_budget(&self.manipulation_ranges, crate::scene::MAX_INGREDIENT_HEIGHT);
+        let cuts = f64::from(self.earlier_cuts.1) + 1.0;
+        let steps = ((cuts + 1.0) * self.settle_seconds + cuts * stroke) / dt;
+        if steps > crate::scene::MAX_RUN_STEPS as f64 {
+            return bad(
+                "settle_seconds",
+                format!(
+                    "one draw may take {steps:.3e} physics steps ({} settles of {} s and {cuts} strokes at physics.dt = {dt} s), over the limit of {}: raise physics.dt or lower settle_seconds",
+                    cuts + 1.0,
+                    self.settle_seconds,
+                    crate::scene::MAX_RUN_STEPS
+                ),
+            );
+        }
         Ok(())
     }
 }

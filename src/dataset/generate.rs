@@ -2,12 +2,12 @@
 
 use super::config::{GenerateConfig, Kind};
 use super::shard::{
-    FORMAT, Manifest, Sample, SampleMeta, ShardError, ShardInfo, ShardReader, Split, encode_shard,
-    sha256_hex, shard_name, splitmix,
+    FORMAT, Manifest, Sample, SampleMeta, ShardError, ShardInfo, ShardReader, Split, draw_seed, encode_shard,
+    plan_shards, sha256_hex,
 };
 use super::{ConfigError, read_info};
 use crate::capture::{ActiveRenderer, CaptureSettings, preview};
-use crate::export::write_atomic;
+use crate::export::{is_temporary_name, write_atomic};
 use crate::manipulation::{FragmentView, Infeasible, Manipulation, Range, plan_cut};
 use crate::mesh::Shape;
 use crate::physics::PhysicsHealth;
@@ -19,7 +19,7 @@ use image::RgbImage;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicU64, Ordering};
 
@@ -90,6 +90,9 @@ pub struct GenerateReport {
     pub missing: u64,
     /// Rejected draws by reason (each was redrawn).
     pub rejected: BTreeMap<String, u64>,
+    /// Stored samples in whose draw a piece was lifted back out of the
+    /// board, and the number of such corrections in all.
+    pub depenetrated: (u64, u64),
     /// Shards this run found complete and kept.
     pub resumed_shards: u64,
     /// Shards this run wrote.
@@ -126,6 +129,39 @@ pub enum DatasetError {
     #[error("{path}: {message}")]
     Invalid {
         /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// The output folder is a file, or cannot be made.
+    #[error("--out {path}: {message}")]
+    BadOutput {
+        /// The folder asked for.
+        path: PathBuf,
+        /// What is wrong and how to fix it.
+        message: String,
+    },
+    /// The output folder holds another data set (or a foreign manifest).
+    #[error("{path}: {message}; use another --out folder")]
+    OtherDataset {
+        /// Its manifest.
+        path: PathBuf,
+        /// What it holds.
+        message: String,
+    },
+    /// The folder holds no data set (no readable `manifest.json`).
+    #[error("{path}: no data set here ({source}); give the folder that `mandoline generate --out` wrote")]
+    NoDataset {
+        /// The manifest looked for.
+        path: PathBuf,
+        /// Why it could not be read.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A `manifest.json` that is not a mandoline manifest of this format.
+    #[error("{path}: {message}")]
+    BadManifest {
+        /// The manifest.
         path: PathBuf,
         /// What is wrong.
         message: String,
@@ -226,6 +262,9 @@ pub struct SampleOutcome {
     pub sample: Option<Sample>,
     /// Rejected draws, by reason.
     pub rejected: Vec<String>,
+    /// Times a piece of the stored draw was lifted back out of the board
+    /// ([`PhysicsHealth::depenetrations`]).
+    pub depenetrations: u32,
 }
 
 /// Makes sample `id`: draws an ingredient and cuts until one draw passes
@@ -234,13 +273,15 @@ pub struct SampleOutcome {
 pub fn make_sample(cfg: &GenerateConfig, id: u64, renderer: &mut Option<Box<dyn Renderer>>) -> SampleOutcome {
     let mut rejected = Vec::new();
     for attempt in 0..cfg.max_attempts {
-        let seed = splitmix(splitmix(cfg.seed ^ splitmix(id)) ^ u64::from(attempt));
+        let seed = draw_seed(cfg.seed, id, attempt);
         match draw_sample(cfg, id, attempt, seed, renderer) {
-            Ok(sample) => return SampleOutcome { sample: Some(sample), rejected },
+            Ok((sample, depenetrations)) => {
+                return SampleOutcome { sample: Some(sample), rejected, depenetrations };
+            }
             Err(reason) => rejected.push(reason),
         }
     }
-    SampleOutcome { sample: None, rejected }
+    SampleOutcome { sample: None, rejected, depenetrations: 0 }
 }
 
 /// Builds the world of draw `seed`: its ingredient placed on the board, the
@@ -286,7 +327,7 @@ fn draw_sample(
     attempt: u32,
     seed: u64,
     renderer: &mut Option<Box<dyn Renderer>>,
-) -> Result<Sample, String> {
+) -> Result<(Sample, u32), String> {
     let (mut sim, mut rng, description) = build_world(cfg, seed, renderer)?;
     let result = run_draw(cfg, id, attempt, seed, &mut rng, &mut sim, description);
     take_renderer(&mut sim, renderer);
@@ -359,9 +400,9 @@ pub fn resimulate(
                 Ok(_) => {
                     let h = sim.report().health;
                     // A piece off the board is an outcome; a failed simulation is not.
-                    if h.non_finite > 0 || h.too_fast > 0 || h.no_collider > 0 {
+                    if h.non_finite > 0 || h.too_fast > 0 || h.no_collider > 0 || h.below_board > 0 {
                         Counterfactual::Infeasible(
-                            "the simulation failed (NaN, exploding speed or a degenerate piece)",
+                            "the simulation failed (NaN, exploding speed, a degenerate piece or a piece inside the board)",
                             format!("{:?}", h.notes),
                         )
                     } else {
@@ -386,7 +427,7 @@ fn run_draw(
     rng: &mut ChaCha8Rng,
     sim: &mut SceneRun,
     ingredient: String,
-) -> Result<Sample, String> {
+) -> Result<(Sample, u32), String> {
     let settle = cfg.settle_seconds;
     let earlier = prepare_initial_state(cfg, rng, sim)?;
     let volumes_before: Vec<f64> = sim.fragments_on_board().iter().map(|(_, v, _)| *v).collect();
@@ -409,7 +450,7 @@ fn run_draw(
     }
     let raw = m.to_array();
     let norm = cfg.manipulation_ranges.normalize(&m);
-    Ok(Sample {
+    let sample = Sample {
         meta: SampleMeta {
             id,
             attempt,
@@ -425,7 +466,23 @@ fn run_draw(
         post: (*post).clone(),
         manipulation: raw.map(|v| v as f32),
         normalized: norm.map(|v| v as f32),
-    })
+    };
+    Ok((sample, report.health.depenetrations))
+}
+
+/// Whether `stem` is the stem of a file a data set writes: `manifest`,
+/// `preview`, `preview-I-of-N`, `shard-NNNNN` or `shard-NNNNN.safetensors`.
+fn is_own_stem(stem: &str) -> bool {
+    let digits = |s: &str| !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit());
+    if stem == "manifest" || stem == "preview" {
+        return true;
+    }
+    if let Some(rest) = stem.strip_prefix("preview-") {
+        return rest.split_once("-of-").is_some_and(|(i, n)| digits(i) && digits(n));
+    }
+    stem.strip_prefix("shard-")
+        .map(|rest| rest.strip_suffix(".safetensors").unwrap_or(rest))
+        .is_some_and(|n| n.len() == 5 && digits(n))
 }
 
 fn check_health(h: &PhysicsHealth) -> Result<(), String> {
@@ -435,15 +492,13 @@ fn check_health(h: &PhysicsHealth) -> Result<(), String> {
         Err("physics: exploding velocity".into())
     } else if h.off_board > 0 {
         Err("a piece left the board".into())
+    } else if h.below_board > 0 {
+        Err("physics: a piece inside the board".into())
     } else if h.no_collider > 0 {
         Err("physics: degenerate piece".into())
     } else {
         Ok(())
     }
-}
-
-fn io(path: &Path) -> impl FnOnce(std::io::Error) -> DatasetError + '_ {
-    move |source| DatasetError::Io { path: path.to_path_buf(), source }
 }
 
 /// Generates this run's shards of the data set `cfg` into `opts.out_dir`,
@@ -456,14 +511,19 @@ pub fn generate(
 ) -> Result<GenerateReport, DatasetError> {
     let started = std::time::Instant::now();
     let dir = &opts.out_dir;
-    std::fs::create_dir_all(dir).map_err(io(dir))?;
-    let files = cfg.samples.div_ceil(cfg.shard_size);
-    let shards: Vec<(String, u64, u64)> = (0..files)
-        .map(|k| {
-            let first = k * cfg.shard_size;
-            (shard_name(k), first, cfg.shard_size.min(cfg.samples - first))
-        })
-        .collect();
+    if dir.exists() && !dir.is_dir() {
+        return Err(DatasetError::BadOutput {
+            path: dir.clone(),
+            message: "is a file, not a folder; name a folder (it is made if missing)".into(),
+        });
+    }
+    std::fs::create_dir_all(dir).map_err(|e| DatasetError::BadOutput {
+        path: dir.clone(),
+        message: format!("cannot make the folder: {e}"),
+    })?;
+    // The config's validation bounds the shard count (MAX_SHARDS).
+    let shards = plan_shards(cfg.samples, cfg.shard_size);
+    let files = shards.len() as u64;
     let manifest = Manifest {
         format: FORMAT.into(),
         name: cfg.name.clone(),
@@ -498,38 +558,46 @@ pub fn generate(
     match std::fs::read_to_string(&manifest_path) {
         Ok(existing) if existing != manifest_json => {
             let old: Option<Manifest> = serde_json::from_str(&existing).ok();
-            let what = match old {
+            // The old manifest is user text: shorten it by characters, never bytes.
+            let short = |h: &str| h.chars().take(12).collect::<String>();
+            let message = match old {
                 Some(o) => format!(
                     "it holds data set {:?} (seed {}, {} samples, config {}…), not this one (seed {}, {} samples, config {}…)",
                     o.name,
                     o.seed,
                     o.samples,
-                    &o.config_sha256[..12.min(o.config_sha256.len())],
+                    short(&o.config_sha256),
                     cfg.seed,
                     cfg.samples,
-                    &manifest.config_sha256[..12]
+                    short(&manifest.config_sha256)
                 ),
                 None => "its manifest.json is not a mandoline manifest".into(),
             };
-            return Err(DatasetError::Invalid {
-                path: manifest_path,
-                message: format!("{what}; use another --out folder"),
-            });
+            return Err(DatasetError::OtherDataset { path: manifest_path, message });
         }
         Ok(_) => {}
         Err(_) => write_atomic(&manifest_path, manifest_json.as_bytes())
             .map_err(|e| DatasetError::Invalid { path: manifest_path.clone(), message: e.to_string() })?,
     }
-    // Stale temporary files of a killed run.
+    // Stale temporary files of a killed run: only those `write_atomic`
+    // made for a data set's own files (`<stem>.<pid>.tmp` where the stem is
+    // `manifest`, `preview…` or `shard-NNNNN[.safetensors]`); anything else
+    // in the folder is the user's.
     if let Ok(entries) = std::fs::read_dir(dir) {
         for e in entries.flatten() {
-            if e.path().extension().is_some_and(|x| x == "tmp") {
+            let name = e.file_name();
+            if is_temporary_name(&name.to_string_lossy()).is_some_and(is_own_stem) {
                 let _ = std::fs::remove_file(e.path());
             }
         }
     }
-
     let sel = opts.shard;
+    let preview_name = if sel.count == 1 {
+        "preview.png".to_string()
+    } else {
+        format!("preview-{}-of-{}.png", sel.index, sel.count)
+    };
+
     let mine =
         &shards[(sel.index * files / sel.count) as usize..((sel.index + 1) * files / sel.count) as usize];
     let mut todo = Vec::new();
@@ -565,6 +633,7 @@ pub fn generate(
         accepted: 0,
         missing: 0,
         rejected: BTreeMap::new(),
+        depenetrated: (0, 0),
         resumed_shards: resumed,
         written_shards: 0,
         seconds: 0.0,
@@ -618,6 +687,10 @@ pub fn generate(
                 *info.rejected.entry(r.clone()).or_default() += 1;
                 *report.rejected.entry(r.clone()).or_default() += 1;
             }
+            if outcome.depenetrations > 0 {
+                report.depenetrated.0 += 1;
+                report.depenetrated.1 += u64::from(outcome.depenetrations);
+            }
             match outcome.sample {
                 Some(s) => samples.push(s),
                 None => {
@@ -648,12 +721,7 @@ pub fn generate(
     report.seconds = started.elapsed().as_secs_f64();
 
     if opts.preview_samples > 0 {
-        let name = if sel.count == 1 {
-            "preview.png".to_string()
-        } else {
-            format!("preview-{}-of-{}.png", sel.index, sel.count)
-        };
-        let path = dir.join(name);
+        let path = dir.join(&preview_name);
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
         let mut picked = Vec::new();
         for (file, _, _) in mine {

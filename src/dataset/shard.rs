@@ -97,6 +97,12 @@ pub fn splitmix(mut x: u64) -> u64 {
     x ^ (x >> 31)
 }
 
+/// The seed of draw `attempt` of sample `id` in a data set of seed `seed`:
+/// every draw has its own random stream, whichever job makes it.
+pub fn draw_seed(seed: u64, id: u64, attempt: u32) -> u64 {
+    splitmix(splitmix(seed ^ splitmix(id)) ^ u64::from(attempt))
+}
+
 /// What a shard holds, beside it as `<shard>.json`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ShardInfo {
@@ -155,6 +161,18 @@ pub struct Manifest {
 /// Shard file name of shard `index`.
 pub fn shard_name(index: u64) -> String {
     format!("shard-{index:05}.safetensors")
+}
+
+/// The shard files of a data set of `samples` ids in shards of
+/// `shard_size`: `(file, first_id, range)` in id order.
+pub fn plan_shards(samples: u64, shard_size: u64) -> Vec<(String, u64, u64)> {
+    let shard_size = shard_size.max(1);
+    (0..samples.div_ceil(shard_size))
+        .map(|k| {
+            let first = k * shard_size;
+            (shard_name(k), first, shard_size.min(samples - first))
+        })
+        .collect()
 }
 
 /// Hex SHA-256.
@@ -308,6 +326,11 @@ impl ShardReader {
     /// Whether the shard holds no sample.
     pub fn is_empty(&self) -> bool {
         self.metas.is_empty()
+    }
+
+    /// Frame size of its samples: (height, width), pixels.
+    pub fn resolution(&self) -> (usize, usize) {
+        (self.height, self.width)
     }
 
     /// Per-sample metadata.

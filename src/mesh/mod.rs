@@ -10,7 +10,7 @@ mod shapes;
 mod split;
 
 pub use shapes::{Shape, ShapeError, Tessellation};
-pub use split::{Plane, Side, SplitError, SplitOptions, SplitResult, split, split_into_pieces};
+pub use split::{MIN_EDGE, Plane, Side, SplitError, SplitOptions, SplitResult, split, split_into_pieces};
 
 use glam::DVec3;
 use std::collections::HashMap;
@@ -245,6 +245,154 @@ impl Mesh {
 }
 
 /// Six times the signed volume of the tetrahedron (origin, a, b, c).
+impl Mesh {
+    /// Collapses every edge shorter than `min_edge` metres whose collapse
+    /// keeps the mesh a closed manifold, and returns how many it collapsed.
+    ///
+    /// An edge (a, b) is collapsed when it borders exactly two triangles and
+    /// a and b have no common neighbour but those triangles' third vertices
+    /// (the link condition); the two triangles go, and a and b become one
+    /// vertex. That vertex is placed where the enclosed volume is unchanged:
+    /// the volume is linear in one vertex's position, so the point nearest
+    /// the edge's midpoint on that plane keeps it exactly (to rounding). An
+    /// edge whose collapse would move the vertex farther than `min_edge`
+    /// from the midpoint, or that fails the link condition, is left as it is.
+    pub fn collapse_short_edges(&mut self, min_edge: f64) -> usize {
+        let mut collapsed = 0;
+        while self.positions.len() > 4 {
+            let mut adjacent: Vec<Vec<usize>> = vec![Vec::new(); self.positions.len()];
+            let mut short: Vec<(f64, u32, u32)> = Vec::new();
+            for (i, t) in self.triangles.iter().enumerate() {
+                for k in 0..3 {
+                    adjacent[t[k] as usize].push(i);
+                    let (a, b) = (t[k], t[(k + 1) % 3]);
+                    let len = (self.positions[a as usize] - self.positions[b as usize]).length();
+                    if a < b && len < min_edge {
+                        short.push((len, a, b));
+                    }
+                }
+            }
+            short.sort_by(|x, y| x.0.total_cmp(&y.0).then((x.1, x.2).cmp(&(y.1, y.2))));
+            let Some((a, b, x, shared)) = short.iter().find_map(|&(_, a, b)| {
+                self.plan_collapse(&adjacent, a, b, min_edge).map(|(x, s)| (a, b, x, s))
+            }) else {
+                break;
+            };
+            self.positions[a as usize] = x;
+            for &t in &adjacent[b as usize] {
+                for v in &mut self.triangles[t] {
+                    if *v == b {
+                        *v = a;
+                    }
+                }
+            }
+            let mut keep = (0..self.triangles.len()).map(|i| !shared.contains(&i));
+            self.tags.retain(|_| keep.next().unwrap_or(true));
+            let mut keep = (0..self.triangles.len()).map(|i| !shared.contains(&i));
+            self.triangles.retain(|_| keep.next().unwrap_or(true));
+            collapsed += 1;
+        }
+        if collapsed > 0 {
+            self.drop_unused_vertices();
+        }
+        collapsed
+    }
+
+    /// Where edge (a, b) collapses to, and the two triangles it removes;
+    /// `None` if it cannot collapse (see [`Mesh::collapse_short_edges`]).
+    fn plan_collapse(
+        &self,
+        adjacent: &[Vec<usize>],
+        a: u32,
+        b: u32,
+        min_edge: f64,
+    ) -> Option<(DVec3, [usize; 2])> {
+        let (ta, tb) = (&adjacent[a as usize], &adjacent[b as usize]);
+        let shared: Vec<usize> = ta.iter().copied().filter(|t| tb.contains(t)).collect();
+        let [s0, s1] = shared[..] else { return None };
+        let third = |t: usize| self.triangles[t].into_iter().find(|&v| v != a && v != b);
+        let (c0, c1) = (third(s0)?, third(s1)?);
+        if c0 == c1 {
+            return None;
+        }
+        let ring = |list: &[usize], me: u32| -> std::collections::BTreeSet<u32> {
+            list.iter().flat_map(|&t| self.triangles[t]).filter(|&v| v != me).collect()
+        };
+        let (na, nb) = (ring(ta, a), ring(tb, b));
+        let common: Vec<u32> = na.intersection(&nb).copied().filter(|&v| v != a && v != b).collect();
+        if common.len() != 2 || !common.contains(&c0) || !common.contains(&c1) {
+            return None;
+        }
+        // Volume about the midpoint m, before and as a function of x - m.
+        let m = 0.5 * (self.positions[a as usize] + self.positions[b as usize]);
+        let mut before = 0.0;
+        let mut g = DVec3::ZERO;
+        let mut fan: Vec<usize> = ta.iter().chain(tb.iter()).copied().collect();
+        fan.sort_unstable();
+        fan.dedup();
+        for &t in &fan {
+            let tri = self.triangles[t];
+            let [p, q, r] = tri.map(|v| self.positions[v as usize] - m);
+            before += tetra6(p, q, r);
+            if t == s0 || t == s1 {
+                continue;
+            }
+            // Rotate so the merged vertex comes first (same winding).
+            let k = tri.iter().position(|&v| v == a || v == b)?;
+            let (q, r) = (tri[(k + 1) % 3], tri[(k + 2) % 3]);
+            g += (self.positions[q as usize] - m).cross(self.positions[r as usize] - m);
+        }
+        let gg = g.length_squared();
+        if !gg.is_normal() {
+            return None;
+        }
+        let offset = g * (before / gg);
+        if offset.length() > min_edge {
+            return None;
+        }
+        // No remaining triangle of the fan may fold over: a flipped normal
+        // would make the surface cross itself, and a later cut's section too.
+        let x = m + offset;
+        for &t in &fan {
+            if t == s0 || t == s1 {
+                continue;
+            }
+            let tri = self.triangles[t];
+            let old = tri.map(|v| self.positions[v as usize]);
+            let new = tri.map(|v| if v == a || v == b { x } else { self.positions[v as usize] });
+            let normal = |p: [DVec3; 3]| (p[1] - p[0]).cross(p[2] - p[0]);
+            if normal(old).dot(normal(new)) <= 0.0 {
+                return None;
+            }
+        }
+        Some((x, [s0, s1]))
+    }
+
+    /// Removes vertices no triangle uses, keeping the others in order.
+    fn drop_unused_vertices(&mut self) {
+        let mut used = vec![false; self.positions.len()];
+        for t in &self.triangles {
+            for &v in t {
+                used[v as usize] = true;
+            }
+        }
+        let mut remap = vec![u32::MAX; self.positions.len()];
+        let mut positions = Vec::with_capacity(self.positions.len());
+        for (i, p) in self.positions.iter().enumerate() {
+            if used[i] {
+                remap[i] = positions.len() as u32;
+                positions.push(*p);
+            }
+        }
+        for t in &mut self.triangles {
+            for v in t.iter_mut() {
+                *v = remap[*v as usize];
+            }
+        }
+        self.positions = positions;
+    }
+}
+
 fn tetra6(a: DVec3, b: DVec3, c: DVec3) -> f64 {
     a.dot(b.cross(c))
 }

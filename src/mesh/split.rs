@@ -53,6 +53,12 @@ impl Plane {
     }
 }
 
+/// Edges of a split's pieces shorter than this are collapsed (volume kept),
+/// metres: 100 nm, far below any feature of food and far above rounding.
+/// (At 1 µm a collapse could fold the surface enough that a later cut's
+/// section crossed itself; the sequential-cut property test found it.)
+pub const MIN_EDGE: f64 = 1e-7;
+
 /// Which side of a plane.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Side {
@@ -228,8 +234,16 @@ pub fn split(mesh: &Mesh, plane: &Plane, opts: &SplitOptions) -> Result<SplitRes
 
     let mut on_plane: Vec<bool> = class.iter().map(|c| *c == Class::On).collect();
     on_plane.resize(positions.len(), true);
-    let negative = close_side(&positions, &on_plane, &sides[0], plane, Side::Negative)?;
-    let positive = close_side(&positions, &on_plane, &sides[1], plane, Side::Positive)?;
+    let mut negative = close_side(&positions, &on_plane, &sides[0], plane, Side::Negative)?;
+    let mut positive = close_side(&positions, &on_plane, &sides[1], plane, Side::Positive)?;
+    // A plane passing a hair from a vertex leaves nanometre edges that
+    // would open the pieces under any tolerance weld downstream.
+    for (side, half) in [(Side::Negative, &mut negative), (Side::Positive, &mut positive)] {
+        if half.collapse_short_edges(MIN_EDGE) > 0 {
+            half.check_closed()
+                .map_err(|e| SplitError::Capping(format!("{side} half after edge collapse: {e}")))?;
+        }
+    }
     Ok(SplitResult::Pair { negative, positive })
 }
 

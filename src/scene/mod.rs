@@ -381,7 +381,9 @@ pub(crate) fn read_text(path: &Path) -> Result<String, SceneError> {
 }
 
 /// Parses RON text, reporting errors as `path:line:col: message`.
+/// A UTF-8 byte-order mark at the start (some editors write one) is skipped.
 pub(crate) fn parse_ron<T: serde::de::DeserializeOwned>(text: &str, path: &Path) -> Result<T, SceneError> {
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     ron::Options::default().from_str(text).map_err(|e| SceneError::Parse {
         path: path.to_path_buf(),
         line: e.span.start.line,
@@ -404,6 +406,53 @@ fn positive(field: &str, v: f64) -> Result<(), Invalid> {
     }
 }
 
+/// `v` must be finite and lie in `[lo, hi]` (`unit` names its unit in the
+/// message). The bounds are physically sensible limits for a kitchen, and
+/// keep the physics engine and the allocators inside what they handle.
+fn within(field: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<(), Invalid> {
+    if v.is_finite() && v >= lo && v <= hi {
+        Ok(())
+    } else {
+        Err(bad(field, format!("{v} {unit} is outside the allowed range [{lo}, {hi}] {unit}")))
+    }
+}
+
+/// The longest run a scene may ask for, in physics steps (each
+/// `App::update` is one). At 10–60 µs a step this is well under an hour;
+/// more is a mistake (a tiny `physics.dt`, a huge settle), refused before
+/// anything runs.
+pub const MAX_RUN_STEPS: u64 = 2_000_000;
+
+/// The smallest physics step, seconds (100 kHz).
+pub const MIN_DT: f64 = 1e-5;
+
+/// The tallest ingredient a scene may hold, metres.
+pub const MAX_INGREDIENT_HEIGHT: f64 = 0.3;
+
+/// Most vertices around and rings along a round ingredient.
+pub const MAX_TESSELLATION: (u32, u32) = (512, 256);
+
+/// How many physics steps (`App::update`s) a script step may take at most:
+/// its simulated time over `dt`, and at least one update, since every step
+/// is started in one.
+pub fn step_budget(step: &Step, dt: f64, stroke_seconds: f64) -> f64 {
+    let seconds = match step {
+        Step::Settle(t) => *t,
+        Step::Cut(_) => stroke_seconds,
+        Step::Export(_) | Step::Capture(_) | Step::Generate(_) => 0.0,
+    };
+    (seconds / dt).ceil() + 1.0
+}
+
+/// A name that becomes a file or folder name: not empty, no path
+/// separator, no leading dot (so not `.` or `..`), no control character.
+pub(crate) fn plain_name(name: &str) -> bool {
+    !name.trim().is_empty()
+        && !name.contains(['/', '\\'])
+        && !name.starts_with('.')
+        && !name.chars().any(char::is_control)
+}
+
 fn unit_colour(field: &str, c: Rgb) -> Result<(), Invalid> {
     for v in c.to_array() {
         if !(0.0..=1.0).contains(&v) {
@@ -416,23 +465,63 @@ fn unit_colour(field: &str, c: Rgb) -> Result<(), Invalid> {
     Ok(())
 }
 
+/// An ingredient must be at least a minimum piece (thick and large enough
+/// that the engine can cut and simulate it), no taller than
+/// [`MAX_INGREDIENT_HEIGHT`], and of finite volume. Its footprint is
+/// checked against the board separately.
+fn check_ingredient_size(field: &str, kind: &str, mesh: &Mesh, min: MinPiece) -> Result<(), Invalid> {
+    let (lo, hi) = mesh.bounds();
+    let size = hi - lo;
+    for (axis, v) in [("x", size.x), ("y", size.y), ("z", size.z)] {
+        if !(v.is_finite() && v >= min.thickness) {
+            return Err(bad(
+                field,
+                format!(
+                    "the {kind} is {v:e} m across along {axis}, under physics.min_piece.thickness = {} m; make it larger",
+                    min.thickness
+                ),
+            ));
+        }
+    }
+    if size.z > MAX_INGREDIENT_HEIGHT {
+        return Err(bad(
+            field,
+            format!(
+                "the {kind} is {:e} m tall; at most {MAX_INGREDIENT_HEIGHT} m fits under the knife",
+                size.z
+            ),
+        ));
+    }
+    let volume = mesh.volume();
+    if !(volume.is_finite() && volume >= min.volume) {
+        return Err(bad(
+            field,
+            format!(
+                "the {kind} has a volume of {volume:e} m^3, under physics.min_piece.volume = {:e} m^3; make it larger",
+                min.volume
+            ),
+        ));
+    }
+    Ok(())
+}
+
 fn validate(f: &SceneFile) -> Result<(), Invalid> {
-    if f.name.trim().is_empty() || f.name.contains(['/', '\\']) {
+    if !plain_name(&f.name) {
         return Err(bad(
             "name",
             format!(
-                "{:?} must be a non-empty name without path separators (it names the output folder)",
+                "{:?} must be a plain name: not empty, no path separators, not starting with '.' (it names the output folder)",
                 f.name
             ),
         ));
     }
     let k = &f.kitchen;
-    positive("kitchen.table_top", k.table_top)?;
-    positive("kitchen.table_size.0", k.table_size.0)?;
-    positive("kitchen.table_size.1", k.table_size.1)?;
-    positive("kitchen.board_size.x", k.board_size.x)?;
-    positive("kitchen.board_size.y", k.board_size.y)?;
-    positive("kitchen.board_size.z", k.board_size.z)?;
+    within("kitchen.table_top", k.table_top, 0.05, 3.0, "m")?;
+    within("kitchen.table_size.0", k.table_size.0, 0.01, 5.0, "m")?;
+    within("kitchen.table_size.1", k.table_size.1, 0.01, 5.0, "m")?;
+    within("kitchen.board_size.x", k.board_size.x, 0.01, 2.0, "m")?;
+    within("kitchen.board_size.y", k.board_size.y, 0.01, 2.0, "m")?;
+    within("kitchen.board_size.z", k.board_size.z, 1e-4, 0.1, "m")?;
     if k.board_size.x > k.table_size.0 || k.board_size.y > k.table_size.1 {
         return Err(bad(
             "kitchen.board_size",
@@ -444,7 +533,9 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
     unit_colour("kitchen.floor_colour", k.floor_colour)?;
 
     let c = &f.camera;
+    within("camera.distance", c.distance, 0.0, 20.0, "m")?;
     positive("camera.distance", c.distance)?;
+    within("camera.height", c.height, 0.0, 20.0, "m")?;
     positive("camera.height", c.height)?;
     if !c.tilt.is_finite() || c.tilt.abs() >= std::f64::consts::FRAC_PI_2 {
         return Err(bad("camera.tilt", format!("{} rad must be finite and within (-pi/2, pi/2)", c.tilt)));
@@ -463,25 +554,25 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
             ),
         ));
     }
-    positive("camera.near", c.near)?;
-    if !(c.far > c.near && c.far.is_finite()) {
+    within("camera.near", c.near, 1e-3, 1.0, "m")?;
+    if !(c.far > c.near && c.far.is_finite() && c.far <= 1000.0) {
         return Err(bad(
             "camera.far",
-            format!("{} must be finite and greater than camera.near = {}", c.far, c.near),
+            format!("{} must be at most 1000 m and greater than camera.near = {}", c.far, c.near),
         ));
     }
 
     let kn = &f.knife;
-    for (name, v) in [
-        ("blade_length", kn.blade_length),
-        ("blade_height", kn.blade_height),
-        ("thickness", kn.thickness),
-        ("clearance", kn.clearance),
-        ("lower_speed", kn.lower_speed),
-        ("slide_speed", kn.slide_speed),
-        ("lift_speed", kn.lift_speed),
+    for (name, v, lo, hi, unit) in [
+        ("blade_length", kn.blade_length, 0.01, 1.0, "m"),
+        ("blade_height", kn.blade_height, 0.005, 0.3, "m"),
+        ("thickness", kn.thickness, 1e-4, 0.01, "m"),
+        ("clearance", kn.clearance, 1e-3, 0.5, "m"),
+        ("lower_speed", kn.lower_speed, 0.01, 10.0, "m/s"),
+        ("slide_speed", kn.slide_speed, 0.01, 10.0, "m/s"),
+        ("lift_speed", kn.lift_speed, 0.01, 10.0, "m/s"),
     ] {
-        positive(&format!("knife.{name}"), v)?;
+        within(&format!("knife.{name}"), v, lo, hi, unit)?;
     }
     if !(kn.contact_from_tip >= 0.0 && kn.contact_from_tip <= kn.blade_length) {
         return Err(bad(
@@ -491,48 +582,41 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
     }
 
     let p = &f.physics;
-    positive("physics.dt", p.dt)?;
-    if p.dt > 0.02 {
+    if !(p.dt.is_finite() && p.dt >= MIN_DT && p.dt <= 0.02) {
         return Err(bad(
             "physics.dt",
             format!(
-                "{} s is too coarse for centimetre pieces; use at most 0.02 (1/240 is the default)",
+                "{} s must lie in [{MIN_DT}, 0.02] s: coarser is too coarse for centimetre pieces, finer makes every second of simulation over 100,000 steps (1/240 is the default)",
                 p.dt
             ),
         ));
     }
-    if !(p.gravity.is_finite() && p.gravity >= 0.0) {
-        return Err(bad(
-            "physics.gravity",
-            format!("{} must be a finite, non-negative acceleration (m/s^2, pointing down)", p.gravity),
-        ));
-    }
-    positive("physics.length_unit", p.length_unit)?;
+    within("physics.gravity", p.gravity, 0.0, 100.0, "m/s^2")?;
+    within("physics.length_unit", p.length_unit, 1e-3, 1.0, "m")?;
     if p.solver_iterations == 0 || p.solver_iterations > 100 {
         return Err(bad("physics.solver_iterations", format!("{} must be in 1..=100", p.solver_iterations)));
     }
-    if !(p.friction.is_finite() && p.friction >= 0.0) {
-        return Err(bad("physics.friction", format!("{} must be finite and non-negative", p.friction)));
-    }
-    if !(0.0..=1.0).contains(&p.restitution) {
-        return Err(bad("physics.restitution", format!("{} must lie in [0, 1]", p.restitution)));
-    }
-    positive("physics.density", p.density)?;
-    positive("physics.min_piece.thickness", p.min_piece.thickness)?;
-    positive("physics.min_piece.volume", p.min_piece.volume)?;
-    positive("physics.max_speed", p.max_speed)?;
-    positive("physics.sleep_time", p.sleep_time)?;
-    for (name, v) in
-        [("physics.linear_damping", p.linear_damping), ("physics.angular_damping", p.angular_damping)]
-    {
-        if !(v.is_finite() && v >= 0.0) {
-            return Err(bad(name, format!("{v} must be finite and non-negative (1/s)")));
-        }
-    }
+    within("physics.friction", p.friction, 0.0, 10.0, "")?;
+    within("physics.restitution", p.restitution, 0.0, 1.0, "")?;
+    within("physics.density", p.density, 1.0, 1e5, "kg/m^3")?;
+    within("physics.min_piece.thickness", p.min_piece.thickness, 1e-4, 0.05, "m")?;
+    within("physics.min_piece.volume", p.min_piece.volume, 1e-12, 1e-4, "m^3")?;
+    within("physics.max_speed", p.max_speed, 1e-3, 1000.0, "m/s")?;
+    within("physics.sleep_time", p.sleep_time, 1e-3, 60.0, "s")?;
+    within("physics.linear_damping", p.linear_damping, 0.0, 1000.0, "1/s")?;
+    within("physics.angular_damping", p.angular_damping, 0.0, 1000.0, "1/s")?;
 
     f.manipulation_ranges.validate().map_err(|e| bad("manipulation_ranges", e.to_string()))?;
-    if f.tessellation.segments < 3 || f.tessellation.rings < 2 {
-        return Err(bad("tessellation", "segments must be at least 3 and rings at least 2"));
+    let t = f.tessellation;
+    let (max_segments, max_rings) = MAX_TESSELLATION;
+    if t.segments < 3 || t.rings < 2 || t.segments > max_segments || t.rings > max_rings {
+        return Err(bad(
+            "tessellation",
+            format!(
+                "segments = {}, rings = {}: segments must be in 3..={max_segments} and rings in 2..={max_rings}",
+                t.segments, t.rings
+            ),
+        ));
     }
 
     if f.ingredients.is_empty() {
@@ -561,6 +645,7 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
         }
         let mesh =
             ing.shape.mesh_with(f.tessellation).map_err(|e| bad(format!("{field}.shape"), e.to_string()))?;
+        check_ingredient_size(&format!("{field}.shape"), ing.shape.kind(), &mesh, p.min_piece)?;
         let rot = DQuat::from_rotation_z(pose.yaw);
         let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
         for q in &mesh.positions {
@@ -657,13 +742,40 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
             }
             Step::Export(name) | Step::Capture(name) => {
                 let kind = if matches!(step, Step::Export(_)) { "Export" } else { "Capture" };
-                if name.is_empty() || name.contains(['/', '\\']) || name.starts_with('.') {
+                if !plain_name(name) {
                     return Err(bad(
                         format!("script[{i}].{kind}"),
-                        format!("{name:?} must be a plain file name (no path separators)"),
+                        format!(
+                            "{name:?} must be a plain file name (not empty, no path separators or control characters, not starting with '.')"
+                        ),
                     ));
                 }
             }
+        }
+    }
+    // The whole run must fit the step budget; say which step breaks it.
+    let stroke = f.knife.stroke_time_budget(&f.manipulation_ranges, MAX_INGREDIENT_HEIGHT);
+    let mut total = 0.0f64;
+    for (i, step) in f.script.iter().enumerate() {
+        let steps = step_budget(step, p.dt, stroke);
+        total += steps;
+        if total > MAX_RUN_STEPS as f64 {
+            let what = match step {
+                Step::Settle(t) => {
+                    format!("Settle({t}) is {steps:.3e} physics steps at physics.dt = {} s", p.dt)
+                }
+                Step::Cut(_) => format!(
+                    "a cut's stroke may take {stroke:.1} s of simulated time, {steps:.3e} physics steps at physics.dt = {} s",
+                    p.dt
+                ),
+                _ => format!("this step brings the run to {total:.3e} physics steps"),
+            };
+            return Err(bad(
+                format!("script[{i}]"),
+                format!(
+                    "{what}; with the steps before it the run would take {total:.3e} steps, over the limit of {MAX_RUN_STEPS}: raise physics.dt or shorten the script"
+                ),
+            ));
         }
     }
     Ok(())
