@@ -101,11 +101,30 @@ struct PredictArgs {
 
 #[derive(clap::Args, Debug)]
 struct EvalArgs {
-    #[command(flatten)]
-    common: ModelDataArgs,
+    /// A run folder of `mandoline train` (its best/ checkpoint) or a checkpoint folder;
+    /// optional when only baselines are scored.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Data-set folder.
+    #[arg(long)]
+    data: PathBuf,
+    /// Split: train, validation or test.
+    #[arg(long, default_value = "test")]
+    split: Split,
+    /// Device: flex (CPU), cuda, cuda:N or wgpu.
+    #[arg(long, default_value = "flex")]
+    device: DeviceChoice,
+    /// Also score a stand-in prediction with the same distractors:
+    /// copy-initial, truth or truth-blur:<sigma_px> (repeat for several).
+    #[arg(long = "baseline")]
+    baselines: Vec<mandoline::eval::Baseline>,
     /// Evaluate only the first N samples of the split.
     #[arg(long)]
     limit: Option<usize>,
+    /// Blur (pixels) applied alike to prediction, truth and distractors in
+    /// the second judgement.
+    #[arg(long, default_value_t = 2.0)]
+    blur_px: f64,
     /// Renderer of the re-simulated distractors: auto, gpu or cpu.
     #[arg(long, default_value = "auto")]
     renderer: RendererChoice,
@@ -587,14 +606,35 @@ fn predict(args: &PredictArgs) -> anyhow::Result<ExitCode> {
 }
 
 fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
-    let c = &args.common;
-    let device = c.device.device()?;
-    let (model, config, info) = mandoline::train::load_model(&c.model, &device)?;
-    let data = Dataset::open(&c.data)?;
+    use mandoline::eval::{Discrimination, Tally};
+    let device = args.device.device()?;
+    let data = Dataset::open(&args.data)?;
+    let loaded = match &args.model {
+        Some(path) => Some(mandoline::train::load_model(path, &device)?),
+        None => None,
+    };
+    require(
+        args.blur_px > 0.0 && args.blur_px <= 20.0,
+        format!("--blur-px {}: give a blur in (0, 20] pixels", args.blur_px),
+    )?;
+    require(
+        loaded.is_some() || !args.baselines.is_empty(),
+        "give --model, or at least one --baseline (copy-initial, truth, truth-blur:<sigma_px>)",
+    )?;
+    let config = loaded.as_ref().map_or_else(
+        || {
+            mandoline::model::EmdConfig::new()
+                .with_height(data.manifest.height as usize)
+                .with_width(data.manifest.width as usize)
+        },
+        |(_, c, _)| c.clone(),
+    );
     let opts = mandoline::eval::EvalOptions {
-        split: c.split,
+        split: args.split,
         limit: args.limit,
         renderer: args.renderer,
+        baselines: args.baselines.clone(),
+        blur_px: args.blur_px,
         ..Default::default()
     };
     let bar = indicatif::ProgressBar::new(0);
@@ -604,30 +644,63 @@ fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
     bar.set_style(indicatif::ProgressStyle::with_template(
         "[{elapsed_precise}] {bar:30} {pos}/{len} samples  ETA {eta}",
     )?);
-    let r = mandoline::eval::eval_predict(&model, &config, &data, &opts, &device, &mut |done, total| {
+    let model = loaded.as_ref().map(|(m, _, _)| m);
+    let r = mandoline::eval::eval_predict(model, &config, &data, &opts, &device, &mut |done, total| {
         bar.set_length(total as u64);
         bar.set_position(done as u64);
     })?;
     bar.finish_and_clear();
-    let split = format!("{:?}", c.split).to_lowercase();
-    println!(
-        "model {} (step {}), data {}, {split} split: {} samples",
-        c.model.display(),
-        info.step,
-        c.data.display(),
-        r.samples
-    );
-    println!("loss_s {:.6}", r.losses.loss_s);
-    println!("loss_c {:.6}", r.losses.loss_c);
-    println!("loss_r {:.6}", r.losses.loss_r);
-    let pct =
-        |t: &mandoline::eval::Tally| format!("{:.1} % ({}/{})", 100.0 * t.accuracy(), t.correct, t.judged);
-    println!("cut-discrimination accuracy @1cm: {}", pct(&r.cut_discrimination_1cm));
-    println!("  single cuts: {}", pct(&r.single_cuts));
-    println!("  sequential cuts: {}", pct(&r.sequential_cuts));
-    for (shift, t) in &r.by_shift {
-        println!("  beats both distractors at +-{:.0} cm: {}", shift * 100.0, pct(t));
+    let split = format!("{:?}", args.split).to_lowercase();
+    let what = match (&args.model, &loaded) {
+        (Some(p), Some((_, _, info))) => format!("model {} (step {})", p.display(), info.step),
+        _ => "baselines only".to_string(),
+    };
+    println!("{what}, data {}, {split} split: {} samples", args.data.display(), r.samples);
+    if let Some(l) = &r.losses {
+        println!("loss_s {:.6}", l.loss_s);
+        println!("loss_c {:.6}", l.loss_c);
+        println!("loss_r {:.6}", l.loss_r);
     }
+    let pct = |t: &Tally| format!("{:.1} % ({}/{})", 100.0 * t.accuracy(), t.correct, t.judged);
+    if loaded.is_some() {
+        println!("cut-discrimination accuracy @1cm: {}", pct(&r.cut_discrimination_1cm));
+        println!("  single cuts: {}", pct(&r.single_cuts));
+        println!("  sequential cuts: {}", pct(&r.sequential_cuts));
+        for (shift, t) in &r.by_shift {
+            println!("  beats both distractors at +-{:.0} cm: {}", shift * 100.0, pct(t));
+        }
+    }
+    let model_whole = Discrimination {
+        all: r.cut_discrimination_1cm,
+        single_cuts: r.single_cuts,
+        sequential_cuts: r.sequential_cuts,
+        by_shift: r.by_shift.clone(),
+    };
+    let mut rows: Vec<(&str, &Discrimination, &Discrimination)> = Vec::new();
+    if loaded.is_some() {
+        rows.push(("model", &model_whole, &r.blurred));
+    }
+    for b in &r.baselines {
+        rows.push((b.name.as_str(), &b.whole_image, &b.blurred));
+    }
+    println!();
+    println!(
+        "{:<16} {:>24} {:>24} {:>24}",
+        "cut discrim @1cm",
+        "as is",
+        format!("both blurred {} px", r.blur_px),
+        "blurred: single / seq."
+    );
+    for (name, whole, blurred) in rows {
+        println!(
+            "{name:<16} {:>24} {:>24} {:>11.1} % / {:.1} %",
+            pct(&whole.all),
+            pct(&blurred.all),
+            100.0 * blurred.single_cuts.accuracy(),
+            100.0 * blurred.sequential_cuts.accuracy()
+        );
+    }
+    println!();
     println!(
         "distractors: {} simulated, {} missed every piece (judged as the initial state), {} left out",
         r.distractors_simulated,

@@ -5,7 +5,7 @@
 //! bad configs are named.
 
 use mandoline::dataset::{Dataset, GenerateConfig, GenerateOptions, ShardSelection, Split, generate};
-use mandoline::eval::{EvalOptions, eval_predict};
+use mandoline::eval::{Baseline, EvalOptions, eval_predict};
 use mandoline::render::RendererChoice;
 use mandoline::train::{TrainConfig, TrainEvent, TrainOptions, load_model, train};
 use std::path::Path;
@@ -141,10 +141,12 @@ fn evaluation_replays_the_simulator_exactly_and_counts_every_distractor() {
         split: Split::Train,
         limit: Some(3),
         renderer: RendererChoice::Cpu,
+        baselines: vec![Baseline::Truth, Baseline::CopyInitial],
         ..Default::default()
     };
     let mut calls = 0;
-    let r = eval_predict(&model, &cfg, &data, &opts, &device, &mut |_, _| calls += 1).expect("evaluates");
+    let r =
+        eval_predict(Some(&model), &cfg, &data, &opts, &device, &mut |_, _| calls += 1).expect("evaluates");
     assert_eq!(r.samples, 3);
     assert_eq!(calls, 3);
     assert_eq!(r.replay_max_mean_abs_diff, 0.0, "the replay must reproduce the stored post-state");
@@ -152,7 +154,17 @@ fn evaluation_replays_the_simulator_exactly_and_counts_every_distractor() {
     assert_eq!(r.distractors_simulated + r.distractors_missed + left_out, 3 * 6, "6 distractors a sample");
     assert_eq!(r.cut_discrimination_1cm.judged + r.samples_without_distractors, 3);
     assert_eq!(r.single_cuts.judged + r.sequential_cuts.judged, r.cut_discrimination_1cm.judged);
-    assert!(r.losses.loss_s.is_finite() && r.losses.loss_s > 0.0);
+    assert!(r.losses.as_ref().is_some_and(|l| l.loss_s.is_finite() && l.loss_s > 0.0));
+    // The baselines are judged against the same distractors: the truth is
+    // the ceiling under both judgements, the initial state the floor.
+    let [truth, copy] = &r.baselines[..] else { panic!("two baselines, got {:?}", r.baselines) };
+    assert_eq!((truth.name.as_str(), copy.name.as_str()), ("truth", "copy-initial"));
+    for d in [&truth.whole_image, &truth.blurred] {
+        assert_eq!(d.all.judged, r.cut_discrimination_1cm.judged);
+        assert_eq!(d.all.correct, d.all.judged, "the truth beats every distractor");
+    }
+    assert!(copy.whole_image.all.correct < copy.whole_image.all.judged, "copying the initial state fails");
+    assert_eq!(r.blurred.all.judged, r.cut_discrimination_1cm.judged);
 }
 
 #[test]
@@ -190,6 +202,18 @@ fn the_commands_write_a_figure_and_report_the_metrics() {
     for key in ["loss_s", "loss_c", "loss_r", "cut-discrimination accuracy @1cm"] {
         assert!(stdout.contains(key), "{key} missing from:\n{stdout}");
     }
+    // Baselines alone need no model; a bad one is refused with exit 2.
+    let b = Command::new(bin)
+        .args(["eval-predict", "-q", "--split", "train", "--limit", "2", "--renderer", "cpu"])
+        .args(["--baseline", "truth", "--baseline", "truth-blur:1", "--data"])
+        .arg(data())
+        .output()
+        .expect("runs");
+    let stdout = String::from_utf8_lossy(&b.stdout);
+    assert!(b.status.success(), "{}", String::from_utf8_lossy(&b.stderr));
+    assert!(stdout.contains("baselines only") && stdout.contains("truth-blur:1"), "{stdout}");
+    let bad = Command::new(bin).args(["eval-predict", "--baseline", "blurry", "--data"]).arg(data()).output();
+    assert_eq!(bad.expect("runs").status.code(), Some(2));
 }
 
 #[test]

@@ -59,6 +59,11 @@ pub struct EvalOptions {
     pub renderer: RendererChoice,
     /// Batch size of the forward passes.
     pub batch: usize,
+    /// Stand-in predictions scored beside the model.
+    pub baselines: Vec<Baseline>,
+    /// Gaussian blur (pixels) applied alike to everything compared in the
+    /// second judgement ([`PredictorScores::blurred`]).
+    pub blur_px: f64,
 }
 
 impl Default for EvalOptions {
@@ -69,6 +74,8 @@ impl Default for EvalOptions {
             shifts_m: vec![0.01, 0.02, 0.04],
             renderer: RendererChoice::Auto,
             batch: 16,
+            baselines: Vec::new(),
+            blur_px: 2.0,
         }
     }
 }
@@ -89,13 +96,169 @@ impl Tally {
     }
 }
 
+/// A stand-in prediction scored by the same metric as a model: the floor
+/// and the ceiling of the metric.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub enum Baseline {
+    /// The initial state, as if the cut did nothing.
+    CopyInitial,
+    /// The true post-state itself (the ceiling).
+    Truth,
+    /// The true post-state blurred by a Gaussian of `sigma_px` pixels: right
+    /// placement, poor sharpness.
+    TruthBlur {
+        /// Standard deviation, pixels.
+        sigma_px: f64,
+    },
+}
+
+impl std::str::FromStr for Baseline {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "copy-initial" => Ok(Self::CopyInitial),
+            "truth" => Ok(Self::Truth),
+            _ => {
+                let sigma = s.strip_prefix("truth-blur:").ok_or_else(|| {
+                    format!("unknown baseline {s:?}; use copy-initial, truth or truth-blur:<sigma_px>")
+                })?;
+                let sigma_px: f64 =
+                    sigma.parse().map_err(|_| format!("{sigma:?} in {s:?} is not a number of pixels"))?;
+                if !(sigma_px > 0.0 && sigma_px <= 20.0) {
+                    return Err(format!("truth-blur:{sigma_px}: sigma must be in (0, 20] pixels"));
+                }
+                Ok(Self::TruthBlur { sigma_px })
+            }
+        }
+    }
+}
+
+impl Baseline {
+    /// Its name as the command line writes it.
+    pub fn name(&self) -> String {
+        match self {
+            Self::CopyInitial => "copy-initial".into(),
+            Self::Truth => "truth".into(),
+            Self::TruthBlur { sigma_px } => format!("truth-blur:{sigma_px}"),
+        }
+    }
+
+    /// Its prediction for a sample (states are channel-major, `4 x h x w`).
+    pub fn predict(&self, pre: &[f32], post: &[f32], h: usize, w: usize) -> Vec<f32> {
+        match *self {
+            Self::CopyInitial => pre.to_vec(),
+            Self::Truth => post.to_vec(),
+            Self::TruthBlur { sigma_px } => gaussian_blur(post, h, w, sigma_px),
+        }
+    }
+}
+
+/// Blurs each `h x w` channel of `state` by a Gaussian of `sigma` pixels
+/// (separable, edges clamped).
+pub fn gaussian_blur(state: &[f32], h: usize, w: usize, sigma: f64) -> Vec<f32> {
+    let r = (3.0 * sigma).ceil() as isize;
+    let kernel: Vec<f64> = (-r..=r).map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp()).collect();
+    let total: f64 = kernel.iter().sum();
+    let kernel: Vec<f64> = kernel.iter().map(|k| k / total).collect();
+    let plane = h * w;
+    let mut out = state.to_vec();
+    let mut tmp = vec![0.0f32; plane];
+    for c in 0..state.len() / plane.max(1) {
+        let ch = &mut out[c * plane..(c + 1) * plane];
+        for i in 0..h {
+            for j in 0..w {
+                let v: f64 = (-r..=r)
+                    .zip(&kernel)
+                    .map(|(d, k)| {
+                        k * f64::from(ch[i * w + (j as isize + d).clamp(0, w as isize - 1) as usize])
+                    })
+                    .sum();
+                tmp[i * w + j] = v as f32;
+            }
+        }
+        for i in 0..h {
+            for j in 0..w {
+                let v: f64 = (-r..=r)
+                    .zip(&kernel)
+                    .map(|(d, k)| {
+                        k * f64::from(tmp[(i as isize + d).clamp(0, h as isize - 1) as usize * w + j])
+                    })
+                    .sum();
+                ch[i * w + j] = v as f32;
+            }
+        }
+    }
+    out
+}
+
+/// Cut-discrimination tallies of one predictor under one way of comparing
+/// states.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct Discrimination {
+    /// Every judged sample.
+    pub all: Tally,
+    /// Single cuts.
+    pub single_cuts: Tally,
+    /// Cuts made after earlier cuts.
+    pub sequential_cuts: Tally,
+    /// Per shift (metres): samples whose prediction beat both distractors at that shift.
+    pub by_shift: Vec<(f64, Tally)>,
+}
+
+impl Discrimination {
+    fn new(shifts: &[f64]) -> Self {
+        Self { by_shift: shifts.iter().map(|s| (*s, Tally::default())).collect(), ..Default::default() }
+    }
+
+    /// Adds one sample: `beaten` holds (shift index, beat that distractor).
+    fn record(&mut self, sequential: bool, beaten: &[(usize, bool)]) {
+        let ok = beaten.iter().all(|b| b.1);
+        for t in [&mut self.all, if sequential { &mut self.sequential_cuts } else { &mut self.single_cuts }] {
+            t.judged += 1;
+            t.correct += usize::from(ok);
+        }
+        for (s, tally) in self.by_shift.iter_mut().enumerate() {
+            let at: Vec<bool> = beaten.iter().filter(|b| b.0 == s).map(|b| b.1).collect();
+            if !at.is_empty() {
+                tally.1.judged += 1;
+                tally.1.correct += usize::from(at.iter().all(|b| *b));
+            }
+        }
+    }
+}
+
+/// A predictor's cut discrimination, judged two ways: by MSE on the images
+/// as they are (the definition so far), and by MSE after blurring the
+/// prediction, the truth and every distractor alike by
+/// [`EvalOptions::blur_px`]. The second asks whether the cut is in the
+/// right place to within a few pixels, not whether the image is sharp: the
+/// true post-state blurred by 2 px loses a fifth of its score on the first.
+/// (Restricting the MSE to the pixels any candidate changes would not help:
+/// elsewhere truth and distractors are equal, so both distances grow alike.)
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct PredictorScores {
+    /// `model` or the baseline's name.
+    pub name: String,
+    /// MSE on the images as they are.
+    pub whole_image: Discrimination,
+    /// MSE after the same Gaussian blur of everything compared.
+    pub blurred: Discrimination,
+}
+
 /// What `eval-predict` reports.
 #[derive(Clone, Debug, Default, serde::Serialize)]
 pub struct PredictEval {
     /// Samples evaluated.
     pub samples: usize,
-    /// Mean losses over them.
-    pub losses: LossValues,
+    /// Mean losses of the model over them (`None`: only baselines were judged).
+    pub losses: Option<LossValues>,
+    /// The model's cut discrimination @1cm judged after the blur (the
+    /// fields below give it on the images as they are).
+    pub blurred: Discrimination,
+    /// The blur of [`PredictorScores::blurred`], pixels.
+    pub blur_px: f64,
+    /// Each baseline's scores, judged against the same distractors.
+    pub baselines: Vec<PredictorScores>,
     /// Cut-discrimination @1cm, every sample.
     pub cut_discrimination_1cm: Tally,
     /// The same, single cuts only.
@@ -148,6 +311,18 @@ fn mse(a: &[f32], b: &[f32]) -> f64 {
     a.iter().zip(b).map(|(x, y)| f64::from(x - y).powi(2)).sum::<f64>() / a.len().max(1) as f64
 }
 
+/// For each distractor (shift index, state): whether `pred` is closer to
+/// `truth` than to it, by `distance`.
+fn judge(
+    pred: &[f32],
+    truth: &[f32],
+    distractors: &[(usize, Vec<f32>)],
+    distance: &dyn Fn(&[f32], &[f32]) -> f64,
+) -> Vec<(usize, bool)> {
+    let to_truth = distance(pred, truth);
+    distractors.iter().map(|(s, d)| (*s, to_truth < distance(pred, d))).collect()
+}
+
 /// Predictions for `idx` of `pairs`, as flat states.
 pub fn predict_states(model: &Emd, pairs: &Pairs, idx: &[usize], device: &Device) -> Vec<Vec<f32>> {
     let model = model.valid();
@@ -166,7 +341,7 @@ pub fn predict_states(model: &Emd, pairs: &Pairs, idx: &[usize], device: &Device
 /// Evaluates `model` on `data` as `opts` says. `on_sample` is called after
 /// each judged sample with (done, total).
 pub fn eval_predict(
-    model: &Emd,
+    model: Option<&Emd>,
     config: &EmdConfig,
     data: &Dataset,
     opts: &EvalOptions,
@@ -192,14 +367,27 @@ pub fn eval_predict(
     if pairs.is_empty() {
         return Err(EvalError::Empty(format!("{:?}", opts.split).to_lowercase()));
     }
+    let shifts = &opts.shifts_m;
     let mut report = PredictEval {
         samples: pairs.len(),
-        losses: evaluate_losses(model, &pairs, opts.batch, &LossWeights::new(), device),
-        by_shift: opts.shifts_m.iter().map(|s| (*s, Tally::default())).collect(),
+        losses: model.map(|m| evaluate_losses(m, &pairs, opts.batch, &LossWeights::new(), device)),
+        by_shift: shifts.iter().map(|s| (*s, Tally::default())).collect(),
+        blurred: Discrimination::new(shifts),
+        blur_px: opts.blur_px,
+        baselines: opts
+            .baselines
+            .iter()
+            .map(|b| PredictorScores {
+                name: b.name(),
+                whole_image: Discrimination::new(shifts),
+                blurred: Discrimination::new(shifts),
+            })
+            .collect(),
         ..Default::default()
     };
+    let mut model_whole = Discrimination::new(shifts);
     let idx: Vec<usize> = (0..pairs.len()).collect();
-    let predictions = predict_states(model, &pairs, &idx, device);
+    let predictions = model.map(|m| predict_states(m, &pairs, &idx, device));
     let mut renderer = Some(create_renderer(opts.renderer, Lighting::default())?);
     for (k, meta) in metas.iter().enumerate() {
         let m = Manipulation::from_array(meta.cut.unwrap_or(raw[k].map(f64::from)));
@@ -210,7 +398,6 @@ pub fn eval_predict(
         }
         let outcomes = resimulate(&gen_cfg, meta, &cuts, &mut renderer)
             .map_err(|message| EvalError::Replay { id: meta.id, message })?;
-        let pred = &predictions[k];
         let truth = pairs.post_state(k);
         if let Counterfactual::Outcome(f) = &outcomes[0] {
             let replay = replayed_state(f, h, w, &config.depth)?;
@@ -224,8 +411,7 @@ pub fn eval_predict(
                 }
             }
         }
-        let to_truth = mse(pred, truth);
-        let mut beaten = Vec::new();
+        let mut distractors: Vec<(usize, Vec<f32>)> = Vec::new();
         for (j, o) in outcomes[1..].iter().enumerate() {
             let state = match o {
                 Counterfactual::Outcome(f) => {
@@ -241,29 +427,34 @@ pub fn eval_predict(
                     continue;
                 }
             };
-            beaten.push((j / 2, to_truth < mse(pred, &state)));
+            distractors.push((j / 2, state));
         }
-        if beaten.is_empty() {
+        if distractors.is_empty() {
             report.samples_without_distractors += 1;
         } else {
-            let ok = beaten.iter().all(|b| b.1);
-            for t in [
-                &mut report.cut_discrimination_1cm,
-                if meta.earlier_cuts == 0 { &mut report.single_cuts } else { &mut report.sequential_cuts },
-            ] {
-                t.judged += 1;
-                t.correct += usize::from(ok);
+            let pre = pairs.pre_state(k);
+            let blur = |x: &[f32]| gaussian_blur(x, h, w, opts.blur_px);
+            let truth_b = blur(truth);
+            let distractors_b: Vec<(usize, Vec<f32>)> =
+                distractors.iter().map(|(s, d)| (*s, blur(d))).collect();
+            let sequential = meta.earlier_cuts > 0;
+            let score = |pred: &[f32], whole: &mut Discrimination, blurred: &mut Discrimination| {
+                whole.record(sequential, &judge(pred, truth, &distractors, &mse));
+                blurred.record(sequential, &judge(&blur(pred), &truth_b, &distractors_b, &mse));
+            };
+            if let Some(p) = &predictions {
+                score(&p[k], &mut model_whole, &mut report.blurred);
             }
-            for (s, tally) in report.by_shift.iter_mut().enumerate() {
-                let at: Vec<bool> = beaten.iter().filter(|b| b.0 == s).map(|b| b.1).collect();
-                if !at.is_empty() {
-                    tally.1.judged += 1;
-                    tally.1.correct += usize::from(at.iter().all(|b| *b));
-                }
+            for (b, scores) in opts.baselines.iter().zip(report.baselines.iter_mut()) {
+                score(&b.predict(pre, truth, h, w), &mut scores.whole_image, &mut scores.blurred);
             }
         }
         on_sample(k + 1, metas.len());
     }
+    report.cut_discrimination_1cm = model_whole.all;
+    report.single_cuts = model_whole.single_cuts;
+    report.sequential_cuts = model_whole.sequential_cuts;
+    report.by_shift = model_whole.by_shift;
     Ok(report)
 }
 
@@ -326,6 +517,32 @@ pub fn depth_note(d: &DepthRange) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn baselines_parse_and_refuse_bad_names() {
+        assert_eq!("copy-initial".parse::<Baseline>(), Ok(Baseline::CopyInitial));
+        assert_eq!("truth".parse::<Baseline>(), Ok(Baseline::Truth));
+        assert_eq!("truth-blur:1.5".parse::<Baseline>(), Ok(Baseline::TruthBlur { sigma_px: 1.5 }));
+        assert_eq!(Baseline::TruthBlur { sigma_px: 1.5 }.name(), "truth-blur:1.5");
+        for bad in ["blur", "truth-blur:", "truth-blur:x", "truth-blur:0", "truth-blur:-1", "truth-blur:50"] {
+            let e = bad.parse::<Baseline>().expect_err(bad);
+            assert!(e.contains("truth-blur") || e.contains("sigma") || e.contains("pixels"), "{bad}: {e}");
+        }
+    }
+
+    #[test]
+    fn the_blur_keeps_constants_and_spreads_a_point_keeping_its_mass() {
+        let (h, w) = (9, 11);
+        let flat = vec![0.25f32; 4 * h * w];
+        assert!(gaussian_blur(&flat, h, w, 1.5).iter().all(|v| (v - 0.25).abs() < 1e-6));
+        let mut point = vec![0.0f32; h * w];
+        point[4 * w + 5] = 1.0;
+        let b = gaussian_blur(&point, h, w, 1.0);
+        let mass: f32 = b.iter().sum();
+        assert!((mass - 1.0).abs() < 1e-4, "{mass}");
+        assert!(b[4 * w + 5] < 0.2 && b[4 * w + 5] > b[4 * w + 6] && b[4 * w + 6] > b[4 * w + 7]);
+        assert!((b[4 * w + 4] - b[4 * w + 6]).abs() < 1e-6 && (b[3 * w + 5] - b[5 * w + 5]).abs() < 1e-6);
+    }
 
     #[test]
     fn distractors_move_the_contact_point_across_the_blade() {
