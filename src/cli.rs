@@ -71,11 +71,9 @@ struct TrainArgs {
     quiet: bool,
 }
 
+/// The data a model is judged on, shared by `predict` and `eval-predict`.
 #[derive(clap::Args, Debug)]
-struct ModelDataArgs {
-    /// A run folder of `mandoline train` (uses its best/ checkpoint) or a checkpoint folder.
-    #[arg(long)]
-    model: PathBuf,
+struct DataArgs {
     /// Data-set folder.
     #[arg(long)]
     data: PathBuf,
@@ -89,8 +87,11 @@ struct ModelDataArgs {
 
 #[derive(clap::Args, Debug)]
 struct PredictArgs {
+    /// A run folder of `mandoline train` (uses its best/ checkpoint) or a checkpoint folder.
+    #[arg(long)]
+    model: PathBuf,
     #[command(flatten)]
-    common: ModelDataArgs,
+    common: DataArgs,
     /// Samples (rows) in the figure.
     #[arg(long, default_value_t = 8)]
     n: usize,
@@ -105,15 +106,8 @@ struct EvalArgs {
     /// optional when only baselines are scored.
     #[arg(long)]
     model: Option<PathBuf>,
-    /// Data-set folder.
-    #[arg(long)]
-    data: PathBuf,
-    /// Split: train, validation or test.
-    #[arg(long, default_value = "test")]
-    split: Split,
-    /// Device: flex (CPU), cuda, cuda:N or wgpu.
-    #[arg(long, default_value = "flex")]
-    device: DeviceChoice,
+    #[command(flatten)]
+    common: DataArgs,
     /// Also score a stand-in prediction with the same distractors:
     /// copy-initial, truth or truth-blur:<sigma_px> (repeat for several).
     #[arg(long = "baseline")]
@@ -578,7 +572,7 @@ fn predict(args: &PredictArgs) -> anyhow::Result<ExitCode> {
     let c = &args.common;
     require(args.n > 0, "--n 0: give at least 1 sample")?;
     let device = c.device.device()?;
-    let (model, config, info) = mandoline::train::load_model(&c.model, &device)?;
+    let (model, config, info) = mandoline::train::load_model(&args.model, &device)?;
     let data = Dataset::open(&c.data)?;
     let mut pairs =
         mandoline::train::Pairs { height: config.height, width: config.width, ..Default::default() };
@@ -589,7 +583,7 @@ fn predict(args: &PredictArgs) -> anyhow::Result<ExitCode> {
     let idx: Vec<usize> = (0..pairs.len()).collect();
     let fig = mandoline::eval::prediction_figure(&model, &pairs, &idx, &device);
     let split = format!("{:?}", c.split).to_lowercase();
-    let out = args.out.clone().unwrap_or_else(|| c.model.join(format!("predictions_{split}.png")));
+    let out = args.out.clone().unwrap_or_else(|| args.model.join(format!("predictions_{split}.png")));
     let png = mandoline::capture::encode_png(&fig).map_err(anyhow::Error::msg)?;
     write_atomic(&out, &png).with_context(|| format!("writing {}", out.display()))?;
     println!(
@@ -607,8 +601,8 @@ fn predict(args: &PredictArgs) -> anyhow::Result<ExitCode> {
 
 fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
     use mandoline::eval::{Discrimination, Tally};
-    let device = args.device.device()?;
-    let data = Dataset::open(&args.data)?;
+    let device = args.common.device.device()?;
+    let data = Dataset::open(&args.common.data)?;
     let loaded = match &args.model {
         Some(path) => Some(mandoline::train::load_model(path, &device)?),
         None => None,
@@ -630,7 +624,7 @@ fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
         |(_, c, _)| c.clone(),
     );
     let opts = mandoline::eval::EvalOptions {
-        split: args.split,
+        split: args.common.split,
         limit: args.limit,
         renderer: args.renderer,
         baselines: args.baselines.clone(),
@@ -650,12 +644,12 @@ fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
         bar.set_position(done as u64);
     })?;
     bar.finish_and_clear();
-    let split = format!("{:?}", args.split).to_lowercase();
+    let split = format!("{:?}", args.common.split).to_lowercase();
     let what = match (&args.model, &loaded) {
         (Some(p), Some((_, _, info))) => format!("model {} (step {})", p.display(), info.step),
         _ => "baselines only".to_string(),
     };
-    println!("{what}, data {}, {split} split: {} samples", args.data.display(), r.samples);
+    println!("{what}, data {}, {split} split: {} samples", args.common.data.display(), r.samples);
     if let Some(l) = &r.losses {
         println!("loss_s {:.6}", l.loss_s);
         println!("loss_c {:.6}", l.loss_c);
