@@ -399,8 +399,9 @@ enum Fault {
     Below,
 }
 
-/// Counts each fragment's first failure of each kind. Sleeping bodies do
-/// not move, so only awake ones are checked for the board.
+/// Counts each fragment's first failure of each kind. Every piece is checked
+/// against the board's edges; sleeping bodies do not move, so only awake
+/// ones are measured for depth.
 fn check_health(
     scene: Res<ActiveScene>,
     physics: Res<Physics>,
@@ -420,29 +421,30 @@ fn check_health(
             if vel.linear.length() > physics.spec.max_speed as f32 {
                 faults.push((Fault::TooFast, "it moves faster than physics.max_speed".to_string()));
             }
-            let collider = handle
+            // Every piece's centroid is checked against the board's edges;
+            // only awake pieces can have moved into it, so only they are
+            // measured for depth (the hull's box gives the lowest point
+            // exactly, and only a piece below the board's top is looked at
+            // closely).
+            let awake = handle
                 .filter(|h| physics.world.bodies.get(h.body).is_some_and(|b| !b.is_sleeping()))
                 .and_then(|h| physics.world.colliders.get(h.collider));
-            if let Some(c) = collider {
-                // The hull's box is exact for its lowest point: only a piece
-                // that reaches below the board's top is looked at closely.
+            let penetration = awake.map_or(0.0, |c| {
                 let lowest = f64::from(c.compute_aabb().mins.z) - origin.z;
-                let penetration = if lowest >= -BOARD_PENETRATION_TOLERANCE {
+                if lowest >= -BOARD_PENETRATION_TOLERANCE {
                     lowest.min(0.0).abs()
                 } else {
                     support_penetration(
                         &k,
                         f.mesh.positions.iter().map(|p| pose.transform_point(*p) - origin),
                     )
-                };
-                match board_contact(k.board_size, t.as_dvec3() - origin, penetration) {
-                    BoardContact::On => {}
-                    BoardContact::Off => faults.push((Fault::Off, "it left the board".to_string())),
-                    BoardContact::Below => faults.push((
-                        Fault::Below,
-                        format!("it reaches {:.2} mm into the board", penetration * 1e3),
-                    )),
                 }
+            });
+            match board_contact(k.board_size, t.as_dvec3() - origin, penetration) {
+                BoardContact::On => {}
+                BoardContact::Off => faults.push((Fault::Off, "it left the board".to_string())),
+                BoardContact::Below => faults
+                    .push((Fault::Below, format!("it reaches {:.2} mm into the board", penetration * 1e3))),
             }
         }
         for (kind, what) in faults {
