@@ -14,13 +14,20 @@
 //!   the gradient with respect to the manipulation only (the reference's
 //!   `plan` mode).
 //!
+//! - `compose_train_step/64x128` and `compose_plan_iteration/64x128`: the
+//!   same two for the compositing network (the default, `scenes/
+//!   train_compose_64x128.ron`'s sizes, change-weighted loss), to set
+//!   beside `benches/compose_torch.py`, its PyTorch mirror.
+//!
 //! Threads: rayon's pool (`RAYON_NUM_THREADS`, default all cores).
 
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
 use burn::tensor::Distribution;
 use criterion::{Criterion, criterion_group, criterion_main};
-use mandoline::model::{EmdConfig, LossWeights, MANIPULATION_DIM};
+use mandoline::model::{
+    ComposeConfig, EmdConfig, LossWeights, MANIPULATION_DIM, NetworkConfig, PlaneGeometry,
+};
 use std::time::Duration;
 
 // As in the binary: glibc's malloc maps and unmaps every tensor over 32 MB
@@ -126,5 +133,63 @@ fn plan_iteration(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, train_step, train_step_unbatched, forward, plan_iteration);
+/// The compositing network at the shipped sizes.
+fn compose_config() -> NetworkConfig {
+    NetworkConfig::Compose(ComposeConfig {
+        channels: vec![16, 32, 64, 96],
+        geometry: Some(PlaneGeometry::default()),
+        ..ComposeConfig::default()
+    })
+}
+
+fn compose_train_step(c: &mut Criterion) {
+    let mut g = c.benchmark_group("compose_train_step");
+    g.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(20));
+    let (h, w) = (64, 128);
+    let device = Device::flex().autodiff();
+    let mut model = Some(compose_config().init_seeded(&device, 0).expect("valid"));
+    let mut optim = AdamConfig::new().init();
+    let (s0, s1, m) = inputs(16, h, w, &device);
+    let weights = LossWeights { change: 10.0, ..LossWeights::new() };
+    g.bench_function(format!("{h}x{w}"), |b| {
+        b.iter(|| {
+            let net = model.take().expect("model");
+            let l = net.losses(s0.clone(), s1.clone(), m.clone(), &weights);
+            let grads = GradientsParams::from_grads(l.total.backward(), &net);
+            model = Some(optim.step(1e-3, net, grads));
+            l.loss_s.into_scalar::<f32>()
+        })
+    });
+    g.finish();
+}
+
+fn compose_plan_iteration(c: &mut Criterion) {
+    let mut g = c.benchmark_group("compose_plan_iteration");
+    g.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(10));
+    let (h, w) = (64, 128);
+    let device = Device::flex().autodiff();
+    let model = compose_config().init_seeded(&device, 0).expect("valid");
+    let (s_init, goal, _) = inputs(1, h, w, &device);
+    let goal = goal.repeat_dim(0, 10);
+    let prepared = model.prepare(s_init).repeat(10).detach();
+    let mut m = Tensor::<2>::random([10, MANIPULATION_DIM], Distribution::Uniform(-1.0, 1.0), &device);
+    g.bench_function(format!("{h}x{w}_10_candidates"), |b| {
+        b.iter(|| {
+            let (losses, grad) = model.manipulation_gradient(&prepared, m.clone(), goal.clone());
+            m = (m.clone().inner() - grad.mul_scalar(0.1)).autodiff();
+            losses
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(
+    benches,
+    train_step,
+    train_step_unbatched,
+    forward,
+    plan_iteration,
+    compose_train_step,
+    compose_plan_iteration
+);
 criterion_main!(benches);

@@ -39,6 +39,66 @@ enum Command {
     Predict(PredictArgs),
     /// Test-set losses and the cut-discrimination accuracy @1cm (re-simulates distractor cuts).
     EvalPredict(EvalArgs),
+    /// Plan the cut from a sample's initial state to its post-state, execute it, and draw
+    /// initial | goal | predicted | executed.
+    Plan(PlanArgs),
+    /// Plan every sample of a split, execute the plans and print the paper's Table I.
+    EvalPlan(EvalPlanArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct PlannerArgs {
+    /// A run folder of `mandoline train` or a checkpoint folder (e.g.
+    /// assets/models/compose_64x128); sim-cem needs none.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    #[command(flatten)]
+    common: DataArgs,
+    /// backprop (iRprop- through the model), cem (on the model) or sim-cem (the simulator in the loop).
+    #[arg(long, default_value = "backprop")]
+    planner: mandoline::eval::PlannerKind,
+    /// Restarts of backprop (one batch).
+    #[arg(long, default_value_t = 10)]
+    restarts: usize,
+    /// Iterations at most per backprop restart.
+    #[arg(long, default_value_t = 100)]
+    iterations: usize,
+    /// Hold these parameters at the sample's true values, e.g. z,roll,pitch,a,b.
+    #[arg(long, value_delimiter = ',')]
+    fix: Vec<String>,
+    /// Seed of the starts.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Renderer of the simulations: auto, gpu or cpu.
+    #[arg(long, default_value = "auto")]
+    renderer: RendererChoice,
+}
+
+#[derive(clap::Args, Debug)]
+struct PlanArgs {
+    #[command(flatten)]
+    planner: PlannerArgs,
+    /// The sample's id.
+    #[arg(long)]
+    id: u64,
+    /// Output PNG [default: plan_<id>.png].
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+#[derive(clap::Args, Debug)]
+struct EvalPlanArgs {
+    #[command(flatten)]
+    planner: PlannerArgs,
+    /// Plan only the first N samples of the split.
+    #[arg(long)]
+    limit: Option<usize>,
+    /// Also write the report as JSON here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// No progress bar.
+    #[arg(long, short)]
+    quiet: bool,
 }
 
 #[derive(clap::Args, Debug)]
@@ -206,6 +266,14 @@ pub fn main() -> ExitCode {
             init_logging_with("error");
             eval_predict(&a)
         }
+        Some(Command::Plan(a)) => {
+            init_logging_with("error");
+            plan(&a)
+        }
+        Some(Command::EvalPlan(a)) => {
+            init_logging_with("error");
+            eval_plan(&a)
+        }
         Some(Command::Run(a)) => {
             init_logging(a.quiet);
             run(&a)
@@ -232,6 +300,11 @@ struct BadInput(String);
 /// Fails with [`BadInput`] unless `ok`.
 fn require(ok: bool, message: impl Into<String>) -> anyhow::Result<()> {
     if ok { Ok(()) } else { Err(BadInput(message.into()).into()) }
+}
+
+/// The value, or a [`BadInput`] failure.
+fn require_some<T>(v: Option<T>, message: impl Into<String>) -> anyhow::Result<T> {
+    v.ok_or_else(|| BadInput(message.into()).into())
 }
 
 /// The exit code of a failure: 2 bad input (a file, a flag, a folder),
@@ -265,6 +338,9 @@ fn exit_code(e: &anyhow::Error) -> u8 {
                         | TrainError::Checkpoint { .. }
                         | TrainError::Data(_)
                 )
+            })
+            || cause.downcast_ref::<mandoline::eval::EvalError>().is_some_and(|e| {
+                matches!(e, mandoline::eval::EvalError::Config(_) | mandoline::eval::EvalError::Empty(_))
             });
         if bad_input {
             return EXIT_BAD_INPUT;
@@ -574,10 +650,10 @@ fn predict(args: &PredictArgs) -> anyhow::Result<ExitCode> {
     let device = c.device.device()?;
     let (model, config, info) = mandoline::train::load_model(&args.model, &device)?;
     let data = Dataset::open(&c.data)?;
-    let mut pairs =
-        mandoline::train::Pairs { height: config.height, width: config.width, ..Default::default() };
+    let [height, width] = config.image_size();
+    let mut pairs = mandoline::train::Pairs { height, width, ..Default::default() };
     for s in data.samples(Some(c.split)).take(args.n) {
-        pairs.push(&s?, &config.depth)?;
+        pairs.push(&s?, &config.depth())?;
     }
     require(!pairs.is_empty(), format!("the {:?} split of {} has no samples", c.split, c.data.display()))?;
     let idx: Vec<usize> = (0..pairs.len()).collect();
@@ -594,7 +670,7 @@ fn predict(args: &PredictArgs) -> anyhow::Result<ExitCode> {
     );
     println!(
         "rows: samples; columns: initial | goal | prediction; RGB above depth ({})",
-        mandoline::eval::depth_note(&config.depth)
+        mandoline::eval::depth_note(&config.depth())
     );
     Ok(ExitCode::SUCCESS)
 }
@@ -617,9 +693,11 @@ fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
     )?;
     let config = loaded.as_ref().map_or_else(
         || {
-            mandoline::model::EmdConfig::new()
-                .with_height(data.manifest.height as usize)
-                .with_width(data.manifest.width as usize)
+            mandoline::model::NetworkConfig::Paper(
+                mandoline::model::EmdConfig::new()
+                    .with_height(data.manifest.height as usize)
+                    .with_width(data.manifest.width as usize),
+            )
         },
         |(_, c, _)| c.clone(),
     );
@@ -718,6 +796,173 @@ fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
             format!("; sample ids {:?}", r.replay_mismatch_ids)
         }
     );
+    if let Some(p) = &args.json {
+        let json = serde_json::to_string_pretty(&r)?;
+        write_atomic(p, json.as_bytes()).with_context(|| format!("writing {}", p.display()))?;
+        println!("wrote {}", p.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The model (if any), its config and the planning options of `a`.
+type Planning =
+    (Option<mandoline::model::Network>, mandoline::model::NetworkConfig, mandoline::eval::PlanOptions);
+
+fn planning(a: &PlannerArgs, data: &Dataset, device: &burn::prelude::Device) -> anyhow::Result<Planning> {
+    use mandoline::eval::PlannerKind;
+    let loaded = match &a.model {
+        Some(path) => Some(mandoline::train::load_model(path, device)?),
+        None => None,
+    };
+    require(
+        loaded.is_some() || a.planner == PlannerKind::SimCem,
+        format!("--planner {} plans through a model: give --model (sim-cem needs none)", a.planner.name()),
+    )?;
+    require(a.restarts > 0 && a.restarts <= 1024, format!("--restarts {}: give 1 to 1024", a.restarts))?;
+    require(
+        a.iterations > 0 && a.iterations <= 100_000,
+        format!("--iterations {}: give 1 to 100000", a.iterations),
+    )?;
+    let mut fix_true = Vec::new();
+    for name in &a.fix {
+        let i = mandoline::manipulation::NAMES.iter().position(|n| n == name);
+        let i = require_some(
+            i,
+            format!("--fix {name}: not a parameter; use {}", mandoline::manipulation::NAMES.join(", ")),
+        )?;
+        fix_true.push(i);
+    }
+    let config = match &loaded {
+        Some((_, c, _)) => c.clone(),
+        None => mandoline::model::NetworkConfig::Paper(
+            mandoline::model::EmdConfig::new()
+                .with_height(data.manifest.height as usize)
+                .with_width(data.manifest.width as usize),
+        ),
+    };
+    let mut opts = mandoline::eval::PlanOptions {
+        planner: a.planner,
+        fix_true,
+        seed: a.seed,
+        split: a.common.split,
+        renderer: a.renderer,
+        ..Default::default()
+    };
+    opts.irprop.restarts = a.restarts;
+    opts.irprop.max_iterations = a.iterations;
+    Ok((loaded.map(|(m, _, _)| m), config, opts))
+}
+
+fn plan(args: &PlanArgs) -> anyhow::Result<ExitCode> {
+    let a = &args.planner;
+    let device = a.common.device.device()?.autodiff();
+    let data = Dataset::open(&a.common.data)?;
+    let (model, config, mut opts) = planning(a, &data, &device)?;
+    opts.only_id = Some(args.id);
+    let r = mandoline::eval::eval_plan(model.as_ref(), &config, &data, &opts, &device, &mut |_, _| {})?;
+    let s = &r.per_sample[0];
+    let names = mandoline::manipulation::NAMES;
+    println!(
+        "sample {} ({} earlier cuts), planner {}: {:.2} s, {} loss evaluations, loss {:.6}",
+        s.id, s.earlier_cuts, r.planner, s.seconds, s.evaluations, s.loss
+    );
+    println!("{:>6} {:>10} {:>10} {:>10}", "", "plan", "truth", "|error|");
+    for (name, (p, t)) in names.iter().zip(s.plan.iter().zip(&s.truth)) {
+        println!("{:>6} {:>10.4} {:>10.4} {:>10.4}", name, p, t, (p - t).abs());
+    }
+    println!("(metres and radians, board coordinates)");
+    match (s.success, s.mse_executed_initial) {
+        (Some(ok), Some((e, i))) => println!(
+            "executed: {} ({}; MSE to the goal {e:.6}, the initial state's {i:.6})",
+            if ok { "success" } else { "failure" },
+            s.executed_note
+        ),
+        _ => println!("executed: failure ({})", s.executed_note),
+    }
+    // The figure: initial | goal | predicted | executed.
+    let [h, w] = config.image_size();
+    let mut pairs = mandoline::train::Pairs { height: h, width: w, ..Default::default() };
+    for sample in data.samples(None) {
+        let sample = sample?;
+        if sample.meta.id == s.id {
+            pairs.push(&sample, &config.depth())?;
+            break;
+        }
+    }
+    let ranges = mandoline::dataset::GenerateConfig::parse(&data.manifest.config, "manifest.json")?
+        .manipulation_ranges;
+    let planned: [f32; 8] =
+        ranges.normalize(&mandoline::manipulation::Manipulation::from_array(s.plan)).map(|v| v as f32);
+    let predicted = model.as_ref().map(|m| {
+        let inner = device.clone().inner();
+        let (s0, _, _) = pairs.batch(&[0], None, &inner);
+        let mt = burn::prelude::Tensor::<2>::from_data(
+            burn::prelude::TensorData::new(planned.to_vec(), [1, 8]),
+            &inner,
+        );
+        burn::module::Module::valid(m).predict(s0, mt).into_data().try_to_vec::<f32>().unwrap_or_default()
+    });
+    let blank = vec![1.0f32; pairs.pre_state(0).len()];
+    let states = [
+        pairs.pre_state(0),
+        pairs.post_state(0),
+        predicted.as_deref().unwrap_or(&blank),
+        s.executed_state.as_deref().unwrap_or(&blank),
+    ];
+    let fig = mandoline::eval::state_row_figure(&states, &["initial", "goal", "predicted", "executed"], h, w);
+    let out = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("plan_{}.png", s.id)));
+    let png = mandoline::capture::encode_png(&fig).map_err(anyhow::Error::msg)?;
+    write_atomic(&out, &png).with_context(|| format!("writing {}", out.display()))?;
+    println!("wrote {}", out.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+fn eval_plan(args: &EvalPlanArgs) -> anyhow::Result<ExitCode> {
+    let a = &args.planner;
+    let device = a.common.device.device()?.autodiff();
+    let data = Dataset::open(&a.common.data)?;
+    let (model, config, mut opts) = planning(a, &data, &device)?;
+    opts.limit = args.limit;
+    let bar = indicatif::ProgressBar::new(0);
+    if args.quiet {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    bar.set_style(indicatif::ProgressStyle::with_template(
+        "[{elapsed_precise}] {bar:30} {pos}/{len} plans  ETA {eta}",
+    )?);
+    let r =
+        mandoline::eval::eval_plan(model.as_ref(), &config, &data, &opts, &device, &mut |done, total| {
+            bar.set_length(total as u64);
+            bar.set_position(done as u64);
+        })?;
+    bar.finish_and_clear();
+    let split = format!("{:?}", a.common.split).to_lowercase();
+    let what = a.model.as_ref().map_or("no model".to_string(), |p| format!("model {}", p.display()));
+    println!(
+        "planner {}, {what}, data {}, {split} split: {} samples",
+        r.planner,
+        a.common.data.display(),
+        r.samples
+    );
+    if !opts.fix_true.is_empty() {
+        println!("held at the true values: {}", a.fix.join(", "));
+    }
+    println!();
+    println!("Table I (plan position error)      min        max       mean");
+    let p = &r.position_error_m;
+    for (n, s, unit) in
+        [("|dx| m", p.x, ""), ("|dy| m", p.y, ""), ("|dz| m", p.z, ""), ("|dyaw| rad", r.yaw_error_rad, "")]
+    {
+        println!("{n:<28} {:>10.4} {:>10.4} {:>10.4}{unit}", s.min, s.max, s.mean);
+    }
+    let pct =
+        |t: &mandoline::eval::Tally| format!("{:.1} % ({}/{})", 100.0 * t.accuracy(), t.correct, t.judged);
+    println!();
+    println!("executed-plan success: {}", pct(&r.executed_success));
+    println!("  single cuts: {}", pct(&r.executed_success_single));
+    println!("  sequential cuts: {}", pct(&r.executed_success_sequential));
+    println!("  plans that could not be executed: {}", r.not_executable);
+    println!("time per plan: median {:.2} s, p95 {:.2} s", r.plan_seconds.median, r.plan_seconds.p95);
     if let Some(p) = &args.json {
         let json = serde_json::to_string_pretty(&r)?;
         write_atomic(p, json.as_bytes()).with_context(|| format!("writing {}", p.display()))?;

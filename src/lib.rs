@@ -15,6 +15,7 @@ pub mod manipulation;
 pub mod mesh;
 pub mod model;
 pub mod physics;
+pub mod planner;
 pub mod plugin;
 pub mod render;
 pub mod run;

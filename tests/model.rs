@@ -182,3 +182,201 @@ fn the_untrained_paper_network_passes_its_input_through() {
     let diff: f32 = (y1 - y2).abs().mean().into_scalar();
     assert!(diff > 1e-3, "the untrained network ignores its input (mean |difference| {diff:e})");
 }
+
+// ---- The compositing network (the default) and the network family ----
+
+use mandoline::model::{ComposeConfig, Network, NetworkConfig, PlaneGeometry};
+
+fn tiny_compose(d: &Device, seed: u64) -> Network {
+    NetworkConfig::Compose(ComposeConfig::tiny()).init_seeded(d, seed).expect("valid")
+}
+
+#[test]
+fn the_compose_network_overfits_8_samples_to_near_zero_loss() {
+    let d = device();
+    let mut model = tiny_compose(&d, 4);
+    let mut optim = AdamConfig::new().init();
+    let (s0, s1, m) = synthetic(8, &d);
+    let w = LossWeights { change: 10.0, ..LossWeights::new() };
+    let copy: f32 = (s0.clone() - s1.clone()).square().mean().into_scalar();
+    let mut last = f32::INFINITY;
+    for _ in 0..600 {
+        let l = model.losses(s0.clone(), s1.clone(), m.clone(), &w);
+        last = l.loss_s.clone().into_scalar::<f32>();
+        assert!(last.is_finite());
+        if last < copy / 100.0 {
+            break;
+        }
+        let grads = GradientsParams::from_grads(l.total.backward(), &model);
+        model = optim.step(3e-3, model, grads);
+    }
+    assert!(last < copy / 100.0, "loss_s {last:e}: copying s0 scores {copy:e}, near zero is 1 % of it");
+    // Untrained, it copies s0 almost exactly where nothing changes.
+    let fresh = tiny_compose(&d, 4);
+    let p = fresh.predict(s0.clone(), m.clone());
+    let off: f32 = (p - s0).abs().mean().into_scalar();
+    assert!(off < 0.1, "the untrained compositing net should start near s0, mean |pred - s0| {off}");
+}
+
+/// A depth image over the default camera at 16x32 (depths 1.0 to 1.6 m),
+/// as a state batch of one.
+fn depth_state(d: &Device) -> (Tensor<4>, Vec<f32>) {
+    let (h, w) = (16, 32);
+    let depth = mandoline::model::DepthRange::new();
+    let z: Vec<f32> = (0..h * w).map(|k| 1.0 + 0.6 * ((k * 7919 % 97) as f32 / 96.0)).collect();
+    let mut s = vec![0.5f32; 4 * h * w];
+    for (k, zk) in z.iter().enumerate() {
+        s[3 * h * w + k] = depth.normalize(*zk);
+    }
+    (Tensor::from_data(TensorData::new(s, [1, 4, h, w]), d), z)
+}
+
+#[test]
+fn the_plane_distance_channel_matches_a_direct_per_pixel_computation() {
+    use mandoline::manipulation::Ranges;
+    use mandoline::render::CameraModel;
+    use mandoline::scene::{CameraSpec, Kitchen};
+    let d = Device::flex();
+    let (h, w) = (16usize, 32usize);
+    let kitchen = Kitchen::default();
+    let camera = CameraModel::from_spec(&CameraSpec::default(), &kitchen).with_resolution(h as u32, w as u32);
+    let ranges = Ranges::default();
+    let geometry = PlaneGeometry::new(&camera, &kitchen, &ranges);
+    let (s0, z) = depth_state(&d);
+    let depth = mandoline::model::DepthRange::new();
+    let points = geometry.board_points(s0, &depth);
+    for mv in [[0.1f64, -0.2, 0.3, 0.5, 0.0, -0.7, 0.2, 0.4], [-0.6, 0.4, -1.0, -0.9, 0.3, 0.95, -1.0, 0.0]] {
+        let m = Tensor::<2>::from_data(TensorData::new(mv.map(|v| v as f32).to_vec(), [1, 8]), &d);
+        let dist = PlaneGeometry::plane_distance(points.clone(), geometry.denormalize(m));
+        let got = dist.into_data().try_to_vec::<f32>().expect("f32");
+        let plane = ranges.denormalize(mv).plane();
+        let origin = kitchen.board_origin();
+        let mut worst = 0.0f64;
+        for i in 0..h {
+            for j in 0..w {
+                let k = i * w + j;
+                // The depth channel is stored normalised in f32: undo it as the network does.
+                let zk = f64::from(depth.denormalize(depth.normalize(z[k])));
+                let p = camera.eye.as_dvec3() + camera.pixel_ray(i as u32, j as u32).as_dvec3() * zk - origin;
+                worst = worst.max((plane.distance(p) - f64::from(got[k])).abs());
+            }
+        }
+        assert!(worst < 1e-5, "plane distance off by {worst} m for m = {mv:?}");
+    }
+}
+
+#[test]
+fn the_gradient_through_the_plane_channels_matches_central_differences() {
+    let d = device();
+    let model = tiny_compose(&d, 11);
+    // Real depths, so the pixels lie around the cut planes tried.
+    let (s0, _) = depth_state(&d);
+    let s0 = s0.repeat_dim(0, 2);
+    let m = Tensor::<2>::from_data(
+        TensorData::new(
+            vec![0.1f32, -0.3, 0.2, 0.4, 0.0, -0.5, 0.3, -0.2, -0.2, 0.1, -0.4, -0.3, 0.1, 0.6, -0.1, 0.5],
+            [2, 8],
+        ),
+        &d,
+    );
+    let goal = model.predict(s0.clone(), m.clone().add_scalar(0.15)).detach();
+    let prepared = model.prepare(s0);
+    let (_, g) = model.manipulation_gradient(&prepared, m.clone(), goal.clone());
+    let gv = g.into_data().try_to_vec::<f32>().expect("f32");
+    assert!(gv.iter().all(|v| v.is_finite()), "{gv:?}");
+    let mv = m.into_data().try_to_vec::<f32>().expect("f32");
+    let eps = 2e-3f32;
+    // x, roll and yaw move the plane; a and b the slide channels.
+    for coord in [0usize, 3, 5, 6, 7] {
+        let at = |sign: f32| {
+            let mut v = mv.clone();
+            v[coord] += sign * eps;
+            let m = Tensor::<2>::from_data(TensorData::new(v, [2, 8]), &d);
+            model.manipulation_gradient(&prepared, m, goal.clone()).0[0]
+        };
+        let numeric = (at(1.0) - at(-1.0)) / (2.0 * eps);
+        let analytic = gv[coord];
+        assert!(analytic != 0.0, "no gradient reaches m[{coord}]");
+        assert!(
+            (numeric - analytic).abs() <= 0.05 * analytic.abs().max(numeric.abs()),
+            "d loss / d m[{coord}]: analytic {analytic:e}, central difference {numeric:e}"
+        );
+    }
+}
+
+#[test]
+fn every_network_kind_saves_and_loads_bit_identically() {
+    let d = device();
+    let (s0, s1, m) = synthetic(4, &d);
+    for cfg in [NetworkConfig::Paper(EmdConfig::tiny()), NetworkConfig::Compose(ComposeConfig::tiny())] {
+        let mut model = cfg.init_seeded(&d, 2).expect("valid");
+        let mut optim = AdamConfig::new().init();
+        for _ in 0..2 {
+            let l = model.losses(s0.clone(), s1.clone(), m.clone(), &LossWeights::new());
+            let grads = GradientsParams::from_grads(l.total.backward(), &model);
+            model = optim.step(1e-3, model, grads);
+        }
+        let dir = tempfile::tempdir().expect("tmp");
+        let (wp, cp) = (dir.path().join("model.bpk"), dir.path().join("model.json"));
+        model.save_weights(&wp).expect("saves");
+        cfg.save(&cp).expect("saves");
+        let back = NetworkConfig::load(&cp).expect("loads");
+        assert_eq!(back, cfg);
+        let loaded = back.init_seeded(&d, 99).expect("valid").load_weights(&wp).expect("loads");
+        assert_eq!(loaded.kind(), cfg.kind());
+        let bits = |n: &Network| {
+            let v = n.valid().predict(s0.clone().inner(), m.clone().inner()).into_data();
+            v.try_to_vec::<f32>().expect("f32").into_iter().map(f32::to_bits).collect::<Vec<_>>()
+        };
+        assert_eq!(bits(&model), bits(&loaded), "{} predictions differ after reload", cfg.kind());
+        // The other kind refuses the file.
+        let other = match cfg {
+            NetworkConfig::Paper(_) => NetworkConfig::Compose(ComposeConfig::tiny()),
+            NetworkConfig::Compose(_) => NetworkConfig::Paper(EmdConfig::tiny()),
+        };
+        assert!(other.init(&d).expect("valid").load_weights(&wp).is_err(), "a {} file loaded", cfg.kind());
+    }
+}
+
+#[test]
+fn a_paper_checkpoint_from_before_the_network_family_still_loads() {
+    // Written by the code of commit bf2c5ef (EmdConfig::tiny, seed 7): a
+    // bare paper `model.json` and its weights.
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/paper_tiny_v0");
+    let d = Device::flex();
+    let (model, cfg, info) = mandoline::train::load_model(&dir, &d).expect("the old checkpoint loads");
+    assert_eq!(cfg, NetworkConfig::Paper(EmdConfig::tiny()));
+    assert_eq!((model.kind(), info.step), ("paper", 3));
+    let n = 4 * 16 * 32;
+    let s0: Vec<f32> = (0..n).map(|i| ((i * 37 % 101) as f32) / 100.0).collect();
+    let m: Vec<f32> = (0..8).map(|i| (i as f32 - 3.5) / 4.0).collect();
+    let s0 = Tensor::<4>::from_data(TensorData::new(s0, [1, 4, 16, 32]), &d);
+    let m = Tensor::<2>::from_data(TensorData::new(m, [1, 8]), &d);
+    let p = model.predict(s0, m).into_data().try_to_vec::<f32>().expect("f32");
+    let expected: Vec<f32> =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("expected_prediction.json")).expect("json"))
+            .expect("json");
+    for (k, e) in expected.iter().enumerate() {
+        assert!(
+            (p[k * 127] - e).abs() < 1e-5,
+            "pixel {}: {} now, {e} when it was saved",
+            k * 127,
+            p[k * 127]
+        );
+    }
+}
+
+#[test]
+fn the_margin_loss_is_zero_at_the_truth_and_counts_a_copy_of_the_initial_state() {
+    use mandoline::model::margin_loss;
+    let d = Device::flex();
+    let (s0, s1, _) = synthetic(4, &d);
+    let at = |pred: Tensor<4>| margin_loss(pred, s0.clone(), s1.clone(), 0.5).into_scalar::<f32>();
+    assert!(at(s1.clone()).abs() < 1e-6, "the truth is past the margin");
+    assert!((at(s0.clone()) - 1.5).abs() < 1e-4, "a copy of s0 sits at x = +1: relu(1 + 0.5)");
+    let half = (s0.clone() + s1.clone()).mul_scalar(0.5);
+    assert!((at(half) - 0.5).abs() < 1e-4, "half-way sits at x = 0");
+    // A sample the cut did not change is skipped, not divided by zero.
+    let same = margin_loss(s0.clone(), s0.clone(), s0.clone(), 0.5).into_scalar::<f32>();
+    assert_eq!(same, 0.0);
+}

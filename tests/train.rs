@@ -45,14 +45,25 @@ fn data() -> &'static Path {
     .path()
 }
 
+/// The paper network at the tiny sizes.
+const PAPER: &str =
+    "model: (height: 16, width: 32, channels: [8, 8, 16, 16], strides: [1, 2, 2, 2], manipulation_layers: 2)";
+/// The compositing network at the tiny sizes, with the change-weighted loss.
+const COMPOSE: &str = "network: Compose((height: 16, width: 32, channels: [8, 12, 16])),
+    loss_weights: (change: 10.0)";
+
 fn config(out: &Path, max_steps: u64) -> String {
+    config_of(out, max_steps, PAPER)
+}
+
+fn config_of(out: &Path, max_steps: u64, network: &str) -> String {
     format!(
         r#"Train(
     name: "tiny",
     data: "{}",
     out: "{}",
     seed: 3,
-    model: (height: 16, width: 32, channels: [8, 8, 16, 16], strides: [1, 2, 2, 2], manipulation_layers: 2),
+    {network},
     batch_size: 4,
     learning_rate: 0.001,
     max_steps: {max_steps},
@@ -87,8 +98,8 @@ fn predictions(run: &Path, sub: &str) -> Vec<u32> {
     let device = Device::flex();
     let (model, cfg, _) = load_model(&run.join(sub), &device).expect("loads");
     let data = Dataset::open(data()).expect("opens");
-    let pairs =
-        mandoline::train::Pairs::load(&data, Split::Train, cfg.height, cfg.width, &cfg.depth).expect("loads");
+    let [h, w] = cfg.image_size();
+    let pairs = mandoline::train::Pairs::load(&data, Split::Train, h, w, &cfg.depth()).expect("loads");
     let idx: Vec<usize> = (0..4).collect();
     mandoline::eval::predict_states(&model, &pairs, &idx, &device)
         .into_iter()
@@ -99,19 +110,28 @@ fn predictions(run: &Path, sub: &str) -> Vec<u32> {
 
 #[test]
 fn a_resumed_run_takes_the_steps_of_the_uninterrupted_one() {
+    for network in [PAPER, COMPOSE] {
+        let tmp = tempfile::tempdir().expect("tmp");
+        let (whole, split) = (tmp.path().join("whole"), tmp.path().join("split"));
+        let a = run(&config_of(&whole, 6, network), true);
+        assert_eq!((a.steps, a.steps_this_run, a.resumed_from), (6, 6, 0));
+        let b1 = run(&config_of(&split, 4, network), true);
+        assert_eq!(b1.steps, 4);
+        let b2 = run(&config_of(&split, 6, network), false);
+        assert_eq!((b2.steps, b2.steps_this_run, b2.resumed_from), (6, 2, 4));
+        // The same losses at every step (the split run also validated at its stop, step 4).
+        let train_rows =
+            |d: &Path| csv_rows(d).into_iter().filter(|r| !r.contains(",validation,")).collect::<Vec<_>>();
+        assert_eq!(train_rows(&whole), train_rows(&split), "the loss logs differ: {network}");
+        assert_eq!(
+            predictions(&whole, "last"),
+            predictions(&split, "last"),
+            "resumed weights differ: {network}"
+        );
+    }
     let tmp = tempfile::tempdir().expect("tmp");
-    let (whole, split) = (tmp.path().join("whole"), tmp.path().join("split"));
-    let a = run(&config(&whole, 6), true);
-    assert_eq!((a.steps, a.steps_this_run, a.resumed_from), (6, 6, 0));
-    let b1 = run(&config(&split, 4), true);
-    assert_eq!(b1.steps, 4);
-    let b2 = run(&config(&split, 6), false);
-    assert_eq!((b2.steps, b2.steps_this_run, b2.resumed_from), (6, 2, 4));
-    // The same losses at every step (the split run also validated at its stop, step 4).
-    let train_rows =
-        |d: &Path| csv_rows(d).into_iter().filter(|r| !r.contains(",validation,")).collect::<Vec<_>>();
-    assert_eq!(train_rows(&whole), train_rows(&split), "the loss logs differ");
-    assert_eq!(predictions(&whole, "last"), predictions(&split, "last"), "resumed weights differ");
+    let whole = tmp.path().join("whole");
+    run(&config(&whole, 6), true);
     // Everything a run leaves behind.
     for f in ["best/model.bpk", "best/model.json", "best/checkpoint.json", "last/optim.bpk", "train.ron"] {
         assert!(whole.join(f).is_file(), "{f} missing");
@@ -227,6 +247,17 @@ fn bad_training_input_is_named_and_exits_2() {
         (good.replace("learning_rate: 0.001", "learning_rate: -1.0"), "learning_rate"),
         (good.replace("height: 16, width: 32", "height: 32, width: 64"), "16x32"),
         (good.replace(&data().display().to_string(), "/nonexistent/data"), "/nonexistent/data"),
+        (good.replace("model: (", "network: Compose(()),\n    model: ("), "both `model` and `network`"),
+        (config_of(&out, 3, COMPOSE).replace("[8, 12, 16]", "[8]"), "network.channels"),
+        (config_of(&out, 3, COMPOSE).replace("width: 32,", "width: 30,"), "network.width"),
+        (config_of(&out, 3, COMPOSE).replace("change: 10.0", "change: -1.0"), "loss_weights"),
+        (
+            config_of(&out, 3, COMPOSE).replace(
+                "max_steps: 3",
+                "max_steps: 3, lr_schedule: Cosine(warmup_steps: 5, final_fraction: 0.1)",
+            ),
+            "lr_schedule",
+        ),
     ];
     let bin = env!("CARGO_BIN_EXE_mandoline");
     for (text, needle) in cases {
@@ -245,4 +276,86 @@ fn bad_training_input_is_named_and_exits_2() {
     let e = train(&cfg, &other, &TrainOptions::default(), &mut |_| {}).expect_err("another network");
     assert!(e.to_string().contains("--fresh"), "{e}");
     assert!(out.join("last/model.bpk").is_file());
+}
+
+#[test]
+fn planned_cuts_are_executed_and_scored() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let out = tmp.path().join("run");
+    run(&config_of(&out, 3, COMPOSE), true);
+    let bin = env!("CARGO_BIN_EXE_mandoline");
+    let json = tmp.path().join("plans.json");
+    let common = ["--split", "train", "--renderer", "cpu", "--restarts", "2", "--iterations", "4"];
+    let e = Command::new(bin)
+        .args(["eval-plan", "-q", "--limit", "2"])
+        .args(common)
+        .arg("--model")
+        .arg(&out)
+        .arg("--data")
+        .arg(data())
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .expect("runs");
+    let stdout = String::from_utf8_lossy(&e.stdout);
+    assert!(e.status.success(), "{}", String::from_utf8_lossy(&e.stderr));
+    assert!(stdout.contains("Table I") && stdout.contains("executed-plan success"), "{stdout}");
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).expect("json")).expect("json");
+    for axis in ["x", "y", "z"] {
+        for k in ["min", "max", "mean"] {
+            let v = r["position_error_m"][axis][k].as_f64().expect("a number");
+            assert!(v.is_finite() && v >= 0.0, "{axis}.{k} = {v}");
+        }
+    }
+    assert_eq!(r["executed_success"]["judged"], 2);
+    assert!(r["plan_seconds"]["median"].as_f64().is_some_and(|s| s > 0.0));
+    // Holding every parameter at the truth plans the true cut, which
+    // executes exactly as recorded: a success with zero error.
+    let all = "x,y,z,roll,pitch,yaw,a,b";
+    let fixed = Command::new(bin)
+        .args(["eval-plan", "-q", "--limit", "1", "--fix", all])
+        .args(common)
+        .arg("--model")
+        .arg(&out)
+        .arg("--data")
+        .arg(data())
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .expect("runs");
+    assert!(fixed.status.success(), "{}", String::from_utf8_lossy(&fixed.stderr));
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).expect("json")).expect("json");
+    assert!(r["position_error_m"]["x"]["max"].as_f64().expect("x") < 1e-6, "{r}");
+    assert_eq!(r["executed_success"]["correct"], 1, "{r}");
+    // `plan` writes initial | goal | predicted | executed.
+    let data_set = Dataset::open(data()).expect("opens");
+    let id = data_set.samples(Some(Split::Train)).next().expect("a sample").expect("reads").meta.id;
+    let fig = tmp.path().join("plan.png");
+    let p = Command::new(bin)
+        .args(["plan", "--id", &id.to_string()])
+        .args(common)
+        .arg("--model")
+        .arg(&out)
+        .arg("--data")
+        .arg(data())
+        .arg("--out")
+        .arg(&fig)
+        .output()
+        .expect("runs");
+    assert!(p.status.success(), "{}", String::from_utf8_lossy(&p.stderr));
+    let img = image::open(&fig).expect("a PNG");
+    assert_eq!(img.width(), 4 * (256 + 6) + 6);
+    // Bad input: an unknown parameter, a missing model, an id not in the data.
+    for (args, needle) in [
+        (vec!["eval-plan", "--planner", "sim-cem", "--fix", "q"], "--fix q"),
+        (vec!["eval-plan", "--planner", "cem"], "give --model"),
+        (vec!["plan", "--planner", "sim-cem", "--id", "999999"], "no sample with id 999999"),
+    ] {
+        let o = Command::new(bin).args(&args).arg("--data").arg(data()).output().expect("runs");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(needle), "{needle} not in {err}");
+    }
 }

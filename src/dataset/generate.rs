@@ -357,8 +357,9 @@ fn prepare_initial_state(
 /// What another cut than the recorded one does to a sample's initial state.
 #[derive(Clone, Debug)]
 pub enum Counterfactual {
-    /// The state after the cut has settled.
-    Outcome(Frame),
+    /// The state after the cut has settled, and the volume of each piece
+    /// on the board (m^3, in fragment id order).
+    Outcome(Frame, Vec<f64>),
     /// The cut misses every piece: the state stays the initial one.
     Missed,
     /// The cut cannot be made (into the board, a sliver, ...): the kind of
@@ -406,9 +407,10 @@ pub fn resimulate(
                             format!("{:?}", h.notes),
                         )
                     } else {
-                        Counterfactual::Outcome(
-                            (*sim.capture("post").map_err(|e| format!("capture failed: {e}"))?).clone(),
-                        )
+                        let frame =
+                            (*sim.capture("post").map_err(|e| format!("capture failed: {e}"))?).clone();
+                        let volumes = sim.fragments_on_board().iter().map(|(_, v, _)| *v).collect();
+                        Counterfactual::Outcome(frame, volumes)
                     }
                 }
             })

@@ -57,6 +57,11 @@ impl Dataset {
     }
 
     /// Every stored sample of `split` (all splits when `None`), in id order,
+    /// The data set's folder.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
     /// streamed one shard at a time. Missing shard files are errors.
     pub fn samples(&self, split: Option<Split>) -> impl Iterator<Item = Result<Sample, DatasetError>> + '_ {
         self.manifest.shards.iter().flat_map(move |(file, _, _)| {

@@ -11,10 +11,14 @@
 //! what such a cut does); one that cannot be made (a sliver, into the
 //! board) is left out and counted.
 
+pub mod plan;
+
+pub use plan::{PlanEval, PlanOptions, PlannerKind, eval_plan};
+
 use crate::capture::turbo;
 use crate::dataset::{Counterfactual, Dataset, GenerateConfig, Split, resimulate};
 use crate::manipulation::Manipulation;
-use crate::model::{DepthRange, Emd, EmdConfig, LossWeights};
+use crate::model::{DepthRange, LossWeights, Network, NetworkConfig};
 use crate::render::{Lighting, RendererChoice, create_renderer};
 use crate::train::{LossValues, Pairs, TrainError, evaluate_losses, frame_to_state};
 use burn::prelude::*;
@@ -296,7 +300,7 @@ pub fn shifted(m: &Manipulation, d: f64) -> Manipulation {
 
 /// A re-simulated frame as the network sees it, its depth rounded to f16
 /// as the shards store it, so distractors and the stored truth are alike.
-fn replayed_state(
+pub fn replayed_state(
     f: &crate::render::Frame,
     h: usize,
     w: usize,
@@ -324,31 +328,49 @@ fn judge(
 }
 
 /// Predictions for `idx` of `pairs`, as flat states.
-pub fn predict_states(model: &Emd, pairs: &Pairs, idx: &[usize], device: &Device) -> Vec<Vec<f32>> {
+pub fn predict_states(model: &Network, pairs: &Pairs, idx: &[usize], device: &Device) -> Vec<Vec<f32>> {
+    predict_states_with_masks(model, pairs, idx, device).0
+}
+
+/// Predictions for `idx` of `pairs` as flat states, and the compositing
+/// network's masks (`h * w` each; empty for the paper network).
+pub fn predict_states_with_masks(
+    model: &Network,
+    pairs: &Pairs,
+    idx: &[usize],
+    device: &Device,
+) -> (Vec<Vec<f32>>, Vec<Vec<f32>>) {
     let model = model.valid();
     let device = device.clone().inner();
-    let mut out = Vec::new();
+    let (mut out, mut masks) = (Vec::new(), Vec::new());
+    let rows = |t: Tensor<4>, k: usize| {
+        let v = t.into_data().try_to_vec::<f32>().unwrap_or_default();
+        let n = v.len() / k.max(1);
+        v.chunks(n.max(1)).map(<[f32]>::to_vec).collect::<Vec<_>>()
+    };
     for chunk in idx.chunks(16) {
         let (s0, _, m) = pairs.batch(chunk, None, &device);
-        let p = model.predict(s0, m);
-        let v = p.into_data().try_to_vec::<f32>().unwrap_or_default();
-        let n = v.len() / chunk.len().max(1);
-        out.extend(v.chunks(n.max(1)).map(|c| c.to_vec()));
+        let (p, a) = model.predict_with_mask(s0, m);
+        out.extend(rows(p, chunk.len()));
+        if let Some(a) = a {
+            masks.extend(rows(a, chunk.len()));
+        }
     }
-    out
+    (out, masks)
 }
 
 /// Evaluates `model` on `data` as `opts` says. `on_sample` is called after
 /// each judged sample with (done, total).
 pub fn eval_predict(
-    model: Option<&Emd>,
-    config: &EmdConfig,
+    model: Option<&Network>,
+    config: &NetworkConfig,
     data: &Dataset,
     opts: &EvalOptions,
     device: &Device,
     on_sample: &mut dyn FnMut(usize, usize),
 ) -> Result<PredictEval, EvalError> {
-    let (h, w) = (config.height, config.width);
+    let [h, w] = config.image_size();
+    let depth = config.depth();
     let mut gen_cfg = GenerateConfig::parse(&data.manifest.config, "manifest.json")
         .map_err(|e| EvalError::Config(e.to_string()))?;
     gen_cfg.seed = data.manifest.seed;
@@ -360,7 +382,7 @@ pub fn eval_predict(
         if opts.limit.is_some_and(|l| metas.len() >= l) {
             break;
         }
-        pairs.push(&s, &config.depth)?;
+        pairs.push(&s, &depth)?;
         raw.push(s.manipulation);
         metas.push(s.meta);
     }
@@ -399,8 +421,8 @@ pub fn eval_predict(
         let outcomes = resimulate(&gen_cfg, meta, &cuts, &mut renderer)
             .map_err(|message| EvalError::Replay { id: meta.id, message })?;
         let truth = pairs.post_state(k);
-        if let Counterfactual::Outcome(f) = &outcomes[0] {
-            let replay = replayed_state(f, h, w, &config.depth)?;
+        if let Counterfactual::Outcome(f, _) = &outcomes[0] {
+            let replay = replayed_state(f, h, w, &depth)?;
             let diff = replay.iter().zip(truth).map(|(a, b)| f64::from((a - b).abs())).sum::<f64>()
                 / truth.len() as f64;
             report.replay_max_mean_abs_diff = report.replay_max_mean_abs_diff.max(diff);
@@ -414,9 +436,9 @@ pub fn eval_predict(
         let mut distractors: Vec<(usize, Vec<f32>)> = Vec::new();
         for (j, o) in outcomes[1..].iter().enumerate() {
             let state = match o {
-                Counterfactual::Outcome(f) => {
+                Counterfactual::Outcome(f, _) => {
                     report.distractors_simulated += 1;
-                    replayed_state(f, h, w, &config.depth)?
+                    replayed_state(f, h, w, &depth)?
                 }
                 Counterfactual::Missed => {
                     report.distractors_missed += 1;
@@ -459,7 +481,7 @@ pub fn eval_predict(
 }
 
 /// One state as a tile: RGB above colourised depth.
-fn tile(state: &[f32], h: usize, w: usize) -> RgbImage {
+pub(crate) fn tile(state: &[f32], h: usize, w: usize) -> RgbImage {
     let plane = h * w;
     let mut img = RgbImage::new(w as u32, 2 * h as u32);
     for i in 0..h {
@@ -475,28 +497,79 @@ fn tile(state: &[f32], h: usize, w: usize) -> RgbImage {
 }
 
 /// The prediction figure: one row per sample of `idx`, columns initial |
-/// goal | prediction, each RGB above depth (the paper's Fig. 6). Column
-/// headings are drawn in the bundled font.
-pub fn prediction_figure(model: &Emd, pairs: &Pairs, idx: &[usize], device: &Device) -> RgbImage {
+/// goal | prediction, each RGB above depth (the paper's Fig. 6); for the
+/// compositing network a fourth column shows its mask (white: painted,
+/// black: copied from the initial state) above |prediction - goal|
+/// (brighter is further off). Column headings are drawn in the bundled font.
+pub fn prediction_figure(model: &Network, pairs: &Pairs, idx: &[usize], device: &Device) -> RgbImage {
     let (h, w) = (pairs.height, pairs.width);
-    let preds = predict_states(model, pairs, idx, device);
+    let (preds, masks) = predict_states_with_masks(model, pairs, idx, device);
+    let cols: u32 = if masks.is_empty() { 3 } else { 4 };
     let scale = (256 / w).max(1) as u32;
     let (tw, th) = (w as u32 * scale, 2 * h as u32 * scale);
     let (pad, head) = (6u32, 28u32);
-    let mut fig =
-        RgbImage::from_pixel(3 * (tw + pad) + pad, head + idx.len() as u32 * (th + pad) + pad, Rgb([255; 3]));
+    let mut fig = RgbImage::from_pixel(
+        cols * (tw + pad) + pad,
+        head + idx.len() as u32 * (th + pad) + pad,
+        Rgb([255; 3]),
+    );
     for (r, (&k, pred)) in idx.iter().zip(&preds).enumerate() {
-        for (c, state) in [pairs.pre_state(k), pairs.post_state(k), pred.as_slice()].into_iter().enumerate() {
-            let t = image::imageops::resize(&tile(state, h, w), tw, th, image::imageops::FilterType::Nearest);
+        let mut tiles: Vec<RgbImage> = [pairs.pre_state(k), pairs.post_state(k), pred.as_slice()]
+            .iter()
+            .map(|s| tile(s, h, w))
+            .collect();
+        if let Some(mask) = masks.get(r) {
+            tiles.push(mask_tile(mask, pred, pairs.post_state(k), h, w));
+        }
+        for (c, t) in tiles.iter().enumerate() {
+            let t = image::imageops::resize(t, tw, th, image::imageops::FilterType::Nearest);
             let (x, y) = (pad + c as u32 * (tw + pad), head + r as u32 * (th + pad));
             image::imageops::overlay(&mut fig, &t, x as i64, y as i64);
         }
     }
-    draw_headings(&mut fig, &["initial", "goal", "prediction"], tw + pad, pad);
+    let names: &[&str] = if masks.is_empty() {
+        &["initial", "goal", "prediction"]
+    } else {
+        &["initial", "goal", "prediction", "mask | error x4"]
+    };
+    draw_headings(&mut fig, names, tw + pad, pad);
     fig
 }
 
-fn draw_headings(fig: &mut RgbImage, names: &[&str], step: u32, pad: u32) {
+/// One row of states, each RGB above depth, under `names`.
+pub fn state_row_figure(states: &[&[f32]], names: &[&str], h: usize, w: usize) -> RgbImage {
+    let scale = (256 / w).max(1) as u32;
+    let (tw, th) = (w as u32 * scale, 2 * h as u32 * scale);
+    let (pad, head) = (6u32, 28u32);
+    let n = states.len() as u32;
+    let mut fig = RgbImage::from_pixel(n * (tw + pad) + pad, head + th + pad, Rgb([255; 3]));
+    for (c, s) in states.iter().enumerate() {
+        let t = image::imageops::resize(&tile(s, h, w), tw, th, image::imageops::FilterType::Nearest);
+        image::imageops::overlay(&mut fig, &t, (pad + c as u32 * (tw + pad)) as i64, head as i64);
+    }
+    draw_headings(&mut fig, names, tw + pad, pad);
+    fig
+}
+
+/// The mask (grey, above) and the prediction's mean absolute error over
+/// the four channels, times 4 (grey, below).
+fn mask_tile(mask: &[f32], pred: &[f32], goal: &[f32], h: usize, w: usize) -> RgbImage {
+    let plane = h * w;
+    let grey = |v: f32| {
+        let g = (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
+        Rgb([g, g, g])
+    };
+    let mut img = RgbImage::new(w as u32, 2 * h as u32);
+    for p in 0..plane {
+        let (i, j) = ((p / w) as u32, (p % w) as u32);
+        img.put_pixel(j, i, grey(mask[p]));
+        let err = (0..4).map(|c| (pred[c * plane + p] - goal[c * plane + p]).abs()).sum::<f32>() / 4.0;
+        img.put_pixel(j, h as u32 + i, grey(4.0 * err));
+    }
+    img
+}
+
+pub(crate) fn draw_headings(fig: &mut RgbImage, names: &[&str], step: u32, pad: u32) {
     use plotters::prelude::*;
     crate::train::register_font();
     let (w, h) = fig.dimensions();

@@ -19,6 +19,12 @@ use burn::nn::{Initializer, Linear, LinearConfig, PaddingConfig2d};
 use burn::prelude::*;
 use burn::tensor::activation::{leaky_relu, relu, sigmoid};
 
+pub mod compose;
+pub mod network;
+
+pub use compose::{ComposeConfig, ComposeNet, PlaneGeometry};
+pub use network::{Network, NetworkConfig, Prepared};
+
 /// Manipulation parameters fed to M.
 pub const MANIPULATION_DIM: usize = 8;
 /// Channels of a state image: R, G, B, depth.
@@ -184,12 +190,7 @@ impl EmdConfig {
     /// device, so two networks made at the same time in one process would
     /// otherwise take each other's numbers).
     pub fn init_seeded(&self, device: &Device, seed: u64) -> Result<Emd, ModelError> {
-        static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
-        let _guard = LOCK.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
-        device.seed(seed);
-        let model = self.init(device)?;
-        model.visit(&mut Materialize);
-        Ok(model)
+        seeded(device, seed, || self.init(device))
     }
 
     /// Builds the network on `device`, checking the sizes first. Its
@@ -256,6 +257,23 @@ impl EmdConfig {
     }
 }
 
+/// Runs `init` with the device's random stream seeded by `seed`, and draws
+/// every parameter at once, under a lock: burn draws parameters lazily
+/// from one stream per device, so two networks made at the same time in
+/// one process would otherwise take each other's numbers.
+pub(crate) fn seeded<M: Module>(
+    device: &Device,
+    seed: u64,
+    init: impl FnOnce() -> Result<M, ModelError>,
+) -> Result<M, ModelError> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _guard = LOCK.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+    device.seed(seed);
+    let model = init()?;
+    model.visit(&mut Materialize);
+    Ok(model)
+}
+
 /// Draws every lazily initialised parameter.
 struct Materialize;
 
@@ -301,18 +319,109 @@ pub struct Losses {
     pub total: Tensor<1>,
 }
 
-/// Weights of the three losses in the total.
-#[derive(Config, Debug, PartialEq)]
+/// Weights of the losses in the total, and the change weighting of the
+/// prediction loss.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct LossWeights {
-    /// Weight of `loss_s`.
-    #[config(default = 1.0)]
+    /// Weight of the prediction loss.
     pub s: f64,
-    /// Weight of `loss_c`.
-    #[config(default = 1.0)]
+    /// Weight of `loss_c` (the paper network only).
     pub c: f64,
-    /// Weight of `loss_r` (for each of s0 and s1).
-    #[config(default = 1.0)]
+    /// Weight of `loss_r` (for each of s0 and s1; the paper network only).
     pub r: f64,
+    /// Change weighting: the prediction's squared error counts `1 + change`
+    /// times on pixels where s0 and s1 differ (dilated by
+    /// `change_dilate_px`), once elsewhere. 0 (the default): plain MSE.
+    pub change: f64,
+    /// Dilation of the changed-pixel mask, pixels.
+    pub change_dilate_px: usize,
+    /// A pixel has changed when some channel moved more than this (the
+    /// channels are in `[0, 1]`).
+    pub change_threshold: f64,
+    /// Weight of the margin loss against the initial state ([`margin_loss`]);
+    /// 0 (the default): off.
+    pub margin: f64,
+    /// Its margin, in units of the sample's own change (see [`margin_loss`]).
+    pub margin_width: f64,
+}
+
+impl Default for LossWeights {
+    fn default() -> Self {
+        Self {
+            s: 1.0,
+            c: 1.0,
+            r: 1.0,
+            change: 0.0,
+            change_dilate_px: 2,
+            change_threshold: 0.02,
+            margin: 0.0,
+            margin_width: 0.5,
+        }
+    }
+}
+
+impl LossWeights {
+    /// The paper's: every weight 1, no change weighting.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Checks every weight is finite and non-negative.
+    pub fn validate(&self) -> Result<(), String> {
+        let all =
+            [self.s, self.c, self.r, self.change, self.change_threshold, self.margin, self.margin_width];
+        if all.iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
+            return Err(format!("{self:?}: weights and threshold must be finite and non-negative"));
+        }
+        if self.change_dilate_px > 16 {
+            return Err(format!("change_dilate_px = {} is more than 16", self.change_dilate_px));
+        }
+        Ok(())
+    }
+}
+
+/// The margin loss against the initial state: a cut that misses every
+/// piece leaves s0, so the evaluation's distractors include s0 itself, and
+/// a prediction that hedges between s0 and s1 loses to it. Per sample,
+/// `x = (MSE(pred, s1) - MSE(pred, s0)) / MSE(s0, s1)` is -1 for the truth,
+/// +1 for a copy of s0 and 0 half-way (only changed pixels count: the
+/// others add the same to both distances); the loss is the batch mean of
+/// `relu(x + margin_width)`. Samples whose cut changed nothing are skipped.
+pub fn margin_loss(pred: Tensor<4>, s0: Tensor<4>, s1: Tensor<4>, margin_width: f64) -> Tensor<1> {
+    let b = pred.dims()[0] as i32;
+    let per = |t: Tensor<4>| t.square().reshape([b, -1]).mean_dim(1);
+    let change = per(s1.clone() - s0.clone()).detach();
+    let to_truth = per(pred.clone() - s1);
+    let to_initial = per(pred - s0);
+    let valid = change.clone().greater_elem(1e-9).float();
+    let x = (to_truth - to_initial) / change.clamp_min(1e-9);
+    let hinge = burn::tensor::activation::relu(x.add_scalar(margin_width)) * valid.clone();
+    hinge.sum() / valid.sum().clamp_min(1.0)
+}
+
+/// The prediction's training loss: MSE, or with `w.change > 0` MSE weighted
+/// up on the pixels where s0 and s1 differ (the mask dilated by
+/// `w.change_dilate_px` and kept out of the gradient).
+pub fn prediction_loss(pred: Tensor<4>, s0: Tensor<4>, s1: Tensor<4>, w: &LossWeights) -> Tensor<1> {
+    let err = (pred - s1.clone()).square();
+    if w.change <= 0.0 {
+        return err.mean();
+    }
+    let [b, c, h, wd] = err.dims();
+    let changed = (s1 - s0).abs().max_dim(1).greater_elem(w.change_threshold).float().detach();
+    let r = w.change_dilate_px;
+    let mask = if r == 0 {
+        changed
+    } else {
+        burn::nn::pool::MaxPool2dConfig::new([2 * r + 1, 2 * r + 1])
+            .with_strides([1, 1])
+            .with_padding(PaddingConfig2d::Explicit(r, r, r, r))
+            .init()
+            .forward(changed)
+    };
+    let weight = mask.mul_scalar(w.change).add_scalar(1.0).expand([b, c, h, wd]);
+    (err * weight).mean()
 }
 
 impl Emd {
@@ -416,12 +525,20 @@ impl Emd {
         let pred = decoded.clone().narrow(0, 0, b);
         let recon = decoded.narrow(0, b, 2 * b);
         let s1 = both.clone().narrow(0, b, b);
-        let loss_s = (pred - s1).square().mean();
+        let s0 = both.clone().narrow(0, 0, b);
+        let loss_s = (pred.clone() - s1.clone()).square().mean();
+        let weighted = if w.change > 0.0 {
+            prediction_loss(pred.clone(), s0.clone(), s1.clone(), w)
+        } else {
+            loss_s.clone()
+        };
         let loss_c = (c1p - c1).square().mean();
         let loss_r = (recon - both).square().mean();
-        let total = loss_s.clone().mul_scalar(w.s)
-            + loss_c.clone().mul_scalar(w.c)
-            + loss_r.clone().mul_scalar(2.0 * w.r);
+        let mut total =
+            weighted.mul_scalar(w.s) + loss_c.clone().mul_scalar(w.c) + loss_r.clone().mul_scalar(2.0 * w.r);
+        if w.margin > 0.0 {
+            total = total + margin_loss(pred, s0, s1, w.margin_width).mul_scalar(w.margin);
+        }
         Losses { loss_s, loss_c, loss_r, total }
     }
 

@@ -1,15 +1,15 @@
 //! Checkpoint folders: `model.bpk` (burnpack weights, parameter ids kept so
 //! the optimizer state matches them), `optim.bpk` (Adam's state; `last/`
-//! only), `model.json` (the network config) and `checkpoint.json` (step,
-//! seed, validation losses, the training config).
+//! only), `model.json` (the network config, [`NetworkConfig`]; a bare paper
+//! config in checkpoints from before the network family, which still load)
+//! and `checkpoint.json` (step, seed, validation losses, the training
+//! config).
 //!
 //! A checkpoint is written into `<dir>.new`, then swapped in, so a run
 //! killed mid-save keeps its previous checkpoint.
 
 use super::{LossValues, TrainConfig, TrainError, io_err};
-use crate::model::{Emd, EmdConfig};
-use burn::config::Config;
-use burn::module::Module;
+use crate::model::{Network, NetworkConfig};
 use burn::optim::{AdamConfig, ModuleOptimizer, OptimizerRecord};
 use burn::prelude::Device;
 use serde::{Deserialize, Serialize};
@@ -62,9 +62,9 @@ impl Checkpoint {
     /// only once everything is written.
     pub fn save(
         dir: &Path,
-        model: &Emd,
+        model: &Network,
         optim: Option<&ModuleOptimizer>,
-        config: &EmdConfig,
+        config: &NetworkConfig,
         info: &CheckpointInfo,
     ) -> Result<(), TrainError> {
         let name = dir.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_else(|| "ckpt".into());
@@ -73,14 +73,13 @@ impl Checkpoint {
         let _ = std::fs::remove_dir_all(&new);
         std::fs::create_dir_all(&new).map_err(io_err(&new))?;
         model
-            .clone()
-            .save_file(new.join("model.bpk"))
+            .save_weights(&new.join("model.bpk"))
             .map_err(|e| bad(&new, format!("cannot write weights: {e}")))?;
         if let Some(o) = optim {
             o.save(new.join("optim.bpk"))
                 .map_err(|e| bad(&new, format!("cannot write optimizer state: {e}")))?;
         }
-        config.save(new.join("model.json")).map_err(io_err(&new.join("model.json")))?;
+        config.save(&new.join("model.json")).map_err(io_err(&new.join("model.json")))?;
         let json = serde_json::to_string_pretty(info).map_err(|e| bad(&new, e.to_string()))?;
         std::fs::write(new.join("checkpoint.json"), json).map_err(io_err(&new.join("checkpoint.json")))?;
         let _ = std::fs::remove_dir_all(&old);
@@ -112,19 +111,19 @@ impl Checkpoint {
     }
 
     /// Its `model.json`.
-    pub fn config(&self) -> Result<EmdConfig, TrainError> {
+    pub fn config(&self) -> Result<NetworkConfig, TrainError> {
         let p = self.dir.join("model.json");
-        EmdConfig::load(&p).map_err(|e| bad(&p, format!("unreadable network config: {e}")))
+        NetworkConfig::load(&p).map_err(|e| bad(&p, format!("unreadable network config: {e}")))
     }
 
     /// Its network, built from `model.json` and loaded on `device`.
-    pub fn load_model(&self, device: &Device) -> Result<(Emd, EmdConfig), TrainError> {
+    pub fn load_model(&self, device: &Device) -> Result<(Network, NetworkConfig), TrainError> {
         let config = self.config()?;
         // Drawn under the init lock (and then overwritten), so a load never
         // takes random numbers from a network being initialised elsewhere.
         let model = config.init_seeded(device, 0)?;
         let p = self.dir.join("model.bpk");
-        let model = model.try_load_file(&p).map_err(|e| bad(&p, format!("cannot load weights: {e}")))?;
+        let model = model.load_weights(&p).map_err(|e| bad(&p, format!("cannot load weights: {e}")))?;
         Ok((model, config))
     }
 
@@ -132,9 +131,9 @@ impl Checkpoint {
     /// the network it was trained as.
     pub fn load_for_training(
         &self,
-        expected: &EmdConfig,
+        expected: &NetworkConfig,
         device: &Device,
-    ) -> Result<(Emd, ModuleOptimizer, CheckpointInfo), TrainError> {
+    ) -> Result<(Network, ModuleOptimizer, CheckpointInfo), TrainError> {
         let config = self.config()?;
         if &config != expected {
             return Err(bad(
@@ -153,7 +152,10 @@ impl Checkpoint {
 
 /// Loads a network for inference from a run folder (its `best/`, else its
 /// `last/`) or from a checkpoint folder itself.
-pub fn load_model(dir: &Path, device: &Device) -> Result<(Emd, EmdConfig, CheckpointInfo), TrainError> {
+pub fn load_model(
+    dir: &Path,
+    device: &Device,
+) -> Result<(Network, NetworkConfig, CheckpointInfo), TrainError> {
     let candidates = [dir.join("best"), dir.join("last"), dir.to_path_buf()];
     let ck = candidates
         .iter()

@@ -1,7 +1,7 @@
 //! The training config (RON `Train(...)`).
 
 use super::TrainError;
-use crate::model::{DepthRange, EmdConfig, LossWeights};
+use crate::model::{ComposeConfig, DepthRange, EmdConfig, LossWeights, NetworkConfig};
 use burn::prelude::Device;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -64,6 +64,56 @@ impl ModelSpec {
             .with_manipulation_hidden(self.manipulation_hidden)
             .with_leaky_slope(self.leaky_slope)
             .with_depth(DepthRange::new().with_near_m(self.depth_near_m).with_far_m(self.depth_far_m))
+    }
+}
+
+/// The network a training config asks for. The compositing net's
+/// `geometry` (camera and ranges) is left out: it comes from the data set.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum NetworkSpec {
+    /// The paper's EMD-net, `Paper((height: 64, width: 128, ...))`.
+    Paper(ModelSpec),
+    /// The compositing U-Net, `Compose((channels: [24, 48, 64, 96], ...))`.
+    Compose(ComposeConfig),
+}
+
+impl Default for NetworkSpec {
+    fn default() -> Self {
+        Self::Compose(ComposeConfig::default())
+    }
+}
+
+/// The learning rate's course over a run.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub enum LrSchedule {
+    /// `learning_rate` at every step.
+    #[default]
+    Constant,
+    /// A linear warm-up over `warmup_steps`, then a cosine from
+    /// `learning_rate` down to `final_fraction` of it at `max_steps`.
+    Cosine {
+        /// Steps of linear warm-up from 0.
+        warmup_steps: u64,
+        /// The last step's rate as a fraction of `learning_rate`.
+        final_fraction: f64,
+    },
+}
+
+impl LrSchedule {
+    /// The rate of step `step` (0-based) of a run of `max_steps` at base `lr`.
+    pub fn rate(&self, lr: f64, step: u64, max_steps: u64) -> f64 {
+        match *self {
+            Self::Constant => lr,
+            Self::Cosine { warmup_steps, final_fraction } => {
+                if step < warmup_steps {
+                    return lr * (step + 1) as f64 / warmup_steps as f64;
+                }
+                let span = max_steps.saturating_sub(warmup_steps).max(1) as f64;
+                let t = ((step - warmup_steps) as f64 / span).min(1.0);
+                let cos = 0.5 * (1.0 + (std::f64::consts::PI * t).cos());
+                lr * (final_fraction + (1.0 - final_fraction) * cos)
+            }
+        }
     }
 }
 
@@ -130,9 +180,14 @@ pub struct TrainConfig {
     /// Seed of the weights, batches and augmentation.
     #[serde(default)]
     pub seed: u64,
-    /// The network.
-    #[serde(default)]
-    pub model: ModelSpec,
+    /// The paper network's sizes, the form before network families: a
+    /// config that gives `model` trains the paper network. Give `model` or
+    /// `network`, not both.
+    #[serde(default, deserialize_with = "present")]
+    pub model: Option<ModelSpec>,
+    /// The network: `Compose((...))` (the default) or `Paper((...))`.
+    #[serde(default, deserialize_with = "present")]
+    pub network: Option<NetworkSpec>,
     /// Where it runs.
     #[serde(default)]
     pub device: DeviceChoice,
@@ -142,6 +197,10 @@ pub struct TrainConfig {
     /// Adam's learning rate.
     #[serde(default = "default_lr")]
     pub learning_rate: f64,
+    /// How the learning rate changes over the steps (a function of the step
+    /// alone, so a resumed run follows the same curve).
+    #[serde(default)]
+    pub lr_schedule: LrSchedule,
     /// Weights of `loss_s`, `loss_c`, `loss_r` in the total.
     #[serde(default = "LossWeights::new")]
     pub loss_weights: LossWeights,
@@ -155,9 +214,18 @@ pub struct TrainConfig {
     /// a checkpoint, and a later invocation resumes).
     #[serde(default)]
     pub max_minutes: Option<f64>,
+    /// Validate on only the first this many samples of the validation
+    /// split (`None`: all of it); the same samples every time.
+    #[serde(default, deserialize_with = "present")]
+    pub validation_samples: Option<usize>,
     /// Validate (and checkpoint) every this many steps.
     #[serde(default = "default_validate_every")]
     pub validate_every: u64,
+}
+
+/// An optional field written without `Some(...)`.
+fn present<'de, D: serde::Deserializer<'de>, T: Deserialize<'de>>(d: D) -> Result<Option<T>, D::Error> {
+    T::deserialize(d).map(Some)
 }
 
 fn default_batch() -> usize {
@@ -192,8 +260,30 @@ impl TrainConfig {
                 message,
             })
         };
-        if let Err(crate::model::ModelError::Config { field, message }) = cfg.model.to_config().validate() {
-            return Err(invalid(&format!("model.{field}"), message));
+        if cfg.model.is_some() && cfg.network.is_some() {
+            return Err(invalid(
+                "model",
+                "both `model` and `network` are given: keep `network` (`model` is the paper network's old form)"
+                    .into(),
+            ));
+        }
+        if let Some(NetworkSpec::Compose(c)) = &cfg.network
+            && c.geometry.is_some()
+        {
+            return Err(invalid(
+                "network.geometry",
+                "is taken from the data set's manifest: leave it out".into(),
+            ));
+        }
+        let prefix = if cfg.model.is_some() { "model" } else { "network" };
+        let check = match cfg.network_spec() {
+            NetworkSpec::Paper(m) => m.to_config().validate(),
+            NetworkSpec::Compose(c) => {
+                c.clone().with_geometry(crate::model::PlaneGeometry::default()).validate()
+            }
+        };
+        if let Err(crate::model::ModelError::Config { field, message }) = check {
+            return Err(invalid(&format!("{prefix}.{field}"), message));
         }
         if cfg.batch_size == 0 {
             return Err(invalid("batch_size", "must be at least 1".into()));
@@ -208,6 +298,12 @@ impl TrainConfig {
         if !(lo > 0.0 && lo <= hi && hi.is_finite()) {
             return Err(invalid("contrast", format!("({lo}, {hi}): give (min, max) with 0 < min <= max")));
         }
+        if cfg.validation_samples == Some(0) {
+            return Err(invalid(
+                "validation_samples",
+                "must be at least 1 (or None: the whole split)".into(),
+            ));
+        }
         if cfg.validate_every == 0 {
             return Err(invalid("validate_every", "must be at least 1".into()));
         }
@@ -217,10 +313,60 @@ impl TrainConfig {
         if cfg.max_minutes.is_some_and(|m| !(m > 0.0 && m.is_finite())) {
             return Err(invalid("max_minutes", "must be positive (or None)".into()));
         }
-        let w = &cfg.loss_weights;
-        if [w.s, w.c, w.r].iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
-            return Err(invalid("loss_weights", "weights must be finite and non-negative".into()));
+        if let LrSchedule::Cosine { warmup_steps, final_fraction } = cfg.lr_schedule
+            && (!(0.0..=1.0).contains(&final_fraction) || warmup_steps >= cfg.max_steps)
+        {
+            return Err(invalid(
+                "lr_schedule",
+                format!(
+                    "Cosine(warmup_steps: {warmup_steps}, final_fraction: {final_fraction}): give final_fraction in [0, 1] and warmup_steps below max_steps"
+                ),
+            ));
+        }
+        if let Err(message) = cfg.loss_weights.validate() {
+            return Err(invalid("loss_weights", message));
         }
         Ok(cfg)
+    }
+
+    /// The network this config asks for (`model` means the paper network).
+    pub fn network_spec(&self) -> NetworkSpec {
+        match (&self.model, &self.network) {
+            (Some(m), _) => NetworkSpec::Paper(m.clone()),
+            (None, Some(n)) => n.clone(),
+            (None, None) => NetworkSpec::default(),
+        }
+    }
+
+    /// The network config for data set `data`: the compositing net takes
+    /// the camera and ranges from the data set's manifest.
+    pub fn network_config(&self, data: &crate::dataset::Dataset) -> Result<NetworkConfig, TrainError> {
+        Ok(match self.network_spec() {
+            NetworkSpec::Paper(m) => NetworkConfig::Paper(m.to_config()),
+            NetworkSpec::Compose(c) => {
+                let geometry = super::geometry_of(data, c.height, c.width)?;
+                NetworkConfig::Compose(c.with_geometry(geometry))
+            }
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_cosine_schedule_warms_up_then_falls_to_its_final_fraction() {
+        let s = LrSchedule::Cosine { warmup_steps: 10, final_fraction: 0.1 };
+        let lr = 1e-3;
+        assert!((s.rate(lr, 0, 110) - 1e-4).abs() < 1e-12, "first warm-up step");
+        assert!((s.rate(lr, 9, 110) - lr).abs() < 1e-12, "end of warm-up");
+        assert!((s.rate(lr, 10, 110) - lr).abs() < 1e-12, "start of the cosine");
+        assert!((s.rate(lr, 60, 110) - 0.55e-3).abs() < 1e-9, "half-way");
+        assert!((s.rate(lr, 110, 110) - 1e-4).abs() < 1e-12, "the end");
+        assert!((s.rate(lr, 500, 110) - 1e-4).abs() < 1e-12, "past the end it stays");
+        let rates: Vec<f64> = (10..=110).map(|k| s.rate(lr, k, 110)).collect();
+        assert!(rates.windows(2).all(|w| w[1] <= w[0]), "the cosine never rises");
+        assert_eq!(LrSchedule::Constant.rate(lr, 77, 110), lr);
     }
 }

@@ -72,8 +72,20 @@ impl Pairs {
         w: usize,
         depth: &DepthRange,
     ) -> Result<Self, TrainError> {
+        Self::load_limited(data, split, h, w, depth, None)
+    }
+
+    /// Reads the first `limit` samples of `split` (all with `None`).
+    pub fn load_limited(
+        data: &Dataset,
+        split: Split,
+        h: usize,
+        w: usize,
+        depth: &DepthRange,
+        limit: Option<usize>,
+    ) -> Result<Self, TrainError> {
         let mut pairs = Pairs { height: h, width: w, ..Default::default() };
-        for sample in data.samples(Some(split)) {
+        for sample in data.samples(Some(split)).take(limit.unwrap_or(usize::MAX)) {
             pairs.push(&sample?, depth)?;
         }
         Ok(pairs)

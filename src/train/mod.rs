@@ -14,13 +14,13 @@ mod data;
 mod plot;
 
 pub use checkpoint::{Checkpoint, CheckpointInfo, load_model};
-pub use config::{DeviceChoice, ModelSpec, TrainConfig};
+pub use config::{DeviceChoice, LrSchedule, ModelSpec, NetworkSpec, TrainConfig};
 pub use data::{Pairs, epoch_order, frame_to_state, random_contrast, step_batch};
 pub use plot::loss_curve_png;
 pub(crate) use plot::register_font;
 
 use crate::dataset::{Dataset, DatasetError, Split};
-use crate::model::{Emd, LossWeights, ModelError};
+use crate::model::{LossWeights, ModelError, Network, PlaneGeometry};
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
 use rand_chacha::ChaCha8Rng;
@@ -133,7 +133,7 @@ fn scalar(t: Tensor<1>) -> f64 {
 /// The losses of `model` on every sample of `pairs` (no augmentation,
 /// no gradients), in batches of `batch`.
 pub fn evaluate_losses(
-    model: &Emd,
+    model: &Network,
     pairs: &Pairs,
     batch: usize,
     w: &LossWeights,
@@ -235,13 +235,14 @@ pub fn train(
     on_event: &mut dyn FnMut(&TrainEvent),
 ) -> Result<TrainReport, TrainError> {
     let t0 = Instant::now();
-    let emd_cfg = cfg.model.to_config();
-    emd_cfg.validate()?;
     let device = cfg.device.device()?.autodiff();
     let data = Dataset::open(&cfg.data)?;
-    let (h, w) = (emd_cfg.height, emd_cfg.width);
-    let train_set = Pairs::load(&data, Split::Train, h, w, &emd_cfg.depth)?;
-    let val_set = Pairs::load(&data, Split::Validation, h, w, &emd_cfg.depth)?;
+    let emd_cfg = cfg.network_config(&data)?;
+    emd_cfg.validate()?;
+    let [h, w] = emd_cfg.image_size();
+    let depth = emd_cfg.depth();
+    let train_set = Pairs::load(&data, Split::Train, h, w, &depth)?;
+    let val_set = Pairs::load_limited(&data, Split::Validation, h, w, &depth, cfg.validation_samples)?;
     if train_set.len() < cfg.batch_size {
         return Err(TrainError::TooFewSamples {
             split: "train",
@@ -294,7 +295,7 @@ pub fn train(
     let mut times = Vec::new();
     let mut stopped = format!("reached max_steps = {}", cfg.max_steps);
     let save_last =
-        |model: &Emd, optim: &burn::optim::ModuleOptimizer, step, best: Option<(u64, LossValues)>| {
+        |model: &Network, optim: &burn::optim::ModuleOptimizer, step, best: Option<(u64, LossValues)>| {
             Checkpoint::save(
                 &out.join("last"),
                 model,
@@ -315,7 +316,7 @@ pub fn train(
         let (s0, s1, m) = train_set.batch(&idx, Some(contrast), &device);
         let l = model.losses(s0, s1, m, &weights);
         let grads = GradientsParams::from_grads(l.total.backward(), &model);
-        model = optim.step(cfg.learning_rate, model, grads);
+        model = optim.step(cfg.lr_schedule.rate(cfg.learning_rate, step, cfg.max_steps), model, grads);
         let v = LossValues {
             loss_s: scalar(l.loss_s),
             loss_c: scalar(l.loss_c),
@@ -376,6 +377,16 @@ pub fn train(
         out_dir: out,
         stopped,
     })
+}
+
+/// The compositing network's geometry for data set `data` at `h x w`: the
+/// camera of its generation config and its manipulation ranges.
+pub fn geometry_of(data: &Dataset, h: usize, w: usize) -> Result<PlaneGeometry, TrainError> {
+    let gen_cfg =
+        crate::dataset::GenerateConfig::parse(&data.manifest.config, data.dir().join("manifest.json"))?;
+    let camera = crate::render::CameraModel::from_spec(&gen_cfg.camera, &gen_cfg.kitchen)
+        .with_resolution(h as u32, w as u32);
+    Ok(PlaneGeometry::new(&camera, &gen_cfg.kitchen, &gen_cfg.manipulation_ranges))
 }
 
 /// Opens the loss CSV for appending, dropping any rows after `start` (a

@@ -1,0 +1,98 @@
+//! Planning timings at the shipped model's size (the compositing network,
+//! 64x128; its weights do not change the time):
+//!
+//! - `plan/backprop_10_restarts`: one whole plan, 10 restarts of iRprop- in
+//!   one batch, 100 iterations (no early stop: the worst case);
+//! - `plan/cem_same_budget`: CEM on the model with the same 1,000 forward
+//!   passes (50 x 20), no gradients;
+//! - `plan/sim_cem`: one sim-cem plan (24 x 8 simulated candidates) of a
+//!   sample of a small generated data set at 64x128.
+//!
+//! Threads: rayon's pool (`RAYON_NUM_THREADS`, default all cores).
+
+use burn::module::Module;
+use burn::prelude::*;
+use burn::tensor::Distribution;
+use criterion::{Criterion, criterion_group, criterion_main};
+use mandoline::dataset::{Dataset, GenerateConfig, GenerateOptions, ShardSelection, Split, generate};
+use mandoline::eval::{PlanOptions, PlannerKind, eval_plan};
+use mandoline::model::{ComposeConfig, NetworkConfig, PlaneGeometry};
+use mandoline::planner::{
+    CemConfig, IrpropConfig, cem, irprop_minus, model_gradient, model_loss, random_starts,
+};
+use mandoline::render::RendererChoice;
+use std::time::Duration;
+
+#[global_allocator]
+static ALLOC: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+fn config() -> NetworkConfig {
+    NetworkConfig::Compose(ComposeConfig {
+        channels: vec![16, 32, 64, 96],
+        geometry: Some(PlaneGeometry::default()),
+        ..ComposeConfig::default()
+    })
+}
+
+fn plans(c: &mut Criterion) {
+    let mut g = c.benchmark_group("plan");
+    g.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(30));
+    let device = Device::flex().autodiff();
+    let model = config().init_seeded(&device, 0).expect("valid");
+    let s0 = Tensor::<4>::random([1, 4, 64, 128], Distribution::Uniform(0.0, 1.0), &device);
+    let goal = Tensor::<4>::random([1, 4, 64, 128], Distribution::Uniform(0.0, 1.0), &device);
+    let prepared = model.prepare(s0.clone()).detach().repeat(10);
+    // No early stop: 100 iterations for every restart.
+    let cfg = IrpropConfig { patience: usize::MAX, ..IrpropConfig::default() };
+    g.bench_function("backprop_10_restarts", |b| {
+        b.iter(|| {
+            let mut f = model_gradient(&model, &prepared, &goal, &device);
+            irprop_minus(&mut f, random_starts(10, &[None; 8], 1), &[None; 8], &cfg).expect("plans")
+        })
+    });
+    let valid = model.valid();
+    let inner = device.clone().inner();
+    let (s0i, goal_i) = (s0.inner(), goal.inner());
+    let prepared_i = valid.prepare(s0i);
+    g.bench_function("cem_same_budget", |b| {
+        b.iter(|| {
+            let mut f = model_loss(&valid, &prepared_i, &goal_i, &inner);
+            cem(&mut f, &[None; 8], &CemConfig::default(), 1).expect("plans")
+        })
+    });
+    g.finish();
+}
+
+fn sim_cem(c: &mut Criterion) {
+    let base = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/cuts_64x128.ron"))
+        .expect("config");
+    let text = base.replace("samples: 2048", "samples: 24");
+    let cfg = GenerateConfig::parse(&text, "bench.ron").expect("valid");
+    let dir = tempfile::tempdir().expect("tmp");
+    let opts = GenerateOptions {
+        out_dir: dir.path().to_path_buf(),
+        jobs: 2,
+        shard: ShardSelection::default(),
+        renderer: RendererChoice::Auto,
+        preview_samples: 0,
+    };
+    generate(&cfg, &text, &opts, &|_| {}).expect("generates");
+    let data = Dataset::open(dir.path()).expect("opens");
+    let net = NetworkConfig::Paper(mandoline::model::EmdConfig::new().with_height(64).with_width(128));
+    let plan = PlanOptions {
+        planner: PlannerKind::SimCem,
+        split: Split::Train,
+        limit: Some(1),
+        ..Default::default()
+    };
+    let device = Device::flex().autodiff();
+    let mut g = c.benchmark_group("plan");
+    g.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(30));
+    g.bench_function("sim_cem", |b| {
+        b.iter(|| eval_plan(None, &net, &data, &plan, &device, &mut |_, _| {}).expect("plans"))
+    });
+    g.finish();
+}
+
+criterion_group!(benches, plans, sim_cem);
+criterion_main!(benches);

@@ -1,0 +1,446 @@
+//! Plans executed and scored (the paper's Table I): for each test sample,
+//! plan the cut from its initial state to its post-state, execute the plan
+//! in the simulator from the same initial state, and compare.
+//!
+//! - **Plan position error**: |planned - true| of x, y, z (metres) and yaw
+//!   (radians), min / max / mean over the samples.
+//! - **Executed-plan success** (DESIGN.md, "Metrics"): the executed plan's
+//!   pieces have the goal's volume fractions to within 0.05 each (sorted,
+//!   the same number of pieces), and its outcome image is closer (MSE) to
+//!   the goal than the initial state is.
+
+use super::{EvalError, Tally, replayed_state};
+use crate::dataset::{Counterfactual, Dataset, GenerateConfig, SampleMeta, Split, resimulate};
+use crate::manipulation::{Manipulation, Ranges};
+use crate::model::{MANIPULATION_DIM, Network, NetworkConfig};
+use crate::planner::{self, Candidate, CemConfig, Fixed, IrpropConfig, Plan, PlanError};
+use crate::render::{Lighting, RendererChoice, create_renderer};
+use crate::train::{Pairs, TrainError};
+use burn::prelude::*;
+use std::time::Instant;
+
+/// Which planner.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub enum PlannerKind {
+    /// Gradient descent through the model with iRprop-, batched restarts.
+    #[default]
+    Backprop,
+    /// The cross-entropy method on the model, the same number of forward passes.
+    Cem,
+    /// The cross-entropy method with the simulator in the loop: each
+    /// candidate is simulated and rendered, no model.
+    SimCem,
+}
+
+impl std::str::FromStr for PlannerKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "backprop" => Ok(Self::Backprop),
+            "cem" => Ok(Self::Cem),
+            "sim-cem" => Ok(Self::SimCem),
+            _ => Err(format!("unknown planner {s:?}: use backprop, cem or sim-cem")),
+        }
+    }
+}
+
+impl PlannerKind {
+    /// Its name as the command line writes it.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::Backprop => "backprop",
+            Self::Cem => "cem",
+            Self::SimCem => "sim-cem",
+        }
+    }
+}
+
+/// How to plan and evaluate.
+#[derive(Clone, Debug)]
+pub struct PlanOptions {
+    /// Which planner.
+    pub planner: PlannerKind,
+    /// The gradient planner's settings.
+    pub irprop: IrpropConfig,
+    /// CEM on the model.
+    pub cem: CemConfig,
+    /// CEM with the simulator in the loop (each evaluation is a simulation,
+    /// so its default budget is smaller: 24 x 8).
+    pub sim_cem: CemConfig,
+    /// Parameters held at the sample's true values (indices in
+    /// [`crate::manipulation::NAMES`] order), as the paper held some.
+    pub fix_true: Vec<usize>,
+    /// Seed of the starts and samples.
+    pub seed: u64,
+    /// Which split.
+    pub split: Split,
+    /// Plan only the first `limit` samples.
+    pub limit: Option<usize>,
+    /// Plan only the sample with this id (of any split).
+    pub only_id: Option<u64>,
+    /// Renderer of the simulations.
+    pub renderer: RendererChoice,
+}
+
+impl Default for PlanOptions {
+    fn default() -> Self {
+        Self {
+            planner: PlannerKind::Backprop,
+            irprop: IrpropConfig::default(),
+            cem: CemConfig::default(),
+            sim_cem: CemConfig { population: 24, elites: 6, iterations: 8, ..CemConfig::default() },
+            fix_true: Vec::new(),
+            seed: 0,
+            split: Split::Test,
+            limit: None,
+            only_id: None,
+            renderer: RendererChoice::Auto,
+        }
+    }
+}
+
+/// min / max / mean of a set of errors.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct Stats {
+    /// Smallest.
+    pub min: f64,
+    /// Largest.
+    pub max: f64,
+    /// Mean.
+    pub mean: f64,
+}
+
+impl Stats {
+    fn of(v: &[f64]) -> Self {
+        if v.is_empty() {
+            return Self::default();
+        }
+        Self {
+            min: v.iter().copied().fold(f64::INFINITY, f64::min),
+            max: v.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+            mean: v.iter().sum::<f64>() / v.len() as f64,
+        }
+    }
+}
+
+/// Table I: the position error per axis, metres.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct PositionError {
+    /// |Δx|.
+    pub x: Stats,
+    /// |Δy|.
+    pub y: Stats,
+    /// |Δz|.
+    pub z: Stats,
+}
+
+/// Median and 95th percentile, seconds.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct Seconds {
+    /// Median.
+    pub median: f64,
+    /// 95th percentile.
+    pub p95: f64,
+}
+
+/// One planned sample.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct PlannedSample {
+    /// Sample id.
+    pub id: u64,
+    /// Random cuts before the recorded one.
+    pub earlier_cuts: u32,
+    /// The recorded cut (board coordinates, metres, radians).
+    pub truth: [f64; MANIPULATION_DIM],
+    /// The plan, the same units.
+    pub plan: [f64; MANIPULATION_DIM],
+    /// The planner's loss at the plan.
+    pub loss: f32,
+    /// Wall time of planning, seconds.
+    pub seconds: f64,
+    /// Loss evaluations made.
+    pub evaluations: usize,
+    /// Whether the executed plan succeeded (`None`: the plan could not be
+    /// executed, the reason in `executed_note`).
+    pub success: Option<bool>,
+    /// MSE of the executed outcome to the goal, and of the initial state.
+    pub mse_executed_initial: Option<(f64, f64)>,
+    /// Why an execution failed or what it left.
+    pub executed_note: String,
+    /// The executed outcome as a state (not in the JSON report).
+    #[serde(skip)]
+    pub executed_state: Option<Vec<f32>>,
+}
+
+/// The report of `eval-plan`.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct PlanEval {
+    /// Planner name.
+    pub planner: String,
+    /// Samples planned.
+    pub samples: usize,
+    /// Table I, metres.
+    pub position_error_m: PositionError,
+    /// |Δyaw|, radians.
+    pub yaw_error_rad: Stats,
+    /// Executed-plan success over all samples (a plan that cannot be
+    /// executed counts as a failure).
+    pub executed_success: Tally,
+    /// The same for single cuts only.
+    pub executed_success_single: Tally,
+    /// And for sequential ones.
+    pub executed_success_sequential: Tally,
+    /// Plans that could not be executed (infeasible or missing every piece).
+    pub not_executable: usize,
+    /// Time per plan.
+    pub plan_seconds: Seconds,
+    /// Every sample.
+    pub per_sample: Vec<PlannedSample>,
+}
+
+fn mse(a: &[f32], b: &[f32]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| f64::from(x - y).powi(2)).sum::<f64>() / a.len().max(1) as f64
+}
+
+/// Whether two sets of piece volumes have the same fractions to within `tol`.
+pub fn volume_fractions_match(a: &[f64], b: &[f64], tol: f64) -> bool {
+    let frac = |v: &[f64]| {
+        let total: f64 = v.iter().sum();
+        let mut f: Vec<f64> = v.iter().map(|x| x / total.max(f64::MIN_POSITIVE)).collect();
+        f.sort_by(f64::total_cmp);
+        f
+    };
+    let (fa, fb) = (frac(a), frac(b));
+    fa.len() == fb.len() && fa.iter().zip(&fb).all(|(x, y)| (x - y).abs() <= tol)
+}
+
+/// What a simulated cut left: its outcome state and piece volumes, or
+/// `None` when the cut cannot be made.
+pub type Outcome = Option<(Vec<f32>, Vec<f64>)>;
+
+/// The simulator as a loss: each candidate (normalised by `ranges`) is
+/// simulated from the sample's initial state and its outcome compared with
+/// `goal` (MSE at the model's resolution). A cut that misses leaves the
+/// initial state; one that cannot be made scores infinity.
+pub struct SimLoss<'a> {
+    /// The data set's generation config.
+    pub cfg: &'a GenerateConfig,
+    /// The sample.
+    pub meta: &'a SampleMeta,
+    /// Its initial state.
+    pub initial: &'a [f32],
+    /// The goal state.
+    pub goal: &'a [f32],
+    /// Model resolution.
+    pub size: [usize; 2],
+    /// Depth normalisation.
+    pub depth: crate::model::DepthRange,
+    /// The renderer, reused.
+    pub renderer: Option<Box<dyn crate::render::Renderer>>,
+}
+
+impl SimLoss<'_> {
+    /// The outcome state of each cut (`None` when it cannot be made) and
+    /// the piece volumes it left.
+    pub fn outcomes(&mut self, cuts: &[Manipulation]) -> Result<Vec<Outcome>, String> {
+        let [h, w] = self.size;
+        let out = resimulate(self.cfg, self.meta, cuts, &mut self.renderer)?;
+        out.into_iter()
+            .map(|o| match o {
+                Counterfactual::Outcome(f, v) => {
+                    replayed_state(&f, h, w, &self.depth).map(|s| Some((s, v))).map_err(|e| e.to_string())
+                }
+                Counterfactual::Missed => Ok(Some((self.initial.to_vec(), self.meta.volumes_before.clone()))),
+                Counterfactual::Infeasible(..) => Ok(None),
+            })
+            .collect()
+    }
+
+    /// Each candidate's loss.
+    pub fn losses(&mut self, c: &[Candidate]) -> Result<Vec<f32>, String> {
+        let ranges = self.cfg.manipulation_ranges;
+        let cuts: Vec<Manipulation> = c.iter().map(|m| to_raw(&ranges, m)).collect();
+        let goal = self.goal;
+        Ok(self
+            .outcomes(&cuts)?
+            .iter()
+            .map(|o| o.as_ref().map_or(f32::INFINITY, |(s, _)| mse(s, goal) as f32))
+            .collect())
+    }
+}
+
+/// A normalised candidate in raw units.
+pub fn to_raw(ranges: &Ranges, c: &Candidate) -> Manipulation {
+    ranges.denormalize(c.map(f64::from))
+}
+
+/// Plans one sample (`k` in `pairs`): returns the plan.
+#[allow(clippy::too_many_arguments)]
+pub fn plan_sample(
+    model: Option<&Network>,
+    pairs: &Pairs,
+    k: usize,
+    sim: Option<&mut SimLoss<'_>>,
+    truth_normalised: &Candidate,
+    opts: &PlanOptions,
+    seed: u64,
+    device: &Device,
+) -> Result<Plan, EvalError> {
+    let mut fixed: Fixed = [None; MANIPULATION_DIM];
+    for &i in &opts.fix_true {
+        if i < MANIPULATION_DIM {
+            fixed[i] = Some(truth_normalised[i]);
+        }
+    }
+    let plan_err = |e: PlanError| EvalError::Config(e.to_string());
+    if opts.planner == PlannerKind::SimCem {
+        let sim = sim.ok_or_else(|| EvalError::Config("sim-cem needs the data set's simulator".into()))?;
+        let mut f =
+            |c: &[Candidate]| sim.losses(c).map_err(|message| PlanError::Config { field: "sim", message });
+        return planner::cem(&mut f, &fixed, &opts.sim_cem, seed).map_err(plan_err);
+    }
+    let model =
+        model.ok_or_else(|| EvalError::Config(format!("--planner {} needs --model", opts.planner.name())))?;
+    let (s0, s1, _) = pairs.batch(&[k], None, device);
+    match opts.planner {
+        PlannerKind::Backprop => {
+            let frozen = model.clone();
+            let prepared = frozen.prepare(s0).detach();
+            let starts = planner::random_starts(opts.irprop.restarts, &fixed, seed);
+            let prepared = prepared.repeat(opts.irprop.restarts);
+            let mut f = planner::model_gradient(&frozen, &prepared, &s1, device);
+            planner::irprop_minus(&mut f, starts, &fixed, &opts.irprop).map_err(plan_err)
+        }
+        PlannerKind::Cem | PlannerKind::SimCem => {
+            let inner = device.clone().inner();
+            let valid = model.valid();
+            let (s0, s1) = (s0.inner(), s1.inner());
+            let prepared = valid.prepare(s0);
+            let mut f = planner::model_loss(&valid, &prepared, &s1, &inner);
+            planner::cem(&mut f, &fixed, &opts.cem, seed).map_err(plan_err)
+        }
+    }
+}
+
+/// Plans every sample of the split (up to `opts.limit`), executes each plan
+/// in the simulator and scores it. `device` must be an autodiff device for
+/// the gradient planner. `on_sample(done, total)` reports progress.
+pub fn eval_plan(
+    model: Option<&Network>,
+    config: &NetworkConfig,
+    data: &Dataset,
+    opts: &PlanOptions,
+    device: &Device,
+    on_sample: &mut dyn FnMut(usize, usize),
+) -> Result<PlanEval, EvalError> {
+    let [h, w] = config.image_size();
+    let depth = config.depth();
+    let mut gen_cfg = GenerateConfig::parse(&data.manifest.config, "manifest.json")
+        .map_err(|e| EvalError::Config(e.to_string()))?;
+    gen_cfg.seed = data.manifest.seed;
+    let mut pairs = Pairs { height: h, width: w, ..Default::default() };
+    let mut samples = Vec::new();
+    let split = if opts.only_id.is_some() { None } else { Some(opts.split) };
+    for s in data.samples(split) {
+        let s = s.map_err(TrainError::from)?;
+        if opts.only_id.is_some_and(|id| id != s.meta.id) {
+            continue;
+        }
+        if opts.limit.is_some_and(|l| samples.len() >= l) {
+            break;
+        }
+        pairs.push(&s, &depth)?;
+        samples.push(s);
+    }
+    if pairs.is_empty() {
+        return Err(match opts.only_id {
+            Some(id) => EvalError::Config(format!("the data set has no sample with id {id}")),
+            None => EvalError::Empty(format!("{:?}", opts.split).to_lowercase()),
+        });
+    }
+    let mut renderer = Some(create_renderer(opts.renderer, Lighting::default())?);
+    let mut report =
+        PlanEval { planner: opts.planner.name().into(), samples: pairs.len(), ..Default::default() };
+    let ranges = gen_cfg.manipulation_ranges;
+    for (k, s) in samples.iter().enumerate() {
+        let truth = Manipulation::from_array(s.meta.cut.unwrap_or(s.manipulation.map(f64::from)));
+        let truth_n: Candidate = s.normalized;
+        let mut sim = SimLoss {
+            cfg: &gen_cfg,
+            meta: &s.meta,
+            initial: pairs.pre_state(k),
+            goal: pairs.post_state(k),
+            size: [h, w],
+            depth: depth.clone(),
+            renderer: renderer.take(),
+        };
+        let t = Instant::now();
+        let seed = crate::dataset::splitmix(opts.seed ^ s.meta.id);
+        let plan = plan_sample(model, &pairs, k, Some(&mut sim), &truth_n, opts, seed, device);
+        let seconds = t.elapsed().as_secs_f64();
+        let plan = plan?;
+        let planned = to_raw(&ranges, &plan.m);
+        // Execute the plan, and replay the true cut for the goal's pieces.
+        let executed =
+            sim.outcomes(&[truth, planned]).map_err(|message| EvalError::Replay { id: s.meta.id, message });
+        renderer = sim.renderer.take();
+        let executed = executed?;
+        let mut row = PlannedSample {
+            id: s.meta.id,
+            earlier_cuts: s.meta.earlier_cuts,
+            truth: truth.to_array(),
+            plan: planned.to_array(),
+            loss: plan.loss,
+            seconds,
+            evaluations: plan.evaluations,
+            success: None,
+            mse_executed_initial: None,
+            executed_note: String::new(),
+            executed_state: None,
+        };
+        let goal_volumes = match &executed[0] {
+            Some((_, v)) => v.clone(),
+            None => s.meta.volumes_after.clone(),
+        };
+        match &executed[1] {
+            Some((state, volumes)) => {
+                let goal = pairs.post_state(k);
+                let (e, i) = (mse(state, goal), mse(pairs.pre_state(k), goal));
+                let volumes_ok = volume_fractions_match(volumes, &goal_volumes, 0.05);
+                row.success = Some(volumes_ok && e < i);
+                row.mse_executed_initial = Some((e, i));
+                row.executed_note =
+                    format!("{} pieces{}", volumes.len(), if volumes_ok { "" } else { ", volumes differ" });
+                row.executed_state = Some(state.clone());
+            }
+            None => {
+                report.not_executable += 1;
+                row.success = Some(false);
+                row.executed_note = "the plan cannot be executed".into();
+            }
+        }
+        let ok = row.success == Some(true);
+        for t in [
+            Some(&mut report.executed_success),
+            (s.meta.earlier_cuts == 0).then_some(&mut report.executed_success_single),
+            (s.meta.earlier_cuts > 0).then_some(&mut report.executed_success_sequential),
+        ]
+        .into_iter()
+        .flatten()
+        {
+            t.judged += 1;
+            t.correct += usize::from(ok);
+        }
+        report.per_sample.push(row);
+        on_sample(k + 1, samples.len());
+    }
+    let err = |i: usize| report.per_sample.iter().map(|r| (r.plan[i] - r.truth[i]).abs()).collect::<Vec<_>>();
+    report.position_error_m =
+        PositionError { x: Stats::of(&err(0)), y: Stats::of(&err(1)), z: Stats::of(&err(2)) };
+    report.yaw_error_rad = Stats::of(&err(5));
+    let mut secs: Vec<f64> = report.per_sample.iter().map(|r| r.seconds).collect();
+    secs.sort_by(f64::total_cmp);
+    let pick = |q: f64| secs.get(((secs.len() as f64 - 1.0) * q).round() as usize).copied().unwrap_or(0.0);
+    report.plan_seconds = Seconds { median: pick(0.5), p95: pick(0.95) };
+    Ok(report)
+}

@@ -1,0 +1,373 @@
+//! Planning a cut: the manipulation `m` (normalised, `[-1, 1]^8`) whose
+//! predicted outcome from an initial state is closest to a goal state.
+//!
+//! - [`irprop_minus`]: the paper's planner, gradient descent with iRprop-
+//!   (Igel and Hüsken 2000): each coordinate keeps its own step, grown by
+//!   `eta_plus` while its gradient keeps its sign and shrunk by `eta_minus`
+//!   when it flips (and that gradient is then ignored once). All restarts
+//!   run as one batch; each stops after `patience` iterations without
+//!   improvement or `max_iterations` in all.
+//! - [`cem`]: the cross-entropy method on the same loss with the same
+//!   number of loss evaluations: a population drawn from a diagonal
+//!   Gaussian, refit to its elites each iteration.
+//!
+//! Both take the loss as a closure over a batch of candidates, so the same
+//! code plans with any network ([`model_loss`], [`model_gradient`]) or
+//! with the simulator itself in the loop (the `sim-cem` planner of the
+//! command line). Plans are clamped to `[-1, 1]` and any parameter can be
+//! held fixed. The module knows the model only; no ECS or physics type.
+
+use crate::model::{MANIPULATION_DIM, Network, Prepared};
+use burn::prelude::*;
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use rand_chacha::rand_core::SeedableRng;
+use serde::{Deserialize, Serialize};
+
+/// A candidate manipulation, normalised.
+pub type Candidate = [f32; MANIPULATION_DIM];
+
+/// Each candidate's loss and gradient.
+pub type LossAndGradient = Result<(Vec<f32>, Vec<Candidate>), PlanError>;
+
+/// Each candidate's loss.
+pub type Losses = Result<Vec<f32>, PlanError>;
+
+/// Errors of the planner.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum PlanError {
+    /// The planner's settings cannot be used.
+    #[error("planner setting `{field}`: {message}")]
+    Config {
+        /// The setting at fault.
+        field: &'static str,
+        /// What is wrong and how to fix it.
+        message: String,
+    },
+    /// The loss returned the wrong number of values.
+    #[error("the loss gave {got} values for {expected} candidates")]
+    LossShape {
+        /// Candidates evaluated.
+        expected: usize,
+        /// Values returned.
+        got: usize,
+    },
+}
+
+/// Settings of the gradient planner.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IrpropConfig {
+    /// Restarts, all in one batch.
+    pub restarts: usize,
+    /// Iterations at most per restart.
+    pub max_iterations: usize,
+    /// A restart stops after this many iterations without improvement.
+    pub patience: usize,
+    /// Step growth while a gradient keeps its sign.
+    pub eta_plus: f32,
+    /// Step shrink when it flips.
+    pub eta_minus: f32,
+    /// First step of every coordinate (normalised units).
+    pub step_initial: f32,
+    /// Smallest step.
+    pub step_min: f32,
+    /// Largest step.
+    pub step_max: f32,
+}
+
+impl Default for IrpropConfig {
+    fn default() -> Self {
+        Self {
+            restarts: 10,
+            max_iterations: 100,
+            patience: 25,
+            eta_plus: 1.2,
+            eta_minus: 0.5,
+            step_initial: 0.05,
+            step_min: 1e-5,
+            step_max: 0.5,
+        }
+    }
+}
+
+/// Settings of the cross-entropy method.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CemConfig {
+    /// Candidates drawn per iteration.
+    pub population: usize,
+    /// Best candidates the distribution is refit to.
+    pub elites: usize,
+    /// Iterations.
+    pub iterations: usize,
+    /// First standard deviation of every coordinate (normalised units).
+    pub std_initial: f32,
+    /// The deviation never shrinks below this.
+    pub std_min: f32,
+}
+
+impl Default for CemConfig {
+    /// 50 x 20 = 1,000 loss evaluations: the gradient planner's budget at
+    /// its defaults (10 restarts x 100 iterations).
+    fn default() -> Self {
+        Self { population: 50, elites: 8, iterations: 20, std_initial: 0.6, std_min: 0.01 }
+    }
+}
+
+impl CemConfig {
+    /// Checks the settings.
+    pub fn validate(&self) -> Result<(), PlanError> {
+        let bad = |field, message: String| Err(PlanError::Config { field, message });
+        if self.population == 0 || self.iterations == 0 {
+            return bad("population", "population and iterations must be at least 1".into());
+        }
+        if self.elites == 0 || self.elites > self.population {
+            return bad("elites", format!("{} must be in 1..={}", self.elites, self.population));
+        }
+        if !(self.std_initial > 0.0 && self.std_min >= 0.0 && self.std_min <= self.std_initial) {
+            return bad("std_initial", "needs std_initial > 0 and 0 <= std_min <= std_initial".into());
+        }
+        Ok(())
+    }
+}
+
+impl IrpropConfig {
+    /// Checks the settings.
+    pub fn validate(&self) -> Result<(), PlanError> {
+        let bad = |field, message: String| Err(PlanError::Config { field, message });
+        if self.restarts == 0 || self.max_iterations == 0 {
+            return bad("restarts", "restarts and max_iterations must be at least 1".into());
+        }
+        if !(self.eta_plus > 1.0 && self.eta_minus > 0.0 && self.eta_minus < 1.0) {
+            return bad(
+                "eta_plus",
+                format!("needs eta_plus > 1 > eta_minus > 0, got {} and {}", self.eta_plus, self.eta_minus),
+            );
+        }
+        if !(self.step_min > 0.0 && self.step_min <= self.step_initial && self.step_initial <= self.step_max)
+        {
+            return bad("step_initial", "needs 0 < step_min <= step_initial <= step_max".into());
+        }
+        Ok(())
+    }
+}
+
+/// Parameters held at given values (normalised), by index in
+/// [`crate::manipulation::NAMES`] order.
+pub type Fixed = [Option<f32>; MANIPULATION_DIM];
+
+fn apply(c: &mut Candidate, fixed: &Fixed) {
+    for (v, f) in c.iter_mut().zip(fixed) {
+        *v = f.unwrap_or(*v).clamp(-1.0, 1.0);
+    }
+}
+
+/// A plan and how it was found.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Plan {
+    /// The best candidate, normalised.
+    pub m: Candidate,
+    /// Its loss.
+    pub loss: f32,
+    /// Loss evaluations made (candidates scored), all restarts together.
+    pub evaluations: usize,
+    /// The best loss of each restart (CEM: of each iteration's population)
+    /// after each iteration.
+    pub traces: Vec<Vec<f32>>,
+}
+
+/// Uniform random starts in `[-1, 1]^8` from `seed`, with `fixed` applied.
+pub fn random_starts(n: usize, fixed: &Fixed, seed: u64) -> Vec<Candidate> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    (0..n)
+        .map(|_| {
+            let mut c: Candidate = std::array::from_fn(|_| rng.random_range(-1.0f32..=1.0));
+            apply(&mut c, fixed);
+            c
+        })
+        .collect()
+}
+
+/// Minimises `f` with iRprop- from `starts` (one restart each, all
+/// evaluated as one batch). `f` returns each candidate's loss and gradient.
+pub fn irprop_minus(
+    f: &mut dyn FnMut(&[Candidate]) -> LossAndGradient,
+    starts: Vec<Candidate>,
+    fixed: &Fixed,
+    cfg: &IrpropConfig,
+) -> Result<Plan, PlanError> {
+    cfg.validate()?;
+    let n = starts.len();
+    let mut m = starts;
+    m.iter_mut().for_each(|c| apply(c, fixed));
+    let mut step = vec![[cfg.step_initial; MANIPULATION_DIM]; n];
+    let mut prev = vec![[0.0f32; MANIPULATION_DIM]; n];
+    let mut best: Vec<(f32, Candidate)> = vec![(f32::INFINITY, [0.0; MANIPULATION_DIM]); n];
+    let mut stale = vec![0usize; n];
+    let mut active = vec![true; n];
+    let mut traces = vec![Vec::new(); n];
+    let mut evaluations = 0;
+    for _ in 0..cfg.max_iterations {
+        if !active.iter().any(|a| *a) {
+            break;
+        }
+        let (loss, grad) = f(&m)?;
+        if loss.len() != n || grad.len() != n {
+            return Err(PlanError::LossShape { expected: n, got: loss.len().min(grad.len()) });
+        }
+        evaluations += n;
+        for r in 0..n {
+            if !active[r] {
+                continue;
+            }
+            let l = if loss[r].is_finite() { loss[r] } else { f32::INFINITY };
+            if l < best[r].0 {
+                best[r] = (l, m[r]);
+                stale[r] = 0;
+            } else {
+                stale[r] += 1;
+            }
+            traces[r].push(best[r].0);
+            if stale[r] >= cfg.patience {
+                active[r] = false;
+                continue;
+            }
+            for i in 0..MANIPULATION_DIM {
+                let mut g = if fixed[i].is_some() || !grad[r][i].is_finite() { 0.0 } else { grad[r][i] };
+                let s = g * prev[r][i];
+                if s > 0.0 {
+                    step[r][i] = (step[r][i] * cfg.eta_plus).min(cfg.step_max);
+                } else if s < 0.0 {
+                    step[r][i] = (step[r][i] * cfg.eta_minus).max(cfg.step_min);
+                    g = 0.0;
+                }
+                if g != 0.0 {
+                    m[r][i] -= g.signum() * step[r][i];
+                }
+                prev[r][i] = g;
+            }
+            apply(&mut m[r], fixed);
+        }
+    }
+    let (loss, m) =
+        best.iter().copied().min_by(|a, b| a.0.total_cmp(&b.0)).unwrap_or((f32::INFINITY, [0.0; 8]));
+    Ok(Plan { m, loss, evaluations, traces })
+}
+
+/// Minimises `f` (each candidate's loss) with the cross-entropy method,
+/// seeded by `seed`. The mean starts at the centre of the ranges (or the
+/// fixed values).
+pub fn cem(
+    f: &mut dyn FnMut(&[Candidate]) -> Losses,
+    fixed: &Fixed,
+    cfg: &CemConfig,
+    seed: u64,
+) -> Result<Plan, PlanError> {
+    cfg.validate()?;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut mean: Candidate = [0.0; MANIPULATION_DIM];
+    apply(&mut mean, fixed);
+    let mut std = [cfg.std_initial; MANIPULATION_DIM];
+    let mut best = (f32::INFINITY, mean);
+    let mut trace = Vec::with_capacity(cfg.iterations);
+    let mut evaluations = 0;
+    for _ in 0..cfg.iterations {
+        let pop: Vec<Candidate> = (0..cfg.population)
+            .map(|_| {
+                let mut c: Candidate = std::array::from_fn(|i| mean[i] + std[i] * gaussian(&mut rng));
+                apply(&mut c, fixed);
+                c
+            })
+            .collect();
+        let loss = f(&pop)?;
+        if loss.len() != pop.len() {
+            return Err(PlanError::LossShape { expected: pop.len(), got: loss.len() });
+        }
+        evaluations += pop.len();
+        let mut order: Vec<usize> = (0..pop.len()).collect();
+        let key = |k: usize| if loss[k].is_finite() { loss[k] } else { f32::INFINITY };
+        order.sort_by(|a, b| key(*a).total_cmp(&key(*b)));
+        if key(order[0]) < best.0 {
+            best = (key(order[0]), pop[order[0]]);
+        }
+        trace.push(best.0);
+        let elites = &order[..cfg.elites];
+        for i in 0..MANIPULATION_DIM {
+            let mu = elites.iter().map(|&k| pop[k][i]).sum::<f32>() / elites.len() as f32;
+            let var = elites.iter().map(|&k| (pop[k][i] - mu).powi(2)).sum::<f32>() / elites.len() as f32;
+            mean[i] = mu;
+            std[i] = var.sqrt().max(cfg.std_min);
+        }
+        apply(&mut mean, fixed);
+    }
+    Ok(Plan { m: best.1, loss: best.0, evaluations, traces: vec![trace] })
+}
+
+/// A standard normal draw (Box-Muller).
+fn gaussian(rng: &mut ChaCha8Rng) -> f32 {
+    let u1: f32 = rng.random_range(f32::EPSILON..1.0);
+    let u2: f32 = rng.random_range(0.0..1.0);
+    (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
+}
+
+fn to_tensor(c: &[Candidate], device: &Device) -> Tensor<2> {
+    let flat: Vec<f32> = c.iter().flatten().copied().collect();
+    Tensor::from_data(TensorData::new(flat, [c.len(), MANIPULATION_DIM]), device)
+}
+
+fn rows(t: Tensor<2>) -> Vec<Candidate> {
+    let v = t.into_data().try_to_vec::<f32>().unwrap_or_default();
+    v.chunks(MANIPULATION_DIM)
+        .map(|c| std::array::from_fn(|i| c.get(i).copied().unwrap_or(f32::NAN)))
+        .collect()
+}
+
+/// The model's prediction loss and gradient for a batch of candidates from
+/// one initial state: MSE(pred(s0, m), goal). `prepared` is the initial
+/// state prepared once ([`Network::prepare`]); `goal` is `[1, 4, h, w]`.
+/// `device` must be an autodiff device.
+pub fn model_gradient<'a>(
+    model: &'a Network,
+    prepared: &'a Prepared,
+    goal: &'a Tensor<4>,
+    device: &'a Device,
+) -> impl FnMut(&[Candidate]) -> LossAndGradient + 'a {
+    move |c: &[Candidate]| {
+        let k = c.len();
+        let p = if prepared.batch() == k { prepared.clone() } else { prepared.repeat(k) };
+        let g = goal.clone().repeat_dim(0, k);
+        let (loss, grad) = model.manipulation_gradient(&p, to_tensor(c, device), g);
+        Ok((loss, rows(grad)))
+    }
+}
+
+/// The model's prediction loss (no gradient) for a batch of candidates.
+pub fn model_loss<'a>(
+    model: &'a Network,
+    prepared: &'a Prepared,
+    goal: &'a Tensor<4>,
+    device: &'a Device,
+) -> impl FnMut(&[Candidate]) -> Losses + 'a {
+    move |c: &[Candidate]| {
+        let k = c.len();
+        let p = if prepared.batch() == k { prepared.clone() } else { prepared.repeat(k) };
+        let pred = model.predict_prepared(&p, to_tensor(c, device));
+        let per = (pred - goal.clone().repeat_dim(0, k)).square().reshape([k as i32, -1]).mean_dim(1);
+        Ok(per.into_data().try_to_vec::<f32>().unwrap_or_default())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bad_settings_name_their_field() {
+        let e = IrpropConfig { eta_plus: 0.9, ..Default::default() }.validate().unwrap_err();
+        assert!(e.to_string().contains("eta_plus"), "{e}");
+        let e = CemConfig { elites: 60, ..Default::default() }.validate().unwrap_err();
+        assert!(e.to_string().contains("elites"), "{e}");
+    }
+}
