@@ -302,6 +302,14 @@ fn require(ok: bool, message: impl Into<String>) -> anyhow::Result<()> {
     if ok { Ok(()) } else { Err(BadInput(message.into()).into()) }
 }
 
+/// Writes `value` as pretty JSON to `path`, atomically, and says so.
+fn write_json(path: &Path, value: &impl serde::Serialize) -> anyhow::Result<()> {
+    let json = serde_json::to_string_pretty(value)?;
+    write_atomic(path, json.as_bytes()).with_context(|| format!("writing {}", path.display()))?;
+    println!("wrote {}", path.display());
+    Ok(())
+}
+
 /// The value, or a [`BadInput`] failure.
 fn require_some<T>(v: Option<T>, message: impl Into<String>) -> anyhow::Result<T> {
     v.ok_or_else(|| BadInput(message.into()).into())
@@ -797,9 +805,7 @@ fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
         }
     );
     if let Some(p) = &args.json {
-        let json = serde_json::to_string_pretty(&r)?;
-        write_atomic(p, json.as_bytes()).with_context(|| format!("writing {}", p.display()))?;
-        println!("wrote {}", p.display());
+        write_json(p, &r)?;
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -964,9 +970,7 @@ fn eval_plan(args: &EvalPlanArgs) -> anyhow::Result<ExitCode> {
     println!("  plans that could not be executed: {}", r.not_executable);
     println!("time per plan: median {:.2} s, p95 {:.2} s", r.plan_seconds.median, r.plan_seconds.p95);
     if let Some(p) = &args.json {
-        let json = serde_json::to_string_pretty(&r)?;
-        write_atomic(p, json.as_bytes()).with_context(|| format!("writing {}", p.display()))?;
-        println!("wrote {}", p.display());
+        write_json(p, &r)?;
     }
     Ok(ExitCode::SUCCESS)
 }

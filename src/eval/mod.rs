@@ -359,6 +359,38 @@ pub fn predict_states_with_masks(
     (out, masks)
 }
 
+/// What replaying samples needs: the data set's generation config (with
+/// its seed), the samples of `split` (all splits with `None`) as states at
+/// the network's size, up to `limit` of them, only `only_id` if given, and
+/// the samples themselves.
+pub(crate) fn replay_set(
+    data: &Dataset,
+    config: &NetworkConfig,
+    split: Option<Split>,
+    limit: Option<usize>,
+    only_id: Option<u64>,
+) -> Result<(GenerateConfig, Pairs, Vec<crate::dataset::Sample>), EvalError> {
+    let [height, width] = config.image_size();
+    let depth = config.depth();
+    let mut gen_cfg = GenerateConfig::parse(&data.manifest.config, "manifest.json")
+        .map_err(|e| EvalError::Config(e.to_string()))?;
+    gen_cfg.seed = data.manifest.seed;
+    let mut pairs = Pairs { height, width, ..Default::default() };
+    let mut samples = Vec::new();
+    for s in data.samples(split) {
+        let s = s.map_err(TrainError::from)?;
+        if only_id.is_some_and(|id| id != s.meta.id) {
+            continue;
+        }
+        if limit.is_some_and(|l| samples.len() >= l) {
+            break;
+        }
+        pairs.push(&s, &depth)?;
+        samples.push(s);
+    }
+    Ok((gen_cfg, pairs, samples))
+}
+
 /// Evaluates `model` on `data` as `opts` says. `on_sample` is called after
 /// each judged sample with (done, total).
 pub fn eval_predict(
@@ -371,21 +403,9 @@ pub fn eval_predict(
 ) -> Result<PredictEval, EvalError> {
     let [h, w] = config.image_size();
     let depth = config.depth();
-    let mut gen_cfg = GenerateConfig::parse(&data.manifest.config, "manifest.json")
-        .map_err(|e| EvalError::Config(e.to_string()))?;
-    gen_cfg.seed = data.manifest.seed;
-    let mut pairs = Pairs { height: h, width: w, ..Default::default() };
-    let mut metas = Vec::new();
-    let mut raw = Vec::new();
-    for s in data.samples(Some(opts.split)) {
-        let s = s.map_err(TrainError::from)?;
-        if opts.limit.is_some_and(|l| metas.len() >= l) {
-            break;
-        }
-        pairs.push(&s, &depth)?;
-        raw.push(s.manipulation);
-        metas.push(s.meta);
-    }
+    let (gen_cfg, pairs, samples) = replay_set(data, config, Some(opts.split), opts.limit, None)?;
+    let metas: Vec<_> = samples.iter().map(|s| s.meta.clone()).collect();
+    let raw: Vec<_> = samples.iter().map(|s| s.manipulation).collect();
     if pairs.is_empty() {
         return Err(EvalError::Empty(format!("{:?}", opts.split).to_lowercase()));
     }

@@ -15,7 +15,7 @@ use crate::manipulation::{Manipulation, Ranges};
 use crate::model::{MANIPULATION_DIM, Network, NetworkConfig};
 use crate::planner::{self, Candidate, CemConfig, Fixed, IrpropConfig, Plan, PlanError};
 use crate::render::{Lighting, RendererChoice, create_renderer};
-use crate::train::{Pairs, TrainError};
+use crate::train::Pairs;
 use burn::prelude::*;
 use std::time::Instant;
 
@@ -335,23 +335,8 @@ pub fn eval_plan(
 ) -> Result<PlanEval, EvalError> {
     let [h, w] = config.image_size();
     let depth = config.depth();
-    let mut gen_cfg = GenerateConfig::parse(&data.manifest.config, "manifest.json")
-        .map_err(|e| EvalError::Config(e.to_string()))?;
-    gen_cfg.seed = data.manifest.seed;
-    let mut pairs = Pairs { height: h, width: w, ..Default::default() };
-    let mut samples = Vec::new();
     let split = if opts.only_id.is_some() { None } else { Some(opts.split) };
-    for s in data.samples(split) {
-        let s = s.map_err(TrainError::from)?;
-        if opts.only_id.is_some_and(|id| id != s.meta.id) {
-            continue;
-        }
-        if opts.limit.is_some_and(|l| samples.len() >= l) {
-            break;
-        }
-        pairs.push(&s, &depth)?;
-        samples.push(s);
-    }
+    let (gen_cfg, pairs, samples) = super::replay_set(data, config, split, opts.limit, opts.only_id)?;
     if pairs.is_empty() {
         return Err(match opts.only_id {
             Some(id) => EvalError::Config(format!("the data set has no sample with id {id}")),

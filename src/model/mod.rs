@@ -554,20 +554,7 @@ impl Emd {
         m: Tensor<2>,
         goal: Tensor<4>,
     ) -> (Vec<f32>, Tensor<2>) {
-        let device = m.device();
-        let frozen = self.clone().no_grad();
-        let m = m.inner().autodiff().require_grad();
-        let c0 = c0.detach();
-        let k = m.dims()[0];
-        let pred = frozen.predict_from_latent(c0, m.clone());
-        // Per-candidate MSE; summed for the backward pass, so each
-        // candidate's gradient is that of its own loss.
-        let per = (pred - goal.detach()).square().reshape([k as i32, -1]).mean_dim(1);
-        let losses = per.clone().into_data().try_to_vec::<f32>().unwrap_or_default();
-        let grads = per.sum().backward();
-        let g =
-            m.grad(&grads).unwrap_or_else(|| Tensor::zeros([k, MANIPULATION_DIM], &device.clone().inner()));
-        (losses, g)
+        Network::Paper(self.clone()).manipulation_gradient(&Prepared::Latent(c0), m, goal)
     }
 }
 
