@@ -93,6 +93,10 @@ struct EvalPlanArgs {
     /// Plan only the first N samples of the split.
     #[arg(long)]
     limit: Option<usize>,
+    /// Cuts per goal: 1 (the sample's own cut), or k > 1 (it and k - 1 more, planned and
+    /// executed one at a time, each from the state the last one left).
+    #[arg(long, default_value_t = 1)]
+    steps: usize,
     /// Also write the report as JSON here.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -929,6 +933,8 @@ fn eval_plan(args: &EvalPlanArgs) -> anyhow::Result<ExitCode> {
     let data = Dataset::open(&a.common.data)?;
     let (model, config, mut opts) = planning(a, &data, &device)?;
     opts.limit = args.limit;
+    require(args.steps > 0 && args.steps <= 8, format!("--steps {}: give 1 to 8 cuts per goal", args.steps))?;
+    opts.steps = args.steps;
     let bar = indicatif::ProgressBar::new(0);
     if args.quiet {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
@@ -952,6 +958,12 @@ fn eval_plan(args: &EvalPlanArgs) -> anyhow::Result<ExitCode> {
     );
     if !opts.fix_true.is_empty() {
         println!("held at the true values: {}", a.fix.join(", "));
+    }
+    if r.steps > 1 {
+        println!(
+            "goals of {} cuts, planned and executed one at a time; Table I compares the first plan with the goal's first cut; {} goal(s) could not be made",
+            r.steps, r.goals_not_made
+        );
     }
     println!();
     println!("Table I (plan position error)      min        max       mean");

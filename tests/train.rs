@@ -329,6 +329,23 @@ fn planned_cuts_are_executed_and_scored() {
         serde_json::from_str(&std::fs::read_to_string(&json).expect("json")).expect("json");
     assert!(r["position_error_m"]["x"]["max"].as_f64().expect("x") < 1e-6, "{r}");
     assert_eq!(r["executed_success"]["correct"], 1, "{r}");
+    // A goal of two cuts: planned, executed, planned again from the new state.
+    let two = Command::new(bin)
+        .args(["eval-plan", "-q", "--limit", "2", "--steps", "2"])
+        .args(common)
+        .arg("--model")
+        .arg(&out)
+        .arg("--data")
+        .arg(data())
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .expect("runs");
+    assert!(two.status.success(), "{}", String::from_utf8_lossy(&two.stderr));
+    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).expect("json")).expect("json");
+    assert_eq!(r["steps"], 2);
+    let judged = r["executed_success"]["judged"].as_u64().expect("judged");
+    assert_eq!(judged + r["goals_not_made"].as_u64().expect("count"), 2, "{r}");
     // `plan` writes initial | goal | predicted | executed.
     let data_set = Dataset::open(data()).expect("opens");
     let id = data_set.samples(Some(Split::Train)).next().expect("a sample").expect("reads").meta.id;

@@ -377,48 +377,107 @@ pub fn resimulate(
     cuts: &[Manipulation],
     renderer: &mut Option<Box<dyn Renderer>>,
 ) -> Result<Vec<Counterfactual>, String> {
-    let mut out = Vec::with_capacity(cuts.len());
-    for m in cuts {
-        let (mut sim, mut rng, _) = build_world(cfg, meta.seed, renderer)?;
-        let result = (|| {
-            let earlier = prepare_initial_state(cfg, &mut rng, &mut sim)?;
-            if earlier != meta.earlier_cuts {
-                return Err(format!(
-                    "replay of sample {} made {earlier} earlier cuts, the sample records {}: the data set was made with another config or version",
-                    meta.id, meta.earlier_cuts
-                ));
-            }
-            // The recording captured the initial state, and a capture is
-            // one schedule update (one physics step): so does the replay.
-            sim.capture("pre").map_err(|e| format!("capture failed: {e}"))?;
-            Ok(match sim.cut(*m, cfg.settle_seconds) {
-                Err(Infeasible::Misses { .. }) => Counterfactual::Missed,
-                Err(e) => Counterfactual::Infeasible(e.kind(), e.to_string()),
-                Ok(o) if o.splits == 0 || o.refused > 0 => Counterfactual::Infeasible(
-                    "a piece would be a sliver or crumb",
-                    "the cut was refused (a sliver or crumb)".into(),
-                ),
-                Ok(_) => {
-                    let h = sim.report().health;
-                    // A piece off the board is an outcome; a failed simulation is not.
-                    if h.non_finite > 0 || h.too_fast > 0 || h.no_collider > 0 || h.below_board > 0 {
-                        Counterfactual::Infeasible(
-                            "the simulation failed (NaN, exploding speed, a degenerate piece or a piece inside the board)",
-                            format!("{:?}", h.notes),
-                        )
-                    } else {
-                        let frame =
-                            (*sim.capture("post").map_err(|e| format!("capture failed: {e}"))?).clone();
-                        let volumes = sim.fragments_on_board().iter().map(|(_, v, _)| *v).collect();
-                        Counterfactual::Outcome(frame, volumes)
-                    }
+    cuts.iter().map(|m| replay_sequence(cfg, meta, std::slice::from_ref(m), renderer)).collect()
+}
+
+/// Re-simulates sample `meta` from its initial state, makes `cuts` one
+/// after the other (each settled), and captures what they leave. A cut
+/// that misses leaves the state as it was; the first one that cannot be
+/// made ends the sequence as [`Counterfactual::Infeasible`]. `Missed`
+/// means no cut of the sequence cut anything.
+pub fn replay_sequence(
+    cfg: &GenerateConfig,
+    meta: &SampleMeta,
+    cuts: &[Manipulation],
+    renderer: &mut Option<Box<dyn Renderer>>,
+) -> Result<Counterfactual, String> {
+    let (mut sim, mut rng, _) = build_world(cfg, meta.seed, renderer)?;
+    let result = (|| {
+        replay_initial_state(cfg, meta, &mut rng, &mut sim)?;
+        let mut cut_any = false;
+        for m in cuts {
+            match sim.cut(*m, cfg.settle_seconds) {
+                Err(Infeasible::Misses { .. }) => {}
+                Err(e) => return Ok(Counterfactual::Infeasible(e.kind(), e.to_string())),
+                Ok(o) if o.splits == 0 || o.refused > 0 => {
+                    return Ok(Counterfactual::Infeasible(
+                        "a piece would be a sliver or crumb",
+                        "the cut was refused (a sliver or crumb)".into(),
+                    ));
                 }
-            })
-        })();
-        take_renderer(&mut sim, renderer);
-        out.push(result?);
+                Ok(_) => cut_any = true,
+            }
+        }
+        if !cut_any {
+            return Ok(Counterfactual::Missed);
+        }
+        let h = sim.report().health;
+        // A piece off the board is an outcome; a failed simulation is not.
+        if h.non_finite > 0 || h.too_fast > 0 || h.no_collider > 0 || h.below_board > 0 {
+            return Ok(Counterfactual::Infeasible(
+                "the simulation failed (NaN, exploding speed, a degenerate piece or a piece inside the board)",
+                format!("{:?}", h.notes),
+            ));
+        }
+        let frame = (*sim.capture("post").map_err(|e| format!("capture failed: {e}"))?).clone();
+        let volumes = sim.fragments_on_board().iter().map(|(_, v, _)| *v).collect();
+        Ok(Counterfactual::Outcome(frame, volumes))
+    })();
+    take_renderer(&mut sim, renderer);
+    result
+}
+
+/// The world of sample `meta` replayed to the state its recorded cut
+/// starts from, captured as the recording captured it.
+fn replay_initial_state(
+    cfg: &GenerateConfig,
+    meta: &SampleMeta,
+    rng: &mut ChaCha8Rng,
+    sim: &mut SceneRun,
+) -> Result<(), String> {
+    let earlier = prepare_initial_state(cfg, rng, sim)?;
+    if earlier != meta.earlier_cuts {
+        return Err(format!(
+            "replay of sample {} made {earlier} earlier cuts, the sample records {}: the data set was made with another config or version",
+            meta.id, meta.earlier_cuts
+        ));
     }
-    Ok(out)
+    // The recording captured the initial state, and a capture is one
+    // schedule update (one physics step): so does the replay.
+    sim.capture("pre").map_err(|e| format!("capture failed: {e}"))?;
+    Ok(())
+}
+
+/// A goal made by `k` cuts from sample `meta`'s initial state: its
+/// recorded cut, then `k - 1` more drawn as the data set draws cuts (a
+/// piece chosen by volume, the plane through its middle), seeded by
+/// `seed`. Returns the cuts; replay them with [`replay_sequence`].
+pub fn goal_cuts(
+    cfg: &GenerateConfig,
+    meta: &SampleMeta,
+    recorded: Manipulation,
+    k: usize,
+    seed: u64,
+    renderer: &mut Option<Box<dyn Renderer>>,
+) -> Result<Vec<Manipulation>, String> {
+    let (mut sim, mut rng, _) = build_world(cfg, meta.seed, renderer)?;
+    let result = (|| {
+        replay_initial_state(cfg, meta, &mut rng, &mut sim)?;
+        let mut cuts = vec![recorded];
+        sim.cut(recorded, cfg.settle_seconds).map_err(|e| format!("the recorded cut failed: {e}"))?;
+        let mut draw = ChaCha8Rng::seed_from_u64(seed);
+        while cuts.len() < k {
+            let m = draw_cut(cfg, &mut draw, &mut sim).ok_or("no feasible further cut for the goal")?;
+            let o = sim.cut(m, cfg.settle_seconds).map_err(|e| format!("a goal cut failed: {e}"))?;
+            if o.splits == 0 || o.refused > 0 {
+                return Err("a goal cut was refused".into());
+            }
+            cuts.push(m);
+        }
+        Ok(cuts)
+    })();
+    take_renderer(&mut sim, renderer);
+    result
 }
 
 fn run_draw(

@@ -10,12 +10,13 @@
 //!   the goal than the initial state is.
 
 use super::{EvalError, Tally, replayed_state};
-use crate::dataset::{Counterfactual, Dataset, GenerateConfig, SampleMeta, Split, resimulate};
+use crate::dataset::{
+    Counterfactual, Dataset, GenerateConfig, SampleMeta, Split, goal_cuts, replay_sequence,
+};
 use crate::manipulation::{Manipulation, Ranges};
 use crate::model::{MANIPULATION_DIM, Network, NetworkConfig};
 use crate::planner::{self, Candidate, CemConfig, Fixed, IrpropConfig, Plan, PlanError};
 use crate::render::{Lighting, RendererChoice, create_renderer};
-use crate::train::Pairs;
 use burn::prelude::*;
 use std::time::Instant;
 
@@ -78,6 +79,9 @@ pub struct PlanOptions {
     pub limit: Option<usize>,
     /// Plan only the sample with this id (of any split).
     pub only_id: Option<u64>,
+    /// Cuts that make the goal (1: the sample's own cut; k > 1: it and
+    /// k - 1 more, planned and executed one at a time with state feedback).
+    pub steps: usize,
     /// Renderer of the simulations.
     pub renderer: RendererChoice,
 }
@@ -94,6 +98,7 @@ impl Default for PlanOptions {
             split: Split::Test,
             limit: None,
             only_id: None,
+            steps: 1,
             renderer: RendererChoice::Auto,
         }
     }
@@ -152,11 +157,11 @@ pub struct PlannedSample {
     pub earlier_cuts: u32,
     /// The recorded cut (board coordinates, metres, radians).
     pub truth: [f64; MANIPULATION_DIM],
-    /// The plan, the same units.
+    /// The (first) plan, the same units.
     pub plan: [f64; MANIPULATION_DIM],
-    /// The planner's loss at the plan.
+    /// The planner's loss at the (last) plan.
     pub loss: f32,
-    /// Wall time of planning, seconds.
+    /// Wall time of planning and executing every step, seconds.
     pub seconds: f64,
     /// Loss evaluations made.
     pub evaluations: usize,
@@ -177,8 +182,12 @@ pub struct PlannedSample {
 pub struct PlanEval {
     /// Planner name.
     pub planner: String,
+    /// Cuts per goal.
+    pub steps: usize,
     /// Samples planned.
     pub samples: usize,
+    /// Samples whose goal of `steps` cuts could not be made (not judged).
+    pub goals_not_made: usize,
     /// Table I, metres.
     pub position_error_m: PositionError,
     /// |Δyaw|, radians.
@@ -218,10 +227,11 @@ pub fn volume_fractions_match(a: &[f64], b: &[f64], tol: f64) -> bool {
 /// `None` when the cut cannot be made.
 pub type Outcome = Option<(Vec<f32>, Vec<f64>)>;
 
-/// The simulator as a loss: each candidate (normalised by `ranges`) is
-/// simulated from the sample's initial state and its outcome compared with
+/// The simulator as a loss: each candidate (normalised by the data set's
+/// ranges) is simulated from the sample's initial state, after the cuts of
+/// `prefix` (the plans already executed), and its outcome compared with
 /// `goal` (MSE at the model's resolution). A cut that misses leaves the
-/// initial state; one that cannot be made scores infinity.
+/// state as it was; one that cannot be made scores infinity.
 pub struct SimLoss<'a> {
     /// The data set's generation config.
     pub cfg: &'a GenerateConfig,
@@ -230,7 +240,9 @@ pub struct SimLoss<'a> {
     /// Its initial state.
     pub initial: &'a [f32],
     /// The goal state.
-    pub goal: &'a [f32],
+    pub goal: Vec<f32>,
+    /// Cuts made before the candidate, in order.
+    pub prefix: Vec<Manipulation>,
     /// Model resolution.
     pub size: [usize; 2],
     /// Depth normalisation.
@@ -240,18 +252,25 @@ pub struct SimLoss<'a> {
 }
 
 impl SimLoss<'_> {
-    /// The outcome state of each cut (`None` when it cannot be made) and
-    /// the piece volumes it left.
-    pub fn outcomes(&mut self, cuts: &[Manipulation]) -> Result<Vec<Outcome>, String> {
+    /// What `cuts` made one after the other from the initial state leave.
+    pub fn sequence(&mut self, cuts: &[Manipulation]) -> Result<Outcome, String> {
         let [h, w] = self.size;
-        let out = resimulate(self.cfg, self.meta, cuts, &mut self.renderer)?;
-        out.into_iter()
-            .map(|o| match o {
-                Counterfactual::Outcome(f, v) => {
-                    replayed_state(&f, h, w, &self.depth).map(|s| Some((s, v))).map_err(|e| e.to_string())
-                }
-                Counterfactual::Missed => Ok(Some((self.initial.to_vec(), self.meta.volumes_before.clone()))),
-                Counterfactual::Infeasible(..) => Ok(None),
+        Ok(match replay_sequence(self.cfg, self.meta, cuts, &mut self.renderer)? {
+            Counterfactual::Outcome(f, v) => {
+                Some((replayed_state(&f, h, w, &self.depth).map_err(|e| e.to_string())?, v))
+            }
+            Counterfactual::Missed => Some((self.initial.to_vec(), self.meta.volumes_before.clone())),
+            Counterfactual::Infeasible(..) => None,
+        })
+    }
+
+    /// The outcome of each cut made after `prefix`.
+    pub fn outcomes(&mut self, cuts: &[Manipulation]) -> Result<Vec<Outcome>, String> {
+        cuts.iter()
+            .map(|m| {
+                let mut all = self.prefix.clone();
+                all.push(*m);
+                self.sequence(&all)
             })
             .collect()
     }
@@ -260,11 +279,10 @@ impl SimLoss<'_> {
     pub fn losses(&mut self, c: &[Candidate]) -> Result<Vec<f32>, String> {
         let ranges = self.cfg.manipulation_ranges;
         let cuts: Vec<Manipulation> = c.iter().map(|m| to_raw(&ranges, m)).collect();
-        let goal = self.goal;
-        Ok(self
-            .outcomes(&cuts)?
+        let outcomes = self.outcomes(&cuts)?;
+        Ok(outcomes
             .iter()
-            .map(|o| o.as_ref().map_or(f32::INFINITY, |(s, _)| mse(s, goal) as f32))
+            .map(|o| o.as_ref().map_or(f32::INFINITY, |(s, _)| mse(s, &self.goal) as f32))
             .collect())
     }
 }
@@ -274,14 +292,21 @@ pub fn to_raw(ranges: &Ranges, c: &Candidate) -> Manipulation {
     ranges.denormalize(c.map(f64::from))
 }
 
-/// Plans one sample (`k` in `pairs`): returns the plan.
+fn state_tensor(v: &[f32], h: usize, w: usize, device: &Device) -> Tensor<4> {
+    Tensor::from_data(TensorData::new(v.to_vec(), [1, crate::model::STATE_CHANNELS, h, w]), device)
+}
+
+/// Plans one cut from state `current` towards `goal` (flat states at the
+/// network's size): the plan, normalised. `fixed_at` holds the values of
+/// `opts.fix_true`'s parameters.
 #[allow(clippy::too_many_arguments)]
-pub fn plan_sample(
+pub fn plan_cut(
     model: Option<&Network>,
-    pairs: &Pairs,
-    k: usize,
+    current: &[f32],
+    goal: &[f32],
+    size: [usize; 2],
     sim: Option<&mut SimLoss<'_>>,
-    truth_normalised: &Candidate,
+    fixed_at: &Candidate,
     opts: &PlanOptions,
     seed: u64,
     device: &Device,
@@ -289,7 +314,7 @@ pub fn plan_sample(
     let mut fixed: Fixed = [None; MANIPULATION_DIM];
     for &i in &opts.fix_true {
         if i < MANIPULATION_DIM {
-            fixed[i] = Some(truth_normalised[i]);
+            fixed[i] = Some(fixed_at[i]);
         }
     }
     let plan_err = |e: PlanError| EvalError::Config(e.to_string());
@@ -301,30 +326,32 @@ pub fn plan_sample(
     }
     let model =
         model.ok_or_else(|| EvalError::Config(format!("--planner {} needs --model", opts.planner.name())))?;
-    let (s0, s1, _) = pairs.batch(&[k], None, device);
+    let [h, w] = size;
+    let (s0, s1) = (state_tensor(current, h, w, device), state_tensor(goal, h, w, device));
     match opts.planner {
         PlannerKind::Backprop => {
-            let frozen = model.clone();
-            let prepared = frozen.prepare(s0).detach();
+            let prepared = model.prepare(s0).detach().repeat(opts.irprop.restarts);
             let starts = planner::random_starts(opts.irprop.restarts, &fixed, seed);
-            let prepared = prepared.repeat(opts.irprop.restarts);
-            let mut f = planner::model_gradient(&frozen, &prepared, &s1, device);
+            let mut f = planner::model_gradient(model, &prepared, &s1, device);
             planner::irprop_minus(&mut f, starts, &fixed, &opts.irprop).map_err(plan_err)
         }
         PlannerKind::Cem | PlannerKind::SimCem => {
             let inner = device.clone().inner();
             let valid = model.valid();
-            let (s0, s1) = (s0.inner(), s1.inner());
-            let prepared = valid.prepare(s0);
-            let mut f = planner::model_loss(&valid, &prepared, &s1, &inner);
+            let prepared = valid.prepare(s0.inner());
+            let goal = s1.inner();
+            let mut f = planner::model_loss(&valid, &prepared, &goal, &inner);
             planner::cem(&mut f, &fixed, &opts.cem, seed).map_err(plan_err)
         }
     }
 }
 
 /// Plans every sample of the split (up to `opts.limit`), executes each plan
-/// in the simulator and scores it. `device` must be an autodiff device for
-/// the gradient planner. `on_sample(done, total)` reports progress.
+/// in the simulator and scores it. With `opts.steps = k > 1` the goal is
+/// the sample's recorded cut followed by `k - 1` more drawn cuts: plan one
+/// cut, execute it, plan again from the new state toward the same goal, `k`
+/// times, and judge the final state. `device` must be an autodiff device
+/// for the gradient planner. `on_sample(done, total)` reports progress.
 pub fn eval_plan(
     model: Option<&Network>,
     config: &NetworkConfig,
@@ -343,66 +370,113 @@ pub fn eval_plan(
             None => EvalError::Empty(format!("{:?}", opts.split).to_lowercase()),
         });
     }
+    if opts.steps == 0 {
+        return Err(EvalError::Config("steps must be at least 1".into()));
+    }
     let mut renderer = Some(create_renderer(opts.renderer, Lighting::default())?);
-    let mut report =
-        PlanEval { planner: opts.planner.name().into(), samples: pairs.len(), ..Default::default() };
+    let mut report = PlanEval {
+        planner: opts.planner.name().into(),
+        steps: opts.steps,
+        samples: pairs.len(),
+        ..Default::default()
+    };
     let ranges = gen_cfg.manipulation_ranges;
     for (k, s) in samples.iter().enumerate() {
         let truth = Manipulation::from_array(s.meta.cut.unwrap_or(s.manipulation.map(f64::from)));
-        let truth_n: Candidate = s.normalized;
+        let seed = crate::dataset::splitmix(opts.seed ^ s.meta.id);
+        let replay_err = |message| EvalError::Replay { id: s.meta.id, message };
+        let goal_cuts = if opts.steps == 1 {
+            vec![truth]
+        } else {
+            match goal_cuts(&gen_cfg, &s.meta, truth, opts.steps, seed, &mut renderer) {
+                Ok(c) => c,
+                Err(why) => {
+                    report.goals_not_made += 1;
+                    tracing::debug!(id = s.meta.id, %why, "no goal of {} cuts", opts.steps);
+                    continue;
+                }
+            }
+        };
         let mut sim = SimLoss {
             cfg: &gen_cfg,
             meta: &s.meta,
             initial: pairs.pre_state(k),
-            goal: pairs.post_state(k),
+            goal: Vec::new(),
+            prefix: Vec::new(),
             size: [h, w],
             depth: depth.clone(),
             renderer: renderer.take(),
         };
+        let goal = sim.sequence(&goal_cuts).map_err(replay_err);
+        let (goal, goal_volumes) = match goal {
+            Ok(Some(g)) => g,
+            Ok(None) => {
+                renderer = sim.renderer.take();
+                report.goals_not_made += 1;
+                continue;
+            }
+            Err(e) => return Err(e),
+        };
+        sim.goal = goal.clone();
         let t = Instant::now();
-        let seed = crate::dataset::splitmix(opts.seed ^ s.meta.id);
-        let plan = plan_sample(model, &pairs, k, Some(&mut sim), &truth_n, opts, seed, device);
+        let (mut current, mut volumes) = (pairs.pre_state(k).to_vec(), s.meta.volumes_before.clone());
+        let (mut first, mut loss, mut evaluations, mut executable) = (None, 0.0, 0, true);
+        for step in 0..opts.steps {
+            let fixed_at: Candidate = ranges.normalize(&goal_cuts[step]).map(|v| v as f32);
+            let plan = plan_cut(
+                model,
+                &current,
+                &goal,
+                [h, w],
+                Some(&mut sim),
+                &fixed_at,
+                opts,
+                seed ^ step as u64,
+                device,
+            );
+            let plan = plan?;
+            let planned = to_raw(&ranges, &plan.m);
+            first.get_or_insert(planned);
+            (loss, evaluations) = (plan.loss, evaluations + plan.evaluations);
+            let mut executed = sim.prefix.clone();
+            executed.push(planned);
+            match sim.sequence(&executed) {
+                Ok(Some((state, v))) => (current, volumes) = (state, v),
+                Ok(None) => {
+                    executable = false;
+                    break;
+                }
+                Err(e) => return Err(replay_err(e)),
+            }
+            sim.prefix = executed;
+        }
         let seconds = t.elapsed().as_secs_f64();
-        let plan = plan?;
-        let planned = to_raw(&ranges, &plan.m);
-        // Execute the plan, and replay the true cut for the goal's pieces.
-        let executed =
-            sim.outcomes(&[truth, planned]).map_err(|message| EvalError::Replay { id: s.meta.id, message });
         renderer = sim.renderer.take();
-        let executed = executed?;
+        let planned = first.unwrap_or_default();
         let mut row = PlannedSample {
             id: s.meta.id,
             earlier_cuts: s.meta.earlier_cuts,
             truth: truth.to_array(),
             plan: planned.to_array(),
-            loss: plan.loss,
+            loss,
             seconds,
-            evaluations: plan.evaluations,
-            success: None,
+            evaluations,
+            success: Some(false),
             mse_executed_initial: None,
             executed_note: String::new(),
             executed_state: None,
         };
-        let goal_volumes = match &executed[0] {
-            Some((_, v)) => v.clone(),
-            None => s.meta.volumes_after.clone(),
-        };
-        match &executed[1] {
-            Some((state, volumes)) => {
-                let goal = pairs.post_state(k);
-                let (e, i) = (mse(state, goal), mse(pairs.pre_state(k), goal));
-                let volumes_ok = volume_fractions_match(volumes, &goal_volumes, 0.05);
-                row.success = Some(volumes_ok && e < i);
-                row.mse_executed_initial = Some((e, i));
-                row.executed_note =
-                    format!("{} pieces{}", volumes.len(), if volumes_ok { "" } else { ", volumes differ" });
-                row.executed_state = Some(state.clone());
-            }
-            None => {
-                report.not_executable += 1;
-                row.success = Some(false);
-                row.executed_note = "the plan cannot be executed".into();
-            }
+        if executable {
+            let (e, i) = (mse(&current, &goal), mse(pairs.pre_state(k), &goal));
+            let volumes_ok = volume_fractions_match(&volumes, &goal_volumes, 0.05);
+            row.success = Some(volumes_ok && e < i);
+            row.mse_executed_initial = Some((e, i));
+            row.executed_note =
+                format!("{} pieces{}", volumes.len(), if volumes_ok { "" } else { ", volumes differ" });
+            row.executed_state = Some(current);
+        } else {
+            report.not_executable += 1;
+            row.executed_note = "a plan could not be executed".into();
         }
         let ok = row.success == Some(true);
         for t in [
