@@ -342,7 +342,8 @@ fn planned_cuts_are_executed_and_scored() {
         .output()
         .expect("runs");
     assert!(two.status.success(), "{}", String::from_utf8_lossy(&two.stderr));
-    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).expect("json")).expect("json");
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).expect("json")).expect("json");
     assert_eq!(r["steps"], 2);
     let judged = r["executed_success"]["judged"].as_u64().expect("judged");
     assert_eq!(judged + r["goals_not_made"].as_u64().expect("count"), 2, "{r}");

@@ -421,8 +421,8 @@ pub fn eval_plan(
         let t = Instant::now();
         let (mut current, mut volumes) = (pairs.pre_state(k).to_vec(), s.meta.volumes_before.clone());
         let (mut first, mut loss, mut evaluations, mut executable) = (None, 0.0, 0, true);
-        for step in 0..opts.steps {
-            let fixed_at: Candidate = ranges.normalize(&goal_cuts[step]).map(|v| v as f32);
+        for (step, goal_cut) in goal_cuts.iter().enumerate() {
+            let fixed_at: Candidate = ranges.normalize(goal_cut).map(|v| v as f32);
             let plan = plan_cut(
                 model,
                 &current,
