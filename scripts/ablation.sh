@@ -9,10 +9,11 @@
 #   scripts/ablation.sh ../data/cuts_64x128_20k ../runs/ablation 30 400
 #
 # Rows: the paper network; the compositing default; the default without
-# compositing, without skips, without the plane channels, and without the
-# change-weighted loss. Each row's cosine schedule spans the steps it makes
-# in MINUTES on 2 cores (measured step times below), so every row ends its
-# schedule near its budget.
+# compositing, without skips, without the plane channels, without the
+# change-weighted loss, and with the margin loss against the initial
+# state. Each row's cosine schedule spans the steps it makes in MINUTES on
+# 2 cores (measured step times below), so every row ends its schedule near
+# its budget.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${1:-../data/cuts_64x128_20k}
@@ -32,6 +33,7 @@ ROWS=(
   "no_skips|1.1|s/manipulation_blocks: 1,/manipulation_blocks: 1, skips: false,/"
   "no_plane_channels|1.25|s/manipulation_blocks: 1,/manipulation_blocks: 1, plane_channels: false,/"
   "no_change_weighting|1.35|s/change: 10.0/change: 0.0/"
+  "with_margin_loss|1.4|s/change_dilate_px: 2)/change_dilate_px: 2, margin: 1.0)/"
 )
 
 for row in "${ROWS[@]}"; do
