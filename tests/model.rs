@@ -380,3 +380,26 @@ fn the_margin_loss_is_zero_at_the_truth_and_counts_a_copy_of_the_initial_state()
     let same = margin_loss(s0.clone(), s0.clone(), s0.clone(), 0.5).into_scalar::<f32>();
     assert_eq!(same, 0.0);
 }
+
+#[test]
+fn the_shipped_default_model_loads_and_predicts() {
+    // assets/models/compose_64x128: the README's real run, so that predict,
+    // eval-predict and the planners work on a fresh clone.
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/models/compose_64x128");
+    let d = Device::flex();
+    let (model, cfg, info) = mandoline::train::load_model(&dir, &d).expect("the shipped model loads");
+    assert_eq!((model.kind(), cfg.image_size()), ("compose", [64, 128]));
+    assert!(info.step > 0);
+    let (s0, _) = {
+        let v: Vec<f32> = (0..4 * 64 * 128).map(|i| 0.3 + 0.4 * ((i % 97) as f32 / 96.0)).collect();
+        (Tensor::<4>::from_data(TensorData::new(v, [1, 4, 64, 128]), &d), ())
+    };
+    let m = Tensor::<2>::zeros([1, 8], &d);
+    let p = model.predict(s0, m).into_data().try_to_vec::<f32>().expect("f32");
+    assert!(p.iter().all(|v| v.is_finite() && (0.0..=1.0).contains(v)));
+    let bytes: u64 = std::fs::read_dir(&dir)
+        .expect("dir")
+        .map(|e| e.expect("entry").metadata().expect("meta").len())
+        .sum();
+    assert!(bytes < 20 << 20, "the shipped model is {bytes} bytes; keep it under 20 MB");
+}
