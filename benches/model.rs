@@ -124,7 +124,8 @@ fn plan_iteration(c: &mut Criterion) {
         let mut m = Tensor::<2>::random([10, MANIPULATION_DIM], Distribution::Uniform(-1.0, 1.0), &device);
         g.bench_function(format!("{h}x{w}_10_candidates"), |b| {
             b.iter(|| {
-                let (losses, grad) = model.manipulation_gradient(c0.clone(), m.clone(), goal.clone());
+                let (losses, grad) =
+                    model.manipulation_gradient(c0.clone(), m.clone(), goal.clone()).expect("gradient");
                 m = (m.clone().inner() - grad.mul_scalar(0.1)).autodiff();
                 losses
             })
@@ -175,7 +176,8 @@ fn compose_plan_iteration(c: &mut Criterion) {
     let mut m = Tensor::<2>::random([10, MANIPULATION_DIM], Distribution::Uniform(-1.0, 1.0), &device);
     g.bench_function(format!("{h}x{w}_10_candidates"), |b| {
         b.iter(|| {
-            let (losses, grad) = model.manipulation_gradient(&prepared, m.clone(), goal.clone());
+            let (losses, grad) =
+                model.manipulation_gradient(&prepared, m.clone(), goal.clone()).expect("gradient");
             m = (m.clone().inner() - grad.mul_scalar(0.1)).autodiff();
             losses
         })

@@ -7,12 +7,14 @@
 #
 #   scripts/ablation.sh [DATA] [OUT] [MINUTES] [LIMIT]
 #   scripts/ablation.sh ../data/cuts_64x128_20k ../runs/ablation 30 400
+#   MANDOLINE_BIN=../runs/bin/mandoline scripts/ablation.sh ...
 #
 # Rows: the paper network; the compositing default; the default without
 # compositing, without skips, without the plane channels, without the
 # change-weighted loss, and with the margin loss against the initial
 # state. Each row's cosine schedule spans the steps it makes in MINUTES on
-# 2 cores (measured step times below), so every row ends its schedule near
+# 2 cores (step times measured in the
+# real run and the 30-min paper row), so every row ends its schedule near
 # its budget.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -21,19 +23,23 @@ OUT=${2:-../runs/ablation}
 MINUTES=${3:-30}
 LIMIT=${4:-400}
 mkdir -p "$OUT"
-cargo build --release --quiet
-BIN=${CARGO_TARGET_DIR:-target}/release/mandoline
+# MANDOLINE_BIN runs a frozen copy of the binary, so that builds made
+# meanwhile cannot change the rows still to come.
+if [ -z "${MANDOLINE_BIN:-}" ]; then
+  cargo build --release --quiet
+fi
+BIN=${MANDOLINE_BIN:-${CARGO_TARGET_DIR:-target}/release/mandoline}
 BASE=scenes/train_compose_64x128.ron
 
 # name | seconds a step on 2 cores | sed edits of the base config
 ROWS=(
-  "paper|1.25|s/network: Compose((/network: Paper((channels: [32, 32, 64, 128, 256, 512, 512], strides: [1, 2, 2, 2, 2, 2, 2], /; s/        channels: \[16, 32, 64, 96\],//; s/        manipulation_blocks: 1,//; s/learning_rate: 0.001/learning_rate: 0.0003/; s/loss_weights: (s: 1.0, change: 10.0, change_dilate_px: 2)/loss_weights: (s: 1.0, c: 1.0, r: 1.0)/"
-  "compose|1.35|"
-  "no_compositing|1.35|s/manipulation_blocks: 1,/manipulation_blocks: 1, compose: false,/"
-  "no_skips|1.1|s/manipulation_blocks: 1,/manipulation_blocks: 1, skips: false,/"
-  "no_plane_channels|1.25|s/manipulation_blocks: 1,/manipulation_blocks: 1, plane_channels: false,/"
-  "no_change_weighting|1.35|s/change: 10.0/change: 0.0/"
-  "with_margin_loss|1.4|s/change_dilate_px: 2)/change_dilate_px: 2, margin: 1.0)/"
+  "paper|1.6|s/network: Compose((/network: Paper((channels: [32, 32, 64, 128, 256, 512, 512], strides: [1, 2, 2, 2, 2, 2, 2], /; s/        channels: \[16, 32, 64, 96\],//; s/        manipulation_blocks: 1,//; s/learning_rate: 0.001/learning_rate: 0.0003/; s/loss_weights: (s: 1.0, change: 10.0, change_dilate_px: 2)/loss_weights: (s: 1.0, c: 1.0, r: 1.0)/"
+  "compose|1.25|"
+  "no_compositing|1.25|s/manipulation_blocks: 1,/manipulation_blocks: 1, compose: false,/"
+  "no_skips|1.05|s/manipulation_blocks: 1,/manipulation_blocks: 1, skips: false,/"
+  "no_plane_channels|1.15|s/manipulation_blocks: 1,/manipulation_blocks: 1, plane_channels: false,/"
+  "no_change_weighting|1.25|s/change: 10.0/change: 0.0/"
+  "with_margin_loss|1.3|s/change_dilate_px: 2)/change_dilate_px: 2, margin: 1.0)/"
 )
 
 for row in "${ROWS[@]}"; do

@@ -72,6 +72,10 @@ struct PlannerArgs {
     /// Renderer of the simulations: auto, gpu or cpu.
     #[arg(long, default_value = "auto")]
     renderer: RendererChoice,
+    /// Search the whole box of ranges: do not check candidates against the
+    /// pieces (infeasible plans then fail when executed).
+    #[arg(long)]
+    no_feasibility: bool,
 }
 
 #[derive(clap::Args, Debug)]
@@ -856,6 +860,7 @@ fn planning(a: &PlannerArgs, data: &Dataset, device: &burn::prelude::Device) -> 
         seed: a.seed,
         split: a.common.split,
         renderer: a.renderer,
+        check_feasibility: !a.no_feasibility,
         ..Default::default()
     };
     opts.irprop.restarts = a.restarts;
@@ -968,9 +973,14 @@ fn eval_plan(args: &EvalPlanArgs) -> anyhow::Result<ExitCode> {
     println!();
     println!("Table I (plan position error)      min        max       mean");
     let p = &r.position_error_m;
-    for (n, s, unit) in
-        [("|dx| m", p.x, ""), ("|dy| m", p.y, ""), ("|dz| m", p.z, ""), ("|dyaw| rad", r.yaw_error_rad, "")]
-    {
+    for (n, s, unit) in [
+        ("|dx| m", p.x, ""),
+        ("|dy| m", p.y, ""),
+        ("|dz| m", p.z, ""),
+        ("|dyaw| rad", r.yaw_error_rad, ""),
+        ("true contact to plan plane m", r.plane_offset_m, ""),
+        ("plane angle rad", r.normal_angle_rad, ""),
+    ] {
         println!("{n:<28} {:>10.4} {:>10.4} {:>10.4}{unit}", s.min, s.max, s.mean);
     }
     let pct =
@@ -980,6 +990,14 @@ fn eval_plan(args: &EvalPlanArgs) -> anyhow::Result<ExitCode> {
     println!("  single cuts: {}", pct(&r.executed_success_single));
     println!("  sequential cuts: {}", pct(&r.executed_success_sequential));
     println!("  plans that could not be executed: {}", r.not_executable);
+    if opts.check_feasibility {
+        println!(
+            "  feasibility: {} candidate(s) refused before scoring; {} planning step(s) found no feasible cut",
+            r.infeasible_candidates, r.no_feasible_plan
+        );
+    } else {
+        println!("  feasibility: not checked (--no-feasibility)");
+    }
     println!("time per plan: median {:.2} s, p95 {:.2} s", r.plan_seconds.median, r.plan_seconds.p95);
     if let Some(p) = &args.json {
         write_json(p, &r)?;

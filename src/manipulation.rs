@@ -531,6 +531,35 @@ pub fn plan_cut(
     })
 }
 
+/// Everything [`plan_cut`] needs to judge cuts on one state: the pieces
+/// as they lie (board coordinates) and the knife and limits. A planner
+/// asks it about every candidate without touching the simulation.
+#[derive(Clone, Debug)]
+pub struct CutChecker {
+    /// The manipulation ranges.
+    pub ranges: Ranges,
+    /// The knife.
+    pub knife: KnifeSpec,
+    /// Thinnest piece a cut may leave, metres.
+    pub min_thickness: f64,
+    /// Each piece's id and closed mesh, board coordinates, in id order.
+    pub pieces: Vec<(u64, Mesh)>,
+}
+
+impl CutChecker {
+    /// Plans `m`'s stroke on the pieces, or says why it cannot be made.
+    pub fn check(&self, m: &Manipulation) -> Result<CutPlan, Infeasible> {
+        let views: Vec<FragmentView<'_>> =
+            self.pieces.iter().map(|(id, mesh)| FragmentView { id: *id, mesh }).collect();
+        plan_cut(m, &self.ranges, &self.knife, &views, self.min_thickness)
+    }
+
+    /// Whether `m` can be made and cuts something.
+    pub fn feasible(&self, m: &Manipulation) -> bool {
+        self.check(m).is_ok()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -207,11 +207,19 @@ fn setup_kitchen(mut commands: Commands, scene: Res<ActiveScene>, mut physics: R
     commands.spawn((Board, BodyHandle { body: board.0, collider: board.1 }));
 }
 
+/// Marks a fragment whose hull is degenerate: it got no body, and is not
+/// tried again every step (nor counted and logged again).
+#[derive(Component)]
+pub struct NoCollider;
+
+/// Fragments not yet given a body, nor found to have no hull.
+type Bodiless = (Without<BodyHandle>, Without<NoCollider>);
+
 fn init_fragment_bodies(
     mut commands: Commands,
     mut physics: ResMut<Physics>,
     mut health: ResMut<PhysicsHealth>,
-    new: Query<(Entity, &Fragment, &Pose, Option<&Velocity>), Without<BodyHandle>>,
+    new: Query<(Entity, &Fragment, &Pose, Option<&Velocity>), Bodiless>,
 ) {
     for (entity, fragment, pose, velocity) in &new {
         let velocity = velocity.copied().unwrap_or_default();
@@ -220,6 +228,7 @@ fn init_fragment_bodies(
                 commands.entity(entity).insert((handle, velocity));
             }
             None => {
+                commands.entity(entity).insert(NoCollider);
                 health.no_collider += 1;
                 health.notes.push(format!(
                     "fragment {} has no convex hull (degenerate); it does not move",
@@ -459,5 +468,48 @@ fn check_health(
                 tracing::warn!(fragment = %f.id, position = ?t, "physics fault: {what}");
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fragment::{FragmentId, Lineage};
+    use crate::mesh::{FaceTag, Mesh};
+    use std::sync::Arc;
+
+    /// A flat fragment (all vertices in one plane) has no convex hull. It is
+    /// counted and noted once, not again at every step.
+    #[test]
+    fn a_degenerate_fragment_is_counted_once() {
+        let mut world = World::new();
+        world.insert_resource(Physics::new(PhysicsSpec::default()));
+        world.init_resource::<PhysicsHealth>();
+        let flat = Mesh {
+            positions: vec![
+                DVec3::new(0.0, 0.0, 0.0),
+                DVec3::new(0.01, 0.0, 0.0),
+                DVec3::new(0.0, 0.01, 0.0),
+                DVec3::new(0.01, 0.01, 0.0),
+            ],
+            triangles: vec![[0, 1, 2], [2, 1, 3], [0, 2, 1], [2, 3, 1]],
+            tags: vec![FaceTag::Skin; 4],
+        };
+        let fragment = Fragment {
+            id: FragmentId(7),
+            mesh: Arc::new(flat),
+            volume: 0.0,
+            lineage: Lineage { parent: None, cut: None, ingredient: 0 },
+        };
+        world.spawn((fragment, Pose::default()));
+        let mut schedule = Schedule::default();
+        schedule.add_systems(init_fragment_bodies);
+        for _ in 0..5 {
+            schedule.run(&mut world);
+        }
+        let health = world.resource::<PhysicsHealth>();
+        assert_eq!(health.no_collider, 1, "{:?}", health.notes);
+        assert_eq!(health.notes.len(), 1, "{:?}", health.notes);
+        assert_eq!(world.query::<&NoCollider>().iter(&world).count(), 1);
     }
 }

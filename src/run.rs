@@ -2,21 +2,24 @@
 //! of what is left on the board.
 
 use crate::capture::RequestCapture;
-use crate::capture::{ActiveRenderer, CaptureLog, contact_sheet, encode_png, render_scene};
+use crate::capture::{
+    ActiveRenderer, CaptureLog, CaptureSettings, contact_sheet, depth_png, encode_png, render_scene, rgb_png,
+};
 use crate::cut::CutStats;
 use crate::export::{ExportError, ExportLog, ExportSettings, encode_scene, write_atomic};
 use crate::fragment::{Fragment, FragmentId, Material, Pose};
 use crate::kitchen::ActiveScene;
 use crate::knife::{KnifeMotion, RequestCut};
-use crate::manipulation::{Infeasible, Manipulation};
+use crate::manipulation::{CutChecker, Infeasible, Manipulation};
 use crate::mesh::Mesh;
+use crate::model::NetworkConfig;
 use crate::physics::{BoardContact, Physics, PhysicsHealth, SimClock, board_contact, support_penetration};
 use crate::plugin::MandolinePlugins;
 use crate::render::{
     CameraModel, Frame, Lighting, RenderError, RenderScene, Renderer, RendererChoice, create_renderer,
 };
-use crate::scene::{MAX_INGREDIENT_HEIGHT, Scene, SceneFile, Step, step_budget};
-use crate::script::{ScriptError, ScriptRunner, ScriptStatus};
+use crate::scene::{MAX_INGREDIENT_HEIGHT, PlanCutSpec, Scene, SceneFile, ScenePlanner, Step, step_budget};
+use crate::script::{PlanDriver, ScriptError, ScriptRunner, ScriptStatus};
 use bevy_app::App;
 use glam::DVec3;
 use std::path::PathBuf;
@@ -32,6 +35,51 @@ pub struct SceneRun {
     app: App,
     max_steps: u64,
     next_cut: u32,
+    /// Plans made at the script's PlanCut steps, in order. A second world
+    /// (a replay) makes these instead of planning again.
+    plans: Vec<Manipulation>,
+    /// A replay: it writes no files and plans nothing.
+    replay: bool,
+    /// What each PlanCut step did.
+    plan_reports: Vec<PlanCutReport>,
+}
+
+/// What a [`Step::PlanCut`] did, written as `<name>.json`.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct PlanCutReport {
+    /// Its name.
+    pub name: String,
+    /// Script step index.
+    pub step: usize,
+    /// The planner.
+    pub planner: String,
+    /// The cut that made the goal (board coordinates, metres, radians).
+    pub goal_cut: [f64; 8],
+    /// The cut planned and made, the same units.
+    pub plan: [f64; 8],
+    /// Distance from the goal cut's contact point to the planned plane, metres.
+    pub plane_offset_m: f64,
+    /// Angle between the goal's and the plan's cut planes, radians.
+    pub normal_angle_rad: f64,
+    /// The planner's loss at the plan.
+    pub loss: f32,
+    /// Loss evaluations (simulations for sim-cem).
+    pub evaluations: usize,
+    /// Candidates refused as cuts the knife cannot make.
+    pub infeasible_candidates: usize,
+    /// Wall time of planning, seconds.
+    pub plan_seconds: f64,
+    /// The goal's piece volumes, m^3, in id order.
+    pub goal_volumes_m3: Vec<f64>,
+    /// The executed plan's piece volumes, m^3.
+    pub executed_volumes_m3: Vec<f64>,
+    /// MSE (64x128 state, as the models see it) of the result to the goal.
+    pub mse_result_to_goal: f64,
+    /// The same for the initial state.
+    pub mse_initial_to_goal: f64,
+    /// Success (DESIGN.md, "Metrics"): the volume fractions match the goal's
+    /// to within 0.05 and the result is closer to the goal than the initial state.
+    pub success: bool,
 }
 
 /// Why a run stopped early.
@@ -134,7 +182,7 @@ impl SceneRun {
         out_dir: impl Into<PathBuf>,
         choice: RendererChoice,
     ) -> Result<Self, RenderError> {
-        let captures = scene.file.script.iter().any(|s| matches!(s, Step::Capture(_)));
+        let captures = scene.file.script.iter().any(|s| matches!(s, Step::Capture(_) | Step::PlanCut(_)));
         let renderer = if captures || choice == RendererChoice::Gpu {
             Some(create_renderer(choice, Lighting::default())?)
         } else {
@@ -149,13 +197,27 @@ impl SceneRun {
         let stroke = stroke_seconds(f);
         let budget: f64 = f.script.iter().map(|s| step_budget(s, f.physics.dt, stroke)).sum();
         let mut app = App::new();
-        app.add_plugins(MandolinePlugins::new(scene)).insert_resource(ExportSettings { out_dir });
+        app.add_plugins(MandolinePlugins::new(scene))
+            .insert_resource(ExportSettings { out_dir })
+            .insert_resource(PlanDriver);
         if let Some(r) = renderer {
             app.insert_resource(ActiveRenderer(r));
         }
         app.finish();
         app.cleanup();
-        Self { app, max_steps: budget as u64 + 10, next_cut: script_cuts }
+        Self {
+            app,
+            max_steps: budget as u64 + 10,
+            next_cut: script_cuts,
+            plans: Vec::new(),
+            replay: false,
+            plan_reports: Vec::new(),
+        }
+    }
+
+    /// What the script's PlanCut steps did so far.
+    pub fn plan_reports(&self) -> &[PlanCutReport] {
+        &self.plan_reports
     }
 
     /// The app, for inspection or for adding systems.
@@ -182,6 +244,11 @@ impl SceneRun {
         loop {
             self.app.update();
             steps += 1;
+            let pending = self.app.world().resource::<ScriptRunner>().pending_plan();
+            if let Some((step, spec)) = pending {
+                let result = self.plan_step(step, &spec);
+                self.app.world_mut().resource_mut::<ScriptRunner>().plan_done(result);
+            }
             let (at, total) = self.progress();
             on_step(at, total);
             let status = self.app.world().resource::<ScriptRunner>().status.clone();
@@ -209,6 +276,9 @@ impl SceneRun {
     /// Writes every capture of the run into `contact_sheet.png` in the output
     /// folder (nothing when there was no capture).
     fn write_contact_sheet(&mut self) -> Result<(), RunError> {
+        if self.replay {
+            return Ok(());
+        }
         let world = self.app.world_mut();
         let log = world.resource::<CaptureLog>();
         let frames: Vec<&Frame> = log.frames.iter().map(|(_, f)| f.as_ref()).collect();
@@ -312,6 +382,20 @@ impl SceneRun {
         list
     }
 
+    /// A [`CutChecker`] for the pieces as they lie now: judges candidate
+    /// cuts exactly as the knife will, without touching the world.
+    pub fn cut_checker(&mut self) -> CutChecker {
+        let pieces =
+            self.fragments_on_board().into_iter().map(|(id, _, mesh)| (u64::from(id.0), mesh)).collect();
+        let file = &self.app.world().resource::<ActiveScene>().0.file;
+        CutChecker {
+            ranges: file.manipulation_ranges,
+            knife: file.knife,
+            min_thickness: file.physics.min_piece.thickness,
+            pieces,
+        }
+    }
+
     /// Writes the fragments as they are now to `path` (`.glb`), atomically.
     pub fn export(&mut self, path: &std::path::Path) -> Result<(), ExportError> {
         let world = self.app.world_mut();
@@ -375,5 +459,314 @@ impl SceneRun {
             captures: world.resource::<CaptureLog>().written.clone(),
             renderer: world.resource::<CaptureLog>().renderer.clone(),
         }
+    }
+}
+
+/// The models' view of a frame for PlanCut: 64x128 (the shipped model's
+/// size), depth normalised as in training.
+const PLAN_STATE: [usize; 2] = [64, 128];
+
+impl SceneRun {
+    /// Runs the PlanCut at script step `step` (see [`Step::PlanCut`]). In a
+    /// replay it makes the plan recorded by the live run, the same way.
+    fn plan_step(&mut self, step: usize, spec: &PlanCutSpec) -> Result<(), ScriptError> {
+        let err = |message: String| ScriptError::Plan { step, message };
+        let ordinal = {
+            let scene = &self.app.world().resource::<ActiveScene>().0;
+            scene.file.script[..step].iter().filter(|s| matches!(s, Step::PlanCut(_))).count()
+        };
+        if self.replay {
+            let m = *self.plans.get(ordinal).ok_or_else(|| err("a replay has no plan to make".into()))?;
+            self.capture(&format!("{}_initial", spec.name))?;
+            self.cut(m, spec.settle_seconds).map_err(|reason| ScriptError::Infeasible { step, reason })?;
+            self.capture(&format!("{}_result", spec.name))?;
+            return Ok(());
+        }
+        let scene = self.app.world().resource::<ActiveScene>().0.clone();
+        let out_dir = self.app.world().resource::<ExportSettings>().out_dir.clone();
+        let initial = self.capture(&format!("{}_initial", spec.name))?;
+        let checker = self.cut_checker();
+        let mut renderer = self.app.world_mut().remove_resource::<ActiveRenderer>().map(|r| r.0);
+        let result = (|| {
+            let mut replays = Replays { scene: &scene, step, plans: &self.plans, renderer: &mut renderer };
+            // The goal, from the current state in a second world; that world's
+            // initial state must be this one.
+            let (start, goal, goal_volumes) =
+                replays.outcome(Some(spec.goal_cut), spec.settle_seconds)?.ok_or_else(|| {
+                    "the goal cut misses every piece: it would leave the state as it is".to_string()
+                })?;
+            if start.rgb != initial.rgb || start.depth != initial.depth {
+                return Err("the second world did not reach the state this one is in (the scene does not replay deterministically)".to_string());
+            }
+            let (model, config, device) = match &spec.model {
+                Some(rel) => {
+                    let dir = scene.path.parent().unwrap_or(std::path::Path::new(".")).join(rel);
+                    let device = burn::prelude::Device::flex().autodiff();
+                    let (m, c, _) = crate::train::load_model(&dir, &device)
+                        .map_err(|e| format!("model {}: {e}", dir.display()))?;
+                    check_model_matches(&c, &scene.file)?;
+                    (Some(m), c, device)
+                }
+                None => (
+                    None,
+                    NetworkConfig::Paper(crate::model::EmdConfig::new()),
+                    burn::prelude::Device::flex(),
+                ),
+            };
+            let [h, w] = if model.is_some() { config.image_size() } else { PLAN_STATE };
+            let depth = config.depth();
+            let state = |f: &Frame| crate::eval::replayed_state(f, h, w, &depth).map_err(|e| e.to_string());
+            let (s0, s1): (Vec<f32>, Vec<f32>) = (state(&initial)?, state(&goal)?);
+            let ranges = scene.file.manipulation_ranges;
+            let mut fixed_at = [0.0f32; 8];
+            for (v, n) in fixed_at.iter_mut().zip(ranges.normalize(&spec.goal_cut)) {
+                *v = n as f32;
+            }
+            let opts = crate::eval::PlanOptions {
+                planner: match spec.planner {
+                    ScenePlanner::Backprop => crate::eval::PlannerKind::Backprop,
+                    ScenePlanner::Cem => crate::eval::PlannerKind::Cem,
+                    ScenePlanner::SimCem => crate::eval::PlannerKind::SimCem,
+                },
+                fix_true: spec
+                    .fix
+                    .iter()
+                    .filter_map(|n| crate::manipulation::NAMES.iter().position(|m| m == n))
+                    .collect(),
+                ..Default::default()
+            };
+            let t = std::time::Instant::now();
+            let mut sim = |c: &[crate::planner::Candidate]| -> Result<Vec<f32>, String> {
+                c.iter()
+                    .map(|m| {
+                        let cut = ranges.denormalize(m.map(f64::from));
+                        Ok(match replays.outcome(Some(cut), spec.settle_seconds)? {
+                            Some((_, f, _)) => mse(&state(&f)?, &s1) as f32,
+                            None => mse(&s0, &s1) as f32,
+                        })
+                    })
+                    .collect()
+            };
+            let plan = crate::eval::plan::plan_cut(
+                model.as_ref(),
+                &s0,
+                &s1,
+                [h, w],
+                Some(&mut sim),
+                Some(&checker),
+                &fixed_at,
+                &opts,
+                spec.seed,
+                &device,
+            )
+            .map_err(|e| e.to_string())?;
+            let plan_seconds = t.elapsed().as_secs_f64();
+            let planned = ranges.denormalize(plan.m.map(f64::from));
+            let predicted = match &model {
+                Some(m) => {
+                    let inner = device.clone().inner();
+                    let st = |v: &[f32]| {
+                        burn::prelude::Tensor::<4>::from_data(
+                            burn::prelude::TensorData::new(v.to_vec(), [1, 4, h, w]),
+                            &inner,
+                        )
+                    };
+                    let mt = burn::prelude::Tensor::<2>::from_data(
+                        burn::prelude::TensorData::new(plan.m.to_vec(), [1, 8]),
+                        &inner,
+                    );
+                    Some(
+                        burn::module::Module::valid(m)
+                            .predict(st(&s0), mt)
+                            .into_data()
+                            .try_to_vec::<f32>()
+                            .map_err(|e| format!("{e:?}"))?,
+                    )
+                }
+                None => None,
+            };
+            Ok(Planned {
+                plan,
+                seconds: plan_seconds,
+                cut: planned,
+                goal,
+                goal_volumes,
+                s0,
+                s1,
+                predicted,
+                size: [h, w],
+                depth,
+            })
+        })();
+        if let Some(r) = renderer {
+            self.app.insert_resource(ActiveRenderer(r));
+        }
+        let Planned {
+            plan,
+            seconds: plan_seconds,
+            cut: planned,
+            goal,
+            goal_volumes,
+            s0,
+            s1,
+            predicted,
+            size: [h, w],
+            depth,
+        } = result.map_err(err)?;
+        self.cut(planned, spec.settle_seconds).map_err(|reason| ScriptError::Infeasible { step, reason })?;
+        let result = self.capture(&format!("{}_result", spec.name))?;
+        self.plans.push(planned);
+        let executed_volumes: Vec<f64> = self.fragments_on_board().iter().map(|(_, v, _)| *v).collect();
+        let s_result = crate::eval::replayed_state(&result, h, w, &depth).map_err(|e| err(e.to_string()))?;
+        let (e, i) = (mse(&s_result, &s1), mse(&s0, &s1));
+        let report = PlanCutReport {
+            name: spec.name.clone(),
+            step,
+            planner: format!("{:?}", spec.planner),
+            goal_cut: spec.goal_cut.to_array(),
+            plan: planned.to_array(),
+            plane_offset_m: planned.plane().distance(spec.goal_cut.contact()).abs(),
+            normal_angle_rad: planned.plane().normal.dot(spec.goal_cut.plane().normal).abs().min(1.0).acos(),
+            loss: plan.loss,
+            evaluations: plan.evaluations,
+            infeasible_candidates: plan.infeasible,
+            plan_seconds,
+            success: crate::eval::plan::volume_fractions_match(&executed_volumes, &goal_volumes, 0.05)
+                && e < i,
+            goal_volumes_m3: goal_volumes,
+            executed_volumes_m3: executed_volumes,
+            mse_result_to_goal: e,
+            mse_initial_to_goal: i,
+        };
+        // The figure and the report beside the captures.
+        let blank = vec![1.0f32; s0.len()];
+        let states = [&s0[..], &s1[..], predicted.as_deref().unwrap_or(&blank), &s_result[..]];
+        let fig = crate::eval::state_row_figure(
+            &states,
+            &[
+                "initial",
+                "goal",
+                if predicted.is_some() { "predicted" } else { "predicted (no model)" },
+                "executed",
+            ],
+            h,
+            w,
+        );
+        let files = [
+            (format!("{}_goal.png", spec.name), rgb_png(&goal)),
+            (format!("{}_goal_depth.png", spec.name), depth_png(&goal)),
+            (format!("{}.png", spec.name), encode_png(&fig)),
+            (format!("{}.json", spec.name), serde_json::to_vec_pretty(&report).map_err(|e| e.to_string())),
+        ];
+        for (file, bytes) in files {
+            let path = out_dir.join(&file);
+            bytes
+                .and_then(|b| write_atomic(&path, &b).map_err(|e| e.to_string()))
+                .map_err(|m| err(format!("writing {}: {m}", path.display())))?;
+            self.app.world_mut().resource_mut::<CaptureLog>().written.push(path);
+        }
+        tracing::info!(
+            step,
+            plane_offset_m = report.plane_offset_m,
+            success = report.success,
+            "PlanCut {}: planned in {:.2} s",
+            spec.name,
+            plan_seconds
+        );
+        self.plan_reports.push(report);
+        Ok(())
+    }
+}
+
+fn mse(a: &[f32], b: &[f32]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| f64::from(x - y).powi(2)).sum::<f64>() / a.len().max(1) as f64
+}
+
+/// A model plans in the camera and ranges it was trained with: refuse a
+/// scene whose camera or ranges differ.
+fn check_model_matches(config: &NetworkConfig, file: &SceneFile) -> Result<(), String> {
+    let NetworkConfig::Compose(c) = config else {
+        return Ok(());
+    };
+    let Some(trained) = &c.geometry else {
+        return Ok(());
+    };
+    let [h, w] = config.image_size();
+    let camera = CameraModel::from_spec(&file.camera, &file.kitchen).with_resolution(h as u32, w as u32);
+    let here = crate::model::PlaneGeometry::new(&camera, &file.kitchen, &file.manipulation_ranges);
+    let close = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-4);
+    let same = close(&here.eye_m, &trained.eye_m)
+        && close(&here.forward, &trained.forward)
+        && close(&here.tan_half, &trained.tan_half)
+        && here.ranges.iter().zip(&trained.ranges).all(|(a, b)| close(a, b));
+    if same {
+        Ok(())
+    } else {
+        Err(format!(
+            "the model was trained with another camera or other manipulation ranges (camera at {:?} m, ranges {:?}); the scene has its camera at {:?} m and ranges {:?}: use the data set's camera, kitchen and manipulation_ranges in the scene, or plan with SimCem",
+            trained.eye_m, trained.ranges, here.eye_m, here.ranges
+        ))
+    }
+}
+
+/// A replay's start, what the cut left, and the piece volumes (m^3); `None`
+/// when the cut missed.
+type ReplayOutcome = Option<(Arc<Frame>, Arc<Frame>, Vec<f64>)>;
+
+/// What a PlanCut planned, before the plan is made.
+struct Planned {
+    plan: crate::planner::Plan,
+    seconds: f64,
+    cut: Manipulation,
+    goal: Arc<Frame>,
+    goal_volumes: Vec<f64>,
+    s0: Vec<f32>,
+    s1: Vec<f32>,
+    predicted: Option<Vec<f32>>,
+    size: [usize; 2],
+    depth: crate::model::DepthRange,
+}
+
+/// Second worlds: the scene replayed up to a PlanCut step (its captures and
+/// exports left out, earlier plans made as recorded), then one cut.
+struct Replays<'a> {
+    scene: &'a Scene,
+    step: usize,
+    plans: &'a [Manipulation],
+    renderer: &'a mut Option<Box<dyn Renderer>>,
+}
+
+impl Replays<'_> {
+    /// The replayed start, what `cut` leaves (after settling) and the piece
+    /// volumes; `None` if the cut misses every piece. Errors are strings
+    /// (the PlanCut step's message).
+    fn outcome(&mut self, cut: Option<Manipulation>, settle: f64) -> Result<ReplayOutcome, String> {
+        let mut scene = self.scene.clone();
+        scene.file.script = self.scene.file.script[..self.step]
+            .iter()
+            .filter(|s| !matches!(s, Step::Capture(_) | Step::Export(_)))
+            .cloned()
+            .collect();
+        let mut run = SceneRun::build(scene, std::env::temp_dir(), self.renderer.take());
+        run.replay = true;
+        run.plans = self.plans.to_vec();
+        run.app.insert_resource(CaptureSettings { write_files: false, keep_frames: true });
+        let result = (|| {
+            run.run(|_, _| {}).map_err(|e| format!("the second world failed: {e}"))?;
+            let start = run.capture("start").map_err(|e| e.to_string())?;
+            let Some(cut) = cut else {
+                return Ok(Some((start.clone(), start, Vec::new())));
+            };
+            match run.cut(cut, settle) {
+                Ok(_) => {}
+                Err(Infeasible::Misses { .. }) => return Ok(None),
+                Err(e) => return Err(format!("the cut cannot be made: {e}")),
+            }
+            let end = run.capture("end").map_err(|e| e.to_string())?;
+            let volumes = run.fragments_on_board().iter().map(|(_, v, _)| *v).collect();
+            Ok(Some((start, end, volumes)))
+        })();
+        *self.renderer = run.app.world_mut().remove_resource::<ActiveRenderer>().map(|r| r.0);
+        result
     }
 }

@@ -70,6 +70,14 @@ pub enum ScriptError {
         /// What went wrong.
         message: String,
     },
+    /// A planned cut could not be planned or made.
+    #[error("script[{step}]: PlanCut: {message}")]
+    Plan {
+        /// Step index.
+        step: usize,
+        /// What went wrong and how to fix it.
+        message: String,
+    },
     /// A data-set generation failed.
     #[error("script[{step}]: data generation failed: {message}")]
     Generate {
@@ -115,7 +123,15 @@ enum Waiting {
         until: f64,
     },
     Generate,
+    Plan,
 }
+
+/// Present when something drives [`Step::PlanCut`] steps (SceneRun inserts
+/// it): planning needs a second world, which the schedule cannot build
+/// from inside. Without it a PlanCut step fails with a clear error rather
+/// than wait forever.
+#[derive(Resource, Clone, Copy, Debug, Default)]
+pub struct PlanDriver;
 
 /// The script and its progress.
 #[derive(Resource, Clone, Debug, Default)]
@@ -143,6 +159,27 @@ impl ScriptRunner {
     pub fn is_done(&self) -> bool {
         self.status != ScriptStatus::Running
     }
+
+    /// The PlanCut step waiting for its driver, if any: (step index, spec).
+    pub fn pending_plan(&self) -> Option<(usize, crate::scene::PlanCutSpec)> {
+        match (self.waiting, self.steps.get(self.next)) {
+            (Waiting::Plan, Some(Step::PlanCut(p))) if !self.is_done() => Some((self.next, p.clone())),
+            _ => None,
+        }
+    }
+
+    /// The driver made the pending PlanCut (`Ok`) or could not: the script
+    /// goes on with the next step, or stops with the error.
+    pub fn plan_done(&mut self, result: Result<(), ScriptError>) {
+        if !matches!(self.waiting, Waiting::Plan) {
+            return;
+        }
+        self.waiting = Waiting::Nothing;
+        match result {
+            Ok(()) => self.next += 1,
+            Err(e) => self.status = ScriptStatus::Failed(e),
+        }
+    }
 }
 
 fn load_script(mut runner: ResMut<ScriptRunner>, scene: Res<ActiveScene>) {
@@ -164,6 +201,7 @@ fn advance_script(
     mut finished: MessageReader<StrokeFinished>,
     mut export_failed: MessageReader<ExportFailed>,
     spawn_errors: Option<Res<SpawnErrors>>,
+    driver: Option<Res<PlanDriver>>,
     clock: Res<SimClock>,
     physics: Res<Physics>,
     health: Res<PhysicsHealth>,
@@ -225,6 +263,8 @@ fn advance_script(
                 Some(Ok(_)) => runner.next += 1,
             }
         }
+        // The driver resumes the script (ScriptRunner::plan_done).
+        Waiting::Plan => return,
         Waiting::Nothing => {}
     }
     runner.waiting = Waiting::Nothing;
@@ -254,6 +294,17 @@ fn advance_script(
             Step::Generate(config) => {
                 generations.write(RequestGenerate { config, step: Some(step) });
                 runner.waiting = Waiting::Generate;
+                return;
+            }
+            Step::PlanCut(_) => {
+                if driver.is_none() {
+                    runner.status = ScriptStatus::Failed(ScriptError::Plan {
+                        step,
+                        message: "PlanCut steps are run by mandoline::run::SceneRun (the `mandoline <scene>` command); this app has no PlanDriver".into(),
+                    });
+                    return;
+                }
+                runner.waiting = Waiting::Plan;
                 return;
             }
         }

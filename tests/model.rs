@@ -126,7 +126,7 @@ fn the_prediction_loss_has_a_finite_nonzero_gradient_wrt_the_manipulation() {
     // One forward pass first: parameters initialise lazily (FACTS.md).
     let _ = model.predict(s0.clone(), m.clone());
     let c0 = model.encode(s0).detach();
-    let (losses, g) = model.manipulation_gradient(c0.clone(), m.clone(), s1.clone());
+    let (losses, g) = model.manipulation_gradient(c0.clone(), m.clone(), s1.clone()).expect("gradient");
     assert_eq!(losses.len(), 4);
     assert_eq!(g.dims(), [4, MANIPULATION_DIM]);
     let gv = g.clone().into_data().try_to_vec::<f32>().expect("f32");
@@ -141,8 +141,8 @@ fn the_prediction_loss_has_a_finite_nonzero_gradient_wrt_the_manipulation() {
         v[0] += sign * eps;
         Tensor::<2>::from_data(TensorData::new(v, [4, MANIPULATION_DIM]), &d)
     };
-    let (lp, _) = model.manipulation_gradient(c0.clone(), shift(1.0), s1.clone());
-    let (lm, _) = model.manipulation_gradient(c0.clone(), shift(-1.0), s1.clone());
+    let (lp, _) = model.manipulation_gradient(c0.clone(), shift(1.0), s1.clone()).expect("gradient");
+    let (lm, _) = model.manipulation_gradient(c0.clone(), shift(-1.0), s1.clone()).expect("gradient");
     let numeric = (lp[0] - lm[0]) / (2.0 * eps);
     let analytic = gv[0];
     assert!(
@@ -281,7 +281,7 @@ fn the_gradient_through_the_plane_channels_matches_central_differences() {
     );
     let goal = model.predict(s0.clone(), m.clone().add_scalar(0.15)).detach();
     let prepared = model.prepare(s0);
-    let (_, g) = model.manipulation_gradient(&prepared, m.clone(), goal.clone());
+    let (_, g) = model.manipulation_gradient(&prepared, m.clone(), goal.clone()).expect("gradient");
     let gv = g.into_data().try_to_vec::<f32>().expect("f32");
     assert!(gv.iter().all(|v| v.is_finite()), "{gv:?}");
     let mv = m.into_data().try_to_vec::<f32>().expect("f32");
@@ -292,7 +292,7 @@ fn the_gradient_through_the_plane_channels_matches_central_differences() {
             let mut v = mv.clone();
             v[coord] += sign * eps;
             let m = Tensor::<2>::from_data(TensorData::new(v, [2, 8]), &d);
-            model.manipulation_gradient(&prepared, m, goal.clone()).0[0]
+            model.manipulation_gradient(&prepared, m, goal.clone()).expect("gradient").0[0]
         };
         let numeric = (at(1.0) - at(-1.0)) / (2.0 * eps);
         let analytic = gv[coord];
@@ -301,6 +301,23 @@ fn the_gradient_through_the_plane_channels_matches_central_differences() {
             (numeric - analytic).abs() <= 0.05 * analytic.abs().max(numeric.abs()),
             "d loss / d m[{coord}]: analytic {analytic:e}, central difference {numeric:e}"
         );
+    }
+}
+
+#[test]
+fn a_state_prepared_by_another_network_kind_is_refused() {
+    let d = device();
+    let (s0, _, m) = synthetic(2, &d);
+    let paper = NetworkConfig::Paper(EmdConfig::tiny()).init_seeded(&d, 3).expect("valid");
+    let compose = tiny_compose(&d, 3);
+    let _ = paper.predict(s0.clone(), m.clone());
+    for (net, other) in [(&paper, &compose), (&compose, &paper)] {
+        let prepared = other.prepare(s0.clone());
+        let e = net.predict_prepared(&prepared, m.clone()).expect_err("mismatch");
+        let text = e.to_string();
+        assert!(text.contains(other.kind()) && text.contains(net.kind()), "{text}");
+        assert!(net.manipulation_gradient(&prepared, m.clone(), s0.clone()).is_err());
+        assert!(other.predict_prepared(&prepared, m.clone()).is_ok());
     }
 }
 

@@ -1,10 +1,14 @@
 //! The planners on known losses: iRprop- reaches a quadratic's minimum,
-//! batched restarts do not interact, clamping and fixed parameters hold,
-//! the same seed gives the same plan, and the planners run through a tiny
-//! compositing network.
+//! batched restarts do not interact, clamping, fixed parameters and the
+//! feasibility check hold, the same seed gives the same plan, the planners
+//! run through a tiny compositing network, and sim-cem recovers a known cut
+//! of a generated scene.
+
+mod common;
 
 use mandoline::planner::{
-    Candidate, CemConfig, Fixed, IrpropConfig, LossAndGradient, cem, irprop_minus, random_starts,
+    Candidate, CemConfig, Fixed, IrpropConfig, LossAndGradient, cem, cem_feasible, irprop_minus,
+    irprop_minus_feasible, random_starts,
 };
 
 const TARGET: Candidate = [0.3, -0.7, 0.1, 0.9, -0.2, 0.55, -0.95, 0.0];
@@ -109,4 +113,168 @@ fn the_gradient_planner_runs_through_a_tiny_compositing_network() {
     let plan = irprop_minus(&mut f, random_starts(4, &[None; 8], 2), &[None; 8], &cfg).expect("plans");
     let first = plan.traces.iter().map(|t| t[0]).fold(f32::INFINITY, f32::min);
     assert!(plan.loss.is_finite() && plan.loss < first, "no progress: {} from {first}", plan.loss);
+}
+
+#[test]
+fn only_feasible_candidates_become_plans() {
+    // The minimum (x = 0.3) lies where the check refuses: x must be <= 0.
+    let mut feasible = |c: &Candidate| c[0] <= 0.0;
+    let mut seen = Vec::new();
+    let plan = irprop_minus_feasible(
+        &mut quadratic(TARGET, &mut seen),
+        &mut feasible,
+        random_starts(6, &[None; 8], 4),
+        &[None; 8],
+        &IrpropConfig::default(),
+    )
+    .expect("plans");
+    assert!(plan.feasible && plan.m[0] <= 0.0 && plan.m[0] > -0.05, "{:?}", plan.m);
+    assert!(plan.infeasible > 0, "the gradient never crossed into the refused half");
+    // CEM never scores a refused candidate, and still finds the boundary.
+    let mut scored = Vec::new();
+    let mut loss = |c: &[Candidate]| quadratic(TARGET, &mut scored)(c).map(|(l, _)| l);
+    let plan = cem_feasible(&mut loss, &mut feasible, &[None; 8], &CemConfig::default(), 3).expect("plans");
+    assert!(scored.iter().all(|c| c[0] <= 0.0), "CEM scored a refused candidate");
+    assert!(plan.feasible && plan.m[0] <= 0.0 && plan.m[0] > -0.05, "{:?}", plan.m);
+    // Nothing feasible: the plan says so instead of passing for one.
+    let mut never = |_: &Candidate| false;
+    let mut seen = Vec::new();
+    let cfg = IrpropConfig { max_iterations: 5, ..Default::default() };
+    let plan = irprop_minus_feasible(
+        &mut quadratic(TARGET, &mut seen),
+        &mut never,
+        random_starts(2, &[None; 8], 1),
+        &[None; 8],
+        &cfg,
+    )
+    .expect("plans");
+    assert!(!plan.feasible && plan.loss.is_finite() && plan.infeasible == 10, "{plan:?}");
+    let mut loss = |c: &[Candidate]| quadratic(TARGET, &mut seen)(c).map(|(l, _)| l);
+    let plan = cem_feasible(&mut loss, &mut never, &[None; 8], &CemConfig::default(), 3).expect("plans");
+    assert!(!plan.feasible && plan.evaluations == 0, "{plan:?}");
+}
+
+/// A small data set at 64x128 (the shipped resolution), made here.
+fn generated(samples: u64) -> (tempfile::TempDir, mandoline::dataset::Dataset) {
+    use mandoline::dataset::{Dataset, GenerateConfig, GenerateOptions, ShardSelection, generate};
+    let base = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/cuts_64x128.ron"))
+        .expect("config");
+    let text = base.replace("samples: 2048", &format!("samples: {samples}")).replace("(0, 2)", "(0, 0)");
+    let cfg = GenerateConfig::parse(&text, "test.ron").expect("valid");
+    let dir = tempfile::tempdir().expect("tmp");
+    let opts = GenerateOptions {
+        out_dir: dir.path().to_path_buf(),
+        jobs: 2,
+        shard: ShardSelection::default(),
+        renderer: mandoline::render::RendererChoice::Auto,
+        preview_samples: 0,
+    };
+    generate(&cfg, &text, &opts, &|_| {}).expect("generates");
+    let data = Dataset::open(dir.path()).expect("opens");
+    (dir, data)
+}
+
+#[test]
+fn sim_cem_recovers_a_known_cut_to_within_5_mm() {
+    use burn::prelude::*;
+    use mandoline::dataset::Split;
+    use mandoline::eval::{PlanOptions, PlannerKind, eval_plan};
+    use mandoline::model::{EmdConfig, NetworkConfig};
+    let (_dir, data) = generated(8);
+    let net = NetworkConfig::Paper(EmdConfig::new().with_height(64).with_width(128));
+    // Everything but x, y and yaw held at the truth: the search is over
+    // where the blade comes down and how it is turned.
+    let opts = PlanOptions {
+        planner: PlannerKind::SimCem,
+        split: Split::Train,
+        limit: Some(3),
+        fix_true: vec![2, 3, 4, 6, 7],
+        ..Default::default()
+    };
+    let device = Device::flex().autodiff();
+    let r = eval_plan(None, &net, &data, &opts, &device, &mut |_, _| {}).expect("plans");
+    assert_eq!(r.per_sample.len(), 3);
+    // Where along the blade the contact lies does not change the cut, so
+    // the plan is judged by its plane: the true contact point lies within
+    // 5 mm of it, and it is turned less than 0.1 rad from the true one.
+    for s in &r.per_sample {
+        eprintln!(
+            "sample {}: contact to plan plane {:.5} m, angle {:.4} rad, |dx| {:.5} m, success {:?}",
+            s.id,
+            s.plane_offset_m,
+            s.normal_angle_rad,
+            (s.plan[0] - s.truth[0]).abs(),
+            s.success
+        );
+        assert!(
+            s.plane_offset_m < 0.005,
+            "the plan's plane is {:.4} m from the true cut: {s:?}",
+            s.plane_offset_m
+        );
+        assert!(s.normal_angle_rad < 0.1, "the plan's plane is turned {:.3} rad: {s:?}", s.normal_angle_rad);
+        assert_eq!(s.success, Some(true), "{s:?}");
+    }
+    assert_eq!(r.no_feasible_plan, 0);
+}
+
+#[test]
+fn a_plan_cut_step_plans_makes_and_reports_its_cut() {
+    use mandoline::run::SceneRun;
+    let dir = tempfile::tempdir().expect("tmp");
+    let mut run = SceneRun::new(common::scene("plan_cucumber"), dir.path());
+    let report = run.run(|_, _| {}).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(report.cuts.splits, 2, "the scripted cut and the planned one");
+    let plans = run.plan_reports().to_vec();
+    assert_eq!(plans.len(), 1);
+    let p = &plans[0];
+    assert!(
+        p.plane_offset_m < 0.01,
+        "the planned plane is {:.4} m from the goal cut: {p:?}",
+        p.plane_offset_m
+    );
+    assert!(p.success, "{p:?}");
+    assert!(p.mse_result_to_goal < p.mse_initial_to_goal, "{p:?}");
+    for f in [
+        "plan.png",
+        "plan.json",
+        "plan_goal.png",
+        "plan_goal_depth.png",
+        "plan_initial.png",
+        "plan_result.png",
+    ] {
+        assert!(dir.path().join(f).is_file(), "{f} was not written");
+    }
+    let json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.path().join("plan.json")).expect("read")).expect("json");
+    assert_eq!(json["plan"][0].as_f64(), Some(p.plan[0]));
+    // The same scene and seed plan the same cut.
+    let again = tempfile::tempdir().expect("tmp");
+    let mut rerun = SceneRun::new(common::scene("plan_cucumber"), again.path());
+    rerun.run(|_, _| {}).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(rerun.plan_reports()[0].plan, p.plan);
+}
+
+#[test]
+fn a_plan_cut_in_an_app_without_a_driver_fails_clearly() {
+    use bevy_app::App;
+    use mandoline::plugin::MandolinePlugins;
+    use mandoline::script::{ScriptError, ScriptRunner, ScriptStatus};
+    let text = common::scene_text(
+        common::CUCUMBER,
+        "Settle(0.02), PlanCut((name: \"p\", goal_cut: (x: 0.02, z: 0.04))),",
+    );
+    let scene = mandoline::scene::Scene::parse(&text, "inline.ron").expect("valid");
+    let mut app = App::new();
+    app.add_plugins(MandolinePlugins::new(scene));
+    app.finish();
+    app.cleanup();
+    for _ in 0..20 {
+        app.update();
+    }
+    match &app.world().resource::<ScriptRunner>().status {
+        ScriptStatus::Failed(e @ ScriptError::Plan { step: 1, .. }) => {
+            assert!(e.to_string().contains("SceneRun"), "{e}");
+        }
+        other => panic!("expected a PlanCut failure, got {other:?}"),
+    }
 }

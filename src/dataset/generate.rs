@@ -8,7 +8,7 @@ use super::shard::{
 use super::{ConfigError, read_info};
 use crate::capture::{ActiveRenderer, CaptureSettings, preview};
 use crate::export::{is_temporary_name, write_atomic};
-use crate::manipulation::{FragmentView, Infeasible, Manipulation, Range, plan_cut};
+use crate::manipulation::{CutChecker, FragmentView, Infeasible, Manipulation, Range, plan_cut};
 use crate::mesh::Shape;
 use crate::physics::PhysicsHealth;
 use crate::render::{Frame, Lighting, RenderError, Renderer, RendererChoice, create_renderer};
@@ -422,6 +422,30 @@ pub fn replay_sequence(
         let frame = (*sim.capture("post").map_err(|e| format!("capture failed: {e}"))?).clone();
         let volumes = sim.fragments_on_board().iter().map(|(_, v, _)| *v).collect();
         Ok(Counterfactual::Outcome(frame, volumes))
+    })();
+    take_renderer(&mut sim, renderer);
+    result
+}
+
+/// A [`CutChecker`] for the pieces sample `meta` leaves after `cuts` (made
+/// as [`replay_sequence`] makes them, each settled): a planner judges its
+/// candidates' feasibility on it without simulating them.
+pub fn replay_checker(
+    cfg: &GenerateConfig,
+    meta: &SampleMeta,
+    cuts: &[Manipulation],
+    renderer: &mut Option<Box<dyn Renderer>>,
+) -> Result<CutChecker, String> {
+    let (mut sim, mut rng, _) = build_world(cfg, meta.seed, renderer)?;
+    let result = (|| {
+        replay_initial_state(cfg, meta, &mut rng, &mut sim)?;
+        for m in cuts {
+            match sim.cut(*m, cfg.settle_seconds) {
+                Ok(_) | Err(Infeasible::Misses { .. }) => {}
+                Err(e) => return Err(format!("cut {m:?} of the sequence cannot be made: {e}")),
+            }
+        }
+        Ok(sim.cut_checker())
     })();
     take_renderer(&mut sim, renderer);
     result

@@ -19,7 +19,7 @@ pub use config::{
 };
 pub use generate::{
     Counterfactual, DatasetError, GenerateOptions, GenerateReport, Progress, SampleOutcome, ShardSelection,
-    generate, goal_cuts, make_sample, preview_image, replay_sequence, resimulate,
+    generate, goal_cuts, make_sample, preview_image, replay_checker, replay_sequence, resimulate,
 };
 pub use plugin::{DatasetPlugin, GenerateFinished, RequestGenerate};
 pub use shard::{

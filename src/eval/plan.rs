@@ -11,9 +11,9 @@
 
 use super::{EvalError, Tally, replayed_state};
 use crate::dataset::{
-    Counterfactual, Dataset, GenerateConfig, SampleMeta, Split, goal_cuts, replay_sequence,
+    Counterfactual, Dataset, GenerateConfig, SampleMeta, Split, goal_cuts, replay_checker, replay_sequence,
 };
-use crate::manipulation::{Manipulation, Ranges};
+use crate::manipulation::{CutChecker, Manipulation, Ranges};
 use crate::model::{MANIPULATION_DIM, Network, NetworkConfig};
 use crate::planner::{self, Candidate, CemConfig, Fixed, IrpropConfig, Plan, PlanError};
 use crate::render::{Lighting, RendererChoice, create_renderer};
@@ -84,6 +84,10 @@ pub struct PlanOptions {
     pub steps: usize,
     /// Renderer of the simulations.
     pub renderer: RendererChoice,
+    /// Plan only cuts the knife can make on the pieces as they lie (the
+    /// replayed state's meshes judge each candidate). Off, the planners
+    /// search the whole box and infeasible plans fail when executed.
+    pub check_feasibility: bool,
 }
 
 impl Default for PlanOptions {
@@ -100,6 +104,7 @@ impl Default for PlanOptions {
             only_id: None,
             steps: 1,
             renderer: RendererChoice::Auto,
+            check_feasibility: true,
         }
     }
 }
@@ -159,6 +164,12 @@ pub struct PlannedSample {
     pub truth: [f64; MANIPULATION_DIM],
     /// The (first) plan, the same units.
     pub plan: [f64; MANIPULATION_DIM],
+    /// Distance from the true cut's contact point to the (first) planned
+    /// cut plane, metres: where along the blade the contact lies does not
+    /// change a cut, so x and y alone overstate a turned plan's error.
+    pub plane_offset_m: f64,
+    /// Angle between the true and planned cut planes, radians (0..π/2).
+    pub normal_angle_rad: f64,
     /// The planner's loss at the (last) plan.
     pub loss: f32,
     /// Wall time of planning and executing every step, seconds.
@@ -192,6 +203,10 @@ pub struct PlanEval {
     pub position_error_m: PositionError,
     /// |Δyaw|, radians.
     pub yaw_error_rad: Stats,
+    /// Distance from the true contact point to the planned plane, metres.
+    pub plane_offset_m: Stats,
+    /// Angle between the true and planned cut planes, radians.
+    pub normal_angle_rad: Stats,
     /// Executed-plan success over all samples (a plan that cannot be
     /// executed counts as a failure).
     pub executed_success: Tally,
@@ -201,6 +216,11 @@ pub struct PlanEval {
     pub executed_success_sequential: Tally,
     /// Plans that could not be executed (infeasible or missing every piece).
     pub not_executable: usize,
+    /// Planning steps where no candidate passed the feasibility check (the
+    /// lowest-loss infeasible one was executed, and failed).
+    pub no_feasible_plan: usize,
+    /// Candidates the feasibility check refused, all plans together.
+    pub infeasible_candidates: usize,
     /// Time per plan.
     pub plan_seconds: Seconds,
     /// Every sample.
@@ -287,6 +307,10 @@ impl SimLoss<'_> {
     }
 }
 
+/// A simulator as a planning loss: each normalised candidate's loss, or why
+/// the simulation failed.
+pub type SimLossFn<'a> = dyn FnMut(&[Candidate]) -> Result<Vec<f32>, String> + 'a;
+
 /// A normalised candidate in raw units.
 pub fn to_raw(ranges: &Ranges, c: &Candidate) -> Manipulation {
     ranges.denormalize(c.map(f64::from))
@@ -298,14 +322,17 @@ fn state_tensor(v: &[f32], h: usize, w: usize, device: &Device) -> Tensor<4> {
 
 /// Plans one cut from state `current` towards `goal` (flat states at the
 /// network's size): the plan, normalised. `fixed_at` holds the values of
-/// `opts.fix_true`'s parameters.
+/// `opts.fix_true`'s parameters. With a `checker` (the pieces as they lie),
+/// only cuts the knife can make are plans ([`Plan::feasible`] says whether
+/// one was found).
 #[allow(clippy::too_many_arguments)]
 pub fn plan_cut(
     model: Option<&Network>,
     current: &[f32],
     goal: &[f32],
     size: [usize; 2],
-    sim: Option<&mut SimLoss<'_>>,
+    sim: Option<&mut SimLossFn<'_>>,
+    checker: Option<&CutChecker>,
     fixed_at: &Candidate,
     opts: &PlanOptions,
     seed: u64,
@@ -318,11 +345,14 @@ pub fn plan_cut(
         }
     }
     let plan_err = |e: PlanError| EvalError::Config(e.to_string());
+    let mut feasible = |c: &Candidate| match checker {
+        Some(k) => k.feasible(&to_raw(&k.ranges, c)),
+        None => true,
+    };
     if opts.planner == PlannerKind::SimCem {
-        let sim = sim.ok_or_else(|| EvalError::Config("sim-cem needs the data set's simulator".into()))?;
-        let mut f =
-            |c: &[Candidate]| sim.losses(c).map_err(|message| PlanError::Config { field: "sim", message });
-        return planner::cem(&mut f, &fixed, &opts.sim_cem, seed).map_err(plan_err);
+        let sim = sim.ok_or_else(|| EvalError::Config("sim-cem needs a simulator".into()))?;
+        let mut f = |c: &[Candidate]| sim(c).map_err(|message| PlanError::Config { field: "sim", message });
+        return planner::cem_feasible(&mut f, &mut feasible, &fixed, &opts.sim_cem, seed).map_err(plan_err);
     }
     let model =
         model.ok_or_else(|| EvalError::Config(format!("--planner {} needs --model", opts.planner.name())))?;
@@ -333,7 +363,8 @@ pub fn plan_cut(
             let prepared = model.prepare(s0).detach().repeat(opts.irprop.restarts);
             let starts = planner::random_starts(opts.irprop.restarts, &fixed, seed);
             let mut f = planner::model_gradient(model, &prepared, &s1, device);
-            planner::irprop_minus(&mut f, starts, &fixed, &opts.irprop).map_err(plan_err)
+            planner::irprop_minus_feasible(&mut f, &mut feasible, starts, &fixed, &opts.irprop)
+                .map_err(plan_err)
         }
         PlannerKind::Cem | PlannerKind::SimCem => {
             let inner = device.clone().inner();
@@ -341,7 +372,7 @@ pub fn plan_cut(
             let prepared = valid.prepare(s0.inner());
             let goal = s1.inner();
             let mut f = planner::model_loss(&valid, &prepared, &goal, &inner);
-            planner::cem(&mut f, &fixed, &opts.cem, seed).map_err(plan_err)
+            planner::cem_feasible(&mut f, &mut feasible, &fixed, &opts.cem, seed).map_err(plan_err)
         }
     }
 }
@@ -423,18 +454,27 @@ pub fn eval_plan(
         let (mut first, mut loss, mut evaluations, mut executable) = (None, 0.0, 0, true);
         for (step, goal_cut) in goal_cuts.iter().enumerate() {
             let fixed_at: Candidate = ranges.normalize(goal_cut).map(|v| v as f32);
+            let checker = if opts.check_feasibility {
+                Some(replay_checker(&gen_cfg, &s.meta, &sim.prefix, &mut sim.renderer).map_err(replay_err)?)
+            } else {
+                None
+            };
+            let mut sim_loss = |c: &[Candidate]| sim.losses(c);
             let plan = plan_cut(
                 model,
                 &current,
                 &goal,
                 [h, w],
-                Some(&mut sim),
+                Some(&mut sim_loss),
+                checker.as_ref(),
                 &fixed_at,
                 opts,
                 seed ^ step as u64,
                 device,
             );
             let plan = plan?;
+            report.infeasible_candidates += plan.infeasible;
+            report.no_feasible_plan += usize::from(!plan.feasible);
             let planned = to_raw(&ranges, &plan.m);
             first.get_or_insert(planned);
             (loss, evaluations) = (plan.loss, evaluations + plan.evaluations);
@@ -458,6 +498,8 @@ pub fn eval_plan(
             earlier_cuts: s.meta.earlier_cuts,
             truth: truth.to_array(),
             plan: planned.to_array(),
+            plane_offset_m: planned.plane().distance(truth.contact()).abs(),
+            normal_angle_rad: planned.plane().normal.dot(truth.plane().normal).abs().min(1.0).acos(),
             loss,
             seconds,
             evaluations,
@@ -497,6 +539,9 @@ pub fn eval_plan(
     report.position_error_m =
         PositionError { x: Stats::of(&err(0)), y: Stats::of(&err(1)), z: Stats::of(&err(2)) };
     report.yaw_error_rad = Stats::of(&err(5));
+    let of = |f: fn(&PlannedSample) -> f64| Stats::of(&report.per_sample.iter().map(f).collect::<Vec<_>>());
+    report.plane_offset_m = of(|r| r.plane_offset_m);
+    report.normal_angle_rad = of(|r| r.normal_angle_rad);
     let mut secs: Vec<f64> = report.per_sample.iter().map(|r| r.seconds).collect();
     secs.sort_by(f64::total_cmp);
     let pick = |q: f64| secs.get(((secs.len() as f64 - 1.0) * q).round() as usize).copied().unwrap_or(0.0);

@@ -51,6 +51,25 @@ pub enum ModelError {
         /// The shape it was given.
         got: Vec<usize>,
     },
+    /// A prepared initial state of one network kind given to another.
+    #[error(
+        "a state prepared by the {prepared} network was given to the {network} network: prepare it with the network that predicts from it"
+    )]
+    PreparedMismatch {
+        /// The network asked to predict.
+        network: &'static str,
+        /// The kind that prepared the state.
+        prepared: &'static str,
+    },
+    /// A tensor's values could not be read back, or the gradient with
+    /// respect to the manipulation was not computed.
+    #[error("{what}: {message}")]
+    Tensor {
+        /// Which value.
+        what: &'static str,
+        /// What went wrong.
+        message: String,
+    },
 }
 
 /// How metric depth maps to the depth channel: `near_m` to 0, `far_m` to
@@ -553,7 +572,7 @@ impl Emd {
         c0: Tensor<2>,
         m: Tensor<2>,
         goal: Tensor<4>,
-    ) -> (Vec<f32>, Tensor<2>) {
+    ) -> Result<(Vec<f32>, Tensor<2>), ModelError> {
         Network::Paper(self.clone()).manipulation_gradient(&Prepared::Latent(c0), m, goal)
     }
 }

@@ -126,6 +126,14 @@ impl Prepared {
         }
     }
 
+    /// The kind of network that prepares this: `paper` or `compose`.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Self::Latent(_) => "paper",
+            Self::Compose(_) => "compose",
+        }
+    }
+
     /// Rows in the batch.
     pub fn batch(&self) -> usize {
         match self {
@@ -191,23 +199,14 @@ impl Network {
         }
     }
 
-    /// The prediction from a prepared initial state. A `Prepared` of the
-    /// other kind is a programming error; it predicts from nothing useful
-    /// rather than panic, so it is checked with `debug_assert`.
-    pub fn predict_prepared(&self, p: &Prepared, m: Tensor<2>) -> Tensor<4> {
+    /// The prediction from a prepared initial state. A `Prepared` made by
+    /// the other kind of network is refused.
+    pub fn predict_prepared(&self, p: &Prepared, m: Tensor<2>) -> Result<Tensor<4>, ModelError> {
         match (self, p) {
-            (Self::Paper(n), Prepared::Latent(c)) => n.predict_from_latent(c.clone(), m),
-            (Self::Compose(n), Prepared::Compose(p)) => n.predict_prepared(p, m),
-            (Self::Paper(n), Prepared::Compose(p)) => {
-                debug_assert!(false, "a compose Prepared given to the paper network");
-                n.predict(p.s0.clone(), m)
-            }
-            (Self::Compose(n), Prepared::Latent(_)) => {
-                debug_assert!(false, "a paper Prepared given to the compose network");
-                let [h, w] = n.image_size();
-                let b = m.dims()[0];
-                let device = m.device();
-                n.predict(Tensor::zeros([b, super::STATE_CHANNELS, h, w], &device), m)
+            (Self::Paper(n), Prepared::Latent(c)) => Ok(n.predict_from_latent(c.clone(), m)),
+            (Self::Compose(n), Prepared::Compose(p)) => Ok(n.predict_prepared(p, m)),
+            (Self::Paper(_), Prepared::Compose(_)) | (Self::Compose(_), Prepared::Latent(_)) => {
+                Err(ModelError::PreparedMismatch { network: self.kind(), prepared: p.kind() })
             }
         }
     }
@@ -241,20 +240,24 @@ impl Network {
         prepared: &Prepared,
         m: Tensor<2>,
         goal: Tensor<4>,
-    ) -> (Vec<f32>, Tensor<2>) {
-        let device = m.device();
+    ) -> Result<(Vec<f32>, Tensor<2>), ModelError> {
         let frozen = self.clone().no_grad();
         let m = m.inner().autodiff().require_grad();
         let prepared = prepared.clone().detach();
         let k = m.dims()[0];
-        let pred = frozen.predict_prepared(&prepared, m.clone());
+        let pred = frozen.predict_prepared(&prepared, m.clone())?;
         let per = (pred - goal.detach()).square().reshape([k as i32, -1]).mean_dim(1);
-        let losses = per.clone().into_data().try_to_vec::<f32>().unwrap_or_default();
+        let losses = per
+            .clone()
+            .into_data()
+            .try_to_vec::<f32>()
+            .map_err(|e| ModelError::Tensor { what: "planning loss", message: format!("{e:?}") })?;
         let grads = per.sum().backward();
-        let g = m
-            .grad(&grads)
-            .unwrap_or_else(|| Tensor::zeros([k, super::MANIPULATION_DIM], &device.clone().inner()));
-        (losses, g)
+        let g = m.grad(&grads).ok_or(ModelError::Tensor {
+            what: "planning gradient",
+            message: "no gradient reached the manipulation (is the device an autodiff device?)".into(),
+        })?;
+        Ok((losses, g))
     }
 
     /// Writes the weights (burnpack) of the network it holds: a paper

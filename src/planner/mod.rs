@@ -17,7 +17,7 @@
 //! command line). Plans are clamped to `[-1, 1]` and any parameter can be
 //! held fixed. The module knows the model only; no ECS or physics type.
 
-use crate::model::{MANIPULATION_DIM, Network, Prepared};
+use crate::model::{MANIPULATION_DIM, ModelError, Network, Prepared};
 use burn::prelude::*;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -53,6 +53,9 @@ pub enum PlanError {
         /// Values returned.
         got: usize,
     },
+    /// The model could not predict or give a gradient.
+    #[error("the model: {0}")]
+    Model(#[from] ModelError),
 }
 
 /// Settings of the gradient planner.
@@ -106,13 +109,16 @@ pub struct CemConfig {
     pub std_initial: f32,
     /// The deviation never shrinks below this.
     pub std_min: f32,
+    /// A draw the feasibility check refuses is drawn again up to this many
+    /// times (cheap: no loss is evaluated); then it is left out unscored.
+    pub max_redraws: usize,
 }
 
 impl Default for CemConfig {
     /// 50 x 20 = 1,000 loss evaluations: the gradient planner's budget at
     /// its defaults (10 restarts x 100 iterations).
     fn default() -> Self {
-        Self { population: 50, elites: 8, iterations: 20, std_initial: 0.6, std_min: 0.01 }
+        Self { population: 50, elites: 8, iterations: 20, std_initial: 0.6, std_min: 0.01, max_redraws: 20 }
     }
 }
 
@@ -171,6 +177,12 @@ pub struct Plan {
     pub m: Candidate,
     /// Its loss.
     pub loss: f32,
+    /// Whether it passed the feasibility check. When no candidate did, the
+    /// plan is the lowest-loss infeasible one and this is `false`.
+    pub feasible: bool,
+    /// Candidates the feasibility check refused (they are never a restart's
+    /// best; CEM draws them again, and never scores them).
+    pub infeasible: usize,
     /// Loss evaluations made (candidates scored), all restarts together.
     pub evaluations: usize,
     /// The best loss of each restart (CEM: of each iteration's population)
@@ -190,10 +202,29 @@ pub fn random_starts(n: usize, fixed: &Fixed, seed: u64) -> Vec<Candidate> {
         .collect()
 }
 
+/// Accepts every candidate (no feasibility check).
+pub fn always(_: &Candidate) -> bool {
+    true
+}
+
 /// Minimises `f` with iRprop- from `starts` (one restart each, all
 /// evaluated as one batch). `f` returns each candidate's loss and gradient.
 pub fn irprop_minus(
     f: &mut dyn FnMut(&[Candidate]) -> LossAndGradient,
+    starts: Vec<Candidate>,
+    fixed: &Fixed,
+    cfg: &IrpropConfig,
+) -> Result<Plan, PlanError> {
+    irprop_minus_feasible(f, &mut always, starts, fixed, cfg)
+}
+
+/// [`irprop_minus`] where a restart's best is only ever a candidate that
+/// `feasible` accepts (a cut the knife can make on the pieces as they lie).
+/// Steps still follow the gradient through infeasible regions. If no
+/// candidate was feasible the plan is the lowest-loss one, marked so.
+pub fn irprop_minus_feasible(
+    f: &mut dyn FnMut(&[Candidate]) -> LossAndGradient,
+    feasible: &mut dyn FnMut(&Candidate) -> bool,
     starts: Vec<Candidate>,
     fixed: &Fixed,
     cfg: &IrpropConfig,
@@ -205,6 +236,10 @@ pub fn irprop_minus(
     let mut step = vec![[cfg.step_initial; MANIPULATION_DIM]; n];
     let mut prev = vec![[0.0f32; MANIPULATION_DIM]; n];
     let mut best: Vec<(f32, Candidate)> = vec![(f32::INFINITY, [0.0; MANIPULATION_DIM]); n];
+    // The lowest loss regardless of feasibility, the fallback.
+    let mut best_any: (f32, Candidate) =
+        (f32::INFINITY, m.first().copied().unwrap_or([0.0; MANIPULATION_DIM]));
+    let mut infeasible = 0;
     let mut stale = vec![0usize; n];
     let mut active = vec![true; n];
     let mut traces = vec![Vec::new(); n];
@@ -223,7 +258,12 @@ pub fn irprop_minus(
                 continue;
             }
             let l = if loss[r].is_finite() { loss[r] } else { f32::INFINITY };
-            if l < best[r].0 {
+            if l < best_any.0 {
+                best_any = (l, m[r]);
+            }
+            let ok = feasible(&m[r]);
+            infeasible += usize::from(!ok);
+            if ok && l < best[r].0 {
                 best[r] = (l, m[r]);
                 stale[r] = 0;
             } else {
@@ -253,7 +293,11 @@ pub fn irprop_minus(
     }
     let (loss, m) =
         best.iter().copied().min_by(|a, b| a.0.total_cmp(&b.0)).unwrap_or((f32::INFINITY, [0.0; 8]));
-    Ok(Plan { m, loss, evaluations, traces })
+    if loss.is_finite() {
+        Ok(Plan { m, loss, feasible: true, infeasible, evaluations, traces })
+    } else {
+        Ok(Plan { m: best_any.1, loss: best_any.0, feasible: false, infeasible, evaluations, traces })
+    }
 }
 
 /// Minimises `f` (each candidate's loss) with the cross-entropy method,
@@ -261,6 +305,21 @@ pub fn irprop_minus(
 /// fixed values).
 pub fn cem(
     f: &mut dyn FnMut(&[Candidate]) -> Losses,
+    fixed: &Fixed,
+    cfg: &CemConfig,
+    seed: u64,
+) -> Result<Plan, PlanError> {
+    cem_feasible(f, &mut always, fixed, cfg, seed)
+}
+
+/// [`cem`] where candidates that `feasible` refuses are drawn again (up to
+/// `max_redraws` times) and never scored (`f` is not asked about them,
+/// which saves a simulation each in sim-cem); one still refused ranks below
+/// every feasible one. If none was feasible the plan is the
+/// lowest-loss candidate scored, marked so.
+pub fn cem_feasible(
+    f: &mut dyn FnMut(&[Candidate]) -> Losses,
+    feasible: &mut dyn FnMut(&Candidate) -> bool,
     fixed: &Fixed,
     cfg: &CemConfig,
     seed: u64,
@@ -273,19 +332,36 @@ pub fn cem(
     let mut best = (f32::INFINITY, mean);
     let mut trace = Vec::with_capacity(cfg.iterations);
     let mut evaluations = 0;
+    let mut infeasible = 0;
     for _ in 0..cfg.iterations {
+        // A draw that `feasible` refuses is drawn again, up to
+        // `max_redraws` times, so that the budget goes to cuts that can be made.
+        let mut ok = Vec::with_capacity(cfg.population);
         let pop: Vec<Candidate> = (0..cfg.population)
             .map(|_| {
-                let mut c: Candidate = std::array::from_fn(|i| mean[i] + std[i] * gaussian(&mut rng));
-                apply(&mut c, fixed);
+                let mut c = [0.0; MANIPULATION_DIM];
+                for _ in 0..=cfg.max_redraws {
+                    c = std::array::from_fn(|i| mean[i] + std[i] * gaussian(&mut rng));
+                    apply(&mut c, fixed);
+                    if feasible(&c) {
+                        ok.push(true);
+                        return c;
+                    }
+                    infeasible += 1;
+                }
+                ok.push(false);
                 c
             })
             .collect();
-        let loss = f(&pop)?;
-        if loss.len() != pop.len() {
-            return Err(PlanError::LossShape { expected: pop.len(), got: loss.len() });
+        let scored: Vec<Candidate> = pop.iter().zip(&ok).filter(|(_, o)| **o).map(|(c, _)| *c).collect();
+        let got = if scored.is_empty() { Vec::new() } else { f(&scored)? };
+        if got.len() != scored.len() {
+            return Err(PlanError::LossShape { expected: scored.len(), got: got.len() });
         }
-        evaluations += pop.len();
+        evaluations += scored.len();
+        let mut got = got.into_iter();
+        let loss: Vec<f32> =
+            ok.iter().map(|o| if *o { got.next().unwrap_or(f32::INFINITY) } else { f32::INFINITY }).collect();
         let mut order: Vec<usize> = (0..pop.len()).collect();
         let key = |k: usize| if loss[k].is_finite() { loss[k] } else { f32::INFINITY };
         order.sort_by(|a, b| key(*a).total_cmp(&key(*b)));
@@ -302,7 +378,14 @@ pub fn cem(
         }
         apply(&mut mean, fixed);
     }
-    Ok(Plan { m: best.1, loss: best.0, evaluations, traces: vec![trace] })
+    Ok(Plan {
+        m: best.1,
+        loss: best.0,
+        feasible: best.0.is_finite(),
+        infeasible,
+        evaluations,
+        traces: vec![trace],
+    })
 }
 
 /// A standard normal draw (Box-Muller).
@@ -317,11 +400,14 @@ fn to_tensor(c: &[Candidate], device: &Device) -> Tensor<2> {
     Tensor::from_data(TensorData::new(flat, [c.len(), MANIPULATION_DIM]), device)
 }
 
-fn rows(t: Tensor<2>) -> Vec<Candidate> {
-    let v = t.into_data().try_to_vec::<f32>().unwrap_or_default();
-    v.chunks(MANIPULATION_DIM)
+fn rows(t: Tensor<2>) -> Result<Vec<Candidate>, PlanError> {
+    let v = t
+        .into_data()
+        .try_to_vec::<f32>()
+        .map_err(|e| ModelError::Tensor { what: "planning gradient", message: format!("{e:?}") })?;
+    Ok(v.chunks(MANIPULATION_DIM)
         .map(|c| std::array::from_fn(|i| c.get(i).copied().unwrap_or(f32::NAN)))
-        .collect()
+        .collect())
 }
 
 /// The model's prediction loss and gradient for a batch of candidates from
@@ -338,8 +424,8 @@ pub fn model_gradient<'a>(
         let k = c.len();
         let p = if prepared.batch() == k { prepared.clone() } else { prepared.repeat(k) };
         let g = goal.clone().repeat_dim(0, k);
-        let (loss, grad) = model.manipulation_gradient(&p, to_tensor(c, device), g);
-        Ok((loss, rows(grad)))
+        let (loss, grad) = model.manipulation_gradient(&p, to_tensor(c, device), g)?;
+        Ok((loss, rows(grad)?))
     }
 }
 
@@ -353,9 +439,11 @@ pub fn model_loss<'a>(
     move |c: &[Candidate]| {
         let k = c.len();
         let p = if prepared.batch() == k { prepared.clone() } else { prepared.repeat(k) };
-        let pred = model.predict_prepared(&p, to_tensor(c, device));
+        let pred = model.predict_prepared(&p, to_tensor(c, device))?;
         let per = (pred - goal.clone().repeat_dim(0, k)).square().reshape([k as i32, -1]).mean_dim(1);
-        Ok(per.into_data().try_to_vec::<f32>().unwrap_or_default())
+        per.into_data().try_to_vec::<f32>().map_err(|e| {
+            PlanError::Model(ModelError::Tensor { what: "planning loss", message: format!("{e:?}") })
+        })
     }
 }
 

@@ -281,6 +281,59 @@ pub enum Step {
     /// Generate a data set from a generation config (a path relative to this
     /// scene file), into `<output folder>/<config name>/`.
     Generate(String),
+    /// Plan a cut toward a goal and make it: the goal is what `goal_cut`
+    /// leaves, simulated from the current state in a second world made the
+    /// same way; the plan starts from a live capture of the current state
+    /// and is made through the knife like any cut. Writes
+    /// `<name>_initial`, `<name>_goal` and `<name>_result` captures, the
+    /// figure `<name>.png` (initial | goal | predicted | executed) and the
+    /// report `<name>.json`.
+    PlanCut(PlanCutSpec),
+}
+
+/// Which planner a [`Step::PlanCut`] uses.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ScenePlanner {
+    /// Gradient descent through `model` (iRprop-, 10 restarts in a batch).
+    Backprop,
+    /// The cross-entropy method on `model`.
+    Cem,
+    /// The cross-entropy method with the simulator in the loop: every
+    /// candidate is simulated in a world made the same way (no model).
+    #[default]
+    SimCem,
+}
+
+/// A [`Step::PlanCut`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlanCutSpec {
+    /// Names the step's captures, figure and report.
+    pub name: String,
+    /// The cut whose outcome is the goal, board coordinates.
+    pub goal_cut: Manipulation,
+    /// The planner.
+    #[serde(default)]
+    pub planner: ScenePlanner,
+    /// A trained model's folder (relative to this scene file), for
+    /// `Backprop` and `Cem`. The scene's camera and manipulation ranges
+    /// must be those it was trained with.
+    #[serde(default)]
+    pub model: Option<String>,
+    /// Parameters held at `goal_cut`'s values (names as in
+    /// `manipulation_ranges`).
+    #[serde(default)]
+    pub fix: Vec<String>,
+    /// Settling after the executed cut (and the goal's), seconds.
+    #[serde(default = "default_plan_settle")]
+    pub settle_seconds: f64,
+    /// Seed of the planner's draws.
+    #[serde(default)]
+    pub seed: u64,
+}
+
+fn default_plan_settle() -> f64 {
+    2.0
 }
 
 /// A scene file that could not be used.
@@ -439,7 +492,8 @@ pub fn step_budget(step: &Step, dt: f64, stroke_seconds: f64) -> f64 {
     let seconds = match step {
         Step::Settle(t) => *t,
         Step::Cut(_) => stroke_seconds,
-        Step::Export(_) | Step::Capture(_) | Step::Generate(_) => 0.0,
+        // The plan's own cut is made outside the script's update loop.
+        Step::Export(_) | Step::Capture(_) | Step::Generate(_) | Step::PlanCut(_) => 0.0,
     };
     (seconds / dt).ceil() + 1.0
 }
@@ -737,6 +791,61 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
                     return Err(bad(
                         format!("script[{i}].Generate"),
                         "give the path of a generation config".to_string(),
+                    ));
+                }
+            }
+            Step::PlanCut(p) => {
+                let field = |f: &str| format!("script[{i}].PlanCut.{f}");
+                if !plain_name(&p.name) {
+                    return Err(bad(field("name"), format!("{:?} must be a plain file name", p.name)));
+                }
+                f.manipulation_ranges.check(&p.goal_cut).map_err(|e| {
+                    let name = match &e {
+                        crate::manipulation::RangeError::OutOfRange { name, .. } => {
+                            field(&format!("goal_cut.{name}"))
+                        }
+                        _ => field("goal_cut"),
+                    };
+                    bad(name, e.to_string())
+                })?;
+                match (p.planner, &p.model) {
+                    (ScenePlanner::Backprop | ScenePlanner::Cem, None) => {
+                        return Err(bad(
+                            field("model"),
+                            format!(
+                                "planner {:?} plans through a model: give model: Some(\"<trained model folder>\"), or use SimCem",
+                                p.planner
+                            ),
+                        ));
+                    }
+                    (_, Some(m)) if m.trim().is_empty() => {
+                        return Err(bad(field("model"), "give the path of a trained model's folder"));
+                    }
+                    _ => {}
+                }
+                for name in &p.fix {
+                    if !crate::manipulation::NAMES.contains(&name.as_str()) {
+                        return Err(bad(
+                            field("fix"),
+                            format!(
+                                "{name:?} is not a parameter; use {}",
+                                crate::manipulation::NAMES.join(", ")
+                            ),
+                        ));
+                    }
+                }
+                if !(p.settle_seconds.is_finite() && (0.0..=600.0).contains(&p.settle_seconds)) {
+                    return Err(bad(
+                        field("settle_seconds"),
+                        format!("{} s must be in [0, 600]", p.settle_seconds),
+                    ));
+                }
+                if let Some(g) = f.script[..i].iter().position(|s| matches!(s, Step::Generate(_))) {
+                    return Err(bad(
+                        field("name"),
+                        format!(
+                            "a PlanCut cannot follow a Generate step (script[{g}]): its second world replays the steps before it; move the Generate after it"
+                        ),
                     ));
                 }
             }
