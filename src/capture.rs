@@ -363,3 +363,61 @@ pub(crate) fn turbo(t: f32) -> [u8; 3] {
         + t * (12.641_946 + t * (-60.582_05 + t * (110.362_77 + t * (-89.903_11 + t * 27.348_25))));
     [r, g, b].map(|v| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8)
 }
+
+/// A capture that could not be read back.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ReadCaptureError {
+    /// A file is missing or is not an image of the expected kind.
+    #[error("{path}: {message}")]
+    File {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong and how to fix it.
+        message: String,
+    },
+}
+
+/// Reads a capture back as a [`Frame`]: `<stem>.png` (RGB) and
+/// `<stem>_depth.png` (16-bit millimetres, 0 = no return), as a capture
+/// writes them. `path` is the stem or either file.
+pub fn read_capture(path: &std::path::Path) -> Result<Frame, ReadCaptureError> {
+    let text = path.to_string_lossy();
+    let stem =
+        text.strip_suffix("_depth.png").or_else(|| text.strip_suffix(".png")).unwrap_or(&text).to_string();
+    let (rgb_path, depth_path) =
+        (PathBuf::from(format!("{stem}.png")), PathBuf::from(format!("{stem}_depth.png")));
+    let open = |p: &PathBuf| {
+        image::open(p).map_err(|e| ReadCaptureError::File {
+            path: p.clone(),
+            message: format!("{e} (a capture is <name>.png with <name>_depth.png beside it)"),
+        })
+    };
+    let rgb = open(&rgb_path)?;
+    let depth = open(&depth_path)?;
+    let image::DynamicImage::ImageLuma16(depth) = depth else {
+        return Err(ReadCaptureError::File {
+            path: depth_path,
+            message: "not a 16-bit grayscale PNG of millimetres, as a capture writes it".into(),
+        });
+    };
+    let rgb = rgb.to_rgb8();
+    if rgb.dimensions() != depth.dimensions() {
+        return Err(ReadCaptureError::File {
+            path: depth_path,
+            message: format!(
+                "{:?} pixels, but {} has {:?}",
+                depth.dimensions(),
+                rgb_path.display(),
+                rgb.dimensions()
+            ),
+        });
+    }
+    let (width, height) = rgb.dimensions();
+    Ok(Frame {
+        height,
+        width,
+        rgb: rgb.into_raw(),
+        depth: depth.into_raw().into_iter().map(|mm| f32::from(mm) / 1000.0).collect(),
+    })
+}

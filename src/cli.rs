@@ -54,7 +54,8 @@ struct PlannerArgs {
     model: Option<PathBuf>,
     #[command(flatten)]
     common: DataArgs,
-    /// backprop (iRprop- through the model), cem (on the model) or sim-cem (the simulator in the loop).
+    /// backprop (iRprop- through the model), cem (on the model), sim-cem (the
+    /// simulator in the loop) or random (a baseline: one random feasible cut).
     #[arg(long, default_value = "backprop")]
     planner: mandoline::eval::PlannerKind,
     /// Restarts of backprop (one batch).
@@ -82,10 +83,17 @@ struct PlannerArgs {
 struct PlanArgs {
     #[command(flatten)]
     planner: PlannerArgs,
-    /// The sample's id.
+    /// The sample's id (with --data).
     #[arg(long)]
-    id: u64,
-    /// Output PNG [default: plan_<id>.png].
+    id: Option<u64>,
+    /// The initial state as a capture (`<name>.png` beside `<name>_depth.png`),
+    /// instead of --data/--id; with --goal.
+    #[arg(long, requires = "goal", conflicts_with = "id")]
+    initial: Option<PathBuf>,
+    /// The goal state as a capture; with --initial.
+    #[arg(long, requires = "initial")]
+    goal: Option<PathBuf>,
+    /// Output PNG [default: plan_<id>.png, or plan.png from captures].
     #[arg(long)]
     out: Option<PathBuf>,
 }
@@ -144,13 +152,20 @@ struct TrainArgs {
 struct DataArgs {
     /// Data-set folder.
     #[arg(long)]
-    data: PathBuf,
+    data: Option<PathBuf>,
     /// Split: train, validation or test.
     #[arg(long, default_value = "test")]
     split: Split,
     /// Device: flex (CPU), cuda, cuda:N or wgpu.
     #[arg(long, default_value = "flex")]
     device: DeviceChoice,
+}
+
+impl DataArgs {
+    /// The data-set folder, which every command but `plan --initial/--goal` needs.
+    fn data(&self) -> anyhow::Result<&Path> {
+        require_some(self.data.as_deref(), "give the data-set folder with --data <folder>")
+    }
 }
 
 #[derive(clap::Args, Debug)]
@@ -665,13 +680,13 @@ fn predict(args: &PredictArgs) -> anyhow::Result<ExitCode> {
     require(args.n > 0, "--n 0: give at least 1 sample")?;
     let device = c.device.device()?;
     let (model, config, info) = mandoline::train::load_model(&args.model, &device)?;
-    let data = Dataset::open(&c.data)?;
+    let data = Dataset::open(c.data()?)?;
     let [height, width] = config.image_size();
     let mut pairs = mandoline::train::Pairs { height, width, ..Default::default() };
     for s in data.samples(Some(c.split)).take(args.n) {
         pairs.push(&s?, &config.depth())?;
     }
-    require(!pairs.is_empty(), format!("the {:?} split of {} has no samples", c.split, c.data.display()))?;
+    require(!pairs.is_empty(), format!("the {:?} split of {} has no samples", c.split, c.data()?.display()))?;
     let idx: Vec<usize> = (0..pairs.len()).collect();
     let fig = mandoline::eval::prediction_figure(&model, &pairs, &idx, &device);
     let split = format!("{:?}", c.split).to_lowercase();
@@ -694,7 +709,7 @@ fn predict(args: &PredictArgs) -> anyhow::Result<ExitCode> {
 fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
     use mandoline::eval::{Discrimination, Tally};
     let device = args.common.device.device()?;
-    let data = Dataset::open(&args.common.data)?;
+    let data = Dataset::open(args.common.data()?)?;
     let loaded = match &args.model {
         Some(path) => Some(mandoline::train::load_model(path, &device)?),
         None => None,
@@ -743,7 +758,7 @@ fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
         (Some(p), Some((_, _, info))) => format!("model {} (step {})", p.display(), info.step),
         _ => "baselines only".to_string(),
     };
-    println!("{what}, data {}, {split} split: {} samples", args.common.data.display(), r.samples);
+    println!("{what}, data {}, {split} split: {} samples", args.common.data()?.display(), r.samples);
     if let Some(l) = &r.losses {
         println!("loss_s {:.6}", l.loss_s);
         println!("loss_c {:.6}", l.loss_c);
@@ -822,15 +837,22 @@ fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
 type Planning =
     (Option<mandoline::model::Network>, mandoline::model::NetworkConfig, mandoline::eval::PlanOptions);
 
-fn planning(a: &PlannerArgs, data: &Dataset, device: &burn::prelude::Device) -> anyhow::Result<Planning> {
+fn planning(
+    a: &PlannerArgs,
+    data: Option<&Dataset>,
+    device: &burn::prelude::Device,
+) -> anyhow::Result<Planning> {
     use mandoline::eval::PlannerKind;
     let loaded = match &a.model {
         Some(path) => Some(mandoline::train::load_model(path, device)?),
         None => None,
     };
     require(
-        loaded.is_some() || a.planner == PlannerKind::SimCem,
-        format!("--planner {} plans through a model: give --model (sim-cem needs none)", a.planner.name()),
+        loaded.is_some() || matches!(a.planner, PlannerKind::SimCem | PlannerKind::Random),
+        format!(
+            "--planner {} plans through a model: give --model (sim-cem and random need none)",
+            a.planner.name()
+        ),
     )?;
     require(a.restarts > 0 && a.restarts <= 1024, format!("--restarts {}: give 1 to 1024", a.restarts))?;
     require(
@@ -846,13 +868,14 @@ fn planning(a: &PlannerArgs, data: &Dataset, device: &burn::prelude::Device) -> 
         )?;
         fix_true.push(i);
     }
-    let config = match &loaded {
-        Some((_, c, _)) => c.clone(),
-        None => mandoline::model::NetworkConfig::Paper(
+    let config = match (&loaded, data) {
+        (Some((_, c, _)), _) => c.clone(),
+        (None, Some(data)) => mandoline::model::NetworkConfig::Paper(
             mandoline::model::EmdConfig::new()
                 .with_height(data.manifest.height as usize)
                 .with_width(data.manifest.width as usize),
         ),
+        (None, None) => return Err(BadInput("planning without a model needs --data".into()).into()),
     };
     let mut opts = mandoline::eval::PlanOptions {
         planner: a.planner,
@@ -871,9 +894,13 @@ fn planning(a: &PlannerArgs, data: &Dataset, device: &burn::prelude::Device) -> 
 fn plan(args: &PlanArgs) -> anyhow::Result<ExitCode> {
     let a = &args.planner;
     let device = a.common.device.device()?.autodiff();
-    let data = Dataset::open(&a.common.data)?;
-    let (model, config, mut opts) = planning(a, &data, &device)?;
-    opts.only_id = Some(args.id);
+    if let (Some(initial), Some(goal)) = (&args.initial, &args.goal) {
+        return plan_from_captures(args, initial, goal, &device);
+    }
+    let id = require_some(args.id, "give --data and --id N, or --initial PRE --goal POST (captures)")?;
+    let data = Dataset::open(a.common.data()?)?;
+    let (model, config, mut opts) = planning(a, Some(&data), &device)?;
+    opts.only_id = Some(id);
     let r = mandoline::eval::eval_plan(model.as_ref(), &config, &data, &opts, &device, &mut |_, _| {})?;
     let s = &r.per_sample[0];
     let names = mandoline::manipulation::NAMES;
@@ -932,11 +959,103 @@ fn plan(args: &PlanArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// `plan --initial PRE --goal POST`: plans through the model from two
+/// captures. There is no world to execute the plan in, so the figure's
+/// last column says so.
+fn plan_from_captures(
+    args: &PlanArgs,
+    initial: &Path,
+    goal: &Path,
+    device: &burn::prelude::Device,
+) -> anyhow::Result<ExitCode> {
+    use mandoline::eval::PlannerKind;
+    let a = &args.planner;
+    require(
+        matches!(a.planner, PlannerKind::Backprop | PlannerKind::Cem),
+        format!(
+            "--planner {} needs a world to simulate: plan captures with backprop or cem, or plan a data-set sample (--data, --id) or a scene's PlanCut step",
+            a.planner.name()
+        ),
+    )?;
+    require(a.fix.is_empty(), "--fix holds parameters at a sample's true cut: captures have none")?;
+    let (model, config, opts) = planning(a, None, device)?;
+    let model = require_some(model, "give --model")?;
+    let ranges = match &config {
+        mandoline::model::NetworkConfig::Compose(c) => c.geometry.as_ref().map(|g| g.ranges),
+        mandoline::model::NetworkConfig::Paper(_) => None,
+    };
+    let ranges = require_some(
+        ranges,
+        "this model's checkpoint records no manipulation ranges (a paper-network checkpoint): plan a data-set sample with --data and --id",
+    )?;
+    let [h, w] = config.image_size();
+    let read = |p: &Path| -> anyhow::Result<Vec<f32>> {
+        let frame = mandoline::capture::read_capture(p).map_err(|e| BadInput(e.to_string()))?;
+        mandoline::eval::replayed_state(&frame, h, w, &config.depth())
+            .map_err(|e| BadInput(format!("{}: {e}", p.display())).into())
+    };
+    let (s0, s1) = (read(initial)?, read(goal)?);
+    let t = std::time::Instant::now();
+    let plan = mandoline::eval::plan::plan_cut(
+        Some(&model),
+        &s0,
+        &s1,
+        [h, w],
+        None,
+        None,
+        &[0.0; 8],
+        &opts,
+        a.seed,
+        device,
+    )?;
+    let seconds = t.elapsed().as_secs_f64();
+    let raw: Vec<f64> =
+        plan.m.iter().zip(&ranges).map(|(v, [lo, hi])| f64::from(lo + (v + 1.0) * 0.5 * (hi - lo))).collect();
+    println!(
+        "planner {}: {seconds:.2} s, {} loss evaluations, loss {:.6} (no feasibility check: captures carry no pieces)",
+        opts.planner.name(),
+        plan.evaluations,
+        plan.loss
+    );
+    for (name, v) in mandoline::manipulation::NAMES.iter().zip(&raw) {
+        println!("{name:>6} {v:>10.4}");
+    }
+    println!("(metres and radians, board coordinates)");
+    let inner = device.clone().inner();
+    let st = |v: &[f32]| {
+        burn::prelude::Tensor::<4>::from_data(
+            burn::prelude::TensorData::new(v.to_vec(), [1, 4, h, w]),
+            &inner,
+        )
+    };
+    let mt = burn::prelude::Tensor::<2>::from_data(
+        burn::prelude::TensorData::new(plan.m.to_vec(), [1, 8]),
+        &inner,
+    );
+    let predicted = burn::module::Module::valid(&model)
+        .predict(st(&s0), mt)
+        .into_data()
+        .try_to_vec::<f32>()
+        .map_err(|e| anyhow::anyhow!("reading the prediction: {e:?}"))?;
+    let blank = vec![1.0f32; s0.len()];
+    let fig = mandoline::eval::state_row_figure(
+        &[&s0, &s1, &predicted, &blank],
+        &["initial", "goal", "predicted", "not executed (captures)"],
+        h,
+        w,
+    );
+    let out = args.out.clone().unwrap_or_else(|| PathBuf::from("plan.png"));
+    let png = mandoline::capture::encode_png(&fig).map_err(anyhow::Error::msg)?;
+    write_atomic(&out, &png).with_context(|| format!("writing {}", out.display()))?;
+    println!("wrote {}", out.display());
+    Ok(ExitCode::SUCCESS)
+}
+
 fn eval_plan(args: &EvalPlanArgs) -> anyhow::Result<ExitCode> {
     let a = &args.planner;
     let device = a.common.device.device()?.autodiff();
-    let data = Dataset::open(&a.common.data)?;
-    let (model, config, mut opts) = planning(a, &data, &device)?;
+    let data = Dataset::open(a.common.data()?)?;
+    let (model, config, mut opts) = planning(a, Some(&data), &device)?;
     opts.limit = args.limit;
     require(args.steps > 0 && args.steps <= 8, format!("--steps {}: give 1 to 8 cuts per goal", args.steps))?;
     opts.steps = args.steps;
@@ -958,7 +1077,7 @@ fn eval_plan(args: &EvalPlanArgs) -> anyhow::Result<ExitCode> {
     println!(
         "planner {}, {what}, data {}, {split} split: {} samples",
         r.planner,
-        a.common.data.display(),
+        a.common.data()?.display(),
         r.samples
     );
     if !opts.fix_true.is_empty() {

@@ -365,6 +365,56 @@ fn planned_cuts_are_executed_and_scored() {
     assert!(p.status.success(), "{}", String::from_utf8_lossy(&p.stderr));
     let img = image::open(&fig).expect("a PNG");
     assert_eq!(img.width(), 4 * (256 + 6) + 6);
+    // `plan --initial --goal` plans from two captures, as a scene writes them.
+    let scene = tmp.path().join("caps.ron");
+    std::fs::write(
+        &scene,
+        r#"Scene(name: "caps", camera: (resolution: (height: 16, width: 32)),
+    ingredients: [(shape: Cucumber(length: 0.2, radius: 0.02), skin: (0.2, 0.4, 0.1), flesh: (0.8, 0.9, 0.6))],
+    script: [Settle(0.2), Capture("pre"), Cut((x: 0.02, z: 0.04)), Settle(0.5), Capture("post")])"#,
+    )
+    .expect("write");
+    let caps = tmp.path().join("caps");
+    let made = Command::new(bin).arg(&scene).arg("-q").arg("--out").arg(&caps).output().expect("runs");
+    assert!(made.status.success(), "{}", String::from_utf8_lossy(&made.stderr));
+    let fig = tmp.path().join("caps_plan.png");
+    let p = Command::new(bin)
+        .args(["plan", "--restarts", "2", "--iterations", "3", "--model"])
+        .arg(&out)
+        .arg("--initial")
+        .arg(caps.join("pre"))
+        .arg("--goal")
+        .arg(caps.join("post.png"))
+        .arg("--out")
+        .arg(&fig)
+        .output()
+        .expect("runs");
+    let stdout = String::from_utf8_lossy(&p.stdout);
+    assert!(p.status.success(), "{}", String::from_utf8_lossy(&p.stderr));
+    assert!(stdout.contains("board coordinates") && stdout.contains("yaw"), "{stdout}");
+    assert_eq!(image::open(&fig).expect("a PNG").width(), 4 * (256 + 6) + 6);
+    let no_world = Command::new(bin)
+        .args(["plan", "--planner", "sim-cem", "--model"])
+        .arg(&out)
+        .arg("--initial")
+        .arg(caps.join("pre"))
+        .arg("--goal")
+        .arg(caps.join("missing"))
+        .output()
+        .expect("runs");
+    assert_eq!(no_world.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&no_world.stderr).contains("needs a world"));
+    let missing = Command::new(bin)
+        .args(["plan", "--model"])
+        .arg(&out)
+        .arg("--initial")
+        .arg(caps.join("pre"))
+        .arg("--goal")
+        .arg(caps.join("missing"))
+        .output()
+        .expect("runs");
+    assert_eq!(missing.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&missing.stderr).contains("missing.png"));
     // Bad input: an unknown parameter, a missing model, an id not in the data.
     for (args, needle) in [
         (vec!["eval-plan", "--planner", "sim-cem", "--fix", "q"], "--fix q"),
@@ -376,4 +426,50 @@ fn planned_cuts_are_executed_and_scored() {
         assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
         assert!(err.contains(needle), "{needle} not in {err}");
     }
+}
+
+#[test]
+fn backprop_through_a_tiny_trained_model_beats_random_plans() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let out = tmp.path().join("run");
+    let text = config_of(&out, 400, COMPOSE)
+        .replace("validate_every: 3", "validate_every: 200")
+        .replace("learning_rate: 0.001", "learning_rate: 0.003");
+    run(&text, true);
+    let bin = env!("CARGO_BIN_EXE_mandoline");
+    // x and y are planned (where the blade comes down); the rest is held at
+    // the truth, so every error is the planner's placement.
+    let plan = |planner: &str| -> serde_json::Value {
+        let json = tmp.path().join(format!("{planner}.json"));
+        let e = Command::new(bin)
+            .args(["eval-plan", "-q", "--split", "train", "--limit", "12", "--renderer", "cpu"])
+            .args(["--restarts", "4", "--iterations", "40", "--fix", "z,roll,pitch,yaw,a,b"])
+            .args(["--planner", planner, "--model"])
+            .arg(&out)
+            .arg("--data")
+            .arg(data())
+            .arg("--json")
+            .arg(&json)
+            .output()
+            .expect("runs");
+        assert!(e.status.success(), "{}", String::from_utf8_lossy(&e.stderr));
+        serde_json::from_str(&std::fs::read_to_string(&json).expect("json")).expect("json")
+    };
+    let (bp, random) = (plan("backprop"), plan("random"));
+    let offset = |r: &serde_json::Value| r["plane_offset_m"]["mean"].as_f64().expect("mean");
+    let dx = |r: &serde_json::Value| r["position_error_m"]["x"]["mean"].as_f64().expect("mean");
+    eprintln!(
+        "plane offset: backprop {:.4} m, random {:.4} m; |dx|: backprop {:.4} m, random {:.4} m",
+        offset(&bp),
+        offset(&random),
+        dx(&bp),
+        dx(&random)
+    );
+    assert_eq!(bp["samples"], random["samples"]);
+    assert!(
+        offset(&bp) < 0.6 * offset(&random),
+        "backprop places the plane {:.4} m from the true contact on average, random plans {:.4} m",
+        offset(&bp),
+        offset(&random)
+    );
 }

@@ -31,6 +31,9 @@ pub enum PlannerKind {
     /// The cross-entropy method with the simulator in the loop: each
     /// candidate is simulated and rendered, no model.
     SimCem,
+    /// A baseline: one uniformly random cut (a feasible one when the
+    /// feasibility check is on), no model and no search.
+    Random,
 }
 
 impl std::str::FromStr for PlannerKind {
@@ -40,7 +43,8 @@ impl std::str::FromStr for PlannerKind {
             "backprop" => Ok(Self::Backprop),
             "cem" => Ok(Self::Cem),
             "sim-cem" => Ok(Self::SimCem),
-            _ => Err(format!("unknown planner {s:?}: use backprop, cem or sim-cem")),
+            "random" => Ok(Self::Random),
+            _ => Err(format!("unknown planner {s:?}: use backprop, cem, sim-cem or random")),
         }
     }
 }
@@ -52,6 +56,7 @@ impl PlannerKind {
             Self::Backprop => "backprop",
             Self::Cem => "cem",
             Self::SimCem => "sim-cem",
+            Self::Random => "random",
         }
     }
 }
@@ -349,6 +354,20 @@ pub fn plan_cut(
         Some(k) => k.feasible(&to_raw(&k.ranges, c)),
         None => true,
     };
+    if opts.planner == PlannerKind::Random {
+        // Up to 1,000 draws for a feasible one; the last is kept otherwise.
+        let draws = planner::random_starts(1000, &fixed, seed);
+        let found = draws.iter().position(&mut feasible);
+        let m = draws[found.unwrap_or(draws.len() - 1)];
+        return Ok(Plan {
+            m,
+            loss: f32::NAN,
+            feasible: found.is_some(),
+            infeasible: found.unwrap_or(draws.len()),
+            evaluations: 0,
+            traces: Vec::new(),
+        });
+    }
     if opts.planner == PlannerKind::SimCem {
         let sim = sim.ok_or_else(|| EvalError::Config("sim-cem needs a simulator".into()))?;
         let mut f = |c: &[Candidate]| sim(c).map_err(|message| PlanError::Config { field: "sim", message });
@@ -366,7 +385,7 @@ pub fn plan_cut(
             planner::irprop_minus_feasible(&mut f, &mut feasible, starts, &fixed, &opts.irprop)
                 .map_err(plan_err)
         }
-        PlannerKind::Cem | PlannerKind::SimCem => {
+        PlannerKind::Cem | PlannerKind::SimCem | PlannerKind::Random => {
             let inner = device.clone().inner();
             let valid = model.valid();
             let prepared = valid.prepare(s0.inner());
