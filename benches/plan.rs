@@ -9,6 +9,11 @@
 //!   sample of a small generated data set at 64x128.
 //!
 //! Threads: rayon's pool (`RAYON_NUM_THREADS`, default all cores).
+//!
+//! `PLAN_BENCH_ITERATIONS=N` runs backprop for N iterations and CEM for N/5
+//! (the same 10 x N forward passes) instead of 100 and 20: a whole plan
+//! takes about a minute here, and criterion needs 10 of them. The time is
+//! linear in N (no early stop), so multiply by 100/N for a whole plan.
 
 use burn::module::Module;
 use burn::prelude::*;
@@ -42,8 +47,11 @@ fn plans(c: &mut Criterion) {
     let s0 = Tensor::<4>::random([1, 4, 64, 128], Distribution::Uniform(0.0, 1.0), &device);
     let goal = Tensor::<4>::random([1, 4, 64, 128], Distribution::Uniform(0.0, 1.0), &device);
     let prepared = model.prepare(s0.clone()).detach().repeat(10);
-    // No early stop: 100 iterations for every restart.
-    let cfg = IrpropConfig { patience: usize::MAX, ..IrpropConfig::default() };
+    // No early stop: every restart runs all its iterations.
+    let iterations: usize =
+        std::env::var("PLAN_BENCH_ITERATIONS").ok().and_then(|v| v.parse().ok()).unwrap_or(100).max(5);
+    let cfg = IrpropConfig { patience: usize::MAX, max_iterations: iterations, ..IrpropConfig::default() };
+    let cem_cfg = CemConfig { iterations: iterations / 5, ..CemConfig::default() };
     g.bench_function("backprop_10_restarts", |b| {
         b.iter(|| {
             let mut f = model_gradient(&model, &prepared, &goal, &device);
@@ -57,7 +65,7 @@ fn plans(c: &mut Criterion) {
     g.bench_function("cem_same_budget", |b| {
         b.iter(|| {
             let mut f = model_loss(&valid, &prepared_i, &goal_i, &inner);
-            cem(&mut f, &[None; 8], &CemConfig::default(), 1).expect("plans")
+            cem(&mut f, &[None; 8], &cem_cfg, 1).expect("plans")
         })
     });
     g.finish();

@@ -379,7 +379,8 @@ pub fn plan_cut(
     let (s0, s1) = (state_tensor(current, h, w, device), state_tensor(goal, h, w, device));
     match opts.planner {
         PlannerKind::Backprop => {
-            let prepared = model.prepare(s0).detach().repeat(opts.irprop.restarts);
+            // One row, repeated for the restarts still running.
+            let prepared = model.prepare(s0).detach();
             let starts = planner::random_starts(opts.irprop.restarts, &fixed, seed);
             let mut f = planner::model_gradient(model, &prepared, &s1, device);
             planner::irprop_minus_feasible(&mut f, &mut feasible, starts, &fixed, &opts.irprop)

@@ -6,7 +6,8 @@
 //!   `eta_plus` while its gradient keeps its sign and shrunk by `eta_minus`
 //!   when it flips (and that gradient is then ignored once). All restarts
 //!   run as one batch; each stops after `patience` iterations without
-//!   improvement or `max_iterations` in all.
+//!   improvement or `max_iterations` in all, and the batch shrinks to the
+//!   restarts still running.
 //! - [`cem`]: the cross-entropy method on the same loss with the same
 //!   number of loss evaluations: a population drawn from a diagonal
 //!   Gaussian, refit to its elites each iteration.
@@ -248,15 +249,24 @@ pub fn irprop_minus_feasible(
         if !active.iter().any(|a| *a) {
             break;
         }
-        let (loss, grad) = f(&m)?;
-        if loss.len() != n || grad.len() != n {
-            return Err(PlanError::LossShape { expected: n, got: loss.len().min(grad.len()) });
+        // Only the restarts still running are evaluated: the batch shrinks
+        // as restarts stop (each row's loss depends on that row alone).
+        let rows: Vec<usize> = (0..n).filter(|r| active[*r]).collect();
+        let batch: Vec<Candidate> = rows.iter().map(|r| m[*r]).collect();
+        let (got_loss, got_grad) = f(&batch)?;
+        if got_loss.len() != rows.len() || got_grad.len() != rows.len() {
+            return Err(PlanError::LossShape {
+                expected: rows.len(),
+                got: got_loss.len().min(got_grad.len()),
+            });
         }
-        evaluations += n;
-        for r in 0..n {
-            if !active[r] {
-                continue;
-            }
+        evaluations += rows.len();
+        let mut loss = vec![f32::INFINITY; n];
+        let mut grad = vec![[0.0f32; MANIPULATION_DIM]; n];
+        for (k, r) in rows.iter().enumerate() {
+            (loss[*r], grad[*r]) = (got_loss[k], got_grad[k]);
+        }
+        for r in rows {
             let l = if loss[r].is_finite() { loss[r] } else { f32::INFINITY };
             if l < best_any.0 {
                 best_any = (l, m[r]);
@@ -410,9 +420,20 @@ fn rows(t: Tensor<2>) -> Result<Vec<Candidate>, PlanError> {
         .collect())
 }
 
+/// `prepared` with one row per candidate: as it is when it has `k` rows,
+/// repeated when it has one.
+fn rows_for(prepared: &Prepared, k: usize) -> Result<Prepared, PlanError> {
+    match prepared.batch() {
+        b if b == k => Ok(prepared.clone()),
+        1 => Ok(prepared.repeat(k)),
+        b => Err(PlanError::LossShape { expected: k, got: b }),
+    }
+}
+
 /// The model's prediction loss and gradient for a batch of candidates from
 /// one initial state: MSE(pred(s0, m), goal). `prepared` is the initial
-/// state prepared once ([`Network::prepare`]); `goal` is `[1, 4, h, w]`.
+/// state prepared once ([`Network::prepare`]), one row (repeated for each
+/// candidate) or one row per candidate; `goal` is `[1, 4, h, w]`.
 /// `device` must be an autodiff device.
 pub fn model_gradient<'a>(
     model: &'a Network,
@@ -422,7 +443,7 @@ pub fn model_gradient<'a>(
 ) -> impl FnMut(&[Candidate]) -> LossAndGradient + 'a {
     move |c: &[Candidate]| {
         let k = c.len();
-        let p = if prepared.batch() == k { prepared.clone() } else { prepared.repeat(k) };
+        let p = rows_for(prepared, k)?;
         let g = goal.clone().repeat_dim(0, k);
         let (loss, grad) = model.manipulation_gradient(&p, to_tensor(c, device), g)?;
         Ok((loss, rows(grad)?))
@@ -438,7 +459,7 @@ pub fn model_loss<'a>(
 ) -> impl FnMut(&[Candidate]) -> Losses + 'a {
     move |c: &[Candidate]| {
         let k = c.len();
-        let p = if prepared.batch() == k { prepared.clone() } else { prepared.repeat(k) };
+        let p = rows_for(prepared, k)?;
         let pred = model.predict_prepared(&p, to_tensor(c, device))?;
         let per = (pred - goal.clone().repeat_dim(0, k)).square().reshape([k as i32, -1]).mean_dim(1);
         per.into_data().try_to_vec::<f32>().map_err(|e| {
