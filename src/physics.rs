@@ -478,19 +478,21 @@ mod tests {
     use crate::mesh::{FaceTag, Mesh};
     use std::sync::Arc;
 
-    /// A flat fragment (all vertices in one plane) has no convex hull. It is
+    /// A fragment whose vertices span no volume has no convex hull. It is
     /// counted and noted once, not again at every step.
     #[test]
     fn a_degenerate_fragment_is_counted_once() {
         let mut world = World::new();
         world.insert_resource(Physics::new(PhysicsSpec::default()));
         world.init_resource::<PhysicsHealth>();
+        // Collinear vertices: parry finds no convex hull (a flat, coplanar
+        // set still gets a thin one).
         let flat = Mesh {
             positions: vec![
                 DVec3::new(0.0, 0.0, 0.0),
                 DVec3::new(0.01, 0.0, 0.0),
-                DVec3::new(0.0, 0.01, 0.0),
-                DVec3::new(0.01, 0.01, 0.0),
+                DVec3::new(0.02, 0.0, 0.0),
+                DVec3::new(0.03, 0.0, 0.0),
             ],
             triangles: vec![[0, 1, 2], [2, 1, 3], [0, 2, 1], [2, 3, 1]],
             tags: vec![FaceTag::Skin; 4],
