@@ -935,15 +935,12 @@ fn plan(args: &PlanArgs) -> anyhow::Result<ExitCode> {
         .manipulation_ranges;
     let planned: [f32; 8] =
         ranges.normalize(&mandoline::manipulation::Manipulation::from_array(s.plan)).map(|v| v as f32);
-    let predicted = model.as_ref().map(|m| {
-        let inner = device.clone().inner();
-        let (s0, _, _) = pairs.batch(&[0], None, &inner);
-        let mt = burn::prelude::Tensor::<2>::from_data(
-            burn::prelude::TensorData::new(planned.to_vec(), [1, 8]),
-            &inner,
-        );
-        burn::module::Module::valid(m).predict(s0, mt).into_data().try_to_vec::<f32>().unwrap_or_default()
-    });
+    let predicted = match model.as_ref() {
+        Some(m) => {
+            Some(mandoline::eval::plan::predict_one(m, pairs.pre_state(0), &planned, [h, w], &device)?)
+        }
+        None => None,
+    };
     let blank = vec![1.0f32; pairs.pre_state(0).len()];
     let states = [
         pairs.pre_state(0),
@@ -1021,22 +1018,7 @@ fn plan_from_captures(
         println!("{name:>6} {v:>10.4}");
     }
     println!("(metres and radians, board coordinates)");
-    let inner = device.clone().inner();
-    let st = |v: &[f32]| {
-        burn::prelude::Tensor::<4>::from_data(
-            burn::prelude::TensorData::new(v.to_vec(), [1, 4, h, w]),
-            &inner,
-        )
-    };
-    let mt = burn::prelude::Tensor::<2>::from_data(
-        burn::prelude::TensorData::new(plan.m.to_vec(), [1, 8]),
-        &inner,
-    );
-    let predicted = burn::module::Module::valid(&model)
-        .predict(st(&s0), mt)
-        .into_data()
-        .try_to_vec::<f32>()
-        .map_err(|e| anyhow::anyhow!("reading the prediction: {e:?}"))?;
+    let predicted = mandoline::eval::plan::predict_one(&model, &s0, &plan.m, [h, w], device)?;
     let blank = vec![1.0f32; s0.len()];
     let fig = mandoline::eval::state_row_figure(
         &[&s0, &s1, &predicted, &blank],

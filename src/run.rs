@@ -563,26 +563,10 @@ impl SceneRun {
             let plan_seconds = t.elapsed().as_secs_f64();
             let planned = ranges.denormalize(plan.m.map(f64::from));
             let predicted = match &model {
-                Some(m) => {
-                    let inner = device.clone().inner();
-                    let st = |v: &[f32]| {
-                        burn::prelude::Tensor::<4>::from_data(
-                            burn::prelude::TensorData::new(v.to_vec(), [1, 4, h, w]),
-                            &inner,
-                        )
-                    };
-                    let mt = burn::prelude::Tensor::<2>::from_data(
-                        burn::prelude::TensorData::new(plan.m.to_vec(), [1, 8]),
-                        &inner,
-                    );
-                    Some(
-                        burn::module::Module::valid(m)
-                            .predict(st(&s0), mt)
-                            .into_data()
-                            .try_to_vec::<f32>()
-                            .map_err(|e| format!("{e:?}"))?,
-                    )
-                }
+                Some(m) => Some(
+                    crate::eval::plan::predict_one(m, &s0, &plan.m, [h, w], &device)
+                        .map_err(|e| e.to_string())?,
+                ),
                 None => None,
             };
             Ok(Planned {

@@ -48,6 +48,9 @@ pub enum EvalError {
     /// There is nothing to evaluate.
     #[error("the {0} split has no samples")]
     Empty(String),
+    /// The model could not predict.
+    #[error(transparent)]
+    Model(#[from] crate::model::ModelError),
 }
 
 /// How to evaluate.

@@ -325,6 +325,23 @@ fn state_tensor(v: &[f32], h: usize, w: usize, device: &Device) -> Tensor<4> {
     Tensor::from_data(TensorData::new(v.to_vec(), [1, crate::model::STATE_CHANNELS, h, w]), device)
 }
 
+/// The model's prediction from one flat state `s0` (`[4, h, w]`) under one
+/// normalised manipulation, as a flat state (no gradients are kept).
+pub fn predict_one(
+    model: &Network,
+    s0: &[f32],
+    m: &Candidate,
+    size: [usize; 2],
+    device: &Device,
+) -> Result<Vec<f32>, EvalError> {
+    let [h, w] = size;
+    let inner = device.clone().inner();
+    let mt = Tensor::<2>::from_data(TensorData::new(m.to_vec(), [1, MANIPULATION_DIM]), &inner);
+    model.valid().predict(state_tensor(s0, h, w, &inner), mt).into_data().try_to_vec::<f32>().map_err(|e| {
+        crate::model::ModelError::Tensor { what: "prediction", message: format!("{e:?}") }.into()
+    })
+}
+
 /// Plans one cut from state `current` towards `goal` (flat states at the
 /// network's size): the plan, normalised. `fixed_at` holds the values of
 /// `opts.fix_true`'s parameters. With a `checker` (the pieces as they lie),
