@@ -84,6 +84,16 @@ impl Manipulation {
         let (_, _, n) = self.axes();
         Plane::from_point_normal(self.contact(), n)
     }
+
+    /// How far this cut's plane is from `truth`'s: the distance from
+    /// `truth`'s contact point to this plane (metres) and the angle between
+    /// the planes (radians, 0..π/2). Where along the blade the contact lies
+    /// does not change a cut, so these judge a plan where x and y alone
+    /// would overstate a turned one's error.
+    pub fn plane_error(&self, truth: &Manipulation) -> (f64, f64) {
+        let p = self.plane();
+        (p.distance(truth.contact()).abs(), p.normal.dot(truth.plane().normal).abs().min(1.0).acos())
+    }
 }
 
 /// A closed interval `(min, max)` a parameter may take.

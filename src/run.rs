@@ -6,6 +6,7 @@ use crate::capture::{
     ActiveRenderer, CaptureLog, CaptureSettings, contact_sheet, depth_png, encode_png, render_scene, rgb_png,
 };
 use crate::cut::CutStats;
+use crate::eval::mse;
 use crate::export::{ExportError, ExportLog, ExportSettings, encode_scene, write_atomic};
 use crate::fragment::{Fragment, FragmentId, Material, Pose};
 use crate::kitchen::ActiveScene;
@@ -492,7 +493,7 @@ impl SceneRun {
             // The goal, from the current state in a second world; that world's
             // initial state must be this one.
             let (start, goal, goal_volumes) =
-                replays.outcome(Some(spec.goal_cut), spec.settle_seconds)?.ok_or_else(|| {
+                replays.outcome(spec.goal_cut, spec.settle_seconds)?.ok_or_else(|| {
                     "the goal cut misses every piece: it would leave the state as it is".to_string()
                 })?;
             if start.rgb != initial.rgb || start.depth != initial.depth {
@@ -540,7 +541,7 @@ impl SceneRun {
                 c.iter()
                     .map(|m| {
                         let cut = ranges.denormalize(m.map(f64::from));
-                        Ok(match replays.outcome(Some(cut), spec.settle_seconds)? {
+                        Ok(match replays.outcome(cut, spec.settle_seconds)? {
                             Some((_, f, _)) => mse(&state(&f)?, &s1) as f32,
                             None => mse(&s0, &s1) as f32,
                         })
@@ -609,8 +610,8 @@ impl SceneRun {
             planner: format!("{:?}", spec.planner),
             goal_cut: spec.goal_cut.to_array(),
             plan: planned.to_array(),
-            plane_offset_m: planned.plane().distance(spec.goal_cut.contact()).abs(),
-            normal_angle_rad: planned.plane().normal.dot(spec.goal_cut.plane().normal).abs().min(1.0).acos(),
+            plane_offset_m: planned.plane_error(&spec.goal_cut).0,
+            normal_angle_rad: planned.plane_error(&spec.goal_cut).1,
             loss: plan.loss,
             evaluations: plan.evaluations,
             infeasible_candidates: plan.infeasible,
@@ -660,10 +661,6 @@ impl SceneRun {
         self.plan_reports.push(report);
         Ok(())
     }
-}
-
-fn mse(a: &[f32], b: &[f32]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| f64::from(x - y).powi(2)).sum::<f64>() / a.len().max(1) as f64
 }
 
 /// A model plans in the camera and ranges it was trained with: refuse a
@@ -724,7 +721,7 @@ impl Replays<'_> {
     /// The replayed start, what `cut` leaves (after settling) and the piece
     /// volumes; `None` if the cut misses every piece. Errors are strings
     /// (the PlanCut step's message).
-    fn outcome(&mut self, cut: Option<Manipulation>, settle: f64) -> Result<ReplayOutcome, String> {
+    fn outcome(&mut self, cut: Manipulation, settle: f64) -> Result<ReplayOutcome, String> {
         let mut scene = self.scene.clone();
         scene.file.script = self.scene.file.script[..self.step]
             .iter()
@@ -738,9 +735,6 @@ impl Replays<'_> {
         let result = (|| {
             run.run(|_, _| {}).map_err(|e| format!("the second world failed: {e}"))?;
             let start = run.capture("start").map_err(|e| e.to_string())?;
-            let Some(cut) = cut else {
-                return Ok(Some((start.clone(), start, Vec::new())));
-            };
             match run.cut(cut, settle) {
                 Ok(_) => {}
                 Err(Infeasible::Misses { .. }) => return Ok(None),

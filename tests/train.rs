@@ -393,28 +393,23 @@ fn planned_cuts_are_executed_and_scored() {
     assert!(p.status.success(), "{}", String::from_utf8_lossy(&p.stderr));
     assert!(stdout.contains("board coordinates") && stdout.contains("yaw"), "{stdout}");
     assert_eq!(image::open(&fig).expect("a PNG").width(), 4 * (256 + 6) + 6);
-    let no_world = Command::new(bin)
-        .args(["plan", "--planner", "sim-cem", "--model"])
-        .arg(&out)
-        .arg("--initial")
-        .arg(caps.join("pre"))
-        .arg("--goal")
-        .arg(caps.join("missing"))
-        .output()
-        .expect("runs");
-    assert_eq!(no_world.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&no_world.stderr).contains("needs a world"));
-    let missing = Command::new(bin)
-        .args(["plan", "--model"])
-        .arg(&out)
-        .arg("--initial")
-        .arg(caps.join("pre"))
-        .arg("--goal")
-        .arg(caps.join("missing"))
-        .output()
-        .expect("runs");
-    assert_eq!(missing.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&missing.stderr).contains("missing.png"));
+    // Bad captures input: a planner that needs a world, a missing goal.
+    for (extra, needle) in [(&["--planner", "sim-cem"][..], "needs a world"), (&[][..], "missing.png")] {
+        let o = Command::new(bin)
+            .arg("plan")
+            .args(extra)
+            .arg("--model")
+            .arg(&out)
+            .arg("--initial")
+            .arg(caps.join("pre"))
+            .arg("--goal")
+            .arg(caps.join("missing"))
+            .output()
+            .expect("runs");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{extra:?}: {err}");
+        assert!(err.contains(needle), "{needle} not in {err}");
+    }
     // Bad input: an unknown parameter, a missing model, an id not in the data.
     for (args, needle) in [
         (vec!["eval-plan", "--planner", "sim-cem", "--fix", "q"], "--fix q"),

@@ -314,7 +314,8 @@ pub fn replayed_state(
     frame_to_state(&f, h, w, depth)
 }
 
-fn mse(a: &[f32], b: &[f32]) -> f64 {
+/// Mean squared difference of two flat states.
+pub(crate) fn mse(a: &[f32], b: &[f32]) -> f64 {
     a.iter().zip(b).map(|(x, y)| f64::from(x - y).powi(2)).sum::<f64>() / a.len().max(1) as f64
 }
 

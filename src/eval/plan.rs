@@ -9,7 +9,7 @@
 //!   the same number of pieces), and its outcome image is closer (MSE) to
 //!   the goal than the initial state is.
 
-use super::{EvalError, Tally, replayed_state};
+use super::{EvalError, Tally, mse, replayed_state};
 use crate::dataset::{
     Counterfactual, Dataset, GenerateConfig, SampleMeta, Split, goal_cuts, replay_checker, replay_sequence,
 };
@@ -230,10 +230,6 @@ pub struct PlanEval {
     pub plan_seconds: Seconds,
     /// Every sample.
     pub per_sample: Vec<PlannedSample>,
-}
-
-fn mse(a: &[f32], b: &[f32]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| f64::from(x - y).powi(2)).sum::<f64>() / a.len().max(1) as f64
 }
 
 /// Whether two sets of piece volumes have the same fractions to within `tol`.
@@ -535,8 +531,8 @@ pub fn eval_plan(
             earlier_cuts: s.meta.earlier_cuts,
             truth: truth.to_array(),
             plan: planned.to_array(),
-            plane_offset_m: planned.plane().distance(truth.contact()).abs(),
-            normal_angle_rad: planned.plane().normal.dot(truth.plane().normal).abs().min(1.0).acos(),
+            plane_offset_m: planned.plane_error(&truth).0,
+            normal_angle_rad: planned.plane_error(&truth).1,
             loss,
             seconds,
             evaluations,
