@@ -204,8 +204,12 @@ fn capture_frames(
     log.renderer = Some(r.describe());
     let camera = CameraModel::from_spec(&scene.0.file.camera, &scene.0.file.kitchen);
     let list: Vec<_> = fragments.iter().collect();
-    let soup = render_scene(&scene.0, &list);
+    let soup = {
+        let _phase = crate::phase!("render scene");
+        render_scene(&scene.0, &list)
+    };
     for req in requests {
+        let _phase = crate::phase!("render");
         match r.render(&camera, &soup) {
             Ok(frame) => {
                 captured.write(FrameCaptured {

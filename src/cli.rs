@@ -238,6 +238,11 @@ struct GenerateArgs {
     /// Samples shown in preview.png.
     #[arg(long, default_value_t = 8)]
     preview: usize,
+    /// Print where the time went: wall and CPU ms per stored sample for
+    /// each phase (world build, settle, knife stroke, physics step, split,
+    /// render, shard encoding, hashing, writing).
+    #[arg(long)]
+    profile: bool,
     /// No progress bar.
     #[arg(long, short)]
     quiet: bool,
@@ -268,10 +273,13 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Some(Command::Generate(g)) => {
+            lavapipe_threads_for(g.jobs);
+            no_transparent_huge_pages();
             // Rejected draws are counted in the report; per-event warnings
             // of the worlds would only bury the progress bar.
-            init_logging_with("error");
-            generate(&g)
+            let profile = g.profile.then(mandoline::profile::PhaseProfile::default);
+            init_logging_profiled("error", profile.clone());
+            generate(&g, profile.as_ref())
         }
         Some(Command::Verify { dir }) => {
             init_logging(true);
@@ -386,6 +394,34 @@ fn exit_code(e: &anyhow::Error) -> u8 {
     1
 }
 
+/// With a worker per core, each worker's renders are best rasterised on
+/// the worker's own frame: lavapipe's rasteriser threads (one per core by
+/// default) would fight the other workers for the cores. Sets
+/// `LP_NUM_THREADS=0` for such a run unless the user set it (measured at
+/// 128x256 with 2 jobs on 2 cores: 75 to 92 samples/s, bytes unchanged).
+fn lavapipe_threads_for(jobs: Option<usize>) {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if jobs.unwrap_or(cores) >= cores && std::env::var_os("LP_NUM_THREADS").is_none() {
+        // SAFETY: called from main before any thread is started (the
+        // argument parser starts none).
+        unsafe { std::env::set_var("LP_NUM_THREADS", "0") };
+    }
+}
+
+/// A generation allocates and frees two frames and a shard's tensors per
+/// sample; with transparent huge pages each fresh 2 MiB page the allocator
+/// touches is zeroed whole (16 % of the CPU time of a 128x256 run went to
+/// the kernel's `clear_page_erms`). Turns them off for this process
+/// (measured: 12.9-13.4 to 11.0-11.1 ms of CPU per sample; bytes unchanged).
+fn no_transparent_huge_pages() {
+    // SAFETY: prctl(PR_SET_THP_DISABLE) takes integer arguments only and
+    // changes nothing but this process's page-fault policy.
+    let rc = unsafe { libc::prctl(libc::PR_SET_THP_DISABLE, 1, 0, 0, 0) };
+    if rc != 0 {
+        tracing::debug!("prctl(PR_SET_THP_DISABLE) failed: {}", std::io::Error::last_os_error());
+    }
+}
+
 /// Mesa's drivers complain ("XDG_RUNTIME_DIR is invalid") unless the
 /// variable names a mode-700 folder; give them a private one when it is unset.
 fn private_runtime_dir() {
@@ -411,9 +447,23 @@ fn init_logging(quiet: bool) {
 }
 
 fn init_logging_with(default: &str) {
+    init_logging_profiled(default, None);
+}
+
+/// Logs to stderr at `RUST_LOG` (or `default`), and sums the engine's
+/// phase spans into `profile` when one is given.
+fn init_logging_profiled(default: &str, profile: Option<mandoline::profile::PhaseProfile>) {
+    use tracing_subscriber::layer::SubscriberExt;
+    use tracing_subscriber::util::SubscriberInitExt;
+    use tracing_subscriber::{Layer, filter::Targets};
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
-    tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).init();
+    let log =
+        tracing_subscriber::fmt::layer().with_writer(std::io::stderr).with_target(false).with_filter(filter);
+    let phases = profile.map(|p| {
+        p.with_filter(Targets::new().with_target(mandoline::profile::TARGET, tracing::Level::TRACE))
+    });
+    tracing_subscriber::registry().with(log).with(phases).init();
 }
 
 fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
@@ -486,7 +536,10 @@ fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn generate(args: &GenerateArgs) -> anyhow::Result<ExitCode> {
+fn generate(
+    args: &GenerateArgs,
+    profile: Option<&mandoline::profile::PhaseProfile>,
+) -> anyhow::Result<ExitCode> {
     let (cfg, mut text) = GenerateConfig::load(&args.config)?;
     let cfg = cfg.with_overrides(args.samples, args.seed, &args.config)?;
     // Overrides become part of the recorded config, so the manifest names them.
@@ -555,6 +608,20 @@ fn generate(args: &GenerateArgs) -> anyhow::Result<ExitCode> {
     );
     if let Some(p) = &report.preview {
         println!("preview: {}", p.display());
+    }
+    if let Some(profile) = profile {
+        println!(
+            "\nwhere the time went, ms per stored sample ({} stored, {jobs} job(s); wall is summed over jobs):",
+            report.accepted
+        );
+        print!(
+            "{}",
+            mandoline::profile::table(
+                &profile.totals(),
+                report.accepted,
+                mandoline::profile::process_cpu_time()
+            )
+        );
     }
     Ok(ExitCode::SUCCESS)
 }

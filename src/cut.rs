@@ -126,6 +126,7 @@ fn cut_fragments(
     let kerf = file.knife.thickness + 2e-4;
     let board_top = file.kitchen.board_origin().z;
     for msg in crossed.read() {
+        let _phase = crate::phase!("split");
         let Ok((fragment, pose, velocity, material, handle)) = fragments.get(msg.fragment) else {
             tracing::warn!(cut = msg.cut, "a crossed fragment no longer exists; skipped");
             *stats.refused.entry("gone".into()).or_default() += 1;

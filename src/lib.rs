@@ -17,6 +17,7 @@ pub mod model;
 pub mod physics;
 pub mod planner;
 pub mod plugin;
+pub mod profile;
 pub mod render;
 pub mod run;
 pub mod scene;

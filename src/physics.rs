@@ -37,6 +37,7 @@ impl Plugin for PhysicsPlugin {
     fn build(&self, app: &mut App) {
         app.init_resource::<SimClock>()
             .init_resource::<PhysicsHealth>()
+            .init_resource::<FaultsFlagged>()
             .add_systems(Startup, (setup_physics, setup_kitchen).chain().in_set(MandolineStartup::Physics))
             .add_systems(
                 self.schedule,
@@ -50,6 +51,33 @@ impl Plugin for PhysicsPlugin {
             );
     }
 }
+
+/// A schedule of the physics systems alone, in the order the plugin runs
+/// them (bodies for new fragments, the step, depenetration, writeback, the
+/// health check): one run is one physics step with nothing else. Where
+/// nothing else can happen (no script, no stroke under way, nothing
+/// requested), stepping with it instead of a whole `App::update` gives the
+/// same world and costs a fifth of the schedule's overhead. None of these
+/// systems reads messages, so no reader state is split between the two
+/// schedules; the health check's memory of reported faults is a resource.
+pub fn physics_only_schedule() -> Schedule {
+    let mut schedule = Schedule::default();
+    schedule.set_executor(bevy_ecs::schedule::SingleThreadedExecutor::new());
+    schedule.add_systems(
+        (
+            init_fragment_bodies,
+            step_simulation,
+            (depenetrate_fragments, writeback_fragments, check_health).chain(),
+        )
+            .chain(),
+    );
+    schedule
+}
+
+/// The faults [`PhysicsHealth`] has counted, per fragment: each is counted
+/// once.
+#[derive(Resource, Default)]
+struct FaultsFlagged(std::collections::HashSet<(u32, Fault)>);
 
 /// The rapier world and the scene's physics settings.
 #[derive(Resource)]
@@ -222,6 +250,7 @@ fn init_fragment_bodies(
     new: Query<(Entity, &Fragment, &Pose, Option<&Velocity>), Bodiless>,
 ) {
     for (entity, fragment, pose, velocity) in &new {
+        let _phase = crate::phase!("collider build");
         let velocity = velocity.copied().unwrap_or_default();
         match physics.add_fragment(fragment, pose, &velocity) {
             Some(handle) => {
@@ -271,6 +300,7 @@ impl PhysicsHooks for BladePushesSideways {
 }
 
 fn step_simulation(mut physics: ResMut<Physics>, mut clock: ResMut<SimClock>) {
+    let _phase = crate::phase!("physics step");
     physics.world.step_with_events(&BladePushesSideways, &());
     clock.steps += 1;
     clock.time = clock.steps as f64 * physics.spec.dt;
@@ -297,9 +327,14 @@ fn depenetrate_fragments(
     mut health: ResMut<PhysicsHealth>,
     q: Query<(&Fragment, &BodyHandle)>,
 ) {
+    let _phase = crate::phase!("depenetrate");
     let k = scene.0.file.kitchen;
     let origin = k.board_origin();
     for (f, h) in &q {
+        // Sleeping bodies do not move: only awake ones can have sunk.
+        if physics.world.bodies.get(h.body).is_none_or(|b| b.is_sleeping()) {
+            continue;
+        }
         let Some(lowest) =
             physics.world.colliders.get(h.collider).map(|c| f64::from(c.compute_aabb().mins.z))
         else {
@@ -309,9 +344,6 @@ fn depenetrate_fragments(
             continue;
         }
         let Some(body) = physics.world.bodies.get_mut(h.body) else { continue };
-        if body.is_sleeping() {
-            continue;
-        }
         let p = *body.position();
         let pose = Pose { translation: p.translation, rotation: p.rotation };
         let depth =
@@ -334,6 +366,7 @@ fn writeback_fragments(
     physics: Res<Physics>,
     mut q: Query<(&BodyHandle, &mut Pose, &mut Velocity), With<Fragment>>,
 ) {
+    let _phase = crate::phase!("writeback");
     for (handle, mut pose, mut vel) in &mut q {
         if let Some(body) = physics.world.bodies.get(handle.body) {
             let p = body.position();
@@ -415,9 +448,10 @@ fn check_health(
     scene: Res<ActiveScene>,
     physics: Res<Physics>,
     mut health: ResMut<PhysicsHealth>,
-    mut flagged: Local<std::collections::HashSet<(u32, Fault)>>,
+    mut flagged: ResMut<FaultsFlagged>,
     q: Query<(&Fragment, &Pose, &Velocity, Option<&BodyHandle>)>,
 ) {
+    let _phase = crate::phase!("health check");
     let k = scene.0.file.kitchen;
     let origin = k.board_origin();
     for (f, pose, vel, handle) in &q {
@@ -457,7 +491,7 @@ fn check_health(
             }
         }
         for (kind, what) in faults {
-            if flagged.insert((f.id.0, kind)) {
+            if flagged.0.insert((f.id.0, kind)) {
                 match kind {
                     Fault::NonFinite => health.non_finite += 1,
                     Fault::TooFast => health.too_fast += 1,

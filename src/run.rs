@@ -22,6 +22,7 @@ use crate::render::{
 use crate::scene::{MAX_INGREDIENT_HEIGHT, PlanCutSpec, Scene, SceneFile, ScenePlanner, Step, step_budget};
 use crate::script::{PlanDriver, ScriptError, ScriptRunner, ScriptStatus};
 use bevy_app::App;
+use bevy_ecs::schedule::Schedule;
 use glam::DVec3;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -43,6 +44,9 @@ pub struct SceneRun {
     replay: bool,
     /// What each PlanCut step did.
     plan_reports: Vec<PlanCutReport>,
+    /// For a world with no script: [`SceneRun::settle`] steps with the
+    /// physics systems alone while no stroke is under way.
+    physics_only: Option<Schedule>,
 }
 
 /// What a [`Step::PlanCut`] did, written as `<name>.json`.
@@ -197,6 +201,7 @@ impl SceneRun {
         let script_cuts = f.script.iter().filter(|s| matches!(s, Step::Cut(_))).count() as u32;
         let stroke = stroke_seconds(f);
         let budget: f64 = f.script.iter().map(|s| step_budget(s, f.physics.dt, stroke)).sum();
+        let physics_only = f.script.is_empty().then(crate::physics::physics_only_schedule);
         let mut app = App::new();
         app.add_plugins(MandolinePlugins::new(scene))
             .insert_resource(ExportSettings { out_dir })
@@ -213,6 +218,7 @@ impl SceneRun {
             plans: Vec::new(),
             replay: false,
             plan_reports: Vec::new(),
+            physics_only,
         }
     }
 
@@ -300,7 +306,14 @@ impl SceneRun {
         let dt = self.app.world().resource::<ActiveScene>().0.file.physics.dt;
         let steps = (max_seconds / dt).ceil() as u64;
         for _ in 0..steps {
-            self.app.update();
+            // The first update runs the startup systems (the world, the
+            // kitchen, the ingredients): only after it may physics step alone.
+            let world = self.app.world();
+            let idle = world.contains_resource::<Physics>() && world.resource::<KnifeMotion>().is_idle();
+            match self.physics_only.as_mut() {
+                Some(physics) if idle => physics.run(self.app.world_mut()),
+                _ => self.app.update(),
+            }
             if self.app.world().resource::<Physics>().all_asleep() {
                 return true;
             }
@@ -320,6 +333,7 @@ impl SceneRun {
         world.write_message(RequestCut { manipulation, cut });
         let file = &world.resource::<ActiveScene>().0.file;
         let stroke_steps = (stroke_seconds(file) / file.physics.dt).ceil() as u64 + 1;
+        let stroke = crate::phase!("knife stroke");
         for _ in 0..stroke_steps {
             self.app.update();
             let motion = self.app.world().resource::<KnifeMotion>();
@@ -332,7 +346,11 @@ impl SceneRun {
                 break;
             }
         }
-        let rested = self.settle(settle_seconds);
+        drop(stroke);
+        let rested = {
+            let _phase = crate::phase!("settle after a cut");
+            self.settle(settle_seconds)
+        };
         let after = self.app.world().resource::<CutStats>();
         Ok(CutOutcome {
             splits: after.splits - before.splits,
@@ -344,6 +362,7 @@ impl SceneRun {
     /// Captures a frame now (through the schedule's capture messages) and
     /// returns it; `name` names its files if the writers are on.
     pub fn capture(&mut self, name: &str) -> Result<Arc<Frame>, ScriptError> {
+        let _phase = crate::phase!("capture");
         let world = self.app.world_mut();
         let before = world.resource::<CaptureLog>().frames.len();
         world.write_message(RequestCapture { name: name.to_string(), step: None });

@@ -96,7 +96,8 @@ fn a_damaged_or_partial_data_set_resumes_to_the_uninterrupted_one() {
     let shard2 = partial.path().join("shard-00002.safetensors");
     let bytes = std::fs::read(&shard2).expect("read");
     std::fs::write(&shard2, &bytes[..bytes.len() / 2]).expect("truncate");
-    std::fs::write(partial.path().join("shard-00003.safetensors.123.tmp"), b"junk").expect("tmp");
+    // (Its writer's pid is above any Linux pid_max, so no process has it.)
+    std::fs::write(partial.path().join("shard-00003.safetensors.999999999.tmp"), b"junk").expect("tmp");
     let bad = Dataset::open(partial.path()).expect("open").verify();
     assert_eq!(
         bad.iter().map(|(f, _)| f.as_str()).collect::<Vec<_>>(),
@@ -136,6 +137,36 @@ fn a_killed_run_resumes_without_lost_or_duplicated_samples() {
     let b: BTreeMap<_, _> = b.into_iter().filter(|(k, _)| k != "tiny.ron").collect();
     let a: BTreeMap<_, _> = a.into_iter().filter(|(k, _)| k != "tiny.ron").collect();
     assert_eq!(a, b, "the resumed data set differs from the uninterrupted one");
+}
+
+#[test]
+fn four_shard_processes_at_once_into_one_folder_give_the_single_run_bytes() {
+    // The README's scale-out recipe (xargs -P, a Slurm array, an Indexed
+    // Job): every job writes into the same folder at the same time.
+    let (whole, shared) = (tempfile::tempdir().expect("tmp"), tempfile::tempdir().expect("tmp"));
+    let config = whole.path().join("tiny.ron");
+    std::fs::write(&config, TINY.replace("samples: 10", "samples: 16")).expect("write config");
+    let run = |dir: &Path, shard: &str| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_mandoline"));
+        c.args(["generate", "-q", "--renderer", "cpu", "--jobs", "1", "--preview", "0", "--shard", shard])
+            .arg("--out")
+            .arg(dir)
+            .arg(&config);
+        c
+    };
+    assert!(run(whole.path(), "0/1").status().expect("runs").success());
+    let children: Vec<_> =
+        (0..4).map(|i| run(shared.path(), &format!("{i}/4")).spawn().expect("spawns")).collect();
+    for mut child in children {
+        assert!(child.wait().expect("waits").success(), "a shard job failed");
+    }
+    let a: BTreeMap<_, _> = files(whole.path()).into_iter().filter(|(k, _)| k != "tiny.ron").collect();
+    let b = files(shared.path());
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>(), "the same files");
+    assert_eq!(a.len(), 1 + 2 * 4, "manifest, 4 shards and their sidecars");
+    for (name, bytes) in &a {
+        assert!(bytes == &b[name], "{name} differs between one run and four shard jobs at once");
+    }
 }
 
 #[test]

@@ -146,19 +146,25 @@ fn generate_removes_only_its_own_temporaries() {
     for f in mine {
         std::fs::write(out.join(f), "user data").expect("write");
     }
-    // Stale temporaries of a killed run (write_atomic's `<stem>.<pid>.tmp`).
+    // Stale temporaries of a killed run (write_atomic's `<stem>.<pid>.tmp`;
+    // these pids are above any Linux pid_max, so their writers are gone).
     let stale = [
-        "shard-00000.4242.tmp",
-        "shard-00000.safetensors.4242.tmp",
-        "manifest.99.tmp",
+        "shard-00000.999999942.tmp",
+        "shard-00000.safetensors.999999942.tmp",
+        "manifest.999999999.tmp",
         // A shard of an earlier, larger plan: our pattern, so ours.
-        "shard-00099.safetensors.7.tmp",
+        "shard-00099.safetensors.999999907.tmp",
     ];
     for f in stale {
         std::fs::write(out.join(f), "partial").expect("write");
     }
+    // A temporary of a writer still running (another shard job writing
+    // into the same folder; this test process stands in for it).
+    let live = format!("shard-00005.safetensors.{}.tmp", std::process::id());
+    std::fs::write(out.join(&live), "being written").expect("write");
     let made = generate(&cfg, &out, &[]);
     assert!(made.status.success(), "{}", text(&made));
+    assert!(out.join(&live).exists(), "{live} belongs to a live writer and was removed");
     for f in mine {
         assert_eq!(std::fs::read_to_string(out.join(f)).expect("kept"), "user data", "{f}");
     }

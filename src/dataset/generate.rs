@@ -106,6 +106,13 @@ pub struct GenerateReport {
 }
 
 impl GenerateReport {
+    /// Counts a shard this run wrote.
+    fn add_written(&mut self, info: ShardInfo) {
+        self.accepted += info.stored;
+        self.missing += info.missing.len() as u64;
+        self.written_shards += 1;
+    }
+
     /// Stored samples per second of wall time.
     pub fn samples_per_second(&self) -> f64 {
         if self.seconds > 0.0 { self.accepted as f64 / self.seconds } else { 0.0 }
@@ -217,6 +224,7 @@ fn draw_cut(cfg: &GenerateConfig, rng: &mut ChaCha8Rng, sim: &mut SceneRun) -> O
     let views: Vec<FragmentView<'_>> =
         frags.iter().map(|(id, _, mesh)| FragmentView { id: id.0 as u64, mesh }).collect();
     let r = &cfg.manipulation_ranges;
+    let _phase = crate::phase!("draw cut");
     for _ in 0..cfg.max_cut_attempts {
         // A fragment, chosen in proportion to its volume.
         let mut pick = rng.random_range(0.0..total.max(f64::MIN_POSITIVE));
@@ -291,6 +299,7 @@ fn build_world(
     seed: u64,
     renderer: &mut Option<Box<dyn Renderer>>,
 ) -> Result<(SceneRun, ChaCha8Rng, String), String> {
+    let _phase = crate::phase!("world build");
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let ingredient = draw_ingredient(cfg, &mut rng);
     let description =
@@ -331,6 +340,8 @@ fn draw_sample(
     let (mut sim, mut rng, description) = build_world(cfg, seed, renderer)?;
     let result = run_draw(cfg, id, attempt, seed, &mut rng, &mut sim, description);
     take_renderer(&mut sim, renderer);
+    let _phase = crate::phase!("world drop");
+    drop(sim);
     result
 }
 
@@ -342,7 +353,10 @@ fn prepare_initial_state(
     sim: &mut SceneRun,
 ) -> Result<u32, String> {
     let settle = cfg.settle_seconds;
-    sim.settle(settle);
+    {
+        let _phase = crate::phase!("settle before the cut");
+        sim.settle(settle);
+    }
     let earlier = rng.random_range(cfg.earlier_cuts.0..=cfg.earlier_cuts.1);
     for _ in 0..earlier {
         let m = draw_cut(cfg, rng, sim).ok_or("no feasible earlier cut")?;
@@ -535,6 +549,7 @@ fn run_draw(
     }
     let raw = m.to_array();
     let norm = cfg.manipulation_ranges.normalize(&m);
+    let _phase = crate::phase!("sample copy");
     let sample = Sample {
         meta: SampleMeta {
             id,
@@ -568,6 +583,26 @@ fn is_own_stem(stem: &str) -> bool {
     stem.strip_prefix("shard-")
         .map(|rest| rest.strip_suffix(".safetensors").unwrap_or(rest))
         .is_some_and(|n| n.len() == 5 && digits(n))
+}
+
+/// Whether the process that names temporary file `name`
+/// (`<stem>.<pid>.tmp`) is alive: this one, or another that `kill(pid, 0)`
+/// finds.
+fn writer_alive(name: &str) -> bool {
+    let pid =
+        name.strip_suffix(".tmp").and_then(|r| r.rsplit_once('.')).and_then(|(_, p)| p.parse::<i32>().ok());
+    match pid {
+        Some(pid) if pid > 0 => {
+            if pid as u32 == std::process::id() {
+                return true;
+            }
+            // SAFETY: signal 0 sends nothing; it only asks whether `pid`
+            // exists (EPERM: it does, owned by another user).
+            let rc = unsafe { libc::kill(pid, 0) };
+            rc == 0 || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM)
+        }
+        _ => false,
+    }
 }
 
 fn check_health(h: &PhysicsHealth) -> Result<(), String> {
@@ -671,7 +706,10 @@ pub fn generate(
     if let Ok(entries) = std::fs::read_dir(dir) {
         for e in entries.flatten() {
             let name = e.file_name();
-            if is_temporary_name(&name.to_string_lossy()).is_some_and(is_own_stem) {
+            let name = name.to_string_lossy();
+            // Shard jobs running at once share the folder: a temporary file
+            // of a writer still alive is being written, not stale.
+            if is_temporary_name(&name).is_some_and(is_own_stem) && !writer_alive(&name) {
                 let _ = std::fs::remove_file(e.path());
             }
         }
@@ -725,84 +763,82 @@ pub fn generate(
         renderer: renderer_name,
         preview: None,
     };
-    for (file, first, range) in &todo {
-        let next = AtomicU64::new(*first);
-        let end = first + range;
-        let slots: Mutex<Vec<Option<SampleOutcome>>> = Mutex::new((0..*range).map(|_| None).collect());
-        std::thread::scope(|s| {
-            for _ in 0..jobs {
-                s.spawn(|| {
-                    let mut renderer = pool.lock().ok().and_then(|mut p| p.pop()).flatten();
-                    loop {
-                        let id = next.fetch_add(1, Ordering::Relaxed);
-                        if id >= end {
-                            break;
+    // A shard is encoded, hashed and written on its own thread while the
+    // workers make the next one: at most one shard waits to be written.
+    std::thread::scope(|writers| -> Result<(), DatasetError> {
+        let mut writing: Option<std::thread::ScopedJoinHandle<'_, Result<ShardInfo, DatasetError>>> = None;
+        for (file, first, range) in &todo {
+            let next = AtomicU64::new(*first);
+            let end = first + range;
+            let slots: Mutex<Vec<Option<SampleOutcome>>> = Mutex::new((0..*range).map(|_| None).collect());
+            std::thread::scope(|s| {
+                for _ in 0..jobs {
+                    s.spawn(|| {
+                        let mut renderer = pool.lock().ok().and_then(|mut p| p.pop()).flatten();
+                        loop {
+                            let id = next.fetch_add(1, Ordering::Relaxed);
+                            if id >= end {
+                                break;
+                            }
+                            let outcome = make_sample(cfg, id, &mut renderer);
+                            let rej = rejected_count
+                                .fetch_add(outcome.rejected.len() as u64, Ordering::Relaxed)
+                                + outcome.rejected.len() as u64;
+                            if let Ok(mut slots) = slots.lock() {
+                                slots[(id - first) as usize] = Some(outcome);
+                            }
+                            let d = done.fetch_add(1, Ordering::Relaxed) + 1;
+                            progress(Progress { done: d, total, rejected: rej });
                         }
-                        let outcome = make_sample(cfg, id, &mut renderer);
-                        let rej = rejected_count.fetch_add(outcome.rejected.len() as u64, Ordering::Relaxed)
-                            + outcome.rejected.len() as u64;
-                        if let Ok(mut slots) = slots.lock() {
-                            slots[(id - first) as usize] = Some(outcome);
+                        if let Ok(mut p) = pool.lock() {
+                            p.push(renderer);
                         }
-                        let d = done.fetch_add(1, Ordering::Relaxed) + 1;
-                        progress(Progress { done: d, total, rejected: rej });
+                    });
+                }
+            });
+            let slots = slots.into_inner().unwrap_or_default();
+            let mut samples = Vec::new();
+            let mut info = ShardInfo {
+                format: FORMAT.into(),
+                file: file.clone(),
+                first_id: *first,
+                range: *range,
+                stored: 0,
+                missing: Vec::new(),
+                rejected: BTreeMap::new(),
+                sha256: String::new(),
+                renderer: report.renderer.clone(),
+            };
+            for (k, slot) in slots.into_iter().enumerate() {
+                let Some(outcome) = slot else { continue };
+                for r in &outcome.rejected {
+                    *info.rejected.entry(r.clone()).or_default() += 1;
+                    *report.rejected.entry(r.clone()).or_default() += 1;
+                }
+                if outcome.depenetrations > 0 {
+                    report.depenetrated.0 += 1;
+                    report.depenetrated.1 += u64::from(outcome.depenetrations);
+                }
+                match outcome.sample {
+                    Some(s) => samples.push(s),
+                    None => {
+                        let last = outcome.rejected.last().cloned().unwrap_or_default();
+                        tracing::warn!(id = first + k as u64, "sample failed every draw: {last}");
+                        info.missing.push((first + k as u64, last));
                     }
-                    if let Ok(mut p) = pool.lock() {
-                        p.push(renderer);
-                    }
-                });
-            }
-        });
-        let slots = slots.into_inner().unwrap_or_default();
-        let mut samples = Vec::new();
-        let mut info = ShardInfo {
-            format: FORMAT.into(),
-            file: file.clone(),
-            first_id: *first,
-            range: *range,
-            stored: 0,
-            missing: Vec::new(),
-            rejected: BTreeMap::new(),
-            sha256: String::new(),
-            renderer: report.renderer.clone(),
-        };
-        for (k, slot) in slots.into_iter().enumerate() {
-            let Some(outcome) = slot else { continue };
-            for r in &outcome.rejected {
-                *info.rejected.entry(r.clone()).or_default() += 1;
-                *report.rejected.entry(r.clone()).or_default() += 1;
-            }
-            if outcome.depenetrations > 0 {
-                report.depenetrated.0 += 1;
-                report.depenetrated.1 += u64::from(outcome.depenetrations);
-            }
-            match outcome.sample {
-                Some(s) => samples.push(s),
-                None => {
-                    let last = outcome.rejected.last().cloned().unwrap_or_default();
-                    tracing::warn!(id = first + k as u64, "sample failed every draw: {last}");
-                    info.missing.push((first + k as u64, last));
                 }
             }
+            if let Some(previous) = writing.take() {
+                report.add_written(join_writer(previous, dir)?);
+            }
+            let (h, w) = (cfg.camera.resolution.height, cfg.camera.resolution.width);
+            writing = Some(writers.spawn(move || write_shard(dir, samples, info, h, w)));
         }
-        let (h, w) = (cfg.camera.resolution.height, cfg.camera.resolution.width);
-        let path = dir.join(file);
-        let bytes = encode_shard(&samples, h, w)
-            .map_err(|message| DatasetError::Invalid { path: path.clone(), message })?;
-        info.stored = samples.len() as u64;
-        info.sha256 = sha256_hex(&bytes);
-        write_atomic(&path, &bytes)
-            .map_err(|e| DatasetError::Invalid { path: path.clone(), message: e.to_string() })?;
-        let sidecar = dir.join(format!("{file}.json"));
-        let json = serde_json::to_string_pretty(&info)
-            .map_err(|e| DatasetError::Invalid { path: sidecar.clone(), message: e.to_string() })?
-            + "\n";
-        write_atomic(&sidecar, json.as_bytes())
-            .map_err(|e| DatasetError::Invalid { path: sidecar.clone(), message: e.to_string() })?;
-        report.accepted += info.stored;
-        report.missing += info.missing.len() as u64;
-        report.written_shards += 1;
-    }
+        if let Some(last) = writing.take() {
+            report.add_written(join_writer(last, dir)?);
+        }
+        Ok(())
+    })?;
     report.seconds = started.elapsed().as_secs_f64();
 
     if opts.preview_samples > 0 {
@@ -831,6 +867,56 @@ pub fn generate(
         }
     }
     Ok(report)
+}
+
+/// Encodes `samples` as shard `info.file` in `dir`, hashes it, and writes
+/// it and its sidecar (`<file>.json`), each atomically. Returns the
+/// sidecar's content.
+fn write_shard(
+    dir: &std::path::Path,
+    samples: Vec<Sample>,
+    mut info: ShardInfo,
+    height: u32,
+    width: u32,
+) -> Result<ShardInfo, DatasetError> {
+    let path = dir.join(&info.file);
+    info.stored = samples.len() as u64;
+    let bytes = {
+        let _phase = crate::phase!("shard encode (f16)");
+        encode_shard(&samples, height, width)
+            .map_err(|message| DatasetError::Invalid { path: path.clone(), message })?
+    };
+    drop(samples);
+    info.sha256 = {
+        let _phase = crate::phase!("shard hash");
+        sha256_hex(&bytes)
+    };
+    {
+        let _phase = crate::phase!("shard write");
+        write_atomic(&path, &bytes)
+            .map_err(|e| DatasetError::Invalid { path: path.clone(), message: e.to_string() })?;
+    }
+    let sidecar = dir.join(format!("{}.json", info.file));
+    let json = serde_json::to_string_pretty(&info)
+        .map_err(|e| DatasetError::Invalid { path: sidecar.clone(), message: e.to_string() })?
+        + "\n";
+    write_atomic(&sidecar, json.as_bytes())
+        .map_err(|e| DatasetError::Invalid { path: sidecar.clone(), message: e.to_string() })?;
+    Ok(info)
+}
+
+/// Waits for a shard writer; a writer that panicked is an error naming
+/// the folder.
+fn join_writer(
+    writer: std::thread::ScopedJoinHandle<'_, Result<ShardInfo, DatasetError>>,
+    dir: &std::path::Path,
+) -> Result<ShardInfo, DatasetError> {
+    writer.join().unwrap_or_else(|_| {
+        Err(DatasetError::Invalid {
+            path: dir.to_path_buf(),
+            message: "the shard writer thread panicked".into(),
+        })
+    })
 }
 
 /// One row per sample: pre RGB | pre depth | post RGB | post depth.

@@ -203,6 +203,20 @@ pub enum ShardError {
     },
 }
 
+/// Appends `values` as little-endian f16, rounded to nearest (ties to
+/// even). The slice conversion uses the CPU's F16C instructions where it
+/// has them, and gives the same bits as `f16::from_f32` one value at a
+/// time (a test checks).
+fn push_f16_le(out: &mut Vec<u8>, values: &[f32]) {
+    use half::slice::HalfFloatSliceExt;
+    let mut halves = vec![f16::ZERO; values.len()];
+    halves.convert_from_f32_slice(values);
+    out.reserve(2 * halves.len());
+    for h in halves {
+        out.extend_from_slice(&h.to_le_bytes());
+    }
+}
+
 /// Encodes samples (in id order) as safetensors bytes.
 pub fn encode_shard(samples: &[Sample], height: u32, width: u32) -> Result<Vec<u8>, String> {
     let n = samples.len();
@@ -227,12 +241,8 @@ pub fn encode_shard(samples: &[Sample], height: u32, width: u32) -> Result<Vec<u
         ids.extend_from_slice(&s.meta.id.to_le_bytes());
         pre_rgb.extend_from_slice(&s.pre.rgb);
         post_rgb.extend_from_slice(&s.post.rgb);
-        for d in &s.pre.depth {
-            pre_depth.extend_from_slice(&f16::from_f32(*d).to_le_bytes());
-        }
-        for d in &s.post.depth {
-            post_depth.extend_from_slice(&f16::from_f32(*d).to_le_bytes());
-        }
+        push_f16_le(&mut pre_depth, &s.pre.depth);
+        push_f16_le(&mut post_depth, &s.post.depth);
         for v in s.manipulation {
             manip.extend_from_slice(&v.to_le_bytes());
         }
@@ -373,5 +383,25 @@ impl ShardReader {
             manipulation: floats("manipulation")?,
             normalized: floats("manipulation_normalized")?,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn slice_f16_conversion_gives_the_bits_of_one_at_a_time() {
+        // Depths in metres, halfway cases, subnormals, overflow, signs.
+        let mut values: Vec<f32> = (0..20_000).map(|i| i as f32 * 1.37e-4).collect();
+        values.extend([0.0, -0.0, 1.0, 65504.0, 65520.0, 1e9, -2.5, 6.0e-8, 3.0e-5, f32::INFINITY]);
+        // Every f32 whose low bits sit at a half-ulp tie of f16.
+        values.extend((0..2000u32).map(|k| f32::from_bits(0x3c00_1000 + (k << 13))));
+        let mut fast = Vec::new();
+        push_f16_le(&mut fast, &values);
+        let slow: Vec<u8> = values.iter().flat_map(|v| f16::from_f32(*v).to_le_bytes()).collect();
+        assert_eq!(fast.len(), 2 * values.len());
+        let first_bad = fast.chunks(2).zip(slow.chunks(2)).position(|(a, b)| a != b);
+        assert_eq!(first_bad, None, "value {:?}", first_bad.map(|i| values[i]));
     }
 }
