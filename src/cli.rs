@@ -4,7 +4,7 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 use mandoline::dataset::{Dataset, GenerateConfig, GenerateOptions, ShardSelection, Split};
 use mandoline::export::ExportError;
-use mandoline::export::write_atomic;
+use mandoline::files::write_atomic;
 use mandoline::render::{RenderError, RendererChoice};
 use mandoline::run::{RunError, RunReport, SceneRun};
 use mandoline::scene::{Scene, SceneError};

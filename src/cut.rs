@@ -9,8 +9,7 @@ use crate::fragment::{Fragment, FragmentId, FragmentIds, Lineage, Material, Pose
 use crate::kitchen::ActiveScene;
 use crate::knife::KnifeCrossed;
 use crate::mesh::{Mesh, Plane, SplitError, SplitOptions, split_into_pieces};
-use crate::physics::{BodyHandle, Physics};
-use crate::plugin::MandolineSystems;
+use crate::schedule::MandolineSystems;
 use bevy_app::prelude::*;
 use bevy_ecs::intern::Interned;
 use bevy_ecs::prelude::*;
@@ -113,9 +112,8 @@ fn cut_fragments(
     mut refused: MessageWriter<CutRefused>,
     mut stats: ResMut<CutStats>,
     mut ids: ResMut<FragmentIds>,
-    mut physics: ResMut<Physics>,
     scene: Res<ActiveScene>,
-    fragments: Query<(&Fragment, &Pose, &Velocity, &Material, Option<&BodyHandle>)>,
+    fragments: Query<(&Fragment, &Pose, &Velocity, &Material)>,
 ) {
     let file = &scene.0.file;
     let opts = SplitOptions {
@@ -127,7 +125,7 @@ fn cut_fragments(
     let board_top = file.kitchen.board_origin().z;
     for msg in crossed.read() {
         let _phase = crate::phase!("split");
-        let Ok((fragment, pose, velocity, material, handle)) = fragments.get(msg.fragment) else {
+        let Ok((fragment, pose, velocity, material)) = fragments.get(msg.fragment) else {
             tracing::warn!(cut = msg.cut, "a crossed fragment no longer exists; skipped");
             *stats.refused.entry("gone".into()).or_default() += 1;
             continue;
@@ -163,9 +161,8 @@ fn cut_fragments(
             })
             .collect();
 
-        if let Some(h) = handle {
-            physics.remove(h);
-        }
+        // Despawning it takes its body out of the physics world
+        // (`BodyHandle`'s on-remove hook).
         commands.entity(msg.fragment).despawn();
         stats.splits += 1;
 

@@ -4,21 +4,21 @@
 //! table are included for context. World z-up is turned into glTF's y-up.
 //! Files are written atomically (temporary file, then rename).
 
+use crate::files::{FileError, write_atomic};
 use crate::fragment::{Fragment, Material, Pose};
-use crate::kitchen::ActiveScene;
-use crate::mesh::{FaceTag, Mesh, Shape};
-use crate::plugin::MandolineSystems;
+use crate::kitchen::{ActiveScene, kitchen_items};
+use crate::mesh::{FaceTag, Mesh};
 use crate::scene::Rgb;
+use crate::schedule::MandolineSystems;
 use bevy_app::prelude::*;
 use bevy_ecs::intern::Interned;
 use bevy_ecs::prelude::*;
 use bevy_ecs::schedule::ScheduleLabel;
-use glam::{DVec3, Quat, Vec3};
+use glam::{Quat, Vec3};
 use gltf_json as json;
 use json::validation::Checked::Valid;
 use json::validation::USize64;
-use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 /// Writes `.glb` files on [`RequestExport`] into [`ExportSettings::out_dir`].
 pub struct ExportPlugin {
@@ -92,15 +92,9 @@ pub struct ExportLog {
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum ExportError {
-    /// A filesystem error.
-    #[error("cannot write {path}: {source}")]
-    Io {
-        /// The file or folder.
-        path: PathBuf,
-        /// Why.
-        #[source]
-        source: std::io::Error,
-    },
+    /// A file could not be written.
+    #[error(transparent)]
+    File(#[from] FileError),
     /// The glTF JSON could not be serialised.
     #[error("cannot encode glTF: {0}")]
     Json(#[from] serde_json::Error),
@@ -286,63 +280,6 @@ fn accessor(
     })
 }
 
-/// Writes `bytes` to `path` atomically: a temporary file in the same folder,
-/// synced, then renamed over the target.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ExportError> {
-    let io = |source| ExportError::Io { path: path.to_path_buf(), source };
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(|source| ExportError::Io { path: dir.to_path_buf(), source })?;
-    }
-    let tmp = temporary_path(path);
-    let result = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result.map_err(io)
-}
-
-/// The temporary name [`write_atomic`] writes `path` under before the
-/// rename: its extension replaced by `<pid>.tmp`.
-pub fn temporary_path(path: &Path) -> std::path::PathBuf {
-    path.with_extension(format!("{}.tmp", std::process::id()))
-}
-
-/// If `name` has the shape of a [`temporary_path`] file name,
-/// `<stem>.<pid>.tmp`, its stem.
-pub fn is_temporary_name(name: &str) -> Option<&str> {
-    let rest = name.strip_suffix(".tmp")?;
-    let (stem, pid) = rest.rsplit_once('.')?;
-    (!stem.is_empty() && !pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit())).then_some(stem)
-}
-
-/// The board and table as boxes, with their world poses.
-pub fn kitchen_items(scene: &crate::scene::Scene) -> Vec<(String, Mesh, Pose, Material)> {
-    let k = scene.file.kitchen;
-    let mut out = Vec::new();
-    let table_t = 0.05;
-    let boxes = [
-        (
-            "table",
-            DVec3::new(k.table_size.0, k.table_size.1, table_t),
-            k.table_top - 0.5 * table_t,
-            k.table_colour,
-        ),
-        ("board", k.board_size, k.table_top + 0.5 * k.board_size.z, k.board_colour),
-    ];
-    for (name, size, z, colour) in boxes {
-        if let Ok(mesh) = (Shape::Cuboid { size }).mesh() {
-            let pose = Pose { translation: Vec3::new(0.0, 0.0, z as f32), rotation: Quat::IDENTITY };
-            out.push((name.to_string(), mesh, pose, Material { skin: colour, flesh: colour }));
-        }
-    }
-    out
-}
-
 /// Encodes the kitchen and `fragments` (sorted here by id) as `.glb` bytes.
 pub fn encode_scene(
     scene: &crate::scene::Scene,
@@ -376,7 +313,7 @@ fn write_exports(
     for req in requests.read() {
         let path = settings.out_dir.join(format!("{}.glb", req.name));
         let list: Vec<_> = fragments.iter().collect();
-        match encode_scene(&scene.0, &list).and_then(|bytes| write_atomic(&path, &bytes)) {
+        match encode_scene(&scene.0, &list).and_then(|bytes| Ok(write_atomic(&path, &bytes)?)) {
             Ok(()) => {
                 tracing::info!(path = %path.display(), fragments = list.len(), "exported");
                 log.written.push(path);

@@ -2,11 +2,12 @@
 //! system that spawns the ingredients as fragments resting on the board.
 
 use crate::fragment::{Fragment, FragmentIds, Lineage, Material, Pose, Velocity};
-use crate::plugin::MandolineStartup;
+use crate::mesh::{Mesh, Shape};
 use crate::scene::Scene;
+use crate::schedule::MandolineStartup;
 use bevy_app::prelude::*;
 use bevy_ecs::prelude::*;
-use glam::DVec3;
+use glam::{DVec3, Quat, Vec3};
 use std::sync::Arc;
 
 /// The validated scene the world was built from.
@@ -81,4 +82,30 @@ pub fn spawn_ingredients(mut commands: Commands, scene: Res<ActiveScene>, mut id
     if !errors.is_empty() {
         commands.insert_resource(SpawnErrors(errors));
     }
+}
+
+/// The table top's thickness, metres: its collider and its drawn box.
+pub const TABLE_THICKNESS: f64 = 0.05;
+
+/// The board and table as boxes, with their world poses.
+pub fn kitchen_items(scene: &Scene) -> Vec<(String, Mesh, Pose, Material)> {
+    let k = scene.file.kitchen;
+    let mut out = Vec::new();
+    let table_t = TABLE_THICKNESS;
+    let boxes = [
+        (
+            "table",
+            DVec3::new(k.table_size.0, k.table_size.1, table_t),
+            k.table_top - 0.5 * table_t,
+            k.table_colour,
+        ),
+        ("board", k.board_size, k.table_top + 0.5 * k.board_size.z, k.board_colour),
+    ];
+    for (name, size, z, colour) in boxes {
+        if let Ok(mesh) = (Shape::Cuboid { size }).mesh() {
+            let pose = Pose { translation: Vec3::new(0.0, 0.0, z as f32), rotation: Quat::IDENTITY };
+            out.push((name.to_string(), mesh, pose, Material { skin: colour, flesh: colour }));
+        }
+    }
+    out
 }

@@ -10,14 +10,14 @@ use crate::fragment::{Fragment, Pose};
 use crate::kitchen::ActiveScene;
 use crate::manipulation::{CutPlan, FragmentView, Infeasible, KnifeSpec, Manipulation, plan_cut};
 use crate::mesh::Plane;
-use crate::physics::{BodyHandle, Physics};
-use crate::plugin::{MandolineStartup, MandolineSystems};
+use crate::physics::{BodyHandle, KinematicMove, KinematicMoves, Physics};
+use crate::schedule::{MandolineStartup, MandolineSystems};
 use bevy_app::prelude::*;
 use bevy_ecs::intern::Interned;
 use bevy_ecs::prelude::*;
 use bevy_ecs::schedule::ScheduleLabel;
 use glam::{DQuat, DVec3, Vec3};
-use rapier3d::prelude::{ColliderBuilder, Pose3, RigidBodyBuilder};
+use rapier3d::prelude::{ColliderBuilder, Pose3};
 
 /// Adds the knife entity, its motion, and the cut messages.
 pub struct KnifePlugin {
@@ -154,11 +154,8 @@ fn blade_collider(k: &KnifeSpec) -> ColliderBuilder {
 fn spawn_knife(mut commands: Commands, scene: Res<ActiveScene>, mut physics: ResMut<Physics>) {
     let spec = scene.0.file.knife;
     let friction = physics.spec.friction as f32;
-    let (body, collider) = physics.world.insert(
-        RigidBodyBuilder::kinematic_position_based().translation(PARK),
-        blade_collider(&spec).friction(friction),
-    );
-    commands.spawn(Knife { handle: BodyHandle { body, collider } });
+    let handle = physics.add_kinematic(blade_collider(&spec).friction(friction), PARK);
+    commands.spawn((Knife { handle }, handle, KinematicMoves::default()));
 }
 
 /// Plans each requested cut; starts the stroke or rejects it with a reason.
@@ -167,8 +164,7 @@ fn start_strokes(
     mut rejected: MessageWriter<CutRejected>,
     mut motion: ResMut<KnifeMotion>,
     scene: Res<ActiveScene>,
-    mut physics: ResMut<Physics>,
-    knife: Query<&Knife>,
+    mut knife: Query<&mut KinematicMoves, With<Knife>>,
     fragments: Query<(&Fragment, &Pose)>,
 ) {
     for req in requests.read() {
@@ -228,10 +224,10 @@ fn start_strokes(
             solid: false,
             cuts_at_end: false,
         });
-        if let Ok(knife) = knife.single()
-            && let Some(body) = physics.world.bodies.get_mut(knife.handle.body)
-        {
-            body.set_position(Pose3::from_parts(start.as_vec3(), plan.rotation.as_quat()), true);
+        if let Ok(mut moves) = knife.single_mut() {
+            moves
+                .0
+                .push(KinematicMove::Teleport(Pose3::from_parts(start.as_vec3(), plan.rotation.as_quat())));
         }
         tracing::debug!(cut = req.cut, severs = ?plan.severs, "stroke planned");
         motion.stroke = Some(Stroke {
@@ -250,31 +246,25 @@ fn start_strokes(
 /// stroke and the end of the stroke when the knife has lifted clear.
 fn move_knife(
     mut motion: ResMut<KnifeMotion>,
-    mut physics: ResMut<Physics>,
+    physics: Res<Physics>,
     mut crossed: MessageWriter<KnifeCrossed>,
     mut finished: MessageWriter<StrokeFinished>,
     scene: Res<ActiveScene>,
-    knife: Query<&Knife>,
+    mut knife: Query<&mut KinematicMoves, With<Knife>>,
     fragments: Query<(Entity, &Fragment)>,
 ) {
     let Some(stroke) = motion.stroke.as_mut() else {
         return;
     };
-    let Ok(knife) = knife.single() else { return };
+    let Ok(mut knife) = knife.single_mut() else { return };
     let dt = physics.spec.dt;
     let seg = stroke.segments[stroke.current];
     stroke.elapsed += dt;
     let t = if seg.duration > 0.0 { (stroke.elapsed / seg.duration).min(1.0) } else { 1.0 };
     let position = stroke.from.lerp(seg.to, t);
     let rotation = stroke.rotation.as_quat();
-    if let Some(body) = physics.world.bodies.get_mut(knife.handle.body) {
-        body.set_next_kinematic_position(Pose3::from_parts(position.as_vec3(), rotation));
-    }
-    if let Some(collider) = physics.world.colliders.get_mut(knife.handle.collider)
-        && collider.is_sensor() == seg.solid
-    {
-        collider.set_sensor(!seg.solid);
-    }
+    knife.0.push(KinematicMove::MoveTo(Pose3::from_parts(position.as_vec3(), rotation)));
+    knife.0.push(KinematicMove::Solid(seg.solid));
     if t < 1.0 {
         return;
     }
@@ -299,12 +289,8 @@ fn move_knife(
         let cut = stroke.cut;
         motion.stroke = None;
         motion.strokes_finished += 1;
-        if let Some(body) = physics.world.bodies.get_mut(knife.handle.body) {
-            body.set_position(Pose3::from_translation(PARK), true);
-        }
-        if let Some(collider) = physics.world.colliders.get_mut(knife.handle.collider) {
-            collider.set_sensor(true);
-        }
+        knife.0.push(KinematicMove::Teleport(Pose3::from_translation(PARK)));
+        knife.0.push(KinematicMove::Solid(false));
         finished.write(StrokeFinished { cut });
     }
 }

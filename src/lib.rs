@@ -8,6 +8,8 @@ pub mod cut;
 pub mod dataset;
 pub mod eval;
 pub mod export;
+pub mod figure;
+pub mod files;
 pub mod fragment;
 pub mod kitchen;
 pub mod knife;
@@ -21,6 +23,7 @@ pub mod profile;
 pub mod render;
 pub mod run;
 pub mod scene;
+pub mod schedule;
 pub mod script;
 pub mod train;
 

@@ -4,9 +4,9 @@
 
 use crate::fragment::{Board, Fragment, Pose, Table, Velocity};
 use crate::kitchen::ActiveScene;
-use crate::plugin::{MandolineStartup, MandolineSystems};
 use crate::scene::Kitchen;
 use crate::scene::PhysicsSpec;
+use crate::schedule::{MandolineStartup, MandolineSystems};
 use bevy_app::prelude::*;
 use bevy_ecs::intern::Interned;
 use bevy_ecs::prelude::*;
@@ -42,6 +42,7 @@ impl Plugin for PhysicsPlugin {
             .add_systems(
                 self.schedule,
                 (
+                    apply_kinematic_moves.in_set(MandolineSystems::Kinematic),
                     init_fragment_bodies.in_set(MandolineSystems::SyncBodies),
                     step_simulation.in_set(MandolineSystems::Step),
                     (depenetrate_fragments, writeback_fragments, check_health)
@@ -116,6 +117,14 @@ impl Physics {
         self.world.remove_body(handle.body);
     }
 
+    /// Creates a kinematic (position-driven) body at `at` with `collider`;
+    /// drive it with [`KinematicMoves`].
+    pub fn add_kinematic(&mut self, collider: ColliderBuilder, at: Vec3) -> BodyHandle {
+        let (body, collider) =
+            self.world.insert(RigidBodyBuilder::kinematic_position_based().translation(at), collider);
+        BodyHandle { body, collider }
+    }
+
     /// Creates a dynamic body with a convex-hull collider for a fragment.
     /// Returns `None` if the fragment's vertices span no volume.
     pub fn add_fragment(
@@ -146,12 +155,73 @@ impl Physics {
 }
 
 /// Handles of an entity's rapier body and collider (added by the engine).
+/// Physics owns the body's lifetime: when the component goes (the entity
+/// is despawned, or the component removed) the body and its collider leave
+/// the rapier world.
 #[derive(Component, Clone, Copy, Debug, PartialEq, Eq)]
+#[component(on_remove = remove_body)]
 pub struct BodyHandle {
     /// The rigid body.
     pub body: RigidBodyHandle,
     /// Its collider.
     pub collider: ColliderHandle,
+}
+
+/// What a kinematic body is to do, declared by the system that drives it
+/// (the knife) and carried out by physics in
+/// [`MandolineSystems::Kinematic`], in the order declared.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum KinematicMove {
+    /// Put the body here now, and wake what it touches.
+    Teleport(Pose3),
+    /// Move it here over the next step.
+    MoveTo(Pose3),
+    /// Make its collider solid (`true`), or a sensor that pushes nothing.
+    Solid(bool),
+}
+
+/// The moves declared for an entity's kinematic body since the last step;
+/// physics applies and clears them. The entity's [`BodyHandle`] names the
+/// body.
+#[derive(Component, Clone, Debug, Default, PartialEq)]
+pub struct KinematicMoves(pub Vec<KinematicMove>);
+
+fn apply_kinematic_moves(mut physics: ResMut<Physics>, mut q: Query<(&BodyHandle, &mut KinematicMoves)>) {
+    for (handle, mut moves) in &mut q {
+        if moves.0.is_empty() {
+            continue;
+        }
+        for m in moves.0.drain(..) {
+            match m {
+                KinematicMove::Teleport(pose) => {
+                    if let Some(body) = physics.world.bodies.get_mut(handle.body) {
+                        body.set_position(pose, true);
+                    }
+                }
+                KinematicMove::MoveTo(pose) => {
+                    if let Some(body) = physics.world.bodies.get_mut(handle.body) {
+                        body.set_next_kinematic_position(pose);
+                    }
+                }
+                KinematicMove::Solid(solid) => {
+                    if let Some(collider) = physics.world.colliders.get_mut(handle.collider)
+                        && collider.is_sensor() == solid
+                    {
+                        collider.set_sensor(!solid);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// [`BodyHandle`]'s on-remove hook: takes the body out of the rapier world
+/// (nothing if the world is already gone).
+fn remove_body(mut world: bevy_ecs::world::DeferredWorld<'_>, ctx: bevy_ecs::lifecycle::HookContext) {
+    let Some(handle) = world.get::<BodyHandle>(ctx.entity).copied() else { return };
+    if let Some(mut physics) = world.get_resource_mut::<Physics>() {
+        physics.remove(&handle);
+    }
 }
 
 /// Simulated time.
@@ -210,7 +280,7 @@ pub const BOARD_COLLIDER_DEPTH: f64 = 0.1;
 fn setup_kitchen(mut commands: Commands, scene: Res<ActiveScene>, mut physics: ResMut<Physics>) {
     let k = scene.0.file.kitchen;
     let friction = physics.spec.friction as f32;
-    let table_thickness = 0.05f32;
+    let table_thickness = crate::kitchen::TABLE_THICKNESS as f32;
     let table = physics.world.insert(
         RigidBodyBuilder::fixed().translation(Vec3::new(
             0.0,

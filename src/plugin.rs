@@ -1,5 +1,6 @@
-//! [`MandolinePlugins`], the plugin group an app adds, and the system sets
-//! that order one simulation step.
+//! [`MandolinePlugins`], the plugin group an app adds. The system sets
+//! that order one simulation step live in [`crate::schedule`], which every
+//! plugin uses and which uses none of them; they are re-exported here.
 
 use crate::capture::CapturePlugin;
 use crate::cut::CutPlugin;
@@ -11,43 +12,11 @@ use crate::physics::PhysicsPlugin;
 use crate::render::RendererChoice;
 use crate::scene::Scene;
 use crate::script::ScriptPlugin;
-use bevy_app::{PluginGroup, PluginGroupBuilder, Startup, Update};
+use bevy_app::{PluginGroup, PluginGroupBuilder, Update};
 use bevy_ecs::intern::Interned;
-use bevy_ecs::prelude::*;
 use bevy_ecs::schedule::ScheduleLabel;
 
-/// The phases of one step, run in this order (chained). Each `App::update`
-/// is one physics step of `physics.dt` seconds.
-#[derive(SystemSet, Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum MandolineSystems {
-    /// The scene script issues requests.
-    Script,
-    /// The knife plans cuts and moves.
-    Knife,
-    /// The CutSystem splits crossed fragments.
-    Cut,
-    /// New fragments get physics bodies.
-    SyncBodies,
-    /// One rapier step.
-    Step,
-    /// Poses and velocities are written back; health is checked.
-    Writeback,
-    /// RGB-D frames are captured and written.
-    Capture,
-    /// Exports of the current state.
-    Export,
-}
-
-/// Start-up phases, chained.
-#[derive(SystemSet, Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum MandolineStartup {
-    /// The physics world, table and board.
-    Physics,
-    /// Ingredients.
-    Ingredients,
-    /// The knife.
-    Knife,
-}
+pub use crate::schedule::{MandolineStartup, MandolineSystems, SetsPlugin};
 
 /// Everything a headless cutting world needs: scene, physics, knife, cuts,
 /// script and export. Disable parts with `.build().disable::<ExportPlugin>()`.
@@ -92,40 +61,5 @@ impl PluginGroup for MandolinePlugins {
             .add(ExportPlugin::in_schedule(s))
             .add(CapturePlugin::in_schedule(s).with_renderer(self.renderer))
             .add(DatasetPlugin::in_schedule(s))
-    }
-}
-
-/// Orders [`MandolineSystems`] in a schedule and [`MandolineStartup`] in `Startup`.
-pub struct SetsPlugin {
-    /// The schedule the per-step systems run in.
-    pub schedule: Interned<dyn ScheduleLabel>,
-}
-
-impl Default for SetsPlugin {
-    fn default() -> Self {
-        Self { schedule: Update.intern() }
-    }
-}
-
-impl bevy_app::Plugin for SetsPlugin {
-    fn build(&self, app: &mut bevy_app::App) {
-        app.configure_sets(
-            self.schedule,
-            (
-                MandolineSystems::Script,
-                MandolineSystems::Knife,
-                MandolineSystems::Cut,
-                MandolineSystems::SyncBodies,
-                MandolineSystems::Step,
-                MandolineSystems::Writeback,
-                MandolineSystems::Capture,
-                MandolineSystems::Export,
-            )
-                .chain(),
-        )
-        .configure_sets(
-            Startup,
-            (MandolineStartup::Physics, MandolineStartup::Ingredients, MandolineStartup::Knife).chain(),
-        );
     }
 }

@@ -7,7 +7,8 @@ use crate::capture::{
 };
 use crate::cut::CutStats;
 use crate::eval::mse;
-use crate::export::{ExportError, ExportLog, ExportSettings, encode_scene, write_atomic};
+use crate::export::{ExportError, ExportLog, ExportSettings, encode_scene};
+use crate::files::write_atomic;
 use crate::fragment::{Fragment, FragmentId, Material, Pose};
 use crate::kitchen::ActiveScene;
 use crate::knife::{KnifeMotion, RequestCut};
@@ -19,7 +20,7 @@ use crate::plugin::MandolinePlugins;
 use crate::render::{
     CameraModel, Frame, Lighting, RenderError, RenderScene, Renderer, RendererChoice, create_renderer,
 };
-use crate::scene::{MAX_INGREDIENT_HEIGHT, PlanCutSpec, Scene, SceneFile, ScenePlanner, Step, step_budget};
+use crate::scene::{PlanCutSpec, Scene, SceneFile, ScenePlanner, Step, step_budget};
 use crate::script::{PlanDriver, ScriptError, ScriptRunner, ScriptStatus};
 use bevy_app::App;
 use bevy_ecs::schedule::Schedule;
@@ -29,7 +30,7 @@ use std::sync::Arc;
 
 /// The longest a stroke of this scene's knife may take, seconds.
 fn stroke_seconds(f: &SceneFile) -> f64 {
-    f.knife.stroke_time_budget(&f.manipulation_ranges, MAX_INGREDIENT_HEIGHT)
+    crate::scene::stroke_seconds(&f.knife, &f.manipulation_ranges)
 }
 
 /// A headless world built from a scene, stepped until its script ends.
@@ -423,7 +424,7 @@ impl SceneRun {
         let mut q = world.query::<(&Fragment, &Pose, &Material)>();
         let list: Vec<_> = q.iter(world).collect();
         let bytes = encode_scene(&scene, &list)?;
-        write_atomic(path, &bytes)
+        Ok(write_atomic(path, &bytes)?)
     }
 
     /// The state of the world now.

@@ -335,8 +335,7 @@ impl GenerateConfig {
         })?;
         // One draw: a settle after placing and after each cut, and a stroke per cut.
         let dt = self.physics.dt;
-        let stroke =
-            self.knife.stroke_time_budget(&self.manipulation_ranges, crate::scene::MAX_INGREDIENT_HEIGHT);
+        let stroke = crate::scene::stroke_seconds(&self.knife, &self.manipulation_ranges);
         let cuts = f64::from(self.earlier_cuts.1) + 1.0;
         let steps = ((cuts + 1.0) * self.settle_seconds + cuts * stroke) / dt;
         if steps > crate::scene::MAX_RUN_STEPS as f64 {

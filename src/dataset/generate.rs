@@ -7,7 +7,7 @@ use super::shard::{
 };
 use super::{ConfigError, read_info};
 use crate::capture::{ActiveRenderer, CaptureSettings, preview};
-use crate::export::{is_temporary_name, write_atomic};
+use crate::files::{is_temporary_name, write_atomic};
 use crate::manipulation::{CutChecker, FragmentView, Infeasible, Manipulation, Range, plan_cut};
 use crate::mesh::Shape;
 use crate::physics::PhysicsHealth;

@@ -3,8 +3,8 @@
 use super::{GenerateConfig, GenerateOptions, ShardSelection, generate};
 use crate::export::ExportSettings;
 use crate::kitchen::ActiveScene;
-use crate::plugin::MandolineSystems;
 use crate::render::RendererChoice;
+use crate::schedule::MandolineSystems;
 use bevy_app::prelude::*;
 use bevy_ecs::intern::Interned;
 use bevy_ecs::prelude::*;

@@ -15,10 +15,10 @@ pub mod plan;
 
 pub use plan::{PlanEval, PlanOptions, PlannerKind, eval_plan};
 
-use crate::capture::turbo;
 use crate::dataset::{Counterfactual, Dataset, GenerateConfig, Split, resimulate};
 use crate::manipulation::Manipulation;
 use crate::model::{DepthRange, LossWeights, Network, NetworkConfig};
+use crate::render::images::turbo;
 use crate::render::{Lighting, RendererChoice, create_renderer};
 use crate::train::{LossValues, Pairs, TrainError, evaluate_losses, frame_to_state};
 use burn::prelude::*;
@@ -595,7 +595,7 @@ fn mask_tile(mask: &[f32], pred: &[f32], goal: &[f32], h: usize, w: usize) -> Rg
 
 pub(crate) fn draw_headings(fig: &mut RgbImage, names: &[&str], step: u32, pad: u32) {
     use plotters::prelude::*;
-    crate::train::register_font();
+    crate::figure::register_font();
     let (w, h) = fig.dimensions();
     let root = BitMapBackend::with_buffer(fig.as_mut(), (w, h)).into_drawing_area();
     for (i, name) in names.iter().enumerate() {

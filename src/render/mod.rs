@@ -10,6 +10,7 @@
 
 mod camera;
 mod gpu;
+pub mod images;
 mod raycast;
 
 pub use camera::CameraModel;

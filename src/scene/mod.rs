@@ -482,6 +482,13 @@ pub const MIN_DT: f64 = 1e-5;
 /// The tallest ingredient a scene may hold, metres.
 pub const MAX_INGREDIENT_HEIGHT: f64 = 0.3;
 
+/// The longest one stroke of `knife` within `ranges` may take, seconds,
+/// for any ingredient that fits under it: the one budget a scene's
+/// validation, a run's step limit and a generation config's step count use.
+pub fn stroke_seconds(knife: &KnifeSpec, ranges: &Ranges) -> f64 {
+    knife.stroke_time_budget(ranges, MAX_INGREDIENT_HEIGHT)
+}
+
 /// Most vertices around and rings along a round ingredient.
 pub const MAX_TESSELLATION: (u32, u32) = (512, 256);
 
@@ -863,7 +870,7 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
         }
     }
     // The whole run must fit the step budget; say which step breaks it.
-    let stroke = f.knife.stroke_time_budget(&f.manipulation_ranges, MAX_INGREDIENT_HEIGHT);
+    let stroke = stroke_seconds(&f.knife, &f.manipulation_ranges);
     let mut total = 0.0f64;
     for (i, step) in f.script.iter().enumerate() {
         let steps = step_budget(step, p.dt, stroke);

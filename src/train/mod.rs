@@ -17,7 +17,6 @@ pub use checkpoint::{Checkpoint, CheckpointInfo, load_model};
 pub use config::{DeviceChoice, LrSchedule, ModelSpec, NetworkSpec, TrainConfig};
 pub use data::{Pairs, epoch_order, frame_to_state, random_contrast, step_batch};
 pub use plot::loss_curve_png;
-pub(crate) use plot::register_font;
 
 use crate::dataset::{Dataset, DatasetError, Split};
 use crate::model::{LossWeights, ModelError, Network, PlaneGeometry};

@@ -2,22 +2,9 @@
 //! step (smoothed) and validation losses, on a log scale.
 
 use super::{TrainError, io_err};
+use crate::figure::register_font;
 use plotters::prelude::*;
 use std::path::Path;
-use std::sync::Once;
-
-static FONT: Once = Once::new();
-
-/// Registers the bundled DejaVu Sans as plotters' "sans-serif" (pure Rust,
-/// so figures need no system fonts).
-pub(crate) fn register_font() {
-    FONT.call_once(|| {
-        let bytes: &'static [u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
-        if plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).is_err() {
-            tracing::warn!("the bundled font did not load; figure labels will be missing");
-        }
-    });
-}
 
 struct Series {
     train_total: Vec<(f64, f64)>,
