@@ -85,16 +85,6 @@ pub struct CutStats {
 /// its surface, metres: resting pieces sit 0.04-0.3 mm in.
 pub const SPAWN_DEPTH: f64 = 0.5e-3;
 
-fn refusal_kind(e: &SplitError) -> &'static str {
-    match e {
-        SplitError::TooThin { .. } => "too thin",
-        SplitError::TooSmall { .. } => "too small",
-        SplitError::Capping(_) => "capping",
-        SplitError::OpenInput(_) => "open input",
-        SplitError::BadPlane(_) => "bad plane",
-    }
-}
-
 /// A child piece ready to spawn.
 struct Child {
     mesh: Mesh,
@@ -145,7 +135,7 @@ fn cut_fragments(
             }
             Err(reason) => {
                 tracing::warn!(fragment = %fragment.id, cut = msg.cut, "cut refused: {reason}");
-                *stats.refused.entry(refusal_kind(&reason).into()).or_default() += 1;
+                *stats.refused.entry(reason.kind().into()).or_default() += 1;
                 refused.write(CutRefused { fragment: fragment.id, cut: msg.cut, reason });
                 continue;
             }

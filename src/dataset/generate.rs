@@ -14,6 +14,7 @@ use crate::physics::PhysicsHealth;
 use crate::render::{Frame, Lighting, RenderError, Renderer, RendererChoice, create_renderer};
 use crate::run::SceneRun;
 use crate::scene::{BoardPose, IngredientSpec, Rgb, Scene, SceneFile};
+use crate::script::ScriptError;
 use glam::DVec3;
 use image::RgbImage;
 use rand::{Rng, SeedableRng};
@@ -184,6 +185,123 @@ pub enum DatasetError {
     Render(#[from] RenderError),
 }
 
+/// Why a draw of a sample (or a replay of one) gave no sample. Each
+/// rejected draw is counted by its [`DrawError::kind`] in the report and
+/// the shard's sidecar, and drawn again.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum DrawError {
+    /// The drawn ingredient could not be written down for the metadata.
+    #[error("cannot describe the ingredient: {0}")]
+    Describe(#[source] ron::Error),
+    /// The drawn ingredient does not fit on the board.
+    #[error("ingredient does not fit on the board")]
+    DoesNotFit(#[source] crate::scene::SceneError),
+    /// No feasible cut for an earlier (unrecorded) cut.
+    #[error("no feasible earlier cut")]
+    NoEarlierCut,
+    /// The knife rejected an earlier cut.
+    #[error("earlier cut rejected")]
+    EarlierCutRejected(#[source] Infeasible),
+    /// An earlier cut would leave a sliver or crumb.
+    #[error("earlier cut refused")]
+    EarlierCutRefused,
+    /// No feasible cut for the recorded cut.
+    #[error("no feasible cut")]
+    NoCut,
+    /// The knife rejected the recorded cut.
+    #[error("cut rejected")]
+    CutRejected(#[source] Infeasible),
+    /// The recorded cut would leave a sliver or crumb.
+    #[error("cut refused (a sliver or crumb)")]
+    CutRefused,
+    /// A capture failed.
+    #[error("capture failed: {0}")]
+    Capture(#[source] ScriptError),
+    /// A pose or velocity became NaN or infinite.
+    #[error("physics: non-finite pose or velocity")]
+    NonFinite,
+    /// A piece moved faster than `physics.max_speed`.
+    #[error("physics: exploding velocity")]
+    TooFast,
+    /// A piece left the board.
+    #[error("a piece left the board")]
+    LeftBoard,
+    /// A piece sank into the board.
+    #[error("physics: a piece inside the board")]
+    InsideBoard,
+    /// A piece's vertices span no volume: it has no collider.
+    #[error("physics: degenerate piece")]
+    Degenerate,
+    /// The pieces' volumes do not add up to the volume cut.
+    #[error("volume not conserved")]
+    VolumeNotConserved,
+    /// A replay made another number of earlier cuts than the sample
+    /// records.
+    #[error(
+        "replay of sample {id} made {made} earlier cuts, the sample records {recorded}: the data set was made with another config or version"
+    )]
+    ReplayMismatch {
+        /// The sample id.
+        id: u64,
+        /// Earlier cuts the replay made.
+        made: u32,
+        /// Earlier cuts the sample records.
+        recorded: u32,
+    },
+    /// A cut of a replayed sequence cannot be made.
+    #[error("cut {cut:?} of the sequence cannot be made: {source}")]
+    SequenceCut {
+        /// The cut.
+        cut: Manipulation,
+        /// Why.
+        #[source]
+        source: Infeasible,
+    },
+    /// The sample's recorded cut failed in a goal's replay.
+    #[error("the recorded cut failed: {0}")]
+    RecordedCut(#[source] Infeasible),
+    /// No feasible further cut for a goal of several cuts.
+    #[error("no feasible further cut for the goal")]
+    NoGoalCut,
+    /// A further cut of a goal failed.
+    #[error("a goal cut failed: {0}")]
+    GoalCut(#[source] Infeasible),
+    /// A further cut of a goal would leave a sliver or crumb.
+    #[error("a goal cut was refused")]
+    GoalCutRefused,
+}
+
+impl DrawError {
+    /// A stable name for counting: the message without its details (the
+    /// keys of [`GenerateReport::rejected`] and the sidecars' `rejected`).
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Self::Describe(_) => "cannot describe the ingredient",
+            Self::DoesNotFit(_) => "ingredient does not fit on the board",
+            Self::NoEarlierCut => "no feasible earlier cut",
+            Self::EarlierCutRejected(_) => "earlier cut rejected",
+            Self::EarlierCutRefused => "earlier cut refused",
+            Self::NoCut => "no feasible cut",
+            Self::CutRejected(_) => "cut rejected",
+            Self::CutRefused => "cut refused (a sliver or crumb)",
+            Self::Capture(_) => "capture failed",
+            Self::NonFinite => "physics: non-finite pose or velocity",
+            Self::TooFast => "physics: exploding velocity",
+            Self::LeftBoard => "a piece left the board",
+            Self::InsideBoard => "physics: a piece inside the board",
+            Self::Degenerate => "physics: degenerate piece",
+            Self::VolumeNotConserved => "volume not conserved",
+            Self::ReplayMismatch { .. } => "replay does not match the sample",
+            Self::SequenceCut { .. } => "a cut of the sequence cannot be made",
+            Self::RecordedCut(_) => "the recorded cut failed",
+            Self::NoGoalCut => "no feasible further cut for the goal",
+            Self::GoalCut(_) => "a goal cut failed",
+            Self::GoalCutRefused => "a goal cut was refused",
+        }
+    }
+}
+
 fn uniform(rng: &mut ChaCha8Rng, r: Range) -> f64 {
     if r.1 > r.0 { rng.random_range(r.0..=r.1) } else { r.0 }
 }
@@ -268,8 +386,8 @@ fn draw_cut(cfg: &GenerateConfig, rng: &mut ChaCha8Rng, sim: &mut SceneRun) -> O
 pub struct SampleOutcome {
     /// The sample, or `None` if every draw was rejected.
     pub sample: Option<Sample>,
-    /// Rejected draws, by reason.
-    pub rejected: Vec<String>,
+    /// Rejected draws, each with its reason.
+    pub rejected: Vec<DrawError>,
     /// Times a piece of the stored draw was lifted back out of the board
     /// ([`PhysicsHealth::depenetrations`]).
     pub depenetrations: u32,
@@ -298,12 +416,11 @@ fn build_world(
     cfg: &GenerateConfig,
     seed: u64,
     renderer: &mut Option<Box<dyn Renderer>>,
-) -> Result<(SceneRun, ChaCha8Rng, String), String> {
+) -> Result<(SceneRun, ChaCha8Rng, String), DrawError> {
     let _phase = crate::phase!("world build");
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let ingredient = draw_ingredient(cfg, &mut rng);
-    let description =
-        ron::to_string(&ingredient.shape).map_err(|e| format!("cannot describe the ingredient: {e}"))?;
+    let description = ron::to_string(&ingredient.shape).map_err(DrawError::Describe)?;
     let file = SceneFile {
         name: "sample".into(),
         seed,
@@ -316,7 +433,7 @@ fn build_world(
         ingredients: vec![ingredient],
         script: vec![],
     };
-    let scene = Scene::from_file(file).map_err(|_| "ingredient does not fit on the board".to_string())?;
+    let scene = Scene::from_file(file).map_err(DrawError::DoesNotFit)?;
     let mut sim = SceneRun::new(scene, std::env::temp_dir());
     sim.app().insert_resource(CaptureSettings { write_files: false, keep_frames: true });
     if let Some(r) = renderer.take() {
@@ -336,7 +453,7 @@ fn draw_sample(
     attempt: u32,
     seed: u64,
     renderer: &mut Option<Box<dyn Renderer>>,
-) -> Result<(Sample, u32), String> {
+) -> Result<(Sample, u32), DrawError> {
     let (mut sim, mut rng, description) = build_world(cfg, seed, renderer)?;
     let result = run_draw(cfg, id, attempt, seed, &mut rng, &mut sim, description);
     take_renderer(&mut sim, renderer);
@@ -351,7 +468,7 @@ fn prepare_initial_state(
     cfg: &GenerateConfig,
     rng: &mut ChaCha8Rng,
     sim: &mut SceneRun,
-) -> Result<u32, String> {
+) -> Result<u32, DrawError> {
     let settle = cfg.settle_seconds;
     {
         let _phase = crate::phase!("settle before the cut");
@@ -359,10 +476,10 @@ fn prepare_initial_state(
     }
     let earlier = rng.random_range(cfg.earlier_cuts.0..=cfg.earlier_cuts.1);
     for _ in 0..earlier {
-        let m = draw_cut(cfg, rng, sim).ok_or("no feasible earlier cut")?;
-        let outcome = sim.cut(m, settle).map_err(|_| "earlier cut rejected")?;
+        let m = draw_cut(cfg, rng, sim).ok_or(DrawError::NoEarlierCut)?;
+        let outcome = sim.cut(m, settle).map_err(DrawError::EarlierCutRejected)?;
         if outcome.splits == 0 {
-            return Err("earlier cut refused".into());
+            return Err(DrawError::EarlierCutRefused);
         }
     }
     Ok(earlier)
@@ -390,7 +507,7 @@ pub fn resimulate(
     meta: &SampleMeta,
     cuts: &[Manipulation],
     renderer: &mut Option<Box<dyn Renderer>>,
-) -> Result<Vec<Counterfactual>, String> {
+) -> Result<Vec<Counterfactual>, DrawError> {
     cuts.iter().map(|m| replay_sequence(cfg, meta, std::slice::from_ref(m), renderer)).collect()
 }
 
@@ -404,7 +521,7 @@ pub fn replay_sequence(
     meta: &SampleMeta,
     cuts: &[Manipulation],
     renderer: &mut Option<Box<dyn Renderer>>,
-) -> Result<Counterfactual, String> {
+) -> Result<Counterfactual, DrawError> {
     let (mut sim, mut rng, _) = build_world(cfg, meta.seed, renderer)?;
     let result = (|| {
         replay_initial_state(cfg, meta, &mut rng, &mut sim)?;
@@ -433,7 +550,7 @@ pub fn replay_sequence(
                 format!("{:?}", h.notes),
             ));
         }
-        let frame = (*sim.capture("post").map_err(|e| format!("capture failed: {e}"))?).clone();
+        let frame = (*sim.capture("post").map_err(DrawError::Capture)?).clone();
         let volumes = sim.fragments_on_board().iter().map(|(_, v, _)| *v).collect();
         Ok(Counterfactual::Outcome(frame, volumes))
     })();
@@ -449,14 +566,14 @@ pub fn replay_checker(
     meta: &SampleMeta,
     cuts: &[Manipulation],
     renderer: &mut Option<Box<dyn Renderer>>,
-) -> Result<CutChecker, String> {
+) -> Result<CutChecker, DrawError> {
     let (mut sim, mut rng, _) = build_world(cfg, meta.seed, renderer)?;
     let result = (|| {
         replay_initial_state(cfg, meta, &mut rng, &mut sim)?;
         for m in cuts {
             match sim.cut(*m, cfg.settle_seconds) {
                 Ok(_) | Err(Infeasible::Misses { .. }) => {}
-                Err(e) => return Err(format!("cut {m:?} of the sequence cannot be made: {e}")),
+                Err(e) => return Err(DrawError::SequenceCut { cut: *m, source: e }),
             }
         }
         Ok(sim.cut_checker())
@@ -472,17 +589,14 @@ fn replay_initial_state(
     meta: &SampleMeta,
     rng: &mut ChaCha8Rng,
     sim: &mut SceneRun,
-) -> Result<(), String> {
+) -> Result<(), DrawError> {
     let earlier = prepare_initial_state(cfg, rng, sim)?;
     if earlier != meta.earlier_cuts {
-        return Err(format!(
-            "replay of sample {} made {earlier} earlier cuts, the sample records {}: the data set was made with another config or version",
-            meta.id, meta.earlier_cuts
-        ));
+        return Err(DrawError::ReplayMismatch { id: meta.id, made: earlier, recorded: meta.earlier_cuts });
     }
     // The recording captured the initial state, and a capture is one
     // schedule update (one physics step): so does the replay.
-    sim.capture("pre").map_err(|e| format!("capture failed: {e}"))?;
+    sim.capture("pre").map_err(DrawError::Capture)?;
     Ok(())
 }
 
@@ -497,18 +611,18 @@ pub fn goal_cuts(
     k: usize,
     seed: u64,
     renderer: &mut Option<Box<dyn Renderer>>,
-) -> Result<Vec<Manipulation>, String> {
+) -> Result<Vec<Manipulation>, DrawError> {
     let (mut sim, mut rng, _) = build_world(cfg, meta.seed, renderer)?;
     let result = (|| {
         replay_initial_state(cfg, meta, &mut rng, &mut sim)?;
         let mut cuts = vec![recorded];
-        sim.cut(recorded, cfg.settle_seconds).map_err(|e| format!("the recorded cut failed: {e}"))?;
+        sim.cut(recorded, cfg.settle_seconds).map_err(DrawError::RecordedCut)?;
         let mut draw = ChaCha8Rng::seed_from_u64(seed);
         while cuts.len() < k {
-            let m = draw_cut(cfg, &mut draw, &mut sim).ok_or("no feasible further cut for the goal")?;
-            let o = sim.cut(m, cfg.settle_seconds).map_err(|e| format!("a goal cut failed: {e}"))?;
+            let m = draw_cut(cfg, &mut draw, &mut sim).ok_or(DrawError::NoGoalCut)?;
+            let o = sim.cut(m, cfg.settle_seconds).map_err(DrawError::GoalCut)?;
             if o.splits == 0 || o.refused > 0 {
-                return Err("a goal cut was refused".into());
+                return Err(DrawError::GoalCutRefused);
             }
             cuts.push(m);
         }
@@ -526,26 +640,26 @@ fn run_draw(
     rng: &mut ChaCha8Rng,
     sim: &mut SceneRun,
     ingredient: String,
-) -> Result<(Sample, u32), String> {
+) -> Result<(Sample, u32), DrawError> {
     let settle = cfg.settle_seconds;
     let earlier = prepare_initial_state(cfg, rng, sim)?;
     let volumes_before: Vec<f64> = sim.fragments_on_board().iter().map(|(_, v, _)| *v).collect();
-    let pre = sim.capture("pre").map_err(|e| format!("capture failed: {e}"))?;
-    let m = draw_cut(cfg, rng, sim).ok_or("no feasible cut")?;
-    let outcome = sim.cut(m, settle).map_err(|_| "cut rejected")?;
+    let pre = sim.capture("pre").map_err(DrawError::Capture)?;
+    let m = draw_cut(cfg, rng, sim).ok_or(DrawError::NoCut)?;
+    let outcome = sim.cut(m, settle).map_err(DrawError::CutRejected)?;
     if outcome.splits == 0 || outcome.refused > 0 {
-        return Err("cut refused (a sliver or crumb)".into());
+        return Err(DrawError::CutRefused);
     }
-    let post = sim.capture("post").map_err(|e| format!("capture failed: {e}"))?;
+    let post = sim.capture("post").map_err(DrawError::Capture)?;
     let report = sim.report();
     check_health(&report.health)?;
     if report.fragments.iter().any(|f| !f.on_board) {
-        return Err("a piece left the board".into());
+        return Err(DrawError::LeftBoard);
     }
     let volumes_after: Vec<f64> = report.fragments.iter().map(|f| f.volume).collect();
     let (vb, va): (f64, f64) = (volumes_before.iter().sum(), volumes_after.iter().sum());
     if ((va - vb) / vb).abs() > 1e-9 {
-        return Err("volume not conserved".into());
+        return Err(DrawError::VolumeNotConserved);
     }
     let raw = m.to_array();
     let norm = cfg.manipulation_ranges.normalize(&m);
@@ -605,17 +719,17 @@ fn writer_alive(name: &str) -> bool {
     }
 }
 
-fn check_health(h: &PhysicsHealth) -> Result<(), String> {
+fn check_health(h: &PhysicsHealth) -> Result<(), DrawError> {
     if h.non_finite > 0 {
-        Err("physics: non-finite pose or velocity".into())
+        Err(DrawError::NonFinite)
     } else if h.too_fast > 0 {
-        Err("physics: exploding velocity".into())
+        Err(DrawError::TooFast)
     } else if h.off_board > 0 {
-        Err("a piece left the board".into())
+        Err(DrawError::LeftBoard)
     } else if h.below_board > 0 {
-        Err("physics: a piece inside the board".into())
+        Err(DrawError::InsideBoard)
     } else if h.no_collider > 0 {
-        Err("physics: degenerate piece".into())
+        Err(DrawError::Degenerate)
     } else {
         Ok(())
     }
@@ -644,76 +758,9 @@ pub fn generate(
     // The config's validation bounds the shard count (MAX_SHARDS).
     let shards = plan_shards(cfg.samples, cfg.shard_size);
     let files = shards.len() as u64;
-    let manifest = Manifest {
-        format: FORMAT.into(),
-        name: cfg.name.clone(),
-        seed: cfg.seed,
-        samples: cfg.samples,
-        shard_size: cfg.shard_size,
-        height: cfg.camera.resolution.height,
-        width: cfg.camera.resolution.width,
-        fov_x: cfg.camera.fov.horizontal(),
-        config_sha256: sha256_hex(config_text.as_bytes()),
-        config: config_text.to_string(),
-        shards: shards.clone(),
-        split: "80/10/10 by splitmix64(id ^ 0x5eed5eed5eed5eed) % 10: 0-7 train, 8 validation, 9 test".into(),
-        tensors: BTreeMap::from([
-            ("id".into(), "u64 [n]".into()),
-            ("pre_rgb".into(), "u8 [n, H, W, 3], sRGB".into()),
-            ("post_rgb".into(), "u8 [n, H, W, 3], sRGB".into()),
-            ("pre_depth".into(), "f16 [n, H, W], metric z-depth in metres, 0 = no return".into()),
-            ("post_depth".into(), "f16 [n, H, W], metric z-depth in metres, 0 = no return".into()),
-            (
-                "manipulation".into(),
-                "f32 [n, 8]: x, y, z, roll, pitch, yaw, a, b (board coordinates, m, rad)".into(),
-            ),
-            ("manipulation_normalized".into(), "f32 [n, 8] in [-1, 1] by manipulation_ranges".into()),
-            ("earlier_cuts".into(), "u32 [n]".into()),
-        ]),
-    };
-    let manifest_path = dir.join("manifest.json");
-    let manifest_json = serde_json::to_string_pretty(&manifest)
-        .map_err(|e| DatasetError::Invalid { path: manifest_path.clone(), message: e.to_string() })?
-        + "\n";
-    match std::fs::read_to_string(&manifest_path) {
-        Ok(existing) if existing != manifest_json => {
-            let old: Option<Manifest> = serde_json::from_str(&existing).ok();
-            // The old manifest is user text: shorten it by characters, never bytes.
-            let short = |h: &str| h.chars().take(12).collect::<String>();
-            let message = match old {
-                Some(o) => format!(
-                    "it holds data set {:?} (seed {}, {} samples, config {}…), not this one (seed {}, {} samples, config {}…)",
-                    o.name,
-                    o.seed,
-                    o.samples,
-                    short(&o.config_sha256),
-                    cfg.seed,
-                    cfg.samples,
-                    short(&manifest.config_sha256)
-                ),
-                None => "its manifest.json is not a mandoline manifest".into(),
-            };
-            return Err(DatasetError::OtherDataset { path: manifest_path, message });
-        }
-        Ok(_) => {}
-        Err(_) => write_atomic(&manifest_path, manifest_json.as_bytes())
-            .map_err(|e| DatasetError::Invalid { path: manifest_path.clone(), message: e.to_string() })?,
-    }
-    // Stale temporary files of a killed run: only those `write_atomic`
-    // made for a data set's own files (`<stem>.<pid>.tmp` where the stem is
-    // `manifest`, `preview…` or `shard-NNNNN[.safetensors]`); anything else
-    // in the folder is the user's.
-    if let Ok(entries) = std::fs::read_dir(dir) {
-        for e in entries.flatten() {
-            let name = e.file_name();
-            let name = name.to_string_lossy();
-            // Shard jobs running at once share the folder: a temporary file
-            // of a writer still alive is being written, not stale.
-            if is_temporary_name(&name).is_some_and(is_own_stem) && !writer_alive(&name) {
-                let _ = std::fs::remove_file(e.path());
-            }
-        }
-    }
+    let manifest = manifest_for(cfg, config_text, &shards);
+    claim_folder(dir, cfg, &manifest)?;
+    remove_stale_temporaries(dir);
     let sel = opts.shard;
     let preview_name = if sel.count == 1 {
         "preview.png".to_string()
@@ -723,22 +770,7 @@ pub fn generate(
 
     let mine =
         &shards[(sel.index * files / sel.count) as usize..((sel.index + 1) * files / sel.count) as usize];
-    let mut todo = Vec::new();
-    let mut resumed = 0;
-    for shard in mine {
-        let complete = read_info(dir, &shard.0).ok().is_some_and(|info| {
-            std::fs::read(dir.join(&shard.0)).is_ok_and(|b| sha256_hex(&b) == info.sha256)
-        });
-        if complete {
-            resumed += 1;
-        } else {
-            todo.push(shard.clone());
-        }
-    }
-    if resumed > 0 {
-        tracing::info!(resumed, "kept shards already complete");
-    }
-
+    let (todo, resumed) = incomplete_shards(dir, mine);
     let jobs = opts.jobs.max(1);
     let mut pool: Vec<Option<Box<dyn Renderer>>> = Vec::with_capacity(jobs);
     for _ in 0..if todo.is_empty() { 0 } else { jobs } {
@@ -812,8 +844,8 @@ pub fn generate(
             for (k, slot) in slots.into_iter().enumerate() {
                 let Some(outcome) = slot else { continue };
                 for r in &outcome.rejected {
-                    *info.rejected.entry(r.clone()).or_default() += 1;
-                    *report.rejected.entry(r.clone()).or_default() += 1;
+                    *info.rejected.entry(r.kind().to_string()).or_default() += 1;
+                    *report.rejected.entry(r.kind().to_string()).or_default() += 1;
                 }
                 if outcome.depenetrations > 0 {
                     report.depenetrated.0 += 1;
@@ -822,7 +854,7 @@ pub fn generate(
                 match outcome.sample {
                     Some(s) => samples.push(s),
                     None => {
-                        let last = outcome.rejected.last().cloned().unwrap_or_default();
+                        let last = outcome.rejected.last().map(|r| r.to_string()).unwrap_or_default();
                         tracing::warn!(id = first + k as u64, "sample failed every draw: {last}");
                         info.missing.push((first + k as u64, last));
                     }
@@ -842,31 +874,119 @@ pub fn generate(
     report.seconds = started.elapsed().as_secs_f64();
 
     if opts.preview_samples > 0 {
-        let path = dir.join(&preview_name);
-        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-        let mut picked = Vec::new();
-        for (file, _, _) in mine {
-            let reader = ShardReader::open(dir.join(file))?;
-            for k in 0..reader.len() {
-                picked.push((rng.random::<u64>(), file.clone(), k));
-            }
-        }
-        picked.sort();
-        picked.truncate(opts.preview_samples);
-        picked.sort_by(|a, b| (&a.1, a.2).cmp(&(&b.1, b.2)));
-        let mut samples = Vec::new();
-        for (_, file, k) in picked {
-            samples.push(ShardReader::open(dir.join(&file))?.sample(k)?);
-        }
-        if let Some(img) = preview_image(&samples) {
-            let bytes = crate::capture::encode_png(&img)
-                .map_err(|message| DatasetError::Invalid { path: path.clone(), message })?;
-            write_atomic(&path, &bytes)
-                .map_err(|e| DatasetError::Invalid { path: path.clone(), message: e.to_string() })?;
-            report.preview = Some(path);
-        }
+        report.preview = write_preview(cfg, dir, mine, opts.preview_samples, &preview_name)?;
     }
     Ok(report)
+}
+
+/// The manifest of data set `cfg` (written as `config_text`), sharded as
+/// `shards`.
+fn manifest_for(cfg: &GenerateConfig, config_text: &str, shards: &[(String, u64, u64)]) -> Manifest {
+    Manifest {
+        format: FORMAT.into(),
+        name: cfg.name.clone(),
+        seed: cfg.seed,
+        samples: cfg.samples,
+        shard_size: cfg.shard_size,
+        height: cfg.camera.resolution.height,
+        width: cfg.camera.resolution.width,
+        fov_x: cfg.camera.fov.horizontal(),
+        config_sha256: sha256_hex(config_text.as_bytes()),
+        config: config_text.to_string(),
+        shards: shards.to_vec(),
+        split: "80/10/10 by splitmix64(id ^ 0x5eed5eed5eed5eed) % 10: 0-7 train, 8 validation, 9 test".into(),
+        tensors: BTreeMap::from([
+            ("id".into(), "u64 [n]".into()),
+            ("pre_rgb".into(), "u8 [n, H, W, 3], sRGB".into()),
+            ("post_rgb".into(), "u8 [n, H, W, 3], sRGB".into()),
+            ("pre_depth".into(), "f16 [n, H, W], metric z-depth in metres, 0 = no return".into()),
+            ("post_depth".into(), "f16 [n, H, W], metric z-depth in metres, 0 = no return".into()),
+            (
+                "manipulation".into(),
+                "f32 [n, 8]: x, y, z, roll, pitch, yaw, a, b (board coordinates, m, rad)".into(),
+            ),
+            ("manipulation_normalized".into(), "f32 [n, 8] in [-1, 1] by manipulation_ranges".into()),
+            ("earlier_cuts".into(), "u32 [n]".into()),
+        ]),
+    }
+}
+
+/// Writes `manifest` into `dir`, or checks that the one there is the same:
+/// a folder holds one data set.
+fn claim_folder(
+    dir: &std::path::Path,
+    cfg: &GenerateConfig,
+    manifest: &Manifest,
+) -> Result<(), DatasetError> {
+    let manifest_path = dir.join("manifest.json");
+    let manifest_json = serde_json::to_string_pretty(&manifest)
+        .map_err(|e| DatasetError::Invalid { path: manifest_path.clone(), message: e.to_string() })?
+        + "\n";
+    match std::fs::read_to_string(&manifest_path) {
+        Ok(existing) if existing != manifest_json => {
+            let old: Option<Manifest> = serde_json::from_str(&existing).ok();
+            // The old manifest is user text: shorten it by characters, never bytes.
+            let short = |h: &str| h.chars().take(12).collect::<String>();
+            let message = match old {
+                Some(o) => format!(
+                    "it holds data set {:?} (seed {}, {} samples, config {}…), not this one (seed {}, {} samples, config {}…)",
+                    o.name,
+                    o.seed,
+                    o.samples,
+                    short(&o.config_sha256),
+                    cfg.seed,
+                    cfg.samples,
+                    short(&manifest.config_sha256)
+                ),
+                None => "its manifest.json is not a mandoline manifest".into(),
+            };
+            return Err(DatasetError::OtherDataset { path: manifest_path, message });
+        }
+        Ok(_) => {}
+        Err(_) => write_atomic(&manifest_path, manifest_json.as_bytes())
+            .map_err(|e| DatasetError::Invalid { path: manifest_path.clone(), message: e.to_string() })?,
+    }
+    Ok(())
+}
+
+/// Removes the stale temporary files of a killed run in `dir`.
+fn remove_stale_temporaries(dir: &std::path::Path) {
+    // Stale temporary files of a killed run: only those `write_atomic`
+    // made for a data set's own files (`<stem>.<pid>.tmp` where the stem is
+    // `manifest`, `preview…` or `shard-NNNNN[.safetensors]`); anything else
+    // in the folder is the user's.
+    if let Ok(entries) = std::fs::read_dir(dir) {
+        for e in entries.flatten() {
+            let name = e.file_name();
+            let name = name.to_string_lossy();
+            // Shard jobs running at once share the folder: a temporary file
+            // of a writer still alive is being written, not stale.
+            if is_temporary_name(&name).is_some_and(is_own_stem) && !writer_alive(&name) {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
+    }
+}
+
+/// Which of `mine` still need making (a shard is complete when its sidecar
+/// is there and its checksum matches), and how many are complete.
+fn incomplete_shards(dir: &std::path::Path, mine: &[(String, u64, u64)]) -> (Vec<(String, u64, u64)>, u64) {
+    let mut todo = Vec::new();
+    let mut resumed = 0;
+    for shard in mine {
+        let complete = read_info(dir, &shard.0).ok().is_some_and(|info| {
+            std::fs::read(dir.join(&shard.0)).is_ok_and(|b| sha256_hex(&b) == info.sha256)
+        });
+        if complete {
+            resumed += 1;
+        } else {
+            todo.push(shard.clone());
+        }
+    }
+    if resumed > 0 {
+        tracing::info!(resumed, "kept shards already complete");
+    }
+    (todo, resumed)
 }
 
 /// Encodes `samples` as shard `info.file` in `dir`, hashes it, and writes
@@ -917,6 +1037,39 @@ fn join_writer(
             message: "the shard writer thread panicked".into(),
         })
     })
+}
+
+/// Writes `name` in `dir`: `count` samples of the shards `mine`, picked by
+/// the data set's seed. Returns its path, or `None` with no samples.
+fn write_preview(
+    cfg: &GenerateConfig,
+    dir: &std::path::Path,
+    mine: &[(String, u64, u64)],
+    count: usize,
+    name: &str,
+) -> Result<Option<PathBuf>, DatasetError> {
+    let path = dir.join(name);
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    let mut picked = Vec::new();
+    for (file, _, _) in mine {
+        let reader = ShardReader::open(dir.join(file))?;
+        for k in 0..reader.len() {
+            picked.push((rng.random::<u64>(), file.clone(), k));
+        }
+    }
+    picked.sort();
+    picked.truncate(count);
+    picked.sort_by(|a, b| (&a.1, a.2).cmp(&(&b.1, b.2)));
+    let mut samples = Vec::new();
+    for (_, file, k) in picked {
+        samples.push(ShardReader::open(dir.join(&file))?.sample(k)?);
+    }
+    let Some(img) = preview_image(&samples) else { return Ok(None) };
+    let bytes = crate::capture::encode_png(&img)
+        .map_err(|message| DatasetError::Invalid { path: path.clone(), message })?;
+    write_atomic(&path, &bytes)
+        .map_err(|e| DatasetError::Invalid { path: path.clone(), message: e.to_string() })?;
+    Ok(Some(path))
 }
 
 /// One row per sample: pre RGB | pre depth | post RGB | post depth.

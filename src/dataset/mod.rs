@@ -18,8 +18,9 @@ pub use config::{
     MAX_SHARDS,
 };
 pub use generate::{
-    Counterfactual, DatasetError, GenerateOptions, GenerateReport, Progress, SampleOutcome, ShardSelection,
-    generate, goal_cuts, make_sample, preview_image, replay_checker, replay_sequence, resimulate,
+    Counterfactual, DatasetError, DrawError, GenerateOptions, GenerateReport, Progress, SampleOutcome,
+    ShardSelection, generate, goal_cuts, make_sample, preview_image, replay_checker, replay_sequence,
+    resimulate,
 };
 pub use plugin::{DatasetPlugin, GenerateFinished, RequestGenerate};
 pub use shard::{

@@ -45,6 +45,15 @@ pub enum EvalError {
         /// Why.
         message: String,
     },
+    /// A sample's world could not be replayed.
+    #[error("re-simulating sample {id}: {source}")]
+    Draw {
+        /// Sample id.
+        id: u64,
+        /// Why.
+        #[source]
+        source: crate::dataset::DrawError,
+    },
     /// There is nothing to evaluate.
     #[error("the {0} split has no samples")]
     Empty(String),
@@ -443,7 +452,7 @@ pub fn eval_predict(
             cuts.push(shifted(&m, -d));
         }
         let outcomes = resimulate(&gen_cfg, meta, &cuts, &mut renderer)
-            .map_err(|message| EvalError::Replay { id: meta.id, message })?;
+            .map_err(|source| EvalError::Draw { id: meta.id, source })?;
         let truth = pairs.post_state(k);
         if let Counterfactual::Outcome(f, _) = &outcomes[0] {
             let replay = replayed_state(f, h, w, &depth)?;

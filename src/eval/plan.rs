@@ -276,13 +276,15 @@ impl SimLoss<'_> {
     /// What `cuts` made one after the other from the initial state leave.
     pub fn sequence(&mut self, cuts: &[Manipulation]) -> Result<Outcome, String> {
         let [h, w] = self.size;
-        Ok(match replay_sequence(self.cfg, self.meta, cuts, &mut self.renderer)? {
-            Counterfactual::Outcome(f, v) => {
-                Some((replayed_state(&f, h, w, &self.depth).map_err(|e| e.to_string())?, v))
-            }
-            Counterfactual::Missed => Some((self.initial.to_vec(), self.meta.volumes_before.clone())),
-            Counterfactual::Infeasible(..) => None,
-        })
+        Ok(
+            match replay_sequence(self.cfg, self.meta, cuts, &mut self.renderer).map_err(|e| e.to_string())? {
+                Counterfactual::Outcome(f, v) => {
+                    Some((replayed_state(&f, h, w, &self.depth).map_err(|e| e.to_string())?, v))
+                }
+                Counterfactual::Missed => Some((self.initial.to_vec(), self.meta.volumes_before.clone())),
+                Counterfactual::Infeasible(..) => None,
+            },
+        )
     }
 
     /// The outcome of each cut made after `prefix`.
@@ -488,7 +490,10 @@ pub fn eval_plan(
         for (step, goal_cut) in goal_cuts.iter().enumerate() {
             let fixed_at: Candidate = ranges.normalize(goal_cut).map(|v| v as f32);
             let checker = if opts.check_feasibility {
-                Some(replay_checker(&gen_cfg, &s.meta, &sim.prefix, &mut sim.renderer).map_err(replay_err)?)
+                Some(
+                    replay_checker(&gen_cfg, &s.meta, &sim.prefix, &mut sim.renderer)
+                        .map_err(|source| EvalError::Draw { id: s.meta.id, source })?,
+                )
             } else {
                 None
             };

@@ -148,6 +148,19 @@ pub enum SplitError {
     BadPlane(DVec3),
 }
 
+impl SplitError {
+    /// A stable name for counting refusals ([`crate::cut::CutStats::refused`]).
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Self::TooThin { .. } => "too thin",
+            Self::TooSmall { .. } => "too small",
+            Self::Capping(_) => "capping",
+            Self::OpenInput(_) => "open input",
+            Self::BadPlane(_) => "bad plane",
+        }
+    }
+}
+
 #[derive(Clone, Copy, PartialEq, Eq, Debug)]
 enum Class {
     Pos,
