@@ -17,33 +17,20 @@ pub use crate::render::images::{
 };
 use crate::render::{CameraModel, Frame, Lighting, RenderScene, Renderer, RendererChoice, create_renderer};
 use crate::scene::Scene;
-use crate::schedule::MandolineSystems;
+use crate::schedule::{MandolineStep, MandolineSystems};
 use bevy_app::prelude::*;
-use bevy_ecs::intern::Interned;
 use bevy_ecs::prelude::*;
-use bevy_ecs::schedule::ScheduleLabel;
 use glam::Vec3;
 use std::path::PathBuf;
 use std::sync::Arc;
 
 /// Adds capture requests, the renderer and the frame writers.
+#[derive(Default)]
 pub struct CapturePlugin {
-    schedule: Interned<dyn ScheduleLabel>,
     choice: RendererChoice,
 }
 
-impl Default for CapturePlugin {
-    fn default() -> Self {
-        Self { schedule: Update.intern(), choice: RendererChoice::Auto }
-    }
-}
-
 impl CapturePlugin {
-    /// Runs capture in `schedule` instead of `Update`.
-    pub fn in_schedule(schedule: impl ScheduleLabel) -> Self {
-        Self { schedule: schedule.intern(), ..Default::default() }
-    }
-
     /// Which renderer to make when the app has no [`ActiveRenderer`] at the
     /// first capture (default: auto).
     pub fn with_renderer(mut self, choice: RendererChoice) -> Self {
@@ -61,7 +48,7 @@ impl Plugin for CapturePlugin {
             .init_resource::<CaptureLog>()
             .init_resource::<CaptureSettings>()
             .add_systems(
-                self.schedule,
+                MandolineStep,
                 (capture_frames, write_frames).chain().in_set(MandolineSystems::Capture),
             );
     }

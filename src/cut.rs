@@ -9,39 +9,23 @@ use crate::fragment::{Fragment, FragmentId, FragmentIds, Lineage, Material, Pose
 use crate::kitchen::ActiveScene;
 use crate::knife::KnifeCrossed;
 use crate::mesh::{Mesh, Plane, SplitError, SplitOptions, split_into_pieces};
-use crate::schedule::MandolineSystems;
+use crate::schedule::{MandolineStep, MandolineSystems};
 use bevy_app::prelude::*;
-use bevy_ecs::intern::Interned;
 use bevy_ecs::prelude::*;
-use bevy_ecs::schedule::ScheduleLabel;
 use glam::DVec3;
 use std::collections::BTreeMap;
 use std::sync::Arc;
 
 /// Adds the CutSystem and its messages.
-pub struct CutPlugin {
-    schedule: Interned<dyn ScheduleLabel>,
-}
-
-impl Default for CutPlugin {
-    fn default() -> Self {
-        Self { schedule: Update.intern() }
-    }
-}
-
-impl CutPlugin {
-    /// Runs the CutSystem in `schedule` instead of `Update`.
-    pub fn in_schedule(schedule: impl ScheduleLabel) -> Self {
-        Self { schedule: schedule.intern() }
-    }
-}
+#[derive(Default)]
+pub struct CutPlugin;
 
 impl Plugin for CutPlugin {
     fn build(&self, app: &mut App) {
         app.add_message::<CutPerformed>()
             .add_message::<CutRefused>()
             .init_resource::<CutStats>()
-            .add_systems(self.schedule, cut_fragments.in_set(MandolineSystems::Cut));
+            .add_systems(MandolineStep, cut_fragments.in_set(MandolineSystems::Cut));
     }
 }
 

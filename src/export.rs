@@ -9,11 +9,9 @@ use crate::fragment::{Fragment, Material, Pose};
 use crate::kitchen::{ActiveScene, kitchen_items};
 use crate::mesh::{FaceTag, Mesh};
 use crate::scene::Rgb;
-use crate::schedule::MandolineSystems;
+use crate::schedule::{MandolineStep, MandolineSystems};
 use bevy_app::prelude::*;
-use bevy_ecs::intern::Interned;
 use bevy_ecs::prelude::*;
-use bevy_ecs::schedule::ScheduleLabel;
 use glam::{Quat, Vec3};
 use gltf_json as json;
 use json::validation::Checked::Valid;
@@ -21,22 +19,8 @@ use json::validation::USize64;
 use std::path::PathBuf;
 
 /// Writes `.glb` files on [`RequestExport`] into [`ExportSettings::out_dir`].
-pub struct ExportPlugin {
-    schedule: Interned<dyn ScheduleLabel>,
-}
-
-impl Default for ExportPlugin {
-    fn default() -> Self {
-        Self { schedule: Update.intern() }
-    }
-}
-
-impl ExportPlugin {
-    /// Runs the writer in `schedule` instead of `Update`.
-    pub fn in_schedule(schedule: impl ScheduleLabel) -> Self {
-        Self { schedule: schedule.intern() }
-    }
-}
+#[derive(Default)]
+pub struct ExportPlugin;
 
 impl Plugin for ExportPlugin {
     fn build(&self, app: &mut App) {
@@ -44,7 +28,7 @@ impl Plugin for ExportPlugin {
             .add_message::<ExportFailed>()
             .init_resource::<ExportSettings>()
             .init_resource::<ExportLog>()
-            .add_systems(self.schedule, write_exports.in_set(MandolineSystems::Export));
+            .add_systems(MandolineStep, write_exports.in_set(MandolineSystems::Export));
     }
 }
 

@@ -11,31 +11,15 @@ use crate::kitchen::ActiveScene;
 use crate::manipulation::{CutPlan, FragmentView, Infeasible, KnifeSpec, Manipulation, plan_cut};
 use crate::mesh::Plane;
 use crate::physics::{BodyHandle, KinematicMove, KinematicMoves, Physics};
-use crate::schedule::{MandolineStartup, MandolineSystems};
+use crate::schedule::{MandolineStartup, MandolineStep, MandolineSystems};
 use bevy_app::prelude::*;
-use bevy_ecs::intern::Interned;
 use bevy_ecs::prelude::*;
-use bevy_ecs::schedule::ScheduleLabel;
 use glam::{DQuat, DVec3, Vec3};
 use rapier3d::prelude::{ColliderBuilder, Pose3};
 
 /// Adds the knife entity, its motion, and the cut messages.
-pub struct KnifePlugin {
-    schedule: Interned<dyn ScheduleLabel>,
-}
-
-impl Default for KnifePlugin {
-    fn default() -> Self {
-        Self { schedule: Update.intern() }
-    }
-}
-
-impl KnifePlugin {
-    /// Runs the knife in `schedule` instead of `Update`.
-    pub fn in_schedule(schedule: impl ScheduleLabel) -> Self {
-        Self { schedule: schedule.intern() }
-    }
-}
+#[derive(Default)]
+pub struct KnifePlugin;
 
 impl Plugin for KnifePlugin {
     fn build(&self, app: &mut App) {
@@ -45,7 +29,7 @@ impl Plugin for KnifePlugin {
             .add_message::<StrokeFinished>()
             .init_resource::<KnifeMotion>()
             .add_systems(Startup, spawn_knife.in_set(MandolineStartup::Knife))
-            .add_systems(self.schedule, (start_strokes, move_knife).chain().in_set(MandolineSystems::Knife));
+            .add_systems(MandolineStep, (start_strokes, move_knife).chain().in_set(MandolineSystems::Knife));
     }
 }
 

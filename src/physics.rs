@@ -6,32 +6,16 @@ use crate::fragment::{Board, Fragment, Pose, Table, Velocity};
 use crate::kitchen::ActiveScene;
 use crate::scene::Kitchen;
 use crate::scene::PhysicsSpec;
-use crate::schedule::{MandolineStartup, MandolineSystems};
+use crate::schedule::{MandolineStartup, MandolineStep, MandolineSystems};
 use bevy_app::prelude::*;
-use bevy_ecs::intern::Interned;
 use bevy_ecs::prelude::*;
-use bevy_ecs::schedule::ScheduleLabel;
 use glam::{DVec3, Vec3};
 use rapier3d::prelude::*;
 
 /// Wraps rapier3d: adds [`Physics`], [`SimClock`], [`PhysicsHealth`]; creates
 /// bodies for new fragments, steps, and writes poses back.
-pub struct PhysicsPlugin {
-    schedule: Interned<dyn ScheduleLabel>,
-}
-
-impl Default for PhysicsPlugin {
-    fn default() -> Self {
-        Self { schedule: Update.intern() }
-    }
-}
-
-impl PhysicsPlugin {
-    /// Runs the physics systems in `schedule` (one step per run) instead of `Update`.
-    pub fn in_schedule(schedule: impl ScheduleLabel) -> Self {
-        Self { schedule: schedule.intern() }
-    }
-}
+#[derive(Default)]
+pub struct PhysicsPlugin;
 
 impl Plugin for PhysicsPlugin {
     fn build(&self, app: &mut App) {
@@ -40,7 +24,7 @@ impl Plugin for PhysicsPlugin {
             .init_resource::<FaultsFlagged>()
             .add_systems(Startup, (setup_physics, setup_kitchen).chain().in_set(MandolineStartup::Physics))
             .add_systems(
-                self.schedule,
+                MandolineStep,
                 (
                     apply_kinematic_moves.in_set(MandolineSystems::Kinematic),
                     init_fragment_bodies.in_set(MandolineSystems::SyncBodies),

@@ -16,7 +16,7 @@ use bevy_app::{PluginGroup, PluginGroupBuilder, Update};
 use bevy_ecs::intern::Interned;
 use bevy_ecs::schedule::ScheduleLabel;
 
-pub use crate::schedule::{MandolineStartup, MandolineSystems, SetsPlugin};
+pub use crate::schedule::{MandolineStartup, MandolineStep, MandolineSystems, SetsPlugin};
 
 /// Everything a headless cutting world needs: scene, physics, knife, cuts,
 /// script and export. Disable parts with `.build().disable::<ExportPlugin>()`.
@@ -33,8 +33,9 @@ impl MandolinePlugins {
         Self { scene, schedule: Update.intern(), renderer: RendererChoice::Auto }
     }
 
-    /// Runs every per-step system in `schedule` instead (for example a fixed
-    /// time-step schedule of the host app); one run is one physics step.
+    /// Runs the step ([`MandolineStep`]) from `schedule` instead (for
+    /// example a fixed time-step schedule of the host app); one run is one
+    /// physics step.
     pub fn in_schedule(mut self, schedule: impl ScheduleLabel) -> Self {
         self.schedule = schedule.intern();
         self
@@ -54,12 +55,12 @@ impl PluginGroup for MandolinePlugins {
         PluginGroupBuilder::start::<Self>()
             .add(SetsPlugin { schedule: s })
             .add(ScenePlugin::new(self.scene))
-            .add(PhysicsPlugin::in_schedule(s))
-            .add(KnifePlugin::in_schedule(s))
-            .add(CutPlugin::in_schedule(s))
-            .add(ScriptPlugin::in_schedule(s))
-            .add(ExportPlugin::in_schedule(s))
-            .add(CapturePlugin::in_schedule(s).with_renderer(self.renderer))
-            .add(DatasetPlugin::in_schedule(s))
+            .add(PhysicsPlugin)
+            .add(KnifePlugin)
+            .add(CutPlugin)
+            .add(ScriptPlugin)
+            .add(ExportPlugin)
+            .add(CapturePlugin::default().with_renderer(self.renderer))
+            .add(DatasetPlugin)
     }
 }

@@ -45,8 +45,11 @@ pub struct SceneRun {
     replay: bool,
     /// What each PlanCut step did.
     plan_reports: Vec<PlanCutReport>,
-    /// For a world with no script: [`SceneRun::settle`] steps with the
-    /// physics systems alone while no stroke is under way.
+    /// A world with no script: between captures, [`SceneRun::cut`] and
+    /// [`SceneRun::settle`] run the step schedule alone
+    /// ([`crate::schedule::MandolineStep`]) instead of a whole
+    /// `App::update`, and settle with the physics systems alone while no
+    /// stroke is under way.
     physics_only: Option<Schedule>,
 }
 
@@ -238,6 +241,26 @@ impl SceneRun {
         self.app.update();
     }
 
+    /// Whether the first update, which runs the startup systems (the
+    /// physics world, the kitchen, the ingredients, the knife), is done.
+    fn started(&self) -> bool {
+        self.app.world().contains_resource::<Physics>()
+    }
+
+    /// One physics step of a scriptless world, between captures: the step
+    /// schedule alone, with the same system instances an update runs (so
+    /// every message reader keeps one cursor). The host's other schedules
+    /// (message rotation among them) wait for the next update, which loses
+    /// nothing: messages stay until read. A world with a script, or one not
+    /// started, takes a whole update.
+    fn step_alone(&mut self) {
+        if self.physics_only.is_some() && self.started() {
+            self.app.world_mut().run_schedule(crate::schedule::MandolineStep);
+        } else {
+            self.app.update();
+        }
+    }
+
     /// Index of the script step running now, and the number of steps.
     pub fn progress(&self) -> (usize, usize) {
         let runner = self.app.world().resource::<ScriptRunner>();
@@ -307,13 +330,10 @@ impl SceneRun {
         let dt = self.app.world().resource::<ActiveScene>().0.file.physics.dt;
         let steps = (max_seconds / dt).ceil() as u64;
         for _ in 0..steps {
-            // The first update runs the startup systems (the world, the
-            // kitchen, the ingredients): only after it may physics step alone.
-            let world = self.app.world();
-            let idle = world.contains_resource::<Physics>() && world.resource::<KnifeMotion>().is_idle();
+            let idle = self.started() && self.app.world().resource::<KnifeMotion>().is_idle();
             match self.physics_only.as_mut() {
                 Some(physics) if idle => physics.run(self.app.world_mut()),
-                _ => self.app.update(),
+                _ => self.step_alone(),
             }
             if self.app.world().resource::<Physics>().all_asleep() {
                 return true;
@@ -336,7 +356,7 @@ impl SceneRun {
         let stroke_steps = (stroke_seconds(file) / file.physics.dt).ceil() as u64 + 1;
         let stroke = crate::phase!("knife stroke");
         for _ in 0..stroke_steps {
-            self.app.update();
+            self.step_alone();
             let motion = self.app.world().resource::<KnifeMotion>();
             if let Some((c, reason)) = &motion.last_rejected
                 && *c == cut

@@ -42,9 +42,19 @@ pub enum MandolineStartup {
     Knife,
 }
 
-/// Orders [`MandolineSystems`] in a schedule and [`MandolineStartup`] in `Startup`.
+/// The schedule of one simulation step: every plugin's per-step systems,
+/// ordered by [`MandolineSystems`]. [`SetsPlugin`] runs it once per run of
+/// the host's schedule (`Update` unless the group is given another), so each
+/// `App::update` is one step. Add a system here to order it inside the step;
+/// in the host's schedule, `.after(MandolineSystems::Capture)` (any of the
+/// sets) orders it after the whole step.
+#[derive(ScheduleLabel, Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct MandolineStep;
+
+/// Makes [`MandolineStep`] (single-threaded, its sets chained), runs it from
+/// the host's `schedule`, and orders [`MandolineStartup`] in `Startup`.
 pub struct SetsPlugin {
-    /// The schedule the per-step systems run in.
+    /// The host schedule that runs one step per run.
     pub schedule: Interned<dyn ScheduleLabel>,
 }
 
@@ -54,10 +64,31 @@ impl Default for SetsPlugin {
     }
 }
 
+/// The step's sets (chained in this order in [`MandolineStep`]).
+const STEP_SETS: [MandolineSystems; 9] = [
+    MandolineSystems::Script,
+    MandolineSystems::Knife,
+    MandolineSystems::Kinematic,
+    MandolineSystems::Cut,
+    MandolineSystems::SyncBodies,
+    MandolineSystems::Step,
+    MandolineSystems::Writeback,
+    MandolineSystems::Capture,
+    MandolineSystems::Export,
+];
+
+/// Runs one [`MandolineStep`].
+pub fn run_step(world: &mut World) {
+    world.run_schedule(MandolineStep);
+}
+
 impl bevy_app::Plugin for SetsPlugin {
     fn build(&self, app: &mut bevy_app::App) {
+        let mut step = Schedule::new(MandolineStep);
+        step.set_executor(bevy_ecs::schedule::SingleThreadedExecutor::new());
+        app.add_schedule(step);
         app.configure_sets(
-            self.schedule,
+            MandolineStep,
             (
                 MandolineSystems::Script,
                 MandolineSystems::Knife,
@@ -71,9 +102,20 @@ impl bevy_app::Plugin for SetsPlugin {
             )
                 .chain(),
         )
+        .add_systems(self.schedule, run_step.in_set(StepSet))
         .configure_sets(
             Startup,
             (MandolineStartup::Physics, MandolineStartup::Ingredients, MandolineStartup::Knife).chain(),
         );
+        // In the host's schedule every step set holds the whole step, so a
+        // system ordered after (or before) any of them runs after (or
+        // before) the step.
+        for set in STEP_SETS {
+            app.configure_sets(self.schedule, StepSet.in_set(set));
+        }
     }
 }
+
+/// The host schedule's set of [`run_step`].
+#[derive(SystemSet, Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct StepSet;

@@ -10,35 +10,19 @@ use crate::knife::{CutRejected, RequestCut, StrokeFinished};
 use crate::manipulation::Infeasible;
 use crate::physics::{Physics, PhysicsHealth, SimClock};
 use crate::scene::Step;
-use crate::schedule::MandolineSystems;
+use crate::schedule::{MandolineStep, MandolineSystems};
 use bevy_app::prelude::*;
-use bevy_ecs::intern::Interned;
 use bevy_ecs::prelude::*;
-use bevy_ecs::schedule::ScheduleLabel;
 
 /// Adds the [`ScriptRunner`] for the active scene's script.
-pub struct ScriptPlugin {
-    schedule: Interned<dyn ScheduleLabel>,
-}
-
-impl Default for ScriptPlugin {
-    fn default() -> Self {
-        Self { schedule: Update.intern() }
-    }
-}
-
-impl ScriptPlugin {
-    /// Runs the script in `schedule` instead of `Update`.
-    pub fn in_schedule(schedule: impl ScheduleLabel) -> Self {
-        Self { schedule: schedule.intern() }
-    }
-}
+#[derive(Default)]
+pub struct ScriptPlugin;
 
 impl Plugin for ScriptPlugin {
     fn build(&self, app: &mut App) {
         app.init_resource::<ScriptRunner>()
             .add_systems(Startup, load_script)
-            .add_systems(self.schedule, advance_script.in_set(MandolineSystems::Script));
+            .add_systems(MandolineStep, advance_script.in_set(MandolineSystems::Script));
     }
 }
 

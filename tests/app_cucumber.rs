@@ -75,3 +75,40 @@ fn every_shipped_scene_runs_conserves_volume_and_keeps_pieces_on_the_board() {
         assert!(report.fragments.iter().all(|f| f.on_board), "{name}: {:#?}", report.fragments);
     }
 }
+
+/// The host's schedule of choice runs one step per run, and a host system
+/// ordered after any step set runs after the whole step.
+#[test]
+fn a_host_schedule_runs_one_step_per_run_and_orders_around_it() {
+    use bevy_app::App;
+    use bevy_ecs::prelude::*;
+    use bevy_ecs::schedule::ScheduleLabel;
+    use mandoline::physics::SimClock;
+    use mandoline::plugin::{MandolinePlugins, MandolineSystems};
+
+    #[derive(ScheduleLabel, Clone, Debug, PartialEq, Eq, Hash)]
+    struct HostStep;
+    #[derive(Resource, Default)]
+    struct Seen(Vec<u64>);
+
+    let mut app = App::new();
+    app.add_plugins(MandolinePlugins::new(common::scene("cucumber")).in_schedule(HostStep))
+        .init_resource::<Seen>()
+        .add_systems(
+            HostStep,
+            (|clock: Res<SimClock>, mut seen: ResMut<Seen>| seen.0.push(clock.steps))
+                .after(MandolineSystems::Capture),
+        );
+    app.finish();
+    app.cleanup();
+    // Updates run the start-up but no step: the host schedule is not run.
+    for _ in 0..3 {
+        app.update();
+    }
+    assert_eq!(app.world().resource::<SimClock>().steps, 0);
+    for _ in 0..4 {
+        app.world_mut().run_schedule(HostStep);
+    }
+    assert_eq!(app.world().resource::<SimClock>().steps, 4, "one step per run of the host schedule");
+    assert_eq!(app.world().resource::<Seen>().0, [1, 2, 3, 4], "the host system runs after each step");
+}

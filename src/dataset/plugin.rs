@@ -4,36 +4,20 @@ use super::{GenerateConfig, GenerateOptions, ShardSelection, generate};
 use crate::export::ExportSettings;
 use crate::kitchen::ActiveScene;
 use crate::render::RendererChoice;
-use crate::schedule::MandolineSystems;
+use crate::schedule::{MandolineStep, MandolineSystems};
 use bevy_app::prelude::*;
-use bevy_ecs::intern::Interned;
 use bevy_ecs::prelude::*;
-use bevy_ecs::schedule::ScheduleLabel;
 
 /// Runs [`RequestGenerate`]s: a whole data set, written under the output
 /// folder as `<out>/<config name>/`.
-pub struct DatasetPlugin {
-    schedule: Interned<dyn ScheduleLabel>,
-}
-
-impl Default for DatasetPlugin {
-    fn default() -> Self {
-        Self { schedule: Update.intern() }
-    }
-}
-
-impl DatasetPlugin {
-    /// Runs in `schedule` instead of `Update`.
-    pub fn in_schedule(schedule: impl ScheduleLabel) -> Self {
-        Self { schedule: schedule.intern() }
-    }
-}
+#[derive(Default)]
+pub struct DatasetPlugin;
 
 impl Plugin for DatasetPlugin {
     fn build(&self, app: &mut App) {
         app.add_message::<RequestGenerate>()
             .add_message::<GenerateFinished>()
-            .add_systems(self.schedule, run_generations.in_set(MandolineSystems::Export));
+            .add_systems(MandolineStep, run_generations.in_set(MandolineSystems::Export));
     }
 }
 
