@@ -20,6 +20,7 @@ use crate::scene::Scene;
 use crate::schedule::{MandolineStep, MandolineSystems};
 use bevy_app::prelude::*;
 use bevy_ecs::prelude::*;
+use bevy_ecs::system::SystemParam;
 use glam::Vec3;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -156,19 +157,33 @@ pub fn render_scene(scene: &Scene, fragments: &[(&Fragment, &Pose, &Material)]) 
     out
 }
 
-#[allow(clippy::too_many_arguments)]
+/// What a capture reports.
+#[derive(SystemParam)]
+struct CaptureOutput<'w> {
+    captured: MessageWriter<'w, FrameCaptured>,
+    failed: MessageWriter<'w, CaptureFailed>,
+    log: ResMut<'w, CaptureLog>,
+}
+
+/// What a capture draws: the scene (kitchen and camera), its pieces, and
+/// the time.
+#[derive(SystemParam)]
+struct Subject<'w, 's> {
+    scene: Res<'w, ActiveScene>,
+    clock: Res<'w, SimClock>,
+    fragments: Query<'w, 's, (&'static Fragment, &'static Pose, &'static Material)>,
+}
+
 fn capture_frames(
     mut commands: Commands,
     mut requests: MessageReader<RequestCapture>,
-    mut captured: MessageWriter<FrameCaptured>,
-    mut failed: MessageWriter<CaptureFailed>,
     mut renderer: Option<ResMut<ActiveRenderer>>,
     setting: Res<RendererSetting>,
-    mut log: ResMut<CaptureLog>,
-    scene: Res<ActiveScene>,
-    clock: Res<SimClock>,
-    fragments: Query<(&Fragment, &Pose, &Material)>,
+    mut out: CaptureOutput,
+    subject: Subject,
 ) {
+    let CaptureOutput { captured, failed, log } = &mut out;
+    let Subject { scene, clock, fragments } = &subject;
     let requests: Vec<RequestCapture> = requests.read().cloned().collect();
     if requests.is_empty() {
         return;

@@ -12,6 +12,7 @@ use crate::mesh::{Mesh, Plane, SplitError, SplitOptions, split_into_pieces};
 use crate::schedule::{MandolineStep, MandolineSystems};
 use bevy_app::prelude::*;
 use bevy_ecs::prelude::*;
+use bevy_ecs::system::SystemParam;
 use glam::DVec3;
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -78,12 +79,17 @@ struct Child {
     side: f64,
 }
 
-#[allow(clippy::too_many_arguments)]
+/// What a cut reports.
+#[derive(SystemParam)]
+struct Outcomes<'w> {
+    performed: MessageWriter<'w, CutPerformed>,
+    refused: MessageWriter<'w, CutRefused>,
+}
+
 fn cut_fragments(
     mut commands: Commands,
     mut crossed: MessageReader<KnifeCrossed>,
-    mut performed: MessageWriter<CutPerformed>,
-    mut refused: MessageWriter<CutRefused>,
+    mut outcomes: Outcomes,
     mut stats: ResMut<CutStats>,
     mut ids: ResMut<FragmentIds>,
     scene: Res<ActiveScene>,
@@ -120,7 +126,7 @@ fn cut_fragments(
             Err(reason) => {
                 tracing::warn!(fragment = %fragment.id, cut = msg.cut, "cut refused: {reason}");
                 *stats.refused.entry(reason.kind().into()).or_default() += 1;
-                refused.write(CutRefused { fragment: fragment.id, cut: msg.cut, reason });
+                outcomes.refused.write(CutRefused { fragment: fragment.id, cut: msg.cut, reason });
                 continue;
             }
         };
@@ -177,6 +183,6 @@ fn cut_fragments(
             stats.pieces += 1;
         }
         tracing::debug!(parent = %fragment.id, children = ?child_ids, cut = msg.cut, "fragment cut");
-        performed.write(CutPerformed { parent: fragment.id, children: child_ids, cut: msg.cut });
+        outcomes.performed.write(CutPerformed { parent: fragment.id, children: child_ids, cut: msg.cut });
     }
 }

@@ -13,6 +13,7 @@ use crate::scene::Step;
 use crate::schedule::{MandolineStep, MandolineSystems};
 use bevy_app::prelude::*;
 use bevy_ecs::prelude::*;
+use bevy_ecs::system::SystemParam;
 
 /// Adds the [`ScriptRunner`] for the active scene's script.
 #[derive(Default)]
@@ -172,24 +173,42 @@ fn load_script(mut runner: ResMut<ScriptRunner>, scene: Res<ActiveScene>) {
     }
 }
 
-#[allow(clippy::too_many_arguments)]
+/// What the script asks of the other plugins.
+#[derive(SystemParam)]
+struct Requests<'w> {
+    cuts: MessageWriter<'w, RequestCut>,
+    exports: MessageWriter<'w, RequestExport>,
+    captures: MessageWriter<'w, RequestCapture>,
+    generations: MessageWriter<'w, RequestGenerate>,
+}
+
+/// What the other plugins answer the script.
+#[derive(SystemParam)]
+struct Replies<'w, 's> {
+    capture_failed: MessageReader<'w, 's, CaptureFailed>,
+    generated: MessageReader<'w, 's, GenerateFinished>,
+    rejected: MessageReader<'w, 's, CutRejected>,
+    finished: MessageReader<'w, 's, StrokeFinished>,
+    export_failed: MessageReader<'w, 's, ExportFailed>,
+}
+
+/// The simulation's state as the script sees it.
+#[derive(SystemParam)]
+struct Simulation<'w> {
+    clock: Res<'w, SimClock>,
+    physics: Res<'w, Physics>,
+    health: Res<'w, PhysicsHealth>,
+}
+
 fn advance_script(
     mut runner: ResMut<ScriptRunner>,
-    mut cuts: MessageWriter<RequestCut>,
-    mut exports: MessageWriter<RequestExport>,
-    mut captures: MessageWriter<RequestCapture>,
-    mut capture_failed: MessageReader<CaptureFailed>,
-    mut generations: MessageWriter<RequestGenerate>,
-    mut generated: MessageReader<GenerateFinished>,
-    mut rejected: MessageReader<CutRejected>,
-    mut finished: MessageReader<StrokeFinished>,
-    mut export_failed: MessageReader<ExportFailed>,
+    mut requests: Requests,
+    mut replies: Replies,
     spawn_errors: Option<Res<SpawnErrors>>,
     driver: Option<Res<PlanDriver>>,
-    clock: Res<SimClock>,
-    physics: Res<Physics>,
-    health: Res<PhysicsHealth>,
+    sim: Simulation,
 ) {
+    let Simulation { clock, physics, health } = &sim;
     if runner.is_done() {
         return;
     }
@@ -206,18 +225,18 @@ fn advance_script(
         runner.status = ScriptStatus::Failed(ScriptError::Spawn(e.0.join("; ")));
         return;
     }
-    if let Some(f) = export_failed.read().next() {
+    if let Some(f) = replies.export_failed.read().next() {
         runner.status =
             ScriptStatus::Failed(ScriptError::Export { step: f.step, message: f.message.clone() });
         return;
     }
-    if let Some(f) = capture_failed.read().next() {
+    if let Some(f) = replies.capture_failed.read().next() {
         runner.status =
             ScriptStatus::Failed(ScriptError::Capture { step: f.step, message: f.message.clone() });
         return;
     }
-    let rejections: Vec<CutRejected> = rejected.read().cloned().collect();
-    let strokes: Vec<u32> = finished.read().map(|f| f.cut).collect();
+    let rejections: Vec<CutRejected> = replies.rejected.read().cloned().collect();
+    let strokes: Vec<u32> = replies.finished.read().map(|f| f.cut).collect();
     match runner.waiting {
         Waiting::Cut(cut) => {
             if let Some(r) = rejections.into_iter().find(|r| r.cut == cut) {
@@ -238,7 +257,7 @@ fn advance_script(
         }
         Waiting::Generate => {
             let step = runner.next;
-            match generated.read().find(|g| g.step == Some(step)).map(|g| g.result.clone()) {
+            match replies.generated.read().find(|g| g.step == Some(step)).map(|g| g.result.clone()) {
                 None => return,
                 Some(Err(message)) => {
                     runner.status = ScriptStatus::Failed(ScriptError::Generate { step, message });
@@ -259,7 +278,7 @@ fn advance_script(
             Step::Cut(manipulation) => {
                 let cut = runner.cuts;
                 runner.cuts += 1;
-                cuts.write(RequestCut { manipulation, cut });
+                requests.cuts.write(RequestCut { manipulation, cut });
                 runner.waiting = Waiting::Cut(cut);
                 return;
             }
@@ -268,15 +287,15 @@ fn advance_script(
                 return;
             }
             Step::Export(name) => {
-                exports.write(RequestExport { name, step });
+                requests.exports.write(RequestExport { name, step });
                 runner.next += 1;
             }
             Step::Capture(name) => {
-                captures.write(RequestCapture { name, step: Some(step) });
+                requests.captures.write(RequestCapture { name, step: Some(step) });
                 runner.next += 1;
             }
             Step::Generate(config) => {
-                generations.write(RequestGenerate { config, step: Some(step) });
+                requests.generations.write(RequestGenerate { config, step: Some(step) });
                 runner.waiting = Waiting::Generate;
                 return;
             }
