@@ -4,7 +4,6 @@
 
 use crate::capture::CapturePlugin;
 use crate::cut::CutPlugin;
-use crate::dataset::DatasetPlugin;
 use crate::export::ExportPlugin;
 use crate::kitchen::ScenePlugin;
 use crate::knife::KnifePlugin;
@@ -19,7 +18,10 @@ use bevy_ecs::schedule::ScheduleLabel;
 pub use crate::schedule::{MandolineStartup, MandolineStep, MandolineSystems, SetsPlugin};
 
 /// Everything a headless cutting world needs: scene, physics, knife, cuts,
-/// script and export. Disable parts with `.build().disable::<ExportPlugin>()`.
+/// script, capture and export. Disable parts with
+/// `.build().disable::<ExportPlugin>()`. Data-set generation
+/// (`mandoline::dataset::DatasetPlugin`, for `Generate` steps) is not in
+/// the group: the host adds it, as [`crate::run::SceneRun`] does.
 pub struct MandolinePlugins {
     scene: Scene,
     schedule: Interned<dyn ScheduleLabel>,
@@ -61,6 +63,5 @@ impl PluginGroup for MandolinePlugins {
             .add(ScriptPlugin)
             .add(ExportPlugin)
             .add(CapturePlugin::default().with_renderer(self.renderer))
-            .add(DatasetPlugin)
     }
 }

@@ -207,7 +207,7 @@ impl SceneRun {
         let budget: f64 = f.script.iter().map(|s| step_budget(s, f.physics.dt, stroke)).sum();
         let physics_only = f.script.is_empty().then(crate::physics::physics_only_schedule);
         let mut app = App::new();
-        app.add_plugins(MandolinePlugins::new(scene))
+        app.add_plugins((MandolinePlugins::new(scene), crate::dataset::DatasetPlugin))
             .insert_resource(ExportSettings { out_dir })
             .insert_resource(PlanDriver);
         if let Some(r) = renderer {

@@ -87,23 +87,11 @@ impl bevy_app::Plugin for SetsPlugin {
         let mut step = Schedule::new(MandolineStep);
         step.set_executor(bevy_ecs::schedule::SingleThreadedExecutor::new());
         app.add_schedule(step);
-        app.configure_sets(
-            MandolineStep,
-            (
-                MandolineSystems::Script,
-                MandolineSystems::Knife,
-                MandolineSystems::Kinematic,
-                MandolineSystems::Cut,
-                MandolineSystems::SyncBodies,
-                MandolineSystems::Step,
-                MandolineSystems::Writeback,
-                MandolineSystems::Capture,
-                MandolineSystems::Export,
-            )
-                .chain(),
-        )
-        .add_systems(self.schedule, run_step.in_set(StepSet))
-        .configure_sets(
+        // Chained: each set after the one before it.
+        for pair in STEP_SETS.windows(2) {
+            app.configure_sets(MandolineStep, pair[1].after(pair[0]));
+        }
+        app.add_systems(self.schedule, run_step.in_set(StepSet)).configure_sets(
             Startup,
             (MandolineStartup::Physics, MandolineStartup::Ingredients, MandolineStartup::Knife).chain(),
         );

@@ -3,7 +3,6 @@
 //! physics, advancing when the step's work is done.
 
 use crate::capture::{CaptureFailed, RequestCapture};
-use crate::dataset::{GenerateFinished, RequestGenerate};
 use crate::export::{ExportFailed, RequestExport};
 use crate::kitchen::{ActiveScene, SpawnErrors};
 use crate::knife::{CutRejected, RequestCut, StrokeFinished};
@@ -22,6 +21,8 @@ pub struct ScriptPlugin;
 impl Plugin for ScriptPlugin {
     fn build(&self, app: &mut App) {
         app.init_resource::<ScriptRunner>()
+            .add_message::<RequestGenerate>()
+            .add_message::<GenerateFinished>()
             .add_systems(Startup, load_script)
             .add_systems(MandolineStep, advance_script.in_set(MandolineSystems::Script));
     }
@@ -110,6 +111,31 @@ enum Waiting {
     Generate,
     Plan,
 }
+
+/// Asks for a data set to be generated from a config file (a path relative
+/// to the scene file's folder).
+#[derive(Message, Clone, Debug)]
+pub struct RequestGenerate {
+    /// The generation config.
+    pub config: String,
+    /// Script step that asked, if any.
+    pub step: Option<usize>,
+}
+
+/// A generation ended: a one-line summary, or what went wrong.
+#[derive(Message, Clone, Debug)]
+pub struct GenerateFinished {
+    /// Script step that asked, if any.
+    pub step: Option<usize>,
+    /// Summary or error.
+    pub result: Result<String, String>,
+}
+
+/// Present when something runs [`Step::Generate`] steps
+/// (`mandoline::dataset::DatasetPlugin` inserts it). Without it a Generate
+/// step fails with a clear error rather than wait forever.
+#[derive(Resource, Clone, Copy, Debug, Default)]
+pub struct Generator;
 
 /// Present when something drives [`Step::PlanCut`] steps (SceneRun inserts
 /// it): planning needs a second world, which the schedule cannot build
@@ -205,9 +231,10 @@ fn advance_script(
     mut requests: Requests,
     mut replies: Replies,
     spawn_errors: Option<Res<SpawnErrors>>,
-    driver: Option<Res<PlanDriver>>,
+    drivers: (Option<Res<PlanDriver>>, Option<Res<Generator>>),
     sim: Simulation,
 ) {
+    let (driver, generator) = drivers;
     let Simulation { clock, physics, health } = &sim;
     if runner.is_done() {
         return;
@@ -295,6 +322,13 @@ fn advance_script(
                 runner.next += 1;
             }
             Step::Generate(config) => {
+                if generator.is_none() {
+                    runner.status = ScriptStatus::Failed(ScriptError::Generate {
+                        step,
+                        message: "Generate steps are run by mandoline::dataset::DatasetPlugin (mandoline::run::SceneRun adds it); add it to this app".into(),
+                    });
+                    return;
+                }
                 requests.generations.write(RequestGenerate { config, step: Some(step) });
                 runner.waiting = Waiting::Generate;
                 return;

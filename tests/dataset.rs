@@ -151,7 +151,8 @@ fn four_shard_processes_at_once_into_one_folder_give_the_single_run_bytes() {
         c.args(["generate", "-q", "--renderer", "cpu", "--jobs", "1", "--preview", "0", "--shard", shard])
             .arg("--out")
             .arg(dir)
-            .arg(&config);
+            .arg(&config)
+            .stdout(std::process::Stdio::null());
         c
     };
     assert!(run(whole.path(), "0/1").status().expect("runs").success());
@@ -270,6 +271,30 @@ fn bad_configs_are_named() {
         .expect("runs");
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("the index must be in 0..2"));
+}
+
+#[test]
+fn a_generate_step_without_the_dataset_plugin_fails_naming_it() {
+    use mandoline::script::{ScriptRunner, ScriptStatus};
+    let text = common::scene_text(common::CUCUMBER, "Generate(\"tiny.ron\"),");
+    let scene = mandoline::scene::Scene::parse(&text, "scene.ron").expect("valid");
+    let mut app = bevy_app::App::new();
+    app.add_plugins(mandoline::plugin::MandolinePlugins::new(scene));
+    app.finish();
+    app.cleanup();
+    for _ in 0..3 {
+        app.update();
+    }
+    match &app.world().resource::<ScriptRunner>().status {
+        ScriptStatus::Failed(e) => {
+            let msg = e.to_string();
+            assert!(
+                msg.starts_with("script[0]: data generation failed") && msg.contains("DatasetPlugin"),
+                "{msg}"
+            );
+        }
+        other => panic!("the Generate step should fail without DatasetPlugin: {other:?}"),
+    }
 }
 
 #[test]

@@ -5,39 +5,23 @@ use crate::export::ExportSettings;
 use crate::kitchen::ActiveScene;
 use crate::render::RendererChoice;
 use crate::schedule::{MandolineStep, MandolineSystems};
+pub use crate::script::{GenerateFinished, Generator, RequestGenerate};
 use bevy_app::prelude::*;
 use bevy_ecs::prelude::*;
 
-/// Runs [`RequestGenerate`]s: a whole data set, written under the output
-/// folder as `<out>/<config name>/`.
+/// Runs the script's [`RequestGenerate`]s: a whole data set, written under
+/// the output folder as `<out>/<config name>/`. Not in
+/// [`crate::plugin::MandolinePlugins`]: the host adds it
+/// ([`crate::run::SceneRun`] does), and a `Generate` step in an app without
+/// it fails, naming it.
 #[derive(Default)]
 pub struct DatasetPlugin;
 
 impl Plugin for DatasetPlugin {
     fn build(&self, app: &mut App) {
-        app.add_message::<RequestGenerate>()
-            .add_message::<GenerateFinished>()
+        app.insert_resource(Generator)
             .add_systems(MandolineStep, run_generations.in_set(MandolineSystems::Export));
     }
-}
-
-/// Asks for a data set to be generated from a config file (a path relative
-/// to the scene file's folder).
-#[derive(Message, Clone, Debug)]
-pub struct RequestGenerate {
-    /// The generation config.
-    pub config: String,
-    /// Script step that asked, if any.
-    pub step: Option<usize>,
-}
-
-/// A generation ended: a one-line summary, or what went wrong.
-#[derive(Message, Clone, Debug)]
-pub struct GenerateFinished {
-    /// Script step that asked, if any.
-    pub step: Option<usize>,
-    /// Summary or error.
-    pub result: Result<String, String>,
 }
 
 fn run_generations(
