@@ -12,8 +12,8 @@ use crate::kitchen::ActiveScene;
 use crate::mesh::FaceTag;
 use crate::physics::SimClock;
 pub use crate::render::images::{
-    PREVIEW_DEPTH_SPAN, ReadCaptureError, contact_sheet, depth_png, encode_png, preview, read_capture,
-    rgb_png,
+    PREVIEW_DEPTH_SPAN, PictureError, ReadCaptureError, contact_sheet, depth_png, encode_png, preview,
+    read_capture, rgb_png,
 };
 use crate::render::{CameraModel, Frame, Lighting, RenderScene, Renderer, RendererChoice, create_renderer};
 use crate::scene::Scene;
@@ -254,10 +254,10 @@ fn write_frames(
             continue;
         }
         let files = [
-            (format!("{}.png", f.name), rgb_png(&f.frame)),
-            (format!("{}_depth.png", f.name), depth_png(&f.frame)),
-            (format!("{}_preview.png", f.name), encode_png(&preview(&f.frame))),
-            (format!("{}.json", f.name), capture_record(f)),
+            (format!("{}.png", f.name), rgb_png(&f.frame).map_err(|e| e.to_string())),
+            (format!("{}_depth.png", f.name), depth_png(&f.frame).map_err(|e| e.to_string())),
+            (format!("{}_preview.png", f.name), encode_png(&preview(&f.frame)).map_err(|e| e.to_string())),
+            (format!("{}.json", f.name), capture_record(f).map_err(|e| e.to_string())),
         ];
         for (file, bytes) in files {
             let path = export.out_dir.join(file);
@@ -276,7 +276,7 @@ fn write_frames(
 /// What a capture was taken with, as JSON beside its images: the camera
 /// (pose, field of view, resolution, clipping), simulated time, script step
 /// and renderer.
-pub fn capture_record(f: &FrameCaptured) -> Result<Vec<u8>, String> {
+pub fn capture_record(f: &FrameCaptured) -> Result<Vec<u8>, serde_json::Error> {
     let record = serde_json::json!({
         "name": f.name,
         "step": f.step,
@@ -285,5 +285,5 @@ pub fn capture_record(f: &FrameCaptured) -> Result<Vec<u8>, String> {
         "camera": f.camera,
         "depth": "metric z-depth along camera.forward; <name>_depth.png is 16-bit millimetres, 0 = no return",
     });
-    serde_json::to_vec_pretty(&record).map_err(|e| e.to_string())
+    serde_json::to_vec_pretty(&record)
 }

@@ -758,7 +758,7 @@ fn predict(args: &PredictArgs) -> anyhow::Result<ExitCode> {
     let fig = mandoline::eval::prediction_figure(&model, &pairs, &idx, &device);
     let split = format!("{:?}", c.split).to_lowercase();
     let out = args.out.clone().unwrap_or_else(|| args.model.join(format!("predictions_{split}.png")));
-    let png = mandoline::capture::encode_png(&fig).map_err(anyhow::Error::msg)?;
+    let png = mandoline::capture::encode_png(&fig)?;
     write_atomic(&out, &png).with_context(|| format!("writing {}", out.display()))?;
     println!(
         "{} sample(s) of the {split} split, model at step {} : wrote {}",
@@ -1017,7 +1017,7 @@ fn plan(args: &PlanArgs) -> anyhow::Result<ExitCode> {
     ];
     let fig = mandoline::eval::state_row_figure(&states, &["initial", "goal", "predicted", "executed"], h, w);
     let out = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("plan_{}.png", s.id)));
-    let png = mandoline::capture::encode_png(&fig).map_err(anyhow::Error::msg)?;
+    let png = mandoline::capture::encode_png(&fig)?;
     write_atomic(&out, &png).with_context(|| format!("writing {}", out.display()))?;
     println!("wrote {}", out.display());
     Ok(ExitCode::SUCCESS)
@@ -1094,7 +1094,7 @@ fn plan_from_captures(
         w,
     );
     let out = args.out.clone().unwrap_or_else(|| PathBuf::from("plan.png"));
-    let png = mandoline::capture::encode_png(&fig).map_err(anyhow::Error::msg)?;
+    let png = mandoline::capture::encode_png(&fig)?;
     write_atomic(&out, &png).with_context(|| format!("writing {}", out.display()))?;
     println!("wrote {}", out.display());
     Ok(ExitCode::SUCCESS)

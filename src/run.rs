@@ -317,7 +317,8 @@ impl SceneRun {
             return Ok(());
         };
         let path = world.resource::<ExportSettings>().out_dir.join("contact_sheet.png");
-        let bytes = encode_png(&sheet).map_err(|message| ScriptError::Capture { step: None, message })?;
+        let bytes =
+            encode_png(&sheet).map_err(|e| ScriptError::Capture { step: None, message: e.to_string() })?;
         write_atomic(&path, &bytes)
             .map_err(|e| ScriptError::Capture { step: None, message: e.to_string() })?;
         world.resource_mut::<CaptureLog>().written.push(path);
@@ -678,9 +679,9 @@ impl SceneRun {
             w,
         );
         let files = [
-            (format!("{}_goal.png", spec.name), rgb_png(&goal)),
-            (format!("{}_goal_depth.png", spec.name), depth_png(&goal)),
-            (format!("{}.png", spec.name), encode_png(&fig)),
+            (format!("{}_goal.png", spec.name), rgb_png(&goal).map_err(|e| e.to_string())),
+            (format!("{}_goal_depth.png", spec.name), depth_png(&goal).map_err(|e| e.to_string())),
+            (format!("{}.png", spec.name), encode_png(&fig).map_err(|e| e.to_string())),
             (format!("{}.json", spec.name), serde_json::to_vec_pretty(&report).map_err(|e| e.to_string())),
         ];
         for (file, bytes) in files {

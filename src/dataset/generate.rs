@@ -1004,7 +1004,7 @@ fn write_shard(
     let bytes = {
         let _phase = crate::phase!("shard encode (f16)");
         encode_shard(&samples, height, width)
-            .map_err(|message| DatasetError::Invalid { path: path.clone(), message })?
+            .map_err(|e| DatasetError::Invalid { path: path.clone(), message: e.to_string() })?
     };
     drop(samples);
     info.sha256 = {
@@ -1066,7 +1066,7 @@ fn write_preview(
     }
     let Some(img) = preview_image(&samples) else { return Ok(None) };
     let bytes = crate::capture::encode_png(&img)
-        .map_err(|message| DatasetError::Invalid { path: path.clone(), message })?;
+        .map_err(|e| DatasetError::Invalid { path: path.clone(), message: e.to_string() })?;
     write_atomic(&path, &bytes)
         .map_err(|e| DatasetError::Invalid { path: path.clone(), message: e.to_string() })?;
     Ok(Some(path))

@@ -201,6 +201,22 @@ pub enum ShardError {
         /// What is wrong.
         message: String,
     },
+    /// A sample's frame is not at the data set's resolution.
+    #[error("sample {id} has a {}x{} frame in a {}x{} data set", got.0, got.1, want.0, want.1)]
+    FrameSize {
+        /// The sample.
+        id: u64,
+        /// Its frame's height and width.
+        got: (u32, u32),
+        /// The data set's.
+        want: (u32, u32),
+    },
+    /// safetensors could not lay the tensors out.
+    #[error("{0}")]
+    Encode(#[source] safetensors::SafeTensorError),
+    /// The per-sample metadata could not be written.
+    #[error("{0}")]
+    Metadata(#[source] serde_json::Error),
 }
 
 /// Appends `values` as little-endian f16, rounded to nearest (ties to
@@ -218,7 +234,7 @@ fn push_f16_le(out: &mut Vec<u8>, values: &[f32]) {
 }
 
 /// Encodes samples (in id order) as safetensors bytes.
-pub fn encode_shard(samples: &[Sample], height: u32, width: u32) -> Result<Vec<u8>, String> {
+pub fn encode_shard(samples: &[Sample], height: u32, width: u32) -> Result<Vec<u8>, ShardError> {
     let n = samples.len();
     let (h, w) = (height as usize, width as usize);
     let mut ids = Vec::with_capacity(n * 8);
@@ -232,10 +248,11 @@ pub fn encode_shard(samples: &[Sample], height: u32, width: u32) -> Result<Vec<u
     for s in samples {
         for f in [&s.pre, &s.post] {
             if f.height != height || f.width != width {
-                return Err(format!(
-                    "sample {} has a {}x{} frame in a {height}x{width} data set",
-                    s.meta.id, f.height, f.width
-                ));
+                return Err(ShardError::FrameSize {
+                    id: s.meta.id,
+                    got: (f.height, f.width),
+                    want: (height, width),
+                });
             }
         }
         ids.extend_from_slice(&s.meta.id.to_le_bytes());
@@ -251,7 +268,7 @@ pub fn encode_shard(samples: &[Sample], height: u32, width: u32) -> Result<Vec<u
         }
         earlier.extend_from_slice(&s.meta.earlier_cuts.to_le_bytes());
     }
-    let err = |e: safetensors::SafeTensorError| e.to_string();
+    let err = ShardError::Encode;
     let tensors = vec![
         ("id", TensorView::new(Dtype::U64, vec![n], &ids).map_err(err)?),
         ("pre_rgb", TensorView::new(Dtype::U8, vec![n, h, w, 3], &pre_rgb).map_err(err)?),
@@ -263,7 +280,7 @@ pub fn encode_shard(samples: &[Sample], height: u32, width: u32) -> Result<Vec<u
         ("earlier_cuts", TensorView::new(Dtype::U32, vec![n], &earlier).map_err(err)?),
     ];
     let metas: Vec<&SampleMeta> = samples.iter().map(|s| &s.meta).collect();
-    let meta_json = serde_json::to_string(&metas).map_err(|e| e.to_string())?;
+    let meta_json = serde_json::to_string(&metas).map_err(ShardError::Metadata)?;
     // One metadata key only: safetensors keeps metadata in a HashMap, and a
     // single key keeps the header bytes deterministic.
     let metadata = HashMap::from([("mandoline".to_string(), meta_json)]);

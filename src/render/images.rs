@@ -7,37 +7,50 @@ use super::Frame;
 use image::{ImageBuffer, ImageEncoder, Luma, Rgb, RgbImage};
 use std::path::PathBuf;
 
+/// Why a frame could not be encoded.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum PictureError {
+    /// The frame's buffers do not hold `height` x `width` pixels.
+    #[error("frame size mismatch")]
+    FrameSize,
+    /// The PNG encoder failed.
+    #[error(transparent)]
+    Png(#[from] image::ImageError),
+}
+
 /// The frame's colour as an RGB PNG.
-pub fn rgb_png(frame: &Frame) -> Result<Vec<u8>, String> {
+pub fn rgb_png(frame: &Frame) -> Result<Vec<u8>, PictureError> {
     let img: RgbImage =
-        ImageBuffer::from_raw(frame.width, frame.height, frame.rgb.clone()).ok_or("frame size mismatch")?;
+        ImageBuffer::from_raw(frame.width, frame.height, frame.rgb.clone()).ok_or(PictureError::FrameSize)?;
     encode_png(&img)
 }
 
 /// The frame's depth as a 16-bit grayscale PNG in millimetres (0: no return;
 /// 65535: 65.535 m or farther).
-pub fn depth_png(frame: &Frame) -> Result<Vec<u8>, String> {
+pub fn depth_png(frame: &Frame) -> Result<Vec<u8>, PictureError> {
     let mm: Vec<u16> = frame.depth.iter().map(|d| (d * 1000.0).round().clamp(0.0, 65535.0) as u16).collect();
     let img: ImageBuffer<Luma<u16>, Vec<u16>> =
-        ImageBuffer::from_raw(frame.width, frame.height, mm).ok_or("frame size mismatch")?;
+        ImageBuffer::from_raw(frame.width, frame.height, mm).ok_or(PictureError::FrameSize)?;
     let mut out = Vec::new();
-    image::codecs::png::PngEncoder::new(&mut out)
-        .write_image(
-            bytemuck::cast_slice(img.as_raw()),
-            frame.width,
-            frame.height,
-            image::ExtendedColorType::L16,
-        )
-        .map_err(|e| e.to_string())?;
+    image::codecs::png::PngEncoder::new(&mut out).write_image(
+        bytemuck::cast_slice(img.as_raw()),
+        frame.width,
+        frame.height,
+        image::ExtendedColorType::L16,
+    )?;
     Ok(out)
 }
 
 /// Encodes an RGB image as PNG.
-pub fn encode_png(img: &RgbImage) -> Result<Vec<u8>, String> {
+pub fn encode_png(img: &RgbImage) -> Result<Vec<u8>, PictureError> {
     let mut out = Vec::new();
-    image::codecs::png::PngEncoder::new(&mut out)
-        .write_image(img.as_raw(), img.width(), img.height(), image::ExtendedColorType::Rgb8)
-        .map_err(|e| e.to_string())?;
+    image::codecs::png::PngEncoder::new(&mut out).write_image(
+        img.as_raw(),
+        img.width(),
+        img.height(),
+        image::ExtendedColorType::Rgb8,
+    )?;
     Ok(out)
 }
 
