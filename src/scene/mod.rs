@@ -567,6 +567,21 @@ fn check_ingredient_size(field: &str, kind: &str, mesh: &Mesh, min: MinPiece) ->
 }
 
 fn validate(f: &SceneFile) -> Result<(), Invalid> {
+    validate_name(f)?;
+    validate_kitchen(f)?;
+    validate_camera(f)?;
+    validate_knife(f)?;
+    validate_physics(f)?;
+    validate_ranges(f)?;
+    validate_ingredients(f)?;
+    validate_view(f)?;
+    validate_script(f)?;
+    validate_budget(f)?;
+    Ok(())
+}
+
+/// The scene's name: it names the output folder.
+fn validate_name(f: &SceneFile) -> Result<(), Invalid> {
     if !plain_name(&f.name) {
         return Err(bad(
             "name",
@@ -576,6 +591,11 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
             ),
         ));
     }
+    Ok(())
+}
+
+/// The kitchen's sizes.
+fn validate_kitchen(f: &SceneFile) -> Result<(), Invalid> {
     let k = &f.kitchen;
     within("kitchen.table_top", k.table_top, 0.05, 3.0, "m")?;
     within("kitchen.table_size.0", k.table_size.0, 0.01, 5.0, "m")?;
@@ -592,7 +612,11 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
     unit_colour("kitchen.table_colour", k.table_colour)?;
     unit_colour("kitchen.board_colour", k.board_colour)?;
     unit_colour("kitchen.floor_colour", k.floor_colour)?;
+    Ok(())
+}
 
+/// The camera: pose, field of view, resolution and clipping.
+fn validate_camera(f: &SceneFile) -> Result<(), Invalid> {
     let c = &f.camera;
     within("camera.distance", c.distance, 0.0, 20.0, "m")?;
     positive("camera.distance", c.distance)?;
@@ -622,7 +646,11 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
             format!("{} must be at most 1000 m and greater than camera.near = {}", c.far, c.near),
         ));
     }
+    Ok(())
+}
 
+/// The knife's sizes and speeds.
+fn validate_knife(f: &SceneFile) -> Result<(), Invalid> {
     let kn = &f.knife;
     for (name, v, lo, hi, unit) in [
         ("blade_length", kn.blade_length, 0.01, 1.0, "m"),
@@ -641,7 +669,11 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
             format!("{} must lie in [0, blade_length = {}]", kn.contact_from_tip, kn.blade_length),
         ));
     }
+    Ok(())
+}
 
+/// The simulation settings.
+fn validate_physics(f: &SceneFile) -> Result<(), Invalid> {
     let p = &f.physics;
     if !(p.dt.is_finite() && p.dt >= MIN_DT && p.dt <= 0.02) {
         return Err(bad(
@@ -666,7 +698,11 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
     within("physics.sleep_time", p.sleep_time, 1e-3, 60.0, "s")?;
     within("physics.linear_damping", p.linear_damping, 0.0, 1000.0, "1/s")?;
     within("physics.angular_damping", p.angular_damping, 0.0, 1000.0, "1/s")?;
+    Ok(())
+}
 
+/// The manipulation ranges and the tessellation.
+fn validate_ranges(f: &SceneFile) -> Result<(), Invalid> {
     f.manipulation_ranges.validate().map_err(|e| bad("manipulation_ranges", e.to_string()))?;
     let t = f.tessellation;
     let (max_segments, max_rings) = MAX_TESSELLATION;
@@ -679,7 +715,13 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
             ),
         ));
     }
+    Ok(())
+}
 
+/// The ingredients: each shape valid, on the board, apart from the others.
+fn validate_ingredients(f: &SceneFile) -> Result<(), Invalid> {
+    let k = &f.kitchen;
+    let p = &f.physics;
     if f.ingredients.is_empty() {
         return Err(bad("ingredients", "the scene has no ingredient; add at least one"));
     }
@@ -744,6 +786,13 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
         }
         footprints.push((lo, hi));
     }
+    Ok(())
+}
+
+/// The camera sees the board from outside every solid.
+fn validate_view(f: &SceneFile) -> Result<(), Invalid> {
+    let k = &f.kitchen;
+    let c = &f.camera;
     // The camera must see the board from outside every solid.
     let board = k.board_origin();
     let eye = DVec3::new(board.x, board.y - c.distance, c.height);
@@ -777,6 +826,11 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
             }
         }
     }
+    Ok(())
+}
+
+/// Each script step's fields.
+fn validate_script(f: &SceneFile) -> Result<(), Invalid> {
     for (i, step) in f.script.iter().enumerate() {
         match step {
             Step::Cut(m) => f.manipulation_ranges.check(m).map_err(|e| {
@@ -869,6 +923,12 @@ fn validate(f: &SceneFile) -> Result<(), Invalid> {
             }
         }
     }
+    Ok(())
+}
+
+/// The whole run fits the step budget; the error names the step that breaks it.
+fn validate_budget(f: &SceneFile) -> Result<(), Invalid> {
+    let p = &f.physics;
     // The whole run must fit the step budget; say which step breaks it.
     let stroke = stroke_seconds(&f.knife, &f.manipulation_ranges);
     let mut total = 0.0f64;
