@@ -215,10 +215,10 @@ mod tests {
         tracing::subscriber::with_default(subscriber, || {
             for _ in 0..2 {
                 let _outer = crate::phase!("outer");
-                spin(Duration::from_millis(10));
+                spin(Duration::from_millis(5));
                 {
                     let _inner = crate::phase!("inner");
-                    spin(Duration::from_millis(60));
+                    spin(Duration::from_millis(100));
                 }
             }
             // Spans of other targets are not phases.
@@ -228,10 +228,10 @@ mod tests {
         let t = profile.totals();
         assert_eq!(t.keys().copied().collect::<Vec<_>>(), ["inner", "outer"]);
         assert_eq!((t["outer"].calls, t["inner"].calls), (2, 2));
-        // Exclusive: outer holds its own 2 x 10 ms, not inner's 2 x 60 ms
-        // as well (it would then hold at least 140 ms).
+        // Exclusive: outer holds its own 2 x 5 ms, not inner's 2 x 100 ms
+        // as well (it would then hold at least 210 ms).
         let (outer, inner) = (t["outer"].wall, t["inner"].wall);
-        assert!(outer >= Duration::from_millis(20) && inner >= Duration::from_millis(120), "{t:?}");
+        assert!(outer >= Duration::from_millis(10) && inner >= Duration::from_millis(200), "{t:?}");
         assert!(outer < inner, "the inner phase's time is counted in the outer one: {t:?}");
         assert!(t["inner"].cpu > Duration::ZERO, "a busy loop is CPU time: {t:?}");
         assert!(t["inner"].cpu <= inner + Duration::from_millis(5), "{t:?}");
