@@ -83,7 +83,7 @@ def warm(_):
 
 def worker(args):
     cpu_at_start = time.process_time()
-    index, _first, count, height, width, seed, out_dir = args
+    index, count, height, width, seed, out_dir = args
     import mujoco
     import numpy as np
 
@@ -177,9 +177,8 @@ def main():
             "  ../peer-venv/bin/python benches/peer_mujoco.py"
         )
     share = [a.samples // a.workers + (1 if i < a.samples % a.workers else 0) for i in range(a.workers)]
-    firsts = [sum(share[:i]) for i in range(a.workers)]
     with tempfile.TemporaryDirectory() as out:
-        jobs = [(i, firsts[i], share[i], a.height, a.width, a.seed, out) for i in range(a.workers)]
+        jobs = [(i, share[i], a.height, a.width, a.seed, out) for i in range(a.workers)]
         ctx = mp.get_context("spawn")
         with ctx.Pool(a.workers) as pool:
             # Start the workers (imports, EGL) before the clock, as

@@ -453,16 +453,14 @@ fn init_logging_with(default: &str) {
 /// Logs to stderr at `RUST_LOG` (or `default`), and sums the engine's
 /// phase spans into `profile` when one is given.
 fn init_logging_profiled(default: &str, profile: Option<mandoline::profile::PhaseProfile>) {
+    use tracing_subscriber::Layer;
     use tracing_subscriber::layer::SubscriberExt;
     use tracing_subscriber::util::SubscriberInitExt;
-    use tracing_subscriber::{Layer, filter::Targets};
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
     let log =
         tracing_subscriber::fmt::layer().with_writer(std::io::stderr).with_target(false).with_filter(filter);
-    let phases = profile.map(|p| {
-        p.with_filter(Targets::new().with_target(mandoline::profile::TARGET, tracing::Level::TRACE))
-    });
+    let phases = profile.map(|p| p.with_filter(mandoline::profile::PhaseProfile::filter()));
     tracing_subscriber::registry().with(log).with(phases).init();
 }
 

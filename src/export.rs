@@ -297,7 +297,9 @@ fn write_exports(
     for req in requests.read() {
         let path = settings.out_dir.join(format!("{}.glb", req.name));
         let list: Vec<_> = fragments.iter().collect();
-        match encode_scene(&scene.0, &list).and_then(|bytes| Ok(write_atomic(&path, &bytes)?)) {
+        match encode_scene(&scene.0, &list)
+            .and_then(|bytes| write_atomic(&path, &bytes).map_err(ExportError::from))
+        {
             Ok(()) => {
                 tracing::info!(path = %path.display(), fragments = list.len(), "exported");
                 log.written.push(path);

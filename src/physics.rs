@@ -21,7 +21,6 @@ impl Plugin for PhysicsPlugin {
     fn build(&self, app: &mut App) {
         app.init_resource::<SimClock>()
             .init_resource::<PhysicsHealth>()
-            .init_resource::<FaultsFlagged>()
             .add_systems(Startup, (setup_physics, setup_kitchen).chain().in_set(MandolineStartup::Physics))
             .add_systems(
                 MandolineStep,
@@ -36,33 +35,6 @@ impl Plugin for PhysicsPlugin {
             );
     }
 }
-
-/// A schedule of the physics systems alone, in the order the plugin runs
-/// them (bodies for new fragments, the step, depenetration, writeback, the
-/// health check): one run is one physics step with nothing else. Where
-/// nothing else can happen (no script, no stroke under way, nothing
-/// requested), stepping with it instead of a whole `App::update` gives the
-/// same world and costs a fifth of the schedule's overhead. None of these
-/// systems reads messages, so no reader state is split between the two
-/// schedules; the health check's memory of reported faults is a resource.
-pub fn physics_only_schedule() -> Schedule {
-    let mut schedule = Schedule::default();
-    schedule.set_executor(bevy_ecs::schedule::SingleThreadedExecutor::new());
-    schedule.add_systems(
-        (
-            init_fragment_bodies,
-            step_simulation,
-            (depenetrate_fragments, writeback_fragments, check_health).chain(),
-        )
-            .chain(),
-    );
-    schedule
-}
-
-/// The faults [`PhysicsHealth`] has counted, per fragment: each is counted
-/// once.
-#[derive(Resource, Default)]
-struct FaultsFlagged(std::collections::HashSet<(u32, Fault)>);
 
 /// The rapier world and the scene's physics settings.
 #[derive(Resource)]
@@ -502,7 +474,7 @@ fn check_health(
     scene: Res<ActiveScene>,
     physics: Res<Physics>,
     mut health: ResMut<PhysicsHealth>,
-    mut flagged: ResMut<FaultsFlagged>,
+    mut flagged: Local<std::collections::HashSet<(u32, Fault)>>,
     q: Query<(&Fragment, &Pose, &Velocity, Option<&BodyHandle>)>,
 ) {
     let _phase = crate::phase!("health check");
@@ -545,7 +517,7 @@ fn check_health(
             }
         }
         for (kind, what) in faults {
-            if flagged.0.insert((f.id.0, kind)) {
+            if flagged.insert((f.id.0, kind)) {
                 match kind {
                     Fault::NonFinite => health.non_finite += 1,
                     Fault::TooFast => health.too_fast += 1,

@@ -11,13 +11,15 @@
 //! (lavapipe rasterises on its queue thread) shows as wall time only, and
 //! as the difference between the process's CPU time and the phases' sum.
 //!
-//! With no `PhaseProfile` installed the spans are disabled at their call
-//! sites and cost a relaxed atomic load each.
+//! Install it with [`PhaseProfile::filter`], so that it enables the phase
+//! spans and nothing else; with no `PhaseProfile` installed the spans are
+//! disabled at their call sites and cost a relaxed atomic load each.
 //!
 //! ```
-//! use tracing_subscriber::layer::SubscriberExt;
-//! let profile = mandoline::profile::PhaseProfile::default();
-//! let subscriber = tracing_subscriber::registry().with(profile.clone());
+//! use mandoline::profile::PhaseProfile;
+//! use tracing_subscriber::{Layer, layer::SubscriberExt};
+//! let profile = PhaseProfile::default();
+//! let subscriber = tracing_subscriber::registry().with(profile.clone().with_filter(PhaseProfile::filter()));
 //! tracing::subscriber::with_default(subscriber, || {
 //!     let _phase = tracing::trace_span!(target: "mandoline::phase", "settle").entered();
 //! });
@@ -100,6 +102,12 @@ fn clock(which: libc::clockid_t) -> Duration {
 }
 
 impl PhaseProfile {
+    /// The per-layer filter to install this layer with: the phase spans
+    /// ([`TARGET`], any level) and nothing else.
+    pub fn filter() -> tracing_subscriber::filter::Targets {
+        tracing_subscriber::filter::Targets::new().with_target(TARGET, tracing::Level::TRACE)
+    }
+
     /// The totals so far, by phase name.
     pub fn totals(&self) -> BTreeMap<&'static str, PhaseTotals> {
         self.totals.lock().map(|t| t.clone()).unwrap_or_else(|e| e.into_inner().clone())
@@ -129,10 +137,6 @@ impl<S> Layer<S> for PhaseProfile
 where
     S: tracing::Subscriber + for<'a> LookupSpan<'a>,
 {
-    fn enabled(&self, metadata: &tracing::Metadata<'_>, _ctx: Context<'_, S>) -> bool {
-        metadata.target() == TARGET
-    }
-
     fn on_enter(&self, id: &span::Id, ctx: Context<'_, S>) {
         let Some(span) = ctx.span(id) else { return };
         if span.metadata().target() != TARGET {
@@ -211,7 +215,8 @@ mod tests {
     #[test]
     fn nested_phases_are_counted_once_each() {
         let profile = PhaseProfile::default();
-        let subscriber = tracing_subscriber::registry().with(profile.clone());
+        let subscriber =
+            tracing_subscriber::registry().with(profile.clone().with_filter(PhaseProfile::filter()));
         tracing::subscriber::with_default(subscriber, || {
             for _ in 0..2 {
                 let _outer = crate::phase!("outer");

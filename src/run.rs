@@ -23,7 +23,6 @@ use crate::render::{
 use crate::scene::{PlanCutSpec, Scene, SceneFile, ScenePlanner, Step, step_budget};
 use crate::script::{PlanDriver, ScriptError, ScriptRunner, ScriptStatus};
 use bevy_app::App;
-use bevy_ecs::schedule::Schedule;
 use glam::DVec3;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -48,9 +47,8 @@ pub struct SceneRun {
     /// A world with no script: between captures, [`SceneRun::cut`] and
     /// [`SceneRun::settle`] run the step schedule alone
     /// ([`crate::schedule::MandolineStep`]) instead of a whole
-    /// `App::update`, and settle with the physics systems alone while no
-    /// stroke is under way.
-    physics_only: Option<Schedule>,
+    /// `App::update`.
+    scriptless: bool,
 }
 
 /// What a [`Step::PlanCut`] did, written as `<name>.json`.
@@ -205,7 +203,7 @@ impl SceneRun {
         let script_cuts = f.script.iter().filter(|s| matches!(s, Step::Cut(_))).count() as u32;
         let stroke = stroke_seconds(f);
         let budget: f64 = f.script.iter().map(|s| step_budget(s, f.physics.dt, stroke)).sum();
-        let physics_only = f.script.is_empty().then(crate::physics::physics_only_schedule);
+        let scriptless = f.script.is_empty();
         let mut app = App::new();
         app.add_plugins((MandolinePlugins::new(scene), crate::dataset::DatasetPlugin))
             .insert_resource(ExportSettings { out_dir })
@@ -222,7 +220,7 @@ impl SceneRun {
             plans: Vec::new(),
             replay: false,
             plan_reports: Vec::new(),
-            physics_only,
+            scriptless,
         }
     }
 
@@ -254,7 +252,7 @@ impl SceneRun {
     /// nothing: messages stay until read. A world with a script, or one not
     /// started, takes a whole update.
     fn step_alone(&mut self) {
-        if self.physics_only.is_some() && self.started() {
+        if self.scriptless && self.started() {
             self.app.world_mut().run_schedule(crate::schedule::MandolineStep);
         } else {
             self.app.update();
@@ -331,11 +329,7 @@ impl SceneRun {
         let dt = self.app.world().resource::<ActiveScene>().0.file.physics.dt;
         let steps = (max_seconds / dt).ceil() as u64;
         for _ in 0..steps {
-            let idle = self.started() && self.app.world().resource::<KnifeMotion>().is_idle();
-            match self.physics_only.as_mut() {
-                Some(physics) if idle => physics.run(self.app.world_mut()),
-                _ => self.step_alone(),
-            }
+            self.step_alone();
             if self.app.world().resource::<Physics>().all_asleep() {
                 return true;
             }

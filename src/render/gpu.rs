@@ -373,6 +373,8 @@ impl Renderer for GpuRenderer {
                 }
             }
         }
+        t.colour_readback.unmap();
+        t.depth_readback.unmap();
         if frame.rgb.len() != 3 * n || frame.depth.len() != n {
             return Err(RenderError::Gpu(format!(
                 "readback gave {} colour and {} depth values for a {h}x{w} frame",
@@ -380,8 +382,6 @@ impl Renderer for GpuRenderer {
                 frame.depth.len()
             )));
         }
-        t.colour_readback.unmap();
-        t.depth_readback.unmap();
         Ok(frame)
     }
 
