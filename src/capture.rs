@@ -8,7 +8,6 @@
 use crate::export::ExportSettings;
 use crate::files::write_atomic;
 use crate::fragment::{Fragment, Material, Pose};
-use crate::kitchen::ActiveScene;
 use crate::mesh::FaceTag;
 use crate::physics::SimClock;
 pub use crate::render::images::{
@@ -18,6 +17,7 @@ pub use crate::render::images::{
 use crate::render::{CameraModel, Frame, Lighting, RenderScene, Renderer, RendererChoice, create_renderer};
 use crate::scene::Scene;
 use crate::schedule::{MandolineStep, MandolineSystems};
+use crate::stage::ActiveScene;
 use bevy_app::prelude::*;
 use bevy_ecs::prelude::*;
 use bevy_ecs::system::SystemParam;
@@ -132,14 +132,14 @@ pub struct CaptureLog {
 /// the world frame, with linear albedo; fragments in id order.
 pub fn render_scene(scene: &Scene, fragments: &[(&Fragment, &Pose, &Material)]) -> RenderScene {
     let mut out = RenderScene::default();
-    let k = scene.file.kitchen;
+    let k = scene.file.world.kitchen;
     // Floor: a large square at z = 0.
     let f = 10.0f32;
     let floor = k.floor_colour.to_linear();
     let c = [Vec3::new(-f, -f, 0.0), Vec3::new(f, -f, 0.0), Vec3::new(f, f, 0.0), Vec3::new(-f, f, 0.0)];
     out.push([c[0], c[1], c[2]], floor);
     out.push([c[0], c[2], c[3]], floor);
-    for (_, mesh, pose, material) in crate::kitchen::kitchen_items(scene) {
+    for (_, mesh, pose, material) in crate::stage::kitchen_items(scene) {
         let albedo = material.skin.to_linear();
         for i in 0..mesh.triangle_count() {
             out.push(mesh.corners(i).map(|p| pose.transform_point(p).as_vec3()), albedo);
@@ -208,7 +208,7 @@ fn capture_frames(
         (None, None) => return,
     };
     log.renderer = Some(r.describe());
-    let camera = CameraModel::from_spec(&scene.0.file.camera, &scene.0.file.kitchen);
+    let camera = CameraModel::from_spec(&scene.0.file.world.camera, &scene.0.file.world.kitchen);
     let list: Vec<_> = fragments.iter().collect();
     let soup = {
         let _phase = crate::phase!("render scene");

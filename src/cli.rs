@@ -6,7 +6,7 @@ use mandoline::dataset::{Dataset, GenerateConfig, GenerateOptions, ShardSelectio
 use mandoline::export::ExportError;
 use mandoline::files::write_atomic;
 use mandoline::render::{RenderError, RendererChoice};
-use mandoline::run::{RunError, RunReport, SceneRun};
+use mandoline::run::{RunError, RunReport};
 use mandoline::scene::{Scene, SceneError};
 use mandoline::train::{DeviceChoice, TrainConfig, TrainError, TrainEvent, TrainOptions};
 use std::path::{Path, PathBuf};
@@ -476,7 +476,7 @@ fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     tracing::info!(scene = %path.display(), steps, out = %out.display(), "running");
     let started = std::time::Instant::now();
     let mut last = usize::MAX;
-    let mut sim = SceneRun::with_renderer(scene, &out, args.renderer)?;
+    let mut sim = mandoline::driver::scene_run_with_renderer(scene, &out, args.renderer)?;
     let report = sim.run(|at, total| {
         if at != last && at < total {
             last = at;
@@ -997,6 +997,7 @@ fn plan(args: &PlanArgs) -> anyhow::Result<ExitCode> {
         }
     }
     let ranges = mandoline::dataset::GenerateConfig::parse(&data.manifest.config, "manifest.json")?
+        .world
         .manipulation_ranges;
     let planned: [f32; 8] =
         ranges.normalize(&mandoline::manipulation::Manipulation::from_array(s.plan)).map(|v| v as f32);
@@ -1058,18 +1059,14 @@ fn plan_from_captures(
     };
     let (s0, s1) = (read(initial)?, read(goal)?);
     let t = std::time::Instant::now();
-    let plan = mandoline::eval::plan::plan_cut(
-        Some(&model),
-        &s0,
-        &s1,
-        [h, w],
-        None,
-        None,
-        &[0.0; 8],
-        &opts,
-        a.seed,
-        device,
-    )?;
+    let problem = mandoline::eval::plan::PlanProblem {
+        current: &s0,
+        goal: &s1,
+        size: [h, w],
+        checker: None,
+        fixed_at: &[0.0; 8],
+    };
+    let plan = mandoline::eval::plan::plan_cut(Some(&model), &problem, None, &opts, a.seed, device)?;
     let seconds = t.elapsed().as_secs_f64();
     let raw: Vec<f64> =
         plan.m.iter().zip(&ranges).map(|(v, [lo, hi])| f64::from(lo + (v + 1.0) * 0.5 * (hi - lo))).collect();

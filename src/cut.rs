@@ -6,10 +6,10 @@
 //! counted.
 
 use crate::fragment::{Fragment, FragmentId, FragmentIds, Lineage, Material, Pose, Velocity};
-use crate::kitchen::ActiveScene;
 use crate::knife::KnifeCrossed;
-use crate::mesh::{Mesh, Plane, SplitError, SplitOptions, split_into_pieces};
+use crate::mesh::{Mesh, Plane, SplitError, SplitKind, SplitOptions, split_into_pieces};
 use crate::schedule::{MandolineStep, MandolineSystems};
+use crate::stage::ActiveScene;
 use bevy_app::prelude::*;
 use bevy_ecs::prelude::*;
 use bevy_ecs::system::SystemParam;
@@ -60,10 +60,60 @@ pub struct CutStats {
     /// Pieces spawned.
     pub pieces: u32,
     /// Refusals by reason (`too thin`, `too small`, `capping`, `missed`, ...).
-    pub refused: BTreeMap<String, u32>,
+    pub refused: BTreeMap<RefusalKind, u32>,
     /// Pieces that would have started more than [`SPAWN_DEPTH`] inside the
     /// board and were raised onto its surface.
     pub raised: u32,
+}
+
+/// Why a crossed fragment was left whole, for counting
+/// ([`CutStats::refused`]). It shows and serialises as a stable phrase
+/// (`gone`, `missed`, or the split's own: `too thin`, `capping`, ...), and
+/// maps keyed by it iterate in the order of the phrases.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[non_exhaustive]
+pub enum RefusalKind {
+    /// The fragment was gone by the time the cut reached it.
+    Gone,
+    /// The blade's plane no longer crossed the fragment.
+    Missed,
+    /// The split refused it ([`crate::mesh::SplitError`]).
+    Split(SplitKind),
+}
+
+impl RefusalKind {
+    /// The stable phrase.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Gone => "gone",
+            Self::Missed => "missed",
+            Self::Split(k) => k.as_str(),
+        }
+    }
+}
+
+impl std::fmt::Display for RefusalKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl Ord for RefusalKind {
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        self.as_str().cmp(other.as_str())
+    }
+}
+
+impl PartialOrd for RefusalKind {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+
+impl serde::Serialize for RefusalKind {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.as_str())
+    }
 }
 
 /// How far a new piece may start inside the board before it is raised onto
@@ -98,16 +148,16 @@ fn cut_fragments(
     let file = &scene.0.file;
     let opts = SplitOptions {
         epsilon: 1e-9,
-        min_thickness: file.physics.min_piece.thickness,
-        min_volume: file.physics.min_piece.volume,
+        min_thickness: file.world.physics.min_piece.thickness,
+        min_volume: file.world.physics.min_piece.volume,
     };
-    let kerf = file.knife.thickness + 2e-4;
-    let board_top = file.kitchen.board_origin().z;
+    let kerf = file.world.knife.thickness + 2e-4;
+    let board_top = file.world.kitchen.board_origin().z;
     for msg in crossed.read() {
         let _phase = crate::phase!("split");
         let Ok((fragment, pose, velocity, material)) = fragments.get(msg.fragment) else {
             tracing::warn!(cut = msg.cut, "a crossed fragment no longer exists; skipped");
-            *stats.refused.entry("gone".into()).or_default() += 1;
+            *stats.refused.entry(RefusalKind::Gone).or_default() += 1;
             continue;
         };
         // The plane in the fragment's body frame.
@@ -120,12 +170,12 @@ fn cut_fragments(
             Ok(Some(p)) => p,
             Ok(None) => {
                 tracing::warn!(fragment = %fragment.id, cut = msg.cut, "the blade's plane no longer crosses the fragment; left whole");
-                *stats.refused.entry("missed".into()).or_default() += 1;
+                *stats.refused.entry(RefusalKind::Missed).or_default() += 1;
                 continue;
             }
             Err(reason) => {
                 tracing::warn!(fragment = %fragment.id, cut = msg.cut, "cut refused: {reason}");
-                *stats.refused.entry(reason.kind().into()).or_default() += 1;
+                *stats.refused.entry(RefusalKind::Split(reason.kind())).or_default() += 1;
                 outcomes.refused.write(CutRefused { fragment: fragment.id, cut: msg.cut, reason });
                 continue;
             }

@@ -6,10 +6,10 @@
 
 use crate::files::{FileError, write_atomic};
 use crate::fragment::{Fragment, Material, Pose};
-use crate::kitchen::{ActiveScene, kitchen_items};
 use crate::mesh::{FaceTag, Mesh};
 use crate::scene::Rgb;
 use crate::schedule::{MandolineStep, MandolineSystems};
+use crate::stage::{ActiveScene, kitchen_items};
 use bevy_app::prelude::*;
 use bevy_ecs::prelude::*;
 use glam::{Quat, Vec3};

@@ -7,11 +7,11 @@
 //! pushes the pieces apart.
 
 use crate::fragment::{Fragment, Pose};
-use crate::kitchen::ActiveScene;
 use crate::manipulation::{CutPlan, FragmentView, Infeasible, KnifeSpec, Manipulation, plan_cut};
 use crate::mesh::Plane;
 use crate::physics::{BodyHandle, KinematicMove, KinematicMoves, Physics};
 use crate::schedule::{MandolineStartup, MandolineStep, MandolineSystems};
+use crate::stage::ActiveScene;
 use bevy_app::prelude::*;
 use bevy_ecs::prelude::*;
 use glam::{DQuat, DVec3, Vec3};
@@ -136,7 +136,7 @@ fn blade_collider(k: &KnifeSpec) -> ColliderBuilder {
 }
 
 fn spawn_knife(mut commands: Commands, scene: Res<ActiveScene>, mut physics: ResMut<Physics>) {
-    let spec = scene.0.file.knife;
+    let spec = scene.0.file.world.knife;
     let friction = physics.spec.friction as f32;
     let handle = physics.add_kinematic(blade_collider(&spec).friction(friction), PARK);
     commands.spawn((Knife { handle }, handle, KinematicMoves::default()));
@@ -160,7 +160,7 @@ fn start_strokes(
             continue;
         }
         let file = &scene.0.file;
-        let origin = file.kitchen.board_origin();
+        let origin = file.world.kitchen.board_origin();
         // Fragments in board coordinates, in id order (deterministic).
         let mut list: Vec<(&Fragment, &Pose)> = fragments.iter().collect();
         list.sort_by_key(|(f, _)| f.id);
@@ -170,10 +170,10 @@ fn start_strokes(
             list.iter().zip(&meshes).map(|((f, _), mesh)| FragmentView { id: f.id.0 as u64, mesh }).collect();
         let plan = match plan_cut(
             &req.manipulation,
-            &file.manipulation_ranges,
-            &file.knife,
+            &file.world.manipulation_ranges,
+            &file.world.knife,
             &views,
-            file.physics.min_piece.thickness,
+            file.world.physics.min_piece.thickness,
         ) {
             Ok(plan) => plan,
             Err(reason) => {
@@ -183,7 +183,7 @@ fn start_strokes(
                 continue;
             }
         };
-        let k = file.knife;
+        let k = file.world.knife;
         let start = plan.start + origin;
         let bottom = plan.bottom + origin;
         let slid = bottom + plan.slide;
@@ -253,7 +253,7 @@ fn move_knife(
         return;
     }
     if seg.cuts_at_end {
-        let origin = scene.0.file.kitchen.board_origin();
+        let origin = scene.0.file.world.kitchen.board_origin();
         let plane =
             Plane::from_point_normal(stroke.plan.manipulation.contact() + origin, stroke.plan.plane.normal);
         let mut targets: Vec<(Entity, u64)> = fragments

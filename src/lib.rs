@@ -3,15 +3,17 @@
 
 pub extern crate rapier3d as rapier;
 
+pub mod camera;
 pub mod capture;
 pub mod cut;
 pub mod dataset;
+pub mod driver;
 pub mod eval;
 pub mod export;
 pub mod figure;
 pub mod files;
 pub mod fragment;
-pub mod kitchen;
+pub mod kind;
 pub mod knife;
 pub mod manipulation;
 pub mod mesh;
@@ -25,6 +27,7 @@ pub mod run;
 pub mod scene;
 pub mod schedule;
 pub mod script;
+pub mod stage;
 pub mod train;
 
 /// The types most users need.

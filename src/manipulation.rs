@@ -392,17 +392,37 @@ pub enum Infeasible {
     Range(#[from] RangeError),
 }
 
+crate::kind::kinds! {
+    /// The kind of an [`Infeasible`] reason, for counting.
+    pub enum InfeasibleKind {
+        /// [`Infeasible::EntersBoard`].
+        EntersBoard => "the blade would enter the board",
+        /// [`Infeasible::EdgeNotDown`].
+        EdgeNotDown => "the edge does not face down",
+        /// [`Infeasible::Misses`].
+        Misses => "the cut misses every piece",
+        /// [`Infeasible::NotSevered`].
+        NotSevered => "the blade would not sever a piece it crosses",
+        /// [`Infeasible::TooShallow`].
+        TooShallow => "too shallow for its pitch",
+        /// [`Infeasible::KnifeBusy`].
+        KnifeBusy => "the knife was busy",
+        /// [`Infeasible::Range`].
+        Range => "outside the manipulation ranges",
+    }
+}
+
 impl Infeasible {
     /// A short, stable name of the reason (for counting reasons by kind).
-    pub fn kind(&self) -> &'static str {
+    pub fn kind(&self) -> InfeasibleKind {
         match self {
-            Self::EntersBoard { .. } => "the blade would enter the board",
-            Self::EdgeNotDown { .. } => "the edge does not face down",
-            Self::Misses { .. } => "the cut misses every piece",
-            Self::NotSevered { .. } => "the blade would not sever a piece it crosses",
-            Self::TooShallow { .. } => "too shallow for its pitch",
-            Self::KnifeBusy { .. } => "the knife was busy",
-            Self::Range(_) => "outside the manipulation ranges",
+            Self::EntersBoard { .. } => InfeasibleKind::EntersBoard,
+            Self::EdgeNotDown { .. } => InfeasibleKind::EdgeNotDown,
+            Self::Misses { .. } => InfeasibleKind::Misses,
+            Self::NotSevered { .. } => InfeasibleKind::NotSevered,
+            Self::TooShallow { .. } => InfeasibleKind::TooShallow,
+            Self::KnifeBusy { .. } => InfeasibleKind::KnifeBusy,
+            Self::Range(_) => InfeasibleKind::Range,
         }
     }
 }

@@ -3,10 +3,10 @@
 //! failures (NaN, exploding speed, pieces off the board) instead of hiding them.
 
 use crate::fragment::{Board, Fragment, Pose, Table, Velocity};
-use crate::kitchen::ActiveScene;
 use crate::scene::Kitchen;
 use crate::scene::PhysicsSpec;
 use crate::schedule::{MandolineStartup, MandolineStep, MandolineSystems};
+use crate::stage::ActiveScene;
 use bevy_app::prelude::*;
 use bevy_ecs::prelude::*;
 use glam::{DVec3, Vec3};
@@ -221,7 +221,7 @@ impl PhysicsHealth {
 }
 
 fn setup_physics(mut commands: Commands, scene: Res<ActiveScene>) {
-    commands.insert_resource(Physics::new(scene.0.file.physics));
+    commands.insert_resource(Physics::new(scene.0.file.world.physics));
 }
 
 /// How far the board's collider reaches below its top surface, metres
@@ -234,9 +234,9 @@ pub const BOARD_COLLIDER_DEPTH: f64 = 0.1;
 /// thickened downward into the table (same top surface, see
 /// [`BOARD_COLLIDER_DEPTH`]).
 fn setup_kitchen(mut commands: Commands, scene: Res<ActiveScene>, mut physics: ResMut<Physics>) {
-    let k = scene.0.file.kitchen;
+    let k = scene.0.file.world.kitchen;
     let friction = physics.spec.friction as f32;
-    let table_thickness = crate::kitchen::TABLE_THICKNESS as f32;
+    let table_thickness = crate::stage::TABLE_THICKNESS as f32;
     let table = physics.world.insert(
         RigidBodyBuilder::fixed().translation(Vec3::new(
             0.0,
@@ -354,7 +354,7 @@ fn depenetrate_fragments(
     q: Query<(&Fragment, &BodyHandle)>,
 ) {
     let _phase = crate::phase!("depenetrate");
-    let k = scene.0.file.kitchen;
+    let k = scene.0.file.world.kitchen;
     let origin = k.board_origin();
     for (f, h) in &q {
         // Sleeping bodies do not move: only awake ones can have sunk.
@@ -478,7 +478,7 @@ fn check_health(
     q: Query<(&Fragment, &Pose, &Velocity, Option<&BodyHandle>)>,
 ) {
     let _phase = crate::phase!("health check");
-    let k = scene.0.file.kitchen;
+    let k = scene.0.file.world.kitchen;
     let origin = k.board_origin();
     for (f, pose, vel, handle) in &q {
         let finite = pose.translation.is_finite() && pose.rotation.is_finite() && vel.linear.is_finite();

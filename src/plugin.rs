@@ -5,12 +5,12 @@
 use crate::capture::CapturePlugin;
 use crate::cut::CutPlugin;
 use crate::export::ExportPlugin;
-use crate::kitchen::ScenePlugin;
 use crate::knife::KnifePlugin;
 use crate::physics::PhysicsPlugin;
 use crate::render::RendererChoice;
 use crate::scene::Scene;
 use crate::script::ScriptPlugin;
+use crate::stage::ScenePlugin;
 use bevy_app::{PluginGroup, PluginGroupBuilder, Update};
 use bevy_ecs::intern::Interned;
 use bevy_ecs::schedule::ScheduleLabel;
@@ -21,7 +21,7 @@ pub use crate::schedule::{MandolineStartup, MandolineStep, MandolineSystems, Set
 /// script, capture and export. Disable parts with
 /// `.build().disable::<ExportPlugin>()`. Data-set generation
 /// (`mandoline::dataset::DatasetPlugin`, for `Generate` steps) is not in
-/// the group: the host adds it, as [`crate::run::SceneRun`] does.
+/// the group: the host adds it, as [`crate::driver::scene_run`] does.
 pub struct MandolinePlugins {
     scene: Scene,
     schedule: Interned<dyn ScheduleLabel>,

@@ -2,34 +2,30 @@
 //! of what is left on the board.
 
 use crate::capture::RequestCapture;
-use crate::capture::{
-    ActiveRenderer, CaptureLog, CaptureSettings, contact_sheet, depth_png, encode_png, render_scene, rgb_png,
-};
+use crate::capture::{ActiveRenderer, CaptureLog, CaptureSettings, contact_sheet, encode_png, render_scene};
 use crate::cut::CutStats;
-use crate::eval::mse;
 use crate::export::{ExportError, ExportLog, ExportSettings, encode_scene};
 use crate::files::write_atomic;
 use crate::fragment::{Fragment, FragmentId, Material, Pose};
-use crate::kitchen::ActiveScene;
 use crate::knife::{KnifeMotion, RequestCut};
 use crate::manipulation::{CutChecker, Infeasible, Manipulation};
 use crate::mesh::Mesh;
-use crate::model::NetworkConfig;
 use crate::physics::{BoardContact, Physics, PhysicsHealth, SimClock, board_contact, support_penetration};
 use crate::plugin::MandolinePlugins;
 use crate::render::{
     CameraModel, Frame, Lighting, RenderError, RenderScene, Renderer, RendererChoice, create_renderer,
 };
-use crate::scene::{PlanCutSpec, Scene, SceneFile, ScenePlanner, Step, step_budget};
-use crate::script::{PlanDriver, ScriptError, ScriptRunner, ScriptStatus};
-use bevy_app::App;
+use crate::scene::{PlanCutSpec, Scene, SceneFile, Step, step_budget};
+use crate::script::{NO_PLAN_DRIVER, PlanDriver, ScriptError, ScriptRunner, ScriptStatus};
+use crate::stage::ActiveScene;
+use bevy_app::{App, Plugins};
 use glam::DVec3;
 use std::path::PathBuf;
 use std::sync::Arc;
 
 /// The longest a stroke of this scene's knife may take, seconds.
 fn stroke_seconds(f: &SceneFile) -> f64 {
-    crate::scene::stroke_seconds(&f.knife, &f.manipulation_ranges)
+    crate::scene::stroke_seconds(&f.world.knife, &f.world.manipulation_ranges)
 }
 
 /// A headless world built from a scene, stepped until its script ends.
@@ -49,6 +45,70 @@ pub struct SceneRun {
     /// ([`crate::schedule::MandolineStep`]) instead of a whole
     /// `App::update`.
     scriptless: bool,
+    /// What plans the cuts of the script's PlanCut steps (none: such a
+    /// step fails, naming what to add).
+    plan_cuts: Option<Box<dyn PlanCutDriver>>,
+}
+
+/// Plans, makes and reports the cut of a [`Step::PlanCut`] in a live run
+/// (a replay makes the recorded plan instead). [`SceneRun`] calls it when
+/// the script reaches the step. An implementation captures the state with
+/// [`SceneRun::capture`], may simulate candidate cuts in second worlds
+/// ([`SceneRun::second_worlds`]), makes its cut with [`SceneRun::cut`]
+/// and records it with [`SceneRun::record_plan`], so that later second
+/// worlds make it too. `mandoline::driver::ModelPlanCuts` plans with a
+/// model or the simulator.
+pub trait PlanCutDriver: Send {
+    /// Runs the PlanCut at script step `step`.
+    fn plan_cut(&mut self, run: &mut SceneRun, step: usize, spec: &PlanCutSpec) -> Result<(), ScriptError>;
+}
+
+/// One change to a world being built (plugins added, say).
+type AppSetup = Box<dyn FnOnce(&mut App)>;
+
+/// How a [`SceneRun`] is put together: the renderer, extra plugins (such as
+/// `mandoline::dataset::DatasetPlugin` for Generate steps) and the PlanCut
+/// driver. [`SceneRun::new`] is `SceneRun::builder(..).build()`.
+pub struct SceneRunBuilder {
+    scene: Scene,
+    out_dir: PathBuf,
+    renderer: Option<Box<dyn Renderer>>,
+    setup: Vec<AppSetup>,
+    plan_cuts: Option<Box<dyn PlanCutDriver>>,
+}
+
+impl SceneRunBuilder {
+    /// Captures with the renderer chosen by `choice`. It is made now when
+    /// the script captures (or the GPU is asked for), so a missing GPU is an
+    /// error here, before anything is simulated. Without this call captures
+    /// use the GPU when an adapter exists, else the ray caster.
+    pub fn renderer(mut self, choice: RendererChoice) -> Result<Self, RenderError> {
+        let captures =
+            self.scene.file.script.iter().any(|s| matches!(s, Step::Capture(_) | Step::PlanCut(_)));
+        if captures || choice == RendererChoice::Gpu {
+            self.renderer = Some(create_renderer(choice, Lighting::default())?);
+        }
+        Ok(self)
+    }
+
+    /// Adds plugins to the world, after the [`MandolinePlugins`] group.
+    pub fn plugins<M>(mut self, plugins: impl Plugins<M> + 'static) -> Self {
+        self.setup.push(Box::new(move |app: &mut App| {
+            app.add_plugins(plugins);
+        }));
+        self
+    }
+
+    /// Runs the script's PlanCut steps with `driver`.
+    pub fn plan_cuts(mut self, driver: impl PlanCutDriver + 'static) -> Self {
+        self.plan_cuts = Some(Box::new(driver));
+        self
+    }
+
+    /// The world, built.
+    pub fn build(self) -> SceneRun {
+        SceneRun::build(self)
+    }
 }
 
 /// What a [`Step::PlanCut`] did, written as `<name>.json`.
@@ -176,38 +236,42 @@ impl RunReport {
 
 impl SceneRun {
     /// Builds the world for `scene`; exports go to `out_dir`. Captures use
-    /// the GPU when an adapter exists, else the ray caster.
+    /// the GPU when an adapter exists, else the ray caster. Its script may
+    /// not hold Generate or PlanCut steps: see [`SceneRun::builder`].
     pub fn new(scene: Scene, out_dir: impl Into<PathBuf>) -> Self {
-        Self::build(scene, out_dir.into(), None)
+        Self::builder(scene, out_dir).build()
     }
 
-    /// Like [`SceneRun::new`], with the renderer chosen by `choice`. It is
-    /// made now when the script captures (or the GPU is asked for), so a
-    /// missing GPU is an error here, before anything is simulated.
+    /// Like [`SceneRun::new`], with the renderer chosen by `choice`
+    /// ([`SceneRunBuilder::renderer`]).
     pub fn with_renderer(
         scene: Scene,
         out_dir: impl Into<PathBuf>,
         choice: RendererChoice,
     ) -> Result<Self, RenderError> {
-        let captures = scene.file.script.iter().any(|s| matches!(s, Step::Capture(_) | Step::PlanCut(_)));
-        let renderer = if captures || choice == RendererChoice::Gpu {
-            Some(create_renderer(choice, Lighting::default())?)
-        } else {
-            None
-        };
-        Ok(Self::build(scene, out_dir.into(), renderer))
+        Ok(Self::builder(scene, out_dir).renderer(choice)?.build())
     }
 
-    fn build(scene: Scene, out_dir: PathBuf, renderer: Option<Box<dyn Renderer>>) -> Self {
+    /// A world for `scene` (exports go to `out_dir`) to put together.
+    pub fn builder(scene: Scene, out_dir: impl Into<PathBuf>) -> SceneRunBuilder {
+        SceneRunBuilder { scene, out_dir: out_dir.into(), renderer: None, setup: Vec::new(), plan_cuts: None }
+    }
+
+    fn build(parts: SceneRunBuilder) -> Self {
+        let SceneRunBuilder { scene, out_dir, renderer, setup, plan_cuts } = parts;
         let f = &scene.file;
         let script_cuts = f.script.iter().filter(|s| matches!(s, Step::Cut(_))).count() as u32;
         let stroke = stroke_seconds(f);
-        let budget: f64 = f.script.iter().map(|s| step_budget(s, f.physics.dt, stroke)).sum();
+        let budget: f64 = f.script.iter().map(|s| step_budget(s, f.world.physics.dt, stroke)).sum();
         let scriptless = f.script.is_empty();
         let mut app = App::new();
-        app.add_plugins((MandolinePlugins::new(scene), crate::dataset::DatasetPlugin))
-            .insert_resource(ExportSettings { out_dir })
-            .insert_resource(PlanDriver);
+        app.add_plugins(MandolinePlugins::new(scene)).insert_resource(ExportSettings { out_dir });
+        for add in setup {
+            add(&mut app);
+        }
+        if plan_cuts.is_some() {
+            app.insert_resource(PlanDriver);
+        }
         if let Some(r) = renderer {
             app.insert_resource(ActiveRenderer(r));
         }
@@ -221,12 +285,53 @@ impl SceneRun {
             replay: false,
             plan_reports: Vec::new(),
             scriptless,
+            plan_cuts,
         }
     }
 
     /// What the script's PlanCut steps did so far.
     pub fn plan_reports(&self) -> &[PlanCutReport] {
         &self.plan_reports
+    }
+
+    /// The scene this world was built from.
+    pub fn scene(&self) -> &Scene {
+        &self.app.world().resource::<ActiveScene>().0
+    }
+
+    /// The folder exports and captures are written to.
+    pub fn out_dir(&self) -> PathBuf {
+        self.app.world().resource::<ExportSettings>().out_dir.clone()
+    }
+
+    /// Records a file written beside the captures (it is listed in
+    /// [`RunReport::captures`]).
+    pub fn record_written(&mut self, path: PathBuf) {
+        self.app.world_mut().resource_mut::<CaptureLog>().written.push(path);
+    }
+
+    /// Records the cut a [`PlanCutDriver`] planned and made, and its report:
+    /// second worlds made later replay it.
+    pub fn record_plan(&mut self, cut: Manipulation, report: PlanCutReport) {
+        self.plans.push(cut);
+        self.plan_reports.push(report);
+    }
+
+    /// Runs `f` with second worlds for the PlanCut at script step `step`:
+    /// the scene replayed up to that step, then one cut. The renderer is
+    /// lent to them meanwhile.
+    pub fn second_worlds<R>(&mut self, step: usize, f: impl FnOnce(&mut SecondWorlds) -> R) -> R {
+        let mut worlds = SecondWorlds {
+            scene: self.scene().clone(),
+            step,
+            plans: self.plans.clone(),
+            renderer: self.app.world_mut().remove_resource::<ActiveRenderer>().map(|r| r.0),
+        };
+        let result = f(&mut worlds);
+        if let Some(r) = worlds.renderer {
+            self.app.insert_resource(ActiveRenderer(r));
+        }
+        result
     }
 
     /// The app, for inspection or for adding systems.
@@ -326,7 +431,7 @@ impl SceneRun {
     /// Steps until every body sleeps, for at most `max_seconds` of simulated
     /// time; returns whether everything came to rest.
     pub fn settle(&mut self, max_seconds: f64) -> bool {
-        let dt = self.app.world().resource::<ActiveScene>().0.file.physics.dt;
+        let dt = self.app.world().resource::<ActiveScene>().0.file.world.physics.dt;
         let steps = (max_seconds / dt).ceil() as u64;
         for _ in 0..steps {
             self.step_alone();
@@ -348,7 +453,7 @@ impl SceneRun {
         let strokes = world.resource::<KnifeMotion>().strokes_finished;
         world.write_message(RequestCut { manipulation, cut });
         let file = &world.resource::<ActiveScene>().0.file;
-        let stroke_steps = (stroke_seconds(file) / file.physics.dt).ceil() as u64 + 1;
+        let stroke_steps = (stroke_seconds(file) / file.world.physics.dt).ceil() as u64 + 1;
         let stroke = crate::phase!("knife stroke");
         for _ in 0..stroke_steps {
             self.step_alone();
@@ -401,14 +506,14 @@ impl SceneRun {
         let scene = world.resource::<ActiveScene>().0.clone();
         let mut q = world.query::<(&Fragment, &Pose, &Material)>();
         let list: Vec<_> = q.iter(world).collect();
-        let camera = CameraModel::from_spec(&scene.file.camera, &scene.file.kitchen);
+        let camera = CameraModel::from_spec(&scene.file.world.camera, &scene.file.world.kitchen);
         (render_scene(&scene, &list), camera)
     }
 
     /// The fragments now, their meshes in board coordinates, in id order.
     pub fn fragments_on_board(&mut self) -> Vec<(FragmentId, f64, Mesh)> {
         let world = self.app.world_mut();
-        let origin = world.resource::<ActiveScene>().0.file.kitchen.board_origin();
+        let origin = world.resource::<ActiveScene>().0.file.world.kitchen.board_origin();
         let mut list: Vec<(FragmentId, f64, Mesh)> = world
             .query::<(&Fragment, &Pose)>()
             .iter(world)
@@ -425,9 +530,9 @@ impl SceneRun {
             self.fragments_on_board().into_iter().map(|(id, _, mesh)| (u64::from(id.0), mesh)).collect();
         let file = &self.app.world().resource::<ActiveScene>().0.file;
         CutChecker {
-            ranges: file.manipulation_ranges,
-            knife: file.knife,
-            min_thickness: file.physics.min_piece.thickness,
+            ranges: file.world.manipulation_ranges,
+            knife: file.world.knife,
+            min_thickness: file.world.physics.min_piece.thickness,
             pieces,
         }
     }
@@ -446,7 +551,7 @@ impl SceneRun {
     pub fn report(&mut self) -> RunReport {
         let world = self.app.world_mut();
         let scene = world.resource::<ActiveScene>().0.clone();
-        let k = scene.file.kitchen;
+        let k = scene.file.world.kitchen;
         let origin = k.board_origin();
         let mut fragments: Vec<FragmentReport> = world
             .query::<(&Fragment, &Pose)>()
@@ -498,288 +603,88 @@ impl SceneRun {
     }
 }
 
-/// The models' view of a frame for PlanCut: 64x128 (the shipped model's
-/// size), depth normalised as in training.
-const PLAN_STATE: [usize; 2] = [64, 128];
-
 impl SceneRun {
     /// Runs the PlanCut at script step `step` (see [`Step::PlanCut`]). In a
     /// replay it makes the plan recorded by the live run, the same way.
     fn plan_step(&mut self, step: usize, spec: &PlanCutSpec) -> Result<(), ScriptError> {
         let err = |message: String| ScriptError::Plan { step, message };
-        let ordinal = {
-            let scene = &self.app.world().resource::<ActiveScene>().0;
-            scene.file.script[..step].iter().filter(|s| matches!(s, Step::PlanCut(_))).count()
-        };
         if self.replay {
+            let ordinal =
+                self.scene().file.script[..step].iter().filter(|s| matches!(s, Step::PlanCut(_))).count();
             let m = *self.plans.get(ordinal).ok_or_else(|| err("a replay has no plan to make".into()))?;
             self.capture(&format!("{}_initial", spec.name))?;
             self.cut(m, spec.settle_seconds).map_err(|reason| ScriptError::Infeasible { step, reason })?;
             self.capture(&format!("{}_result", spec.name))?;
             return Ok(());
         }
-        let scene = self.app.world().resource::<ActiveScene>().0.clone();
-        let out_dir = self.app.world().resource::<ExportSettings>().out_dir.clone();
-        let initial = self.capture(&format!("{}_initial", spec.name))?;
-        let checker = self.cut_checker();
-        let mut renderer = self.app.world_mut().remove_resource::<ActiveRenderer>().map(|r| r.0);
-        let result = (|| {
-            let mut replays = Replays { scene: &scene, step, plans: &self.plans, renderer: &mut renderer };
-            // The goal, from the current state in a second world; that world's
-            // initial state must be this one.
-            let (start, goal, goal_volumes) =
-                replays.outcome(spec.goal_cut, spec.settle_seconds)?.ok_or_else(|| {
-                    "the goal cut misses every piece: it would leave the state as it is".to_string()
-                })?;
-            if start.rgb != initial.rgb || start.depth != initial.depth {
-                return Err("the second world did not reach the state this one is in (the scene does not replay deterministically)".to_string());
-            }
-            let (model, config, device) = match &spec.model {
-                Some(rel) => {
-                    let dir = scene.path.parent().unwrap_or(std::path::Path::new(".")).join(rel);
-                    let device = burn::prelude::Device::flex().autodiff();
-                    let (m, c, _) = crate::train::load_model(&dir, &device)
-                        .map_err(|e| format!("model {}: {e}", dir.display()))?;
-                    check_model_matches(&c, &scene.file)?;
-                    (Some(m), c, device)
-                }
-                None => (
-                    None,
-                    NetworkConfig::Paper(crate::model::EmdConfig::new()),
-                    burn::prelude::Device::flex(),
-                ),
-            };
-            let [h, w] = if model.is_some() { config.image_size() } else { PLAN_STATE };
-            let depth = config.depth();
-            let state = |f: &Frame| crate::eval::replayed_state(f, h, w, &depth).map_err(|e| e.to_string());
-            let (s0, s1): (Vec<f32>, Vec<f32>) = (state(&initial)?, state(&goal)?);
-            let ranges = scene.file.manipulation_ranges;
-            let mut fixed_at = [0.0f32; 8];
-            for (v, n) in fixed_at.iter_mut().zip(ranges.normalize(&spec.goal_cut)) {
-                *v = n as f32;
-            }
-            let opts = crate::eval::PlanOptions {
-                planner: match spec.planner {
-                    ScenePlanner::Backprop => crate::eval::PlannerKind::Backprop,
-                    ScenePlanner::Cem => crate::eval::PlannerKind::Cem,
-                    ScenePlanner::SimCem => crate::eval::PlannerKind::SimCem,
-                },
-                fix_true: spec
-                    .fix
-                    .iter()
-                    .filter_map(|n| crate::manipulation::NAMES.iter().position(|m| m == n))
-                    .collect(),
-                ..Default::default()
-            };
-            let t = std::time::Instant::now();
-            let mut sim = |c: &[crate::planner::Candidate]| -> Result<Vec<f32>, String> {
-                c.iter()
-                    .map(|m| {
-                        let cut = ranges.denormalize(m.map(f64::from));
-                        Ok(match replays.outcome(cut, spec.settle_seconds)? {
-                            Some((_, f, _)) => mse(&state(&f)?, &s1) as f32,
-                            None => mse(&s0, &s1) as f32,
-                        })
-                    })
-                    .collect()
-            };
-            let plan = crate::eval::plan::plan_cut(
-                model.as_ref(),
-                &s0,
-                &s1,
-                [h, w],
-                Some(&mut sim),
-                Some(&checker),
-                &fixed_at,
-                &opts,
-                spec.seed,
-                &device,
-            )
-            .map_err(|e| e.to_string())?;
-            let plan_seconds = t.elapsed().as_secs_f64();
-            let planned = ranges.denormalize(plan.m.map(f64::from));
-            let predicted = match &model {
-                Some(m) => Some(
-                    crate::eval::plan::predict_one(m, &s0, &plan.m, [h, w], &device)
-                        .map_err(|e| e.to_string())?,
-                ),
-                None => None,
-            };
-            Ok(Planned {
-                plan,
-                seconds: plan_seconds,
-                cut: planned,
-                goal,
-                goal_volumes,
-                s0,
-                s1,
-                predicted,
-                size: [h, w],
-                depth,
-            })
-        })();
-        if let Some(r) = renderer {
-            self.app.insert_resource(ActiveRenderer(r));
-        }
-        let Planned {
-            plan,
-            seconds: plan_seconds,
-            cut: planned,
-            goal,
-            goal_volumes,
-            s0,
-            s1,
-            predicted,
-            size: [h, w],
-            depth,
-        } = result.map_err(err)?;
-        self.cut(planned, spec.settle_seconds).map_err(|reason| ScriptError::Infeasible { step, reason })?;
-        let result = self.capture(&format!("{}_result", spec.name))?;
-        self.plans.push(planned);
-        let executed_volumes: Vec<f64> = self.fragments_on_board().iter().map(|(_, v, _)| *v).collect();
-        let s_result = crate::eval::replayed_state(&result, h, w, &depth).map_err(|e| err(e.to_string()))?;
-        let (e, i) = (mse(&s_result, &s1), mse(&s0, &s1));
-        let report = PlanCutReport {
-            name: spec.name.clone(),
-            step,
-            planner: format!("{:?}", spec.planner),
-            goal_cut: spec.goal_cut.to_array(),
-            plan: planned.to_array(),
-            plane_offset_m: planned.plane_error(&spec.goal_cut).0,
-            normal_angle_rad: planned.plane_error(&spec.goal_cut).1,
-            loss: plan.loss,
-            evaluations: plan.evaluations,
-            infeasible_candidates: plan.infeasible,
-            plan_seconds,
-            success: crate::eval::plan::volume_fractions_match(&executed_volumes, &goal_volumes, 0.05)
-                && e < i,
-            goal_volumes_m3: goal_volumes,
-            executed_volumes_m3: executed_volumes,
-            mse_result_to_goal: e,
-            mse_initial_to_goal: i,
+        let Some(mut driver) = self.plan_cuts.take() else {
+            return Err(err(NO_PLAN_DRIVER.into()));
         };
-        // The figure and the report beside the captures.
-        let blank = vec![1.0f32; s0.len()];
-        let states = [&s0[..], &s1[..], predicted.as_deref().unwrap_or(&blank), &s_result[..]];
-        let fig = crate::eval::state_row_figure(
-            &states,
-            &[
-                "initial",
-                "goal",
-                if predicted.is_some() { "predicted" } else { "predicted (no model)" },
-                "executed",
-            ],
-            h,
-            w,
-        );
-        let files = [
-            (format!("{}_goal.png", spec.name), rgb_png(&goal).map_err(|e| e.to_string())),
-            (format!("{}_goal_depth.png", spec.name), depth_png(&goal).map_err(|e| e.to_string())),
-            (format!("{}.png", spec.name), encode_png(&fig).map_err(|e| e.to_string())),
-            (format!("{}.json", spec.name), serde_json::to_vec_pretty(&report).map_err(|e| e.to_string())),
-        ];
-        for (file, bytes) in files {
-            let path = out_dir.join(&file);
-            bytes
-                .and_then(|b| write_atomic(&path, &b).map_err(|e| e.to_string()))
-                .map_err(|m| err(format!("writing {}: {m}", path.display())))?;
-            self.app.world_mut().resource_mut::<CaptureLog>().written.push(path);
-        }
-        tracing::info!(
-            step,
-            plane_offset_m = report.plane_offset_m,
-            success = report.success,
-            "PlanCut {}: planned in {:.2} s",
-            spec.name,
-            plan_seconds
-        );
-        self.plan_reports.push(report);
-        Ok(())
-    }
-}
-
-/// A model plans in the camera and ranges it was trained with: refuse a
-/// scene whose camera or ranges differ.
-fn check_model_matches(config: &NetworkConfig, file: &SceneFile) -> Result<(), String> {
-    let NetworkConfig::Compose(c) = config else {
-        return Ok(());
-    };
-    let Some(trained) = &c.geometry else {
-        return Ok(());
-    };
-    let [h, w] = config.image_size();
-    let camera = CameraModel::from_spec(&file.camera, &file.kitchen).with_resolution(h as u32, w as u32);
-    let here = crate::model::PlaneGeometry::new(&camera, &file.kitchen, &file.manipulation_ranges);
-    let close = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-4);
-    let same = close(&here.eye_m, &trained.eye_m)
-        && close(&here.forward, &trained.forward)
-        && close(&here.tan_half, &trained.tan_half)
-        && here.ranges.iter().zip(&trained.ranges).all(|(a, b)| close(a, b));
-    if same {
-        Ok(())
-    } else {
-        Err(format!(
-            "the model was trained with another camera or other manipulation ranges (camera at {:?} m, ranges {:?}); the scene has its camera at {:?} m and ranges {:?}: use the data set's camera, kitchen and manipulation_ranges in the scene, or plan with SimCem",
-            trained.eye_m, trained.ranges, here.eye_m, here.ranges
-        ))
+        let result = driver.plan_cut(self, step, spec);
+        self.plan_cuts = Some(driver);
+        result
     }
 }
 
 /// A replay's start, what the cut left, and the piece volumes (m^3); `None`
 /// when the cut missed.
-type ReplayOutcome = Option<(Arc<Frame>, Arc<Frame>, Vec<f64>)>;
+pub type ReplayOutcome = Option<(Arc<Frame>, Arc<Frame>, Vec<f64>)>;
 
-/// What a PlanCut planned, before the plan is made.
-struct Planned {
-    plan: crate::planner::Plan,
-    seconds: f64,
-    cut: Manipulation,
-    goal: Arc<Frame>,
-    goal_volumes: Vec<f64>,
-    s0: Vec<f32>,
-    s1: Vec<f32>,
-    predicted: Option<Vec<f32>>,
-    size: [usize; 2],
-    depth: crate::model::DepthRange,
+/// Why a second world gave no outcome.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum SecondWorldError {
+    /// Replaying the scene up to the step failed.
+    #[error("the second world failed: {0}")]
+    Run(#[source] RunError),
+    /// A capture failed.
+    #[error(transparent)]
+    Capture(#[from] ScriptError),
+    /// The knife cannot make the cut (other than missing every piece).
+    #[error("the cut cannot be made: {0}")]
+    Cut(#[source] Infeasible),
 }
 
-/// Second worlds: the scene replayed up to a PlanCut step (its captures and
-/// exports left out, earlier plans made as recorded), then one cut.
-struct Replays<'a> {
-    scene: &'a Scene,
+/// Second worlds ([`SceneRun::second_worlds`]): the scene replayed up to a
+/// PlanCut step (its captures and exports left out, earlier plans made as
+/// recorded), then one cut.
+pub struct SecondWorlds {
+    scene: Scene,
     step: usize,
-    plans: &'a [Manipulation],
-    renderer: &'a mut Option<Box<dyn Renderer>>,
+    plans: Vec<Manipulation>,
+    renderer: Option<Box<dyn Renderer>>,
 }
 
-impl Replays<'_> {
+impl SecondWorlds {
     /// The replayed start, what `cut` leaves (after settling) and the piece
-    /// volumes; `None` if the cut misses every piece. Errors are strings
-    /// (the PlanCut step's message).
-    fn outcome(&mut self, cut: Manipulation, settle: f64) -> Result<ReplayOutcome, String> {
+    /// volumes; `None` if the cut misses every piece.
+    pub fn outcome(&mut self, cut: Manipulation, settle: f64) -> Result<ReplayOutcome, SecondWorldError> {
         let mut scene = self.scene.clone();
         scene.file.script = self.scene.file.script[..self.step]
             .iter()
             .filter(|s| !matches!(s, Step::Capture(_) | Step::Export(_)))
             .cloned()
             .collect();
-        let mut run = SceneRun::build(scene, std::env::temp_dir(), self.renderer.take());
+        let mut parts = SceneRun::builder(scene, std::env::temp_dir());
+        parts.renderer = self.renderer.take();
+        let mut run = parts.build();
         run.replay = true;
-        run.plans = self.plans.to_vec();
+        run.app.insert_resource(PlanDriver);
+        run.plans = self.plans.clone();
         run.app.insert_resource(CaptureSettings { write_files: false, keep_frames: true });
         let result = (|| {
-            run.run(|_, _| {}).map_err(|e| format!("the second world failed: {e}"))?;
-            let start = run.capture("start").map_err(|e| e.to_string())?;
+            run.run(|_, _| {}).map_err(SecondWorldError::Run)?;
+            let start = run.capture("start")?;
             match run.cut(cut, settle) {
                 Ok(_) => {}
                 Err(Infeasible::Misses { .. }) => return Ok(None),
-                Err(e) => return Err(format!("the cut cannot be made: {e}")),
+                Err(e) => return Err(SecondWorldError::Cut(e)),
             }
-            let end = run.capture("end").map_err(|e| e.to_string())?;
+            let end = run.capture("end")?;
             let volumes = run.fragments_on_board().iter().map(|(_, v, _)| *v).collect();
             Ok(Some((start, end, volumes)))
         })();
-        *self.renderer = run.app.world_mut().remove_resource::<ActiveRenderer>().map(|r| r.0);
+        self.renderer = run.app.world_mut().remove_resource::<ActiveRenderer>().map(|r| r.0);
         result
     }
 }

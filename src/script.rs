@@ -4,12 +4,12 @@
 
 use crate::capture::{CaptureFailed, RequestCapture};
 use crate::export::{ExportFailed, RequestExport};
-use crate::kitchen::{ActiveScene, SpawnErrors};
 use crate::knife::{CutRejected, RequestCut, StrokeFinished};
 use crate::manipulation::Infeasible;
 use crate::physics::{Physics, PhysicsHealth, SimClock};
 use crate::scene::Step;
 use crate::schedule::{MandolineStep, MandolineSystems};
+use crate::stage::{ActiveScene, SpawnErrors};
 use bevy_app::prelude::*;
 use bevy_ecs::prelude::*;
 use bevy_ecs::system::SystemParam;
@@ -127,9 +127,14 @@ pub struct RequestGenerate {
 pub struct GenerateFinished {
     /// Script step that asked, if any.
     pub step: Option<usize>,
-    /// Summary or error.
-    pub result: Result<String, String>,
+    /// A one-line summary, or why it failed.
+    pub result: Result<String, GenerateFailure>,
 }
+
+/// Why a generation failed: the generating code's own error, kept whole
+/// (`mandoline::dataset::GenerateStepError` for [`crate::dataset`]'s
+/// plugin; downcast to read it).
+pub type GenerateFailure = std::sync::Arc<dyn std::error::Error + Send + Sync>;
 
 /// Present when something runs [`Step::Generate`] steps
 /// (`mandoline::dataset::DatasetPlugin` inserts it). Without it a Generate
@@ -137,8 +142,11 @@ pub struct GenerateFinished {
 #[derive(Resource, Clone, Copy, Debug, Default)]
 pub struct Generator;
 
-/// Present when something drives [`Step::PlanCut`] steps (SceneRun inserts
-/// it): planning needs a second world, which the schedule cannot build
+/// Why a PlanCut step cannot run in a world with no [`PlanDriver`].
+pub const NO_PLAN_DRIVER: &str = "PlanCut steps are run by a SceneRun with a PlanCut driver (mandoline::driver::scene_run adds one, as the `mandoline <scene>` command does); this app has none";
+
+/// Present when something drives [`Step::PlanCut`] steps (a SceneRun with a
+/// PlanCut driver inserts it): planning needs a second world, which the schedule cannot build
 /// from inside. Without it a PlanCut step fails with a clear error rather
 /// than wait forever.
 #[derive(Resource, Clone, Copy, Debug, Default)]
@@ -286,7 +294,8 @@ fn advance_script(
             let step = runner.next;
             match replies.generated.read().find(|g| g.step == Some(step)).map(|g| g.result.clone()) {
                 None => return,
-                Some(Err(message)) => {
+                Some(Err(cause)) => {
+                    let message = cause.to_string();
                     runner.status = ScriptStatus::Failed(ScriptError::Generate { step, message });
                     return;
                 }
@@ -325,7 +334,7 @@ fn advance_script(
                 if generator.is_none() {
                     runner.status = ScriptStatus::Failed(ScriptError::Generate {
                         step,
-                        message: "Generate steps are run by mandoline::dataset::DatasetPlugin (mandoline::run::SceneRun adds it); add it to this app".into(),
+                        message: "Generate steps are run by mandoline::dataset::DatasetPlugin (mandoline::driver::scene_run adds it, as the `mandoline <scene>` command does); add it to this app".into(),
                     });
                     return;
                 }
@@ -335,10 +344,8 @@ fn advance_script(
             }
             Step::PlanCut(_) => {
                 if driver.is_none() {
-                    runner.status = ScriptStatus::Failed(ScriptError::Plan {
-                        step,
-                        message: "PlanCut steps are run by mandoline::run::SceneRun (the `mandoline <scene>` command); this app has no PlanDriver".into(),
-                    });
+                    runner.status =
+                        ScriptStatus::Failed(ScriptError::Plan { step, message: NO_PLAN_DRIVER.into() });
                     return;
                 }
                 runner.waiting = Waiting::Plan;

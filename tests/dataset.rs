@@ -188,7 +188,7 @@ fn the_loader_round_trips_and_splits_by_id() {
         assert_eq!((s.pre.height, s.pre.width, s.pre.rgb.len()), (24, 48, 24 * 48 * 3));
         assert!(s.pre.depth.iter().any(|d| *d > 0.5 && *d < 3.0), "depth in metres");
         assert!(s.normalized.iter().all(|v| (-1.0..=1.0).contains(v)));
-        let back = cfg.manipulation_ranges.denormalize(s.normalized.map(f64::from)).to_array();
+        let back = cfg.world.manipulation_ranges.denormalize(s.normalized.map(f64::from)).to_array();
         for (b, r) in back.iter().zip(s.manipulation) {
             assert!((b - f64::from(r)).abs() < 1e-5, "normalised manipulation round trip");
         }
@@ -306,14 +306,14 @@ fn a_scene_script_can_generate_a_data_set() {
         .expect("scene");
     let scene = mandoline::scene::Scene::load(&scene_path).expect("valid");
     let out = dir.path().join("out");
-    mandoline::run::SceneRun::new(scene, &out).run(|_, _| {}).expect("runs");
+    mandoline::driver::scene_run(scene, &out).run(|_, _| {}).expect("runs");
     let ds = Dataset::open(out.join("tiny")).expect("a data set");
     assert_eq!(ds.manifest.samples, 3);
     assert!(ds.verify().is_empty());
 
     let missing = dir.path().join("missing.ron");
     std::fs::write(&missing, common::scene_text(common::CUCUMBER, "Generate(\"nope.ron\"),")).expect("scene");
-    let err = mandoline::run::SceneRun::new(mandoline::scene::Scene::load(&missing).expect("valid"), &out)
+    let err = mandoline::driver::scene_run(mandoline::scene::Scene::load(&missing).expect("valid"), &out)
         .run(|_, _| {})
         .expect_err("no config");
     let msg = err.to_string();

@@ -364,7 +364,7 @@ mod properties {
             cuts in prop::collection::vec((0.2f64..0.8, -0.4f64..0.4, -1.2f64..1.2, -0.02f64..0.02), 1..4),
         ) {
             let scene = Scene::parse(&scene_for(kind, size, pose), "random.ron").expect("valid scene");
-            let k = scene.file.kitchen;
+            let k = scene.file.world.kitchen;
             let origin = k.board_origin();
             let dir = tempfile::tempdir().expect("tmp");
             let mut sim = SceneRun::new(scene, dir.path());

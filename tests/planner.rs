@@ -219,9 +219,8 @@ fn sim_cem_recovers_a_known_cut_to_within_5_mm() {
 
 #[test]
 fn a_plan_cut_step_plans_makes_and_reports_its_cut() {
-    use mandoline::run::SceneRun;
     let dir = tempfile::tempdir().expect("tmp");
-    let mut run = SceneRun::new(common::scene("plan_cucumber"), dir.path());
+    let mut run = mandoline::driver::scene_run(common::scene("plan_cucumber"), dir.path());
     let report = run.run(|_, _| {}).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(report.cuts.splits, 2, "the scripted cut and the planned one");
     let plans = run.plan_reports().to_vec();
@@ -249,7 +248,7 @@ fn a_plan_cut_step_plans_makes_and_reports_its_cut() {
     assert_eq!(json["plan"][0].as_f64(), Some(p.plan[0]));
     // The same scene and seed plan the same cut.
     let again = tempfile::tempdir().expect("tmp");
-    let mut rerun = SceneRun::new(common::scene("plan_cucumber"), again.path());
+    let mut rerun = mandoline::driver::scene_run(common::scene("plan_cucumber"), again.path());
     rerun.run(|_, _| {}).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(rerun.plan_reports()[0].plan, p.plan);
 }

@@ -115,7 +115,7 @@ fn check_board_centre(renderer: &mut dyn Renderer, soup: &RenderScene, camera: &
 #[test]
 fn depth_at_the_board_centre_equals_the_geometry() {
     let (soup, camera, scene) = world_after_script("block_and_cylinder");
-    let top = scene.file.kitchen.board_origin().z as f32;
+    let top = scene.file.world.kitchen.board_origin().z as f32;
     check_board_centre(&mut RayCaster::new(Lighting::default()), &soup, &camera, top);
     if let Some(mut g) = gpu() {
         check_board_centre(&mut g, &soup, &camera, top);

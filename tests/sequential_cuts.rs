@@ -51,7 +51,7 @@ fn sequential_cuts_at_random_orientations() {
         let ingredient = format!("(shape: {shape}, skin: (0.6, 0.4, 0.2), flesh: (0.9, 0.9, 0.7)),");
         let scene =
             Scene::parse(&common::scene_text(&ingredient, "Settle(0.3),"), "trial.ron").expect("valid");
-        let origin = scene.file.kitchen.board_origin();
+        let origin = scene.file.world.kitchen.board_origin();
         let dir = tempfile::tempdir().expect("tmp");
         let mut sim = SceneRun::new(scene, dir.path());
         sim.app().init_resource::<Rejections>().add_systems(

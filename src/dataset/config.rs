@@ -2,7 +2,7 @@
 
 use crate::manipulation::{KnifeSpec, Range, Ranges};
 use crate::mesh::Tessellation;
-use crate::scene::{CameraSpec, Kitchen, PhysicsSpec, Rgb};
+use crate::scene::{CameraSpec, Kitchen, PhysicsSpec, Rgb, WorldSettings};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -73,13 +73,44 @@ impl Default for IngredientRanges {
     }
 }
 
-/// A data-set generation config. The world settings (kitchen, camera,
-/// knife, physics, tessellation, ranges) repeat the scene file's fields
-/// rather than nest a shared struct with `#[serde(flatten)]`, which serde
-/// cannot combine with `deny_unknown_fields` (a typo must fail loudly).
+/// A data-set generation config: its name, seed and size, the world its
+/// samples are made in (the scene's [`WorldSettings`]), and how samples
+/// are drawn. Written flat in a `.ron` file ([`GenerateConfigRepr`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(from = "GenerateConfigRepr", into = "GenerateConfigRepr")]
+pub struct GenerateConfig {
+    /// Name of the data set.
+    pub name: String,
+    /// Seed of everything random; with the config it fixes every byte.
+    pub seed: u64,
+    /// Number of samples.
+    pub samples: u64,
+    /// Samples per shard file.
+    pub shard_size: u64,
+    /// Kitchen, camera (its resolution is the data set's), knife, physics,
+    /// tessellation and the manipulation ranges (what the network sees as
+    /// [-1, 1]).
+    pub world: WorldSettings,
+    /// How ingredients are drawn.
+    pub ingredients: IngredientRanges,
+    /// Earlier random cuts before the recorded one: drawn uniformly from
+    /// `min..=max` (0: single cuts only).
+    pub earlier_cuts: (u32, u32),
+    /// Longest settle after placing and after each cut, seconds (a settle
+    /// ends as soon as every body sleeps).
+    pub settle_seconds: f64,
+    /// Draws of a sample before it is given up (each rejected draw is counted).
+    pub max_attempts: u32,
+    /// Draws of a manipulation before a cut is given up as infeasible.
+    pub max_cut_attempts: u32,
+}
+
+/// A generation config as written in a `.ron` file: [`GenerateConfig`] with
+/// the world's sections flat, as in a scene file (see
+/// [`crate::scene::SceneFileRepr`] for why it is its own struct).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename = "Generate", deny_unknown_fields)]
-pub struct GenerateConfig {
+pub struct GenerateConfigRepr {
     /// Name of the data set.
     pub name: String,
     /// Seed of everything random; with the config it fixes every byte.
@@ -125,6 +156,76 @@ pub struct GenerateConfig {
     /// Draws of a manipulation before a cut is given up as infeasible.
     #[serde(default = "default_cut_attempts")]
     pub max_cut_attempts: u32,
+}
+
+impl From<GenerateConfigRepr> for GenerateConfig {
+    fn from(r: GenerateConfigRepr) -> Self {
+        let GenerateConfigRepr {
+            name,
+            seed,
+            samples,
+            shard_size,
+            kitchen,
+            camera,
+            knife,
+            physics,
+            tessellation,
+            manipulation_ranges,
+            ingredients,
+            earlier_cuts,
+            settle_seconds,
+            max_attempts,
+            max_cut_attempts,
+        } = r;
+        let world = WorldSettings { kitchen, camera, knife, physics, tessellation, manipulation_ranges };
+        Self {
+            name,
+            seed,
+            samples,
+            shard_size,
+            world,
+            ingredients,
+            earlier_cuts,
+            settle_seconds,
+            max_attempts,
+            max_cut_attempts,
+        }
+    }
+}
+
+impl From<GenerateConfig> for GenerateConfigRepr {
+    fn from(c: GenerateConfig) -> Self {
+        let GenerateConfig {
+            name,
+            seed,
+            samples,
+            shard_size,
+            world,
+            ingredients,
+            earlier_cuts,
+            settle_seconds,
+            max_attempts,
+            max_cut_attempts,
+        } = c;
+        let WorldSettings { kitchen, camera, knife, physics, tessellation, manipulation_ranges } = world;
+        Self {
+            name,
+            seed,
+            samples,
+            shard_size,
+            kitchen,
+            camera,
+            knife,
+            physics,
+            tessellation,
+            manipulation_ranges,
+            ingredients,
+            earlier_cuts,
+            settle_seconds,
+            max_attempts,
+            max_cut_attempts,
+        }
+    }
 }
 
 /// Most samples in one data set.
@@ -219,7 +320,7 @@ impl GenerateConfig {
                 ),
             );
         }
-        let r = self.camera.resolution;
+        let r = self.world.camera.resolution;
         // A shard is assembled in memory: RGB (3 + 3 bytes) and f32 depth
         // (4 + 4) per pixel, pre and post.
         let shard_bytes =
@@ -307,19 +408,15 @@ impl GenerateConfig {
         if self.max_cut_attempts == 0 || self.max_cut_attempts > 10_000 {
             return bad("max_cut_attempts", format!("{} must be in 1..=10000", self.max_cut_attempts));
         }
-        self.manipulation_ranges
+        self.world
+            .manipulation_ranges
             .validate()
             .map_err(|e| ("manipulation_ranges".to_string(), e.to_string()))?;
         // Everything else is checked as a scene (kitchen, camera, knife, physics).
         let probe = crate::scene::SceneFile {
             name: self.name.clone(),
             seed: self.seed,
-            kitchen: self.kitchen,
-            camera: self.camera,
-            knife: self.knife,
-            physics: self.physics,
-            tessellation: self.tessellation,
-            manipulation_ranges: self.manipulation_ranges,
+            world: self.world,
             ingredients: vec![crate::scene::IngredientSpec {
                 name: None,
                 shape: crate::mesh::Shape::Cuboid { size: glam::DVec3::splat(0.02) },
@@ -334,8 +431,8 @@ impl GenerateConfig {
             other => ("config".to_string(), other.to_string()),
         })?;
         // One draw: a settle after placing and after each cut, and a stroke per cut.
-        let dt = self.physics.dt;
-        let stroke = crate::scene::stroke_seconds(&self.knife, &self.manipulation_ranges);
+        let dt = self.world.physics.dt;
+        let stroke = crate::scene::stroke_seconds(&self.world.knife, &self.world.manipulation_ranges);
         let cuts = f64::from(self.earlier_cuts.1) + 1.0;
         let steps = ((cuts + 1.0) * self.settle_seconds + cuts * stroke) / dt;
         if steps > crate::scene::MAX_RUN_STEPS as f64 {

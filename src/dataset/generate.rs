@@ -7,8 +7,10 @@ use super::shard::{
 };
 use super::{ConfigError, read_info};
 use crate::capture::{ActiveRenderer, CaptureSettings, preview};
-use crate::files::{is_temporary_name, write_atomic};
-use crate::manipulation::{CutChecker, FragmentView, Infeasible, Manipulation, Range, plan_cut};
+use crate::files::{FileError, is_temporary_name, write_atomic};
+use crate::manipulation::{
+    CutChecker, FragmentView, Infeasible, InfeasibleKind, Manipulation, Range, plan_cut,
+};
 use crate::mesh::Shape;
 use crate::physics::PhysicsHealth;
 use crate::render::{Frame, Lighting, RenderError, Renderer, RendererChoice, create_renderer};
@@ -90,7 +92,7 @@ pub struct GenerateReport {
     /// Sample ids that failed every draw (not stored).
     pub missing: u64,
     /// Rejected draws by reason (each was redrawn).
-    pub rejected: BTreeMap<String, u64>,
+    pub rejected: BTreeMap<DrawKind, u64>,
     /// Stored samples in whose draw a piece was lifted back out of the
     /// board, and the number of such corrections in all.
     pub depenetrated: (u64, u64),
@@ -124,15 +126,9 @@ impl GenerateReport {
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum DatasetError {
-    /// A filesystem error.
-    #[error("{path}: {source}")]
-    Io {
-        /// The file or folder.
-        path: PathBuf,
-        /// Why.
-        #[source]
-        source: std::io::Error,
-    },
+    /// A file could not be written.
+    #[error(transparent)]
+    File(#[from] FileError),
     /// A file is not what it should be.
     #[error("{path}: {message}")]
     Invalid {
@@ -272,32 +268,81 @@ pub enum DrawError {
     GoalCutRefused,
 }
 
+crate::kind::kinds! {
+    /// The kind of a [`DrawError`], for counting rejected draws
+    /// ([`GenerateReport::rejected`], the sidecars' `rejected`).
+    pub enum DrawKind {
+        /// [`DrawError::Describe`].
+        Describe => "cannot describe the ingredient",
+        /// [`DrawError::DoesNotFit`].
+        DoesNotFit => "ingredient does not fit on the board",
+        /// [`DrawError::NoEarlierCut`].
+        NoEarlierCut => "no feasible earlier cut",
+        /// [`DrawError::EarlierCutRejected`].
+        EarlierCutRejected => "earlier cut rejected",
+        /// [`DrawError::EarlierCutRefused`].
+        EarlierCutRefused => "earlier cut refused",
+        /// [`DrawError::NoCut`].
+        NoCut => "no feasible cut",
+        /// [`DrawError::CutRejected`].
+        CutRejected => "cut rejected",
+        /// [`DrawError::CutRefused`].
+        CutRefused => "cut refused (a sliver or crumb)",
+        /// [`DrawError::Capture`].
+        Capture => "capture failed",
+        /// [`DrawError::NonFinite`].
+        NonFinite => "physics: non-finite pose or velocity",
+        /// [`DrawError::TooFast`].
+        TooFast => "physics: exploding velocity",
+        /// [`DrawError::LeftBoard`].
+        LeftBoard => "a piece left the board",
+        /// [`DrawError::InsideBoard`].
+        InsideBoard => "physics: a piece inside the board",
+        /// [`DrawError::Degenerate`].
+        Degenerate => "physics: degenerate piece",
+        /// [`DrawError::VolumeNotConserved`].
+        VolumeNotConserved => "volume not conserved",
+        /// [`DrawError::ReplayMismatch`].
+        ReplayMismatch => "replay does not match the sample",
+        /// [`DrawError::SequenceCut`].
+        SequenceCut => "a cut of the sequence cannot be made",
+        /// [`DrawError::RecordedCut`].
+        RecordedCut => "the recorded cut failed",
+        /// [`DrawError::NoGoalCut`].
+        NoGoalCut => "no feasible further cut for the goal",
+        /// [`DrawError::GoalCut`].
+        GoalCut => "a goal cut failed",
+        /// [`DrawError::GoalCutRefused`].
+        GoalCutRefused => "a goal cut was refused",
+    }
+}
+
 impl DrawError {
     /// A stable name for counting: the message without its details (the
     /// keys of [`GenerateReport::rejected`] and the sidecars' `rejected`).
-    pub fn kind(&self) -> &'static str {
+    pub fn kind(&self) -> DrawKind {
         match self {
-            Self::Describe(_) => "cannot describe the ingredient",
-            Self::DoesNotFit(_) => "ingredient does not fit on the board",
-            Self::NoEarlierCut => "no feasible earlier cut",
-            Self::EarlierCutRejected(_) => "earlier cut rejected",
-            Self::EarlierCutRefused => "earlier cut refused",
-            Self::NoCut => "no feasible cut",
-            Self::CutRejected(_) => "cut rejected",
-            Self::CutRefused => "cut refused (a sliver or crumb)",
-            Self::Capture(_) => "capture failed",
-            Self::NonFinite => "physics: non-finite pose or velocity",
-            Self::TooFast => "physics: exploding velocity",
-            Self::LeftBoard => "a piece left the board",
-            Self::InsideBoard => "physics: a piece inside the board",
-            Self::Degenerate => "physics: degenerate piece",
-            Self::VolumeNotConserved => "volume not conserved",
-            Self::ReplayMismatch { .. } => "replay does not match the sample",
-            Self::SequenceCut { .. } => "a cut of the sequence cannot be made",
-            Self::RecordedCut(_) => "the recorded cut failed",
-            Self::NoGoalCut => "no feasible further cut for the goal",
-            Self::GoalCut(_) => "a goal cut failed",
-            Self::GoalCutRefused => "a goal cut was refused",
+            Self::Describe(_) => DrawKind::Describe,
+            Self::DoesNotFit(_) => DrawKind::DoesNotFit,
+            Self::NoEarlierCut => DrawKind::NoEarlierCut,
+            Self::EarlierCutRejected(_) => DrawKind::EarlierCutRejected,
+            Self::EarlierCutRefused => DrawKind::EarlierCutRefused,
+            Self::NoCut => DrawKind::NoCut,
+            Self::CutRejected(_) => DrawKind::CutRejected,
+            Self::CutRefused => DrawKind::CutRefused,
+            Self::Capture(_) => DrawKind::Capture,
+            Self::NonFinite => DrawKind::NonFinite,
+            Self::TooFast => DrawKind::TooFast,
+            Self::LeftBoard => DrawKind::LeftBoard,
+            Self::InsideBoard => DrawKind::InsideBoard,
+            Self::Degenerate => DrawKind::Degenerate,
+            Self::VolumeNotConserved => DrawKind::VolumeNotConserved,
+            Self::ReplayMismatch { .. } => DrawKind::ReplayMismatch,
+            Self::SequenceCut { .. } => DrawKind::SequenceCut,
+            Self::RecordedCut(_) => DrawKind::RecordedCut,
+            Self::NoGoalCut => DrawKind::NoGoalCut,
+            Self::GoalCut(_) => DrawKind::GoalCut,
+            Self::GoalCutRefused => DrawKind::GoalCutRefused,
         }
     }
 }
@@ -341,7 +386,7 @@ fn draw_cut(cfg: &GenerateConfig, rng: &mut ChaCha8Rng, sim: &mut SceneRun) -> O
     let total: f64 = frags.iter().map(|(_, v, _)| v).sum();
     let views: Vec<FragmentView<'_>> =
         frags.iter().map(|(id, _, mesh)| FragmentView { id: id.0 as u64, mesh }).collect();
-    let r = &cfg.manipulation_ranges;
+    let r = &cfg.world.manipulation_ranges;
     let _phase = crate::phase!("draw cut");
     for _ in 0..cfg.max_cut_attempts {
         // A fragment, chosen in proportion to its volume.
@@ -359,7 +404,7 @@ fn draw_cut(cfg: &GenerateConfig, rng: &mut ChaCha8Rng, sim: &mut SceneRun) -> O
         let yaw = uniform(rng, r.yaw);
         // The blade reaches `contact_from_tip` beyond the contact point and
         // the rest of its length behind it: centre its reach on the target.
-        let reach = 0.5 * cfg.knife.blade_length - cfg.knife.contact_from_tip;
+        let reach = 0.5 * cfg.world.knife.blade_length - cfg.world.knife.contact_from_tip;
         let along = DVec3::new(-yaw.sin(), yaw.cos(), 0.0);
         let contact = target + along * reach;
         let m = Manipulation {
@@ -375,7 +420,7 @@ fn draw_cut(cfg: &GenerateConfig, rng: &mut ChaCha8Rng, sim: &mut SceneRun) -> O
         if r.check(&m).is_err() {
             continue;
         }
-        if plan_cut(&m, r, &cfg.knife, &views, cfg.physics.min_piece.thickness).is_ok() {
+        if plan_cut(&m, r, &cfg.world.knife, &views, cfg.world.physics.min_piece.thickness).is_ok() {
             return Some(m);
         }
     }
@@ -424,12 +469,7 @@ fn build_world(
     let file = SceneFile {
         name: "sample".into(),
         seed,
-        kitchen: cfg.kitchen,
-        camera: cfg.camera,
-        knife: cfg.knife,
-        physics: cfg.physics,
-        tessellation: cfg.tessellation,
-        manipulation_ranges: cfg.manipulation_ranges,
+        world: cfg.world,
         ingredients: vec![ingredient],
         script: vec![],
     };
@@ -494,8 +534,60 @@ pub enum Counterfactual {
     /// The cut misses every piece: the state stays the initial one.
     Missed,
     /// The cut cannot be made (into the board, a sliver, ...): the kind of
-    /// reason ([`Infeasible::kind`]) and the full message.
-    Infeasible(&'static str, String),
+    /// reason and the full message.
+    Infeasible(LeftOut, String),
+}
+
+/// Why a counterfactual cut gave no outcome, for counting
+/// (`PredictEval::distractors_left_out`). It shows and serialises as a
+/// stable phrase; maps keyed by it iterate in the order of the phrases.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[non_exhaustive]
+pub enum LeftOut {
+    /// The knife cannot make the cut ([`Infeasible::kind`]).
+    Cut(InfeasibleKind),
+    /// A piece would be a sliver or crumb.
+    Refused,
+    /// The simulation failed (NaN, exploding speed, a degenerate piece or
+    /// a piece inside the board).
+    SimulationFailed,
+}
+
+impl LeftOut {
+    /// The stable phrase.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Cut(k) => k.as_str(),
+            Self::Refused => "a piece would be a sliver or crumb",
+            Self::SimulationFailed => {
+                "the simulation failed (NaN, exploding speed, a degenerate piece or a piece inside the board)"
+            }
+        }
+    }
+}
+
+impl std::fmt::Display for LeftOut {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl Ord for LeftOut {
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        self.as_str().cmp(other.as_str())
+    }
+}
+
+impl PartialOrd for LeftOut {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+
+impl serde::Serialize for LeftOut {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.as_str())
+    }
 }
 
 /// Re-simulates sample `meta` (made with `cfg`) from its initial state once
@@ -529,10 +621,10 @@ pub fn replay_sequence(
         for m in cuts {
             match sim.cut(*m, cfg.settle_seconds) {
                 Err(Infeasible::Misses { .. }) => {}
-                Err(e) => return Ok(Counterfactual::Infeasible(e.kind(), e.to_string())),
+                Err(e) => return Ok(Counterfactual::Infeasible(LeftOut::Cut(e.kind()), e.to_string())),
                 Ok(o) if o.splits == 0 || o.refused > 0 => {
                     return Ok(Counterfactual::Infeasible(
-                        "a piece would be a sliver or crumb",
+                        LeftOut::Refused,
                         "the cut was refused (a sliver or crumb)".into(),
                     ));
                 }
@@ -545,10 +637,7 @@ pub fn replay_sequence(
         let h = sim.report().health;
         // A piece off the board is an outcome; a failed simulation is not.
         if h.non_finite > 0 || h.too_fast > 0 || h.no_collider > 0 || h.below_board > 0 {
-            return Ok(Counterfactual::Infeasible(
-                "the simulation failed (NaN, exploding speed, a degenerate piece or a piece inside the board)",
-                format!("{:?}", h.notes),
-            ));
+            return Ok(Counterfactual::Infeasible(LeftOut::SimulationFailed, format!("{:?}", h.notes)));
         }
         let frame = (*sim.capture("post").map_err(DrawError::Capture)?).clone();
         let volumes = sim.fragments_on_board().iter().map(|(_, v, _)| *v).collect();
@@ -662,7 +751,7 @@ fn run_draw(
         return Err(DrawError::VolumeNotConserved);
     }
     let raw = m.to_array();
-    let norm = cfg.manipulation_ranges.normalize(&m);
+    let norm = cfg.world.manipulation_ranges.normalize(&m);
     let _phase = crate::phase!("sample copy");
     let sample = Sample {
         meta: SampleMeta {
@@ -845,7 +934,7 @@ pub fn generate(
                 let Some(outcome) = slot else { continue };
                 for r in &outcome.rejected {
                     *info.rejected.entry(r.kind().to_string()).or_default() += 1;
-                    *report.rejected.entry(r.kind().to_string()).or_default() += 1;
+                    *report.rejected.entry(r.kind()).or_default() += 1;
                 }
                 if outcome.depenetrations > 0 {
                     report.depenetrated.0 += 1;
@@ -863,7 +952,7 @@ pub fn generate(
             if let Some(previous) = writing.take() {
                 report.add_written(join_writer(previous, dir)?);
             }
-            let (h, w) = (cfg.camera.resolution.height, cfg.camera.resolution.width);
+            let (h, w) = (cfg.world.camera.resolution.height, cfg.world.camera.resolution.width);
             writing = Some(writers.spawn(move || write_shard(dir, samples, info, h, w)));
         }
         if let Some(last) = writing.take() {
@@ -888,9 +977,9 @@ fn manifest_for(cfg: &GenerateConfig, config_text: &str, shards: &[(String, u64,
         seed: cfg.seed,
         samples: cfg.samples,
         shard_size: cfg.shard_size,
-        height: cfg.camera.resolution.height,
-        width: cfg.camera.resolution.width,
-        fov_x: cfg.camera.fov.horizontal(),
+        height: cfg.world.camera.resolution.height,
+        width: cfg.world.camera.resolution.width,
+        fov_x: cfg.world.camera.fov.horizontal(),
         config_sha256: sha256_hex(config_text.as_bytes()),
         config: config_text.to_string(),
         shards: shards.to_vec(),
@@ -943,8 +1032,7 @@ fn claim_folder(
             return Err(DatasetError::OtherDataset { path: manifest_path, message });
         }
         Ok(_) => {}
-        Err(_) => write_atomic(&manifest_path, manifest_json.as_bytes())
-            .map_err(|e| DatasetError::Invalid { path: manifest_path.clone(), message: e.to_string() })?,
+        Err(_) => write_atomic(&manifest_path, manifest_json.as_bytes())?,
     }
     Ok(())
 }
@@ -1013,15 +1101,13 @@ fn write_shard(
     };
     {
         let _phase = crate::phase!("shard write");
-        write_atomic(&path, &bytes)
-            .map_err(|e| DatasetError::Invalid { path: path.clone(), message: e.to_string() })?;
+        write_atomic(&path, &bytes)?;
     }
     let sidecar = dir.join(format!("{}.json", info.file));
     let json = serde_json::to_string_pretty(&info)
         .map_err(|e| DatasetError::Invalid { path: sidecar.clone(), message: e.to_string() })?
         + "\n";
-    write_atomic(&sidecar, json.as_bytes())
-        .map_err(|e| DatasetError::Invalid { path: sidecar.clone(), message: e.to_string() })?;
+    write_atomic(&sidecar, json.as_bytes())?;
     Ok(info)
 }
 
@@ -1067,8 +1153,7 @@ fn write_preview(
     let Some(img) = preview_image(&samples) else { return Ok(None) };
     let bytes = crate::capture::encode_png(&img)
         .map_err(|e| DatasetError::Invalid { path: path.clone(), message: e.to_string() })?;
-    write_atomic(&path, &bytes)
-        .map_err(|e| DatasetError::Invalid { path: path.clone(), message: e.to_string() })?;
+    write_atomic(&path, &bytes)?;
     Ok(Some(path))
 }
 

@@ -18,11 +18,11 @@ pub use config::{
     MAX_SHARDS,
 };
 pub use generate::{
-    Counterfactual, DatasetError, DrawError, GenerateOptions, GenerateReport, Progress, SampleOutcome,
-    ShardSelection, generate, goal_cuts, make_sample, preview_image, replay_checker, replay_sequence,
-    resimulate,
+    Counterfactual, DatasetError, DrawError, DrawKind, GenerateOptions, GenerateReport, LeftOut, Progress,
+    SampleOutcome, ShardSelection, generate, goal_cuts, make_sample, preview_image, replay_checker,
+    replay_sequence, resimulate,
 };
-pub use plugin::{DatasetPlugin, GenerateFinished, RequestGenerate};
+pub use plugin::{DatasetPlugin, GenerateFailure, GenerateFinished, GenerateStepError, RequestGenerate};
 pub use shard::{
     FORMAT, Manifest, Sample, SampleMeta, ShardError, ShardInfo, ShardReader, Split, draw_seed, encode_shard,
     plan_shards, sha256_hex, shard_name, splitmix,
@@ -91,7 +91,7 @@ impl Dataset {
             self.verify_manifest().into_iter().map(|p| ("manifest.json".to_string(), p)).collect();
         for (file, first, range) in &self.manifest.shards {
             if let Err(problem) = self.verify_shard(file, *first, *range) {
-                bad.push((file.clone(), problem));
+                bad.push((file.clone(), problem.to_string()));
             }
         }
         let listed: std::collections::BTreeSet<&str> =
@@ -136,7 +136,7 @@ impl Dataset {
         };
         let seed = overridden("// --seed").unwrap_or(cfg.seed);
         let samples = overridden("// --samples").unwrap_or(cfg.samples);
-        let r = cfg.camera.resolution;
+        let r = cfg.world.camera.resolution;
         let pairs: [(&str, String, String); 6] = [
             ("name", m.name.clone(), cfg.name.clone()),
             ("seed", m.seed.to_string(), seed.to_string()),
@@ -150,8 +150,12 @@ impl Dataset {
                 bad.push(format!("{field} is {have}, but its config gives {want}"));
             }
         }
-        if (m.fov_x - cfg.camera.fov.horizontal()).abs() > 1e-12 {
-            bad.push(format!("fov_x is {}, but its config gives {}", m.fov_x, cfg.camera.fov.horizontal()));
+        if (m.fov_x - cfg.world.camera.fov.horizontal()).abs() > 1e-12 {
+            bad.push(format!(
+                "fov_x is {}, but its config gives {}",
+                m.fov_x,
+                cfg.world.camera.fov.horizontal()
+            ));
         }
         if samples <= config::MAX_SAMPLES && cfg.shard_size > 0 {
             let plan = plan_shards(samples, cfg.shard_size);
@@ -173,55 +177,137 @@ impl Dataset {
         bad
     }
 
-    fn verify_shard(&self, file: &str, first: u64, range: u64) -> Result<(), String> {
+    fn verify_shard(&self, file: &str, first: u64, range: u64) -> Result<(), ShardProblem> {
         let path = self.dir.join(file);
-        let bytes = std::fs::read(&path).map_err(|e| format!("cannot read: {e}"))?;
+        let bytes = std::fs::read(&path).map_err(ShardProblem::Read)?;
         let info = read_info(&self.dir, file)?;
         let sha = sha256_hex(&bytes);
         if sha != info.sha256 {
-            return Err(format!("checksum {sha} differs from its sidecar's {}; regenerate it", info.sha256));
+            return Err(ShardProblem::Checksum { file: sha, sidecar: info.sha256 });
         }
-        let reader = ShardReader::from_bytes(path, bytes).map_err(|e| e.to_string())?;
+        let reader = ShardReader::from_bytes(path, bytes)?;
         if info.first_id != first {
-            return Err(format!("its sidecar's first id is {}, the manifest's {first}", info.first_id));
+            return Err(ShardProblem::FirstId { sidecar: info.first_id, manifest: first });
         }
         if info.range != range {
-            return Err(format!("its sidecar's range is {} ids, the manifest's {range}", info.range));
+            return Err(ShardProblem::Range { sidecar: info.range, manifest: range });
         }
         if reader.len() as u64 != info.stored {
-            return Err(format!(
-                "it holds {} samples, its sidecar says {} are stored",
-                reader.len(),
-                info.stored
-            ));
+            return Err(ShardProblem::Stored { held: reader.len() as u64, sidecar: info.stored });
         }
         let (h, w) = reader.resolution();
         let (mh, mw) = (self.manifest.height as usize, self.manifest.width as usize);
         if (h, w) != (mh, mw) {
-            return Err(format!("its frames are {h}x{w} (H x W), the manifest says {mh}x{mw}"));
+            return Err(ShardProblem::Resolution { frames: [h, w], manifest: [mh, mw] });
         }
         let missing: std::collections::BTreeSet<u64> = info.missing.iter().map(|(id, _)| *id).collect();
         let expected: Vec<u64> = (first..first + range).filter(|id| !missing.contains(id)).collect();
         let ids: Vec<u64> = reader.metas().iter().map(|m| m.id).collect();
         if ids != expected {
-            return Err("its sample ids are not the ids of its range".into());
+            return Err(ShardProblem::Ids);
         }
         for meta in reader.metas() {
             let seed = draw_seed(self.manifest.seed, meta.id, meta.attempt);
             if meta.seed != seed {
-                return Err(format!(
-                    "sample {} was drawn with seed {}, but the manifest's seed {} gives {seed}: the seed was changed, or the shard is from another data set",
-                    meta.id, meta.seed, self.manifest.seed
-                ));
+                return Err(ShardProblem::Seed {
+                    id: meta.id,
+                    drawn: meta.seed,
+                    manifest_seed: self.manifest.seed,
+                    expected: seed,
+                });
             }
         }
         Ok(())
     }
 }
 
+/// What is wrong with one shard of a data set ([`Dataset::verify`] lists
+/// these by file).
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ShardProblem {
+    /// The shard file cannot be read.
+    #[error("cannot read: {0}")]
+    Read(#[source] std::io::Error),
+    /// Its sidecar is missing or bad.
+    #[error(transparent)]
+    Sidecar(#[from] SidecarError),
+    /// Its checksum is not its sidecar's.
+    #[error("checksum {file} differs from its sidecar's {sidecar}; regenerate it")]
+    Checksum {
+        /// The file's SHA-256, hex.
+        file: String,
+        /// The sidecar's.
+        sidecar: String,
+    },
+    /// It does not read as a shard.
+    #[error(transparent)]
+    Unreadable(#[from] ShardError),
+    /// Its sidecar's first id is not the manifest's.
+    #[error("its sidecar's first id is {sidecar}, the manifest's {manifest}")]
+    FirstId {
+        /// The sidecar's.
+        sidecar: u64,
+        /// The manifest's.
+        manifest: u64,
+    },
+    /// Its sidecar's id range is not the manifest's.
+    #[error("its sidecar's range is {sidecar} ids, the manifest's {manifest}")]
+    Range {
+        /// The sidecar's.
+        sidecar: u64,
+        /// The manifest's.
+        manifest: u64,
+    },
+    /// It holds another number of samples than its sidecar says.
+    #[error("it holds {held} samples, its sidecar says {sidecar} are stored")]
+    Stored {
+        /// Samples in the file.
+        held: u64,
+        /// The sidecar's count.
+        sidecar: u64,
+    },
+    /// Its frames are not at the manifest's resolution.
+    #[error("its frames are {}x{} (H x W), the manifest says {}x{}", frames[0], frames[1], manifest[0], manifest[1])]
+    Resolution {
+        /// The frames' rows and columns.
+        frames: [usize; 2],
+        /// The manifest's.
+        manifest: [usize; 2],
+    },
+    /// Its sample ids are not those of its range.
+    #[error("its sample ids are not the ids of its range")]
+    Ids,
+    /// A sample was drawn with another seed than the manifest's gives.
+    #[error(
+        "sample {id} was drawn with seed {drawn}, but the manifest's seed {manifest_seed} gives {expected}: the seed was changed, or the shard is from another data set"
+    )]
+    Seed {
+        /// The sample id.
+        id: u64,
+        /// The seed it records.
+        drawn: u64,
+        /// The manifest's seed.
+        manifest_seed: u64,
+        /// The seed that gives for this sample.
+        expected: u64,
+    },
+}
+
+/// Why a shard's sidecar (`<shard>.json`) cannot be used.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum SidecarError {
+    /// It cannot be read.
+    #[error("no sidecar: {0}")]
+    Missing(#[source] std::io::Error),
+    /// It is not a sidecar.
+    #[error("bad sidecar: {0}")]
+    Bad(#[source] serde_json::Error),
+}
+
 /// Reads a shard's sidecar.
-pub(crate) fn read_info(dir: &Path, file: &str) -> Result<ShardInfo, String> {
-    let text =
-        std::fs::read_to_string(dir.join(format!("{file}.json"))).map_err(|e| format!("no sidecar: {e}"))?;
-    serde_json::from_str(&text).map_err(|e| format!("bad sidecar: {e}"))
+pub(crate) fn read_info(dir: &Path, file: &str) -> Result<ShardInfo, SidecarError> {
+    let text = std::fs::read_to_string(dir.join(format!("{file}.json"))).map_err(SidecarError::Missing)?;
+    serde_json::from_str(&text).map_err(SidecarError::Bad)
 }

@@ -1,18 +1,18 @@
 //! Data generation as a scene script step: `Generate("config.ron")`.
 
-use super::{GenerateConfig, GenerateOptions, ShardSelection, generate};
+use super::{ConfigError, DatasetError, GenerateConfig, GenerateOptions, ShardSelection, generate};
 use crate::export::ExportSettings;
-use crate::kitchen::ActiveScene;
 use crate::render::RendererChoice;
 use crate::schedule::{MandolineStep, MandolineSystems};
-pub use crate::script::{GenerateFinished, Generator, RequestGenerate};
+pub use crate::script::{GenerateFailure, GenerateFinished, Generator, RequestGenerate};
+use crate::stage::ActiveScene;
 use bevy_app::prelude::*;
 use bevy_ecs::prelude::*;
 
 /// Runs the script's [`RequestGenerate`]s: a whole data set, written under
 /// the output folder as `<out>/<config name>/`. Not in
 /// [`crate::plugin::MandolinePlugins`]: the host adds it
-/// ([`crate::run::SceneRun`] does), and a `Generate` step in an app without
+/// ([`crate::driver::scene_run`] does), and a `Generate` step in an app without
 /// it fails, naming it.
 #[derive(Default)]
 pub struct DatasetPlugin;
@@ -24,6 +24,18 @@ impl Plugin for DatasetPlugin {
     }
 }
 
+/// Why a script's generation failed (sent as [`GenerateFinished::result`]).
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum GenerateStepError {
+    /// The config could not be read or is invalid.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// The generation itself failed.
+    #[error(transparent)]
+    Generate(#[from] DatasetError),
+}
+
 fn run_generations(
     mut requests: MessageReader<RequestGenerate>,
     mut finished: MessageWriter<GenerateFinished>,
@@ -33,7 +45,7 @@ fn run_generations(
     for req in requests.read() {
         let base = scene.0.path.parent().map(|p| p.to_path_buf()).unwrap_or_default();
         let path = base.join(&req.config);
-        let result = GenerateConfig::load(&path).map_err(|e| e.to_string()).and_then(|(cfg, text)| {
+        let result = GenerateConfig::load(&path).map_err(GenerateStepError::from).and_then(|(cfg, text)| {
             let opts = GenerateOptions {
                 out_dir: out.out_dir.join(&cfg.name),
                 jobs: std::thread::available_parallelism().map_or(1, |n| n.get()),
@@ -42,7 +54,7 @@ fn run_generations(
                 preview_samples: 8,
             };
             tracing::info!(config = %path.display(), out = %opts.out_dir.display(), samples = cfg.samples, "generating");
-            generate(&cfg, &text, &opts, &|_| {}).map_err(|e| e.to_string()).map(|r| {
+            generate(&cfg, &text, &opts, &|_| {}).map_err(GenerateStepError::from).map(|r| {
                 format!(
                     "{} samples into {} ({} rejected draws, {:.1} samples/s)",
                     r.accepted,
@@ -56,6 +68,7 @@ fn run_generations(
             Ok(summary) => tracing::info!("generated {summary}"),
             Err(e) => tracing::error!("generation failed: {e}"),
         }
+        let result = result.map_err(|e| std::sync::Arc::new(e) as GenerateFailure);
         finished.write(GenerateFinished { step: req.step, result });
     }
 }

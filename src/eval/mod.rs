@@ -288,7 +288,7 @@ pub struct PredictEval {
     /// Distractors that missed every piece (judged as the initial state).
     pub distractors_missed: usize,
     /// Distractors left out, by reason.
-    pub distractors_left_out: BTreeMap<String, usize>,
+    pub distractors_left_out: BTreeMap<crate::dataset::LeftOut, usize>,
     /// Samples with no usable distractor (not judged).
     pub samples_without_distractors: usize,
     /// Largest mean absolute difference between a replayed true cut and
@@ -478,7 +478,7 @@ pub fn eval_predict(
                     pairs.pre_state(k).to_vec()
                 }
                 Counterfactual::Infeasible(kind, _) => {
-                    *report.distractors_left_out.entry(kind.to_string()).or_default() += 1;
+                    *report.distractors_left_out.entry(*kind).or_default() += 1;
                     continue;
                 }
             };

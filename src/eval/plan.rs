@@ -300,7 +300,7 @@ impl SimLoss<'_> {
 
     /// Each candidate's loss.
     pub fn losses(&mut self, c: &[Candidate]) -> Result<Vec<f32>, String> {
-        let ranges = self.cfg.manipulation_ranges;
+        let ranges = self.cfg.world.manipulation_ranges;
         let cuts: Vec<Manipulation> = c.iter().map(|m| to_raw(&ranges, m)).collect();
         let outcomes = self.outcomes(&cuts)?;
         Ok(outcomes
@@ -340,24 +340,36 @@ pub fn predict_one(
     })
 }
 
-/// Plans one cut from state `current` towards `goal` (flat states at the
-/// network's size): the plan, normalised. `fixed_at` holds the values of
-/// `opts.fix_true`'s parameters. With a `checker` (the pieces as they lie),
-/// only cuts the knife can make are plans ([`Plan::feasible`] says whether
-/// one was found).
-#[allow(clippy::too_many_arguments)]
+/// What one cut is planned for: from state `current` towards `goal` (flat
+/// states at the network's `size`), `fixed_at` holding the values of
+/// `opts.fix_true`'s parameters, and with a `checker` (the pieces as they
+/// lie) only cuts the knife can make as plans.
+#[derive(Clone, Copy)]
+pub struct PlanProblem<'a> {
+    /// The state now.
+    pub current: &'a [f32],
+    /// The goal state.
+    pub goal: &'a [f32],
+    /// The states' rows and columns.
+    pub size: [usize; 2],
+    /// The pieces as they lie, to judge candidates (none: all are feasible).
+    pub checker: Option<&'a CutChecker>,
+    /// Values of the fixed parameters, normalised.
+    pub fixed_at: &'a Candidate,
+}
+
+/// Plans one cut for `problem` with `opts.planner` (through `model`, or
+/// `sim` for sim-cem): the plan, normalised ([`Plan::feasible`] says
+/// whether a feasible one was found).
 pub fn plan_cut(
     model: Option<&Network>,
-    current: &[f32],
-    goal: &[f32],
-    size: [usize; 2],
+    problem: &PlanProblem<'_>,
     sim: Option<&mut SimLossFn<'_>>,
-    checker: Option<&CutChecker>,
-    fixed_at: &Candidate,
     opts: &PlanOptions,
     seed: u64,
     device: &Device,
 ) -> Result<Plan, EvalError> {
+    let PlanProblem { current, goal, size, checker, fixed_at } = *problem;
     let mut fixed: Fixed = [None; MANIPULATION_DIM];
     for &i in &opts.fix_true {
         if i < MANIPULATION_DIM {
@@ -446,7 +458,7 @@ pub fn eval_plan(
         samples: pairs.len(),
         ..Default::default()
     };
-    let ranges = gen_cfg.manipulation_ranges;
+    let ranges = gen_cfg.world.manipulation_ranges;
     for (k, s) in samples.iter().enumerate() {
         let truth = Manipulation::from_array(s.meta.cut.unwrap_or(s.manipulation.map(f64::from)));
         let seed = crate::dataset::splitmix(opts.seed ^ s.meta.id);
@@ -498,18 +510,14 @@ pub fn eval_plan(
                 None
             };
             let mut sim_loss = |c: &[Candidate]| sim.losses(c);
-            let plan = plan_cut(
-                model,
-                &current,
-                &goal,
-                [h, w],
-                Some(&mut sim_loss),
-                checker.as_ref(),
-                &fixed_at,
-                opts,
-                seed ^ step as u64,
-                device,
-            );
+            let problem = PlanProblem {
+                current: &current,
+                goal: &goal,
+                size: [h, w],
+                checker: checker.as_ref(),
+                fixed_at: &fixed_at,
+            };
+            let plan = plan_cut(model, &problem, Some(&mut sim_loss), opts, seed ^ step as u64, device);
             let plan = plan?;
             report.infeasible_candidates += plan.infeasible;
             report.no_feasible_plan += usize::from(!plan.feasible);

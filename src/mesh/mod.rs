@@ -10,7 +10,9 @@ mod shapes;
 mod split;
 
 pub use shapes::{Shape, ShapeError, Tessellation};
-pub use split::{MIN_EDGE, Plane, Side, SplitError, SplitOptions, SplitResult, split, split_into_pieces};
+pub use split::{
+    MIN_EDGE, Plane, Side, SplitError, SplitKind, SplitOptions, SplitResult, split, split_into_pieces,
+};
 
 use glam::DVec3;
 use std::collections::HashMap;

@@ -148,15 +148,32 @@ pub enum SplitError {
     BadPlane(DVec3),
 }
 
+crate::kind::kinds! {
+    /// The kind of a [`SplitError`], for counting refusals
+    /// ([`crate::cut::CutStats::refused`]).
+    pub enum SplitKind {
+        /// [`SplitError::TooThin`].
+        TooThin => "too thin",
+        /// [`SplitError::TooSmall`].
+        TooSmall => "too small",
+        /// [`SplitError::Capping`].
+        Capping => "capping",
+        /// [`SplitError::OpenInput`].
+        OpenInput => "open input",
+        /// [`SplitError::BadPlane`].
+        BadPlane => "bad plane",
+    }
+}
+
 impl SplitError {
     /// A stable name for counting refusals ([`crate::cut::CutStats::refused`]).
-    pub fn kind(&self) -> &'static str {
+    pub fn kind(&self) -> SplitKind {
         match self {
-            Self::TooThin { .. } => "too thin",
-            Self::TooSmall { .. } => "too small",
-            Self::Capping(_) => "capping",
-            Self::OpenInput(_) => "open input",
-            Self::BadPlane(_) => "bad plane",
+            Self::TooThin { .. } => SplitKind::TooThin,
+            Self::TooSmall { .. } => SplitKind::TooSmall,
+            Self::Capping(_) => SplitKind::Capping,
+            Self::OpenInput(_) => SplitKind::OpenInput,
+            Self::BadPlane(_) => SplitKind::BadPlane,
         }
     }
 }

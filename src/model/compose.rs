@@ -24,8 +24,8 @@
 //! ablation table); the weights' layout follows the switches.
 
 use super::{DepthRange, MANIPULATION_DIM, ModelError, STATE_CHANNELS, kaiming};
+use crate::camera::CameraModel;
 use crate::manipulation::Ranges;
-use crate::render::CameraModel;
 use crate::scene::{CameraSpec, Kitchen};
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::{Conv2d, Conv2dConfig};

@@ -212,9 +212,9 @@ impl GpuRenderer {
     }
 }
 
-impl Renderer for GpuRenderer {
-    fn render(&mut self, camera: &CameraModel, scene: &RenderScene) -> Result<Frame, RenderError> {
-        let (h, w) = (camera.height, camera.width);
+impl GpuRenderer {
+    /// Refuses a frame size this adapter cannot draw.
+    fn check_resolution(&self, h: u32, w: u32) -> Result<(), RenderError> {
         let max = self.device.limits().max_texture_dimension_2d;
         if h == 0 || w == 0 || h > max || w > max {
             return Err(RenderError::Resolution {
@@ -223,6 +223,12 @@ impl Renderer for GpuRenderer {
                 why: format!("each side must be in 1..={max} on this adapter"),
             });
         }
+        Ok(())
+    }
+
+    /// Writes the frame's uniforms and vertices (growing the vertex buffer
+    /// when needed); returns the number of vertices.
+    fn upload(&mut self, camera: &CameraModel, scene: &RenderScene) -> u32 {
         // Vertices, refilled every frame, drawn in reverse: the scene lists
         // the kitchen first (floor, table, board) and the pieces last, and
         // drawn nearest first the depth test discards most of the kitchen's
@@ -262,8 +268,14 @@ impl Renderer for GpuRenderer {
         if let Some((buf, _)) = &self.vertices {
             self.queue.write_buffer(buf, 0, bytes);
         }
-        self.targets(h, w);
-        let t = self.targets.as_ref().expect("targets exist");
+        vertices.len() as u32
+    }
+
+    /// The frame's commands: one pass drawing `vertex_count` vertices into
+    /// the colour and metric-depth targets, then both copied to their
+    /// readback buffers.
+    fn encode_frame(&self, t: &Targets, vertex_count: u32) -> wgpu::CommandEncoder {
+        let (h, w) = (t.height, t.width);
         let (colour_view, depth_view, z_view) = (
             t.colour.create_view(&Default::default()),
             t.depth.create_view(&Default::default()),
@@ -307,12 +319,13 @@ impl Renderer for GpuRenderer {
                 multiview_mask: None,
             });
             if let Some((buf, _)) = &self.vertices
-                && !vertices.is_empty()
+                && vertex_count > 0
             {
+                let used = u64::from(vertex_count) * std::mem::size_of::<Vertex>() as u64;
                 pass.set_pipeline(&self.pipeline);
                 pass.set_bind_group(0, &self.bind_group, &[]);
-                pass.set_vertex_buffer(0, buf.slice(..bytes.len() as u64));
-                pass.draw(0..vertices.len() as u32, 0..1);
+                pass.set_vertex_buffer(0, buf.slice(..used));
+                pass.draw(0..vertex_count, 0..1);
             }
         }
         for (texture, buffer) in [(&t.colour, &t.colour_readback), (&t.depth, &t.depth_readback)] {
@@ -334,9 +347,13 @@ impl Renderer for GpuRenderer {
                 wgpu::Extent3d { width: w, height: h, depth_or_array_layers: 1 },
             );
         }
-        let _wait = crate::phase!("render wait and readback");
-        self.queue.submit([encoder.finish()]);
+        encoder
+    }
 
+    /// Waits for the submitted frame and copies its readback buffers into
+    /// a [`Frame`] (padded rows cut, alpha dropped).
+    fn read_back(&self, t: &Targets) -> Result<Frame, RenderError> {
+        let (h, w) = (t.height, t.width);
         let (tx, rx) = std::sync::mpsc::channel();
         for buffer in [&t.colour_readback, &t.depth_readback] {
             let tx = tx.clone();
@@ -383,6 +400,23 @@ impl Renderer for GpuRenderer {
             )));
         }
         Ok(frame)
+    }
+}
+
+impl Renderer for GpuRenderer {
+    fn render(&mut self, camera: &CameraModel, scene: &RenderScene) -> Result<Frame, RenderError> {
+        let (h, w) = (camera.height, camera.width);
+        self.check_resolution(h, w)?;
+        let vertex_count = self.upload(camera, scene);
+        self.targets(h, w);
+        let t = self
+            .targets
+            .as_ref()
+            .ok_or_else(|| RenderError::Gpu("the render targets were not made".into()))?;
+        let encoder = self.encode_frame(t, vertex_count);
+        let _wait = crate::phase!("render wait and readback");
+        self.queue.submit([encoder.finish()]);
+        self.read_back(t)
     }
 
     fn describe(&self) -> String {

@@ -8,12 +8,11 @@
 //! sRGB 8-bit colour, and metric z-depth (metres along the optical axis;
 //! 0 where no surface is hit), sampled at pixel centres, back faces culled.
 
-mod camera;
 mod gpu;
 pub mod images;
 mod raycast;
 
-pub use camera::CameraModel;
+pub use crate::camera::CameraModel;
 pub use gpu::GpuRenderer;
 pub use raycast::RayCaster;
 

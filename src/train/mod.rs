@@ -19,8 +19,8 @@ pub use data::{Pairs, epoch_order, frame_to_state, random_contrast, step_batch};
 pub use plot::loss_curve_png;
 
 use crate::dataset::{Dataset, DatasetError, Split};
-use crate::model::{LossWeights, ModelError, Network, PlaneGeometry};
-use burn::optim::{AdamConfig, GradientsParams};
+use crate::model::{LossWeights, ModelError, Network, NetworkConfig, PlaneGeometry};
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::SeedableRng;
@@ -238,48 +238,11 @@ pub fn train(
     let data = Dataset::open(&cfg.data)?;
     let emd_cfg = cfg.network_config(&data)?;
     emd_cfg.validate()?;
-    let [h, w] = emd_cfg.image_size();
-    let depth = emd_cfg.depth();
-    let train_set = Pairs::load(&data, Split::Train, h, w, &depth)?;
-    let val_set = Pairs::load_limited(&data, Split::Validation, h, w, &depth, cfg.validation_samples)?;
-    if train_set.len() < cfg.batch_size {
-        return Err(TrainError::TooFewSamples {
-            split: "train",
-            found: train_set.len(),
-            needed: cfg.batch_size,
-        });
-    }
-    if val_set.is_empty() {
-        return Err(TrainError::TooFewSamples { split: "validation", found: 0, needed: 1 });
-    }
+    let (train_set, val_set) = load_splits(cfg, &data, &emd_cfg)?;
     let out = cfg.out.clone();
     std::fs::create_dir_all(&out).map_err(io_err(&out))?;
-    let weights = cfg.loss_weights.clone();
-
-    let resume = if opts.fresh { None } else { Checkpoint::find_last(&out)? };
-    let (mut model, mut optim, start, mut best) = match resume {
-        Some(ck) => {
-            let (model, optim, info) = ck.load_for_training(&emd_cfg, &device)?;
-            tracing::info!(step = info.step, dir = %ck.dir.display(), "resuming");
-            let best = info.best_step.zip(info.best_validation);
-            (model, optim, info.step, best)
-        }
-        None => {
-            // A fresh start must not leave an older run's checkpoints
-            // looking like this run's.
-            for old in ["best", "last", "last.old"] {
-                let dir = out.join(old);
-                if dir.exists() {
-                    tracing::warn!(dir = %dir.display(), "starting fresh: removing the earlier run's checkpoint");
-                    std::fs::remove_dir_all(&dir).map_err(io_err(&dir))?;
-                }
-            }
-            let model = emd_cfg.init_seeded(&device, cfg.seed)?;
-            (model, AdamConfig::new().init(), 0, None)
-        }
-    };
-    let csv_path = out.join("losses.csv");
-    let mut csv = open_csv(&csv_path, start)?;
+    let (mut model, mut optim, start, mut best) = start_or_resume(cfg, &out, &emd_cfg, &device, opts.fresh)?;
+    let mut log = LossLog::open(out.join("losses.csv"), start)?;
     std::fs::write(out.join("train.ron"), config_text).map_err(io_err(&out.join("train.ron")))?;
 
     on_event(&TrainEvent::Started {
@@ -293,77 +256,47 @@ pub fn train(
     let mut step = start;
     let mut times = Vec::new();
     let mut stopped = format!("reached max_steps = {}", cfg.max_steps);
-    let save_last =
-        |model: &Network, optim: &burn::optim::ModuleOptimizer, step, best: Option<(u64, LossValues)>| {
-            Checkpoint::save(
-                &out.join("last"),
-                model,
-                Some(optim),
-                &emd_cfg,
-                &CheckpointInfo::new(cfg, config_text, step, best),
-            )
-        };
+    let save = |dir: &str, model: &Network, optim: Option<&ModuleOptimizer>, step, best| {
+        let info = CheckpointInfo::new(cfg, config_text, step, best);
+        Checkpoint::save(&out.join(dir), model, optim, &emd_cfg, &info)
+    };
     while step < cfg.max_steps {
         if deadline.is_some_and(|d| Instant::now() >= d) {
             stopped = format!("reached max_minutes = {}", cfg.max_minutes.unwrap_or_default());
             break;
         }
         let ts = Instant::now();
-        let (epoch, idx) = step_batch(train_set.len(), cfg.batch_size, cfg.seed, step);
-        let mut rng = ChaCha8Rng::seed_from_u64(crate::dataset::splitmix(cfg.seed ^ 0xa06 ^ (step << 8)));
-        let contrast = ((cfg.contrast.0 as f32, cfg.contrast.1 as f32), &mut rng);
-        let (s0, s1, m) = train_set.batch(&idx, Some(contrast), &device);
-        let l = model.losses(s0, s1, m, &weights);
-        let grads = GradientsParams::from_grads(l.total.backward(), &model);
-        model = optim.step(cfg.lr_schedule.rate(cfg.learning_rate, step, cfg.max_steps), model, grads);
-        let v = LossValues {
-            loss_s: scalar(l.loss_s),
-            loss_c: scalar(l.loss_c),
-            loss_r: scalar(l.loss_r),
-            total: scalar(l.total),
-        };
+        let (next, epoch, v) = optimise_step(cfg, &train_set, model, &mut optim, step, &device);
+        model = next;
         step += 1;
         if !v.total.is_finite() {
             return Err(TrainError::NonFinite { step, value: v.total });
         }
         let secs = ts.elapsed().as_secs_f64();
         times.push(secs);
-        writeln!(csv, "{step},{epoch},train,{},{},{},{},{secs:.4}", v.loss_s, v.loss_c, v.loss_r, v.total)
-            .map_err(io_err(&csv_path))?;
+        log.row(step, epoch, "train", &v, secs)?;
         on_event(&TrainEvent::Step { step, losses: v, seconds: secs });
-        let last = step == cfg.max_steps;
-        if step.is_multiple_of(cfg.validate_every) || last {
-            let vl = evaluate_losses(&model, &val_set, cfg.batch_size, &weights, &device);
+        if step.is_multiple_of(cfg.validate_every) || step == cfg.max_steps {
+            let vl = evaluate_losses(&model, &val_set, cfg.batch_size, &cfg.loss_weights, &device);
             let is_best = best.is_none_or(|(_, b): (u64, LossValues)| vl.loss_s < b.loss_s);
-            writeln!(
-                csv,
-                "{step},{epoch},validation,{},{},{},{},0",
-                vl.loss_s, vl.loss_c, vl.loss_r, vl.total
-            )
-            .map_err(io_err(&csv_path))?;
-            csv.flush().map_err(io_err(&csv_path))?;
+            log.row(step, epoch, "validation", &vl, 0.0)?;
+            log.flush()?;
             if is_best {
                 best = Some((step, vl));
-                Checkpoint::save(
-                    &out.join("best"),
-                    &model,
-                    None,
-                    &emd_cfg,
-                    &CheckpointInfo::new(cfg, config_text, step, best),
-                )?;
+                save("best", &model, None, step, best)?;
             }
             on_event(&TrainEvent::Validated { step, losses: vl, best: is_best });
-            save_last(&model, &optim, step, best)?;
-            loss_curve_png(&csv_path, &out.join("loss_curve.png"), &cfg.name)?;
+            save("last", &model, Some(&optim), step, best)?;
+            loss_curve_png(&log.path, &out.join("loss_curve.png"), &cfg.name)?;
         }
     }
-    csv.flush().map_err(io_err(&csv_path))?;
+    log.flush()?;
     if step > start && !step.is_multiple_of(cfg.validate_every) && step != cfg.max_steps {
         // Stopped by the time budget between validations: keep the progress.
-        save_last(&model, &optim, step, best)?;
+        save("last", &model, Some(&optim), step, best)?;
     }
     if step > start {
-        loss_curve_png(&csv_path, &out.join("loss_curve.png"), &cfg.name)?;
+        loss_curve_png(&log.path, &out.join("loss_curve.png"), &cfg.name)?;
     }
     times.sort_by(f64::total_cmp);
     Ok(TrainReport {
@@ -378,14 +311,129 @@ pub fn train(
     })
 }
 
+/// The train and validation pairs at the network's size, refused when
+/// there are too few to train on.
+fn load_splits(
+    cfg: &TrainConfig,
+    data: &Dataset,
+    emd_cfg: &NetworkConfig,
+) -> Result<(Pairs, Pairs), TrainError> {
+    let [h, w] = emd_cfg.image_size();
+    let depth = emd_cfg.depth();
+    let train_set = Pairs::load(data, Split::Train, h, w, &depth)?;
+    let val_set = Pairs::load_limited(data, Split::Validation, h, w, &depth, cfg.validation_samples)?;
+    if train_set.len() < cfg.batch_size {
+        return Err(TrainError::TooFewSamples {
+            split: "train",
+            found: train_set.len(),
+            needed: cfg.batch_size,
+        });
+    }
+    if val_set.is_empty() {
+        return Err(TrainError::TooFewSamples { split: "validation", found: 0, needed: 1 });
+    }
+    Ok((train_set, val_set))
+}
+
+/// Where a run starts: the network, its optimiser, the step and the best
+/// validation so far (its step and losses).
+type Start = (Network, ModuleOptimizer, u64, Option<(u64, LossValues)>);
+
+/// The network, its optimiser, the step to start from and the best
+/// validation so far: from `out/last` when it holds a checkpoint (unless
+/// `fresh`), else seeded weights, the earlier run's checkpoints removed.
+fn start_or_resume(
+    cfg: &TrainConfig,
+    out: &Path,
+    emd_cfg: &NetworkConfig,
+    device: &Device,
+    fresh: bool,
+) -> Result<Start, TrainError> {
+    if let Some(ck) = if fresh { None } else { Checkpoint::find_last(out)? } {
+        let (model, optim, info) = ck.load_for_training(emd_cfg, device)?;
+        tracing::info!(step = info.step, dir = %ck.dir.display(), "resuming");
+        let best = info.best_step.zip(info.best_validation);
+        return Ok((model, optim, info.step, best));
+    }
+    // A fresh start must not leave an older run's checkpoints looking like
+    // this run's.
+    for old in ["best", "last", "last.old"] {
+        let dir = out.join(old);
+        if dir.exists() {
+            tracing::warn!(dir = %dir.display(), "starting fresh: removing the earlier run's checkpoint");
+            std::fs::remove_dir_all(&dir).map_err(io_err(&dir))?;
+        }
+    }
+    let model = emd_cfg.init_seeded(device, cfg.seed)?;
+    Ok((model, AdamConfig::new().init(), 0, None))
+}
+
+/// One optimisation step from `step`: its seeded batch and augmentation,
+/// the losses, one Adam update at the scheduled rate. Returns the updated
+/// network, the batch's epoch and the losses before the update.
+fn optimise_step(
+    cfg: &TrainConfig,
+    train_set: &Pairs,
+    model: Network,
+    optim: &mut ModuleOptimizer,
+    step: u64,
+    device: &Device,
+) -> (Network, u64, LossValues) {
+    let (epoch, idx) = step_batch(train_set.len(), cfg.batch_size, cfg.seed, step);
+    let mut rng = ChaCha8Rng::seed_from_u64(crate::dataset::splitmix(cfg.seed ^ 0xa06 ^ (step << 8)));
+    let contrast = ((cfg.contrast.0 as f32, cfg.contrast.1 as f32), &mut rng);
+    let (s0, s1, m) = train_set.batch(&idx, Some(contrast), device);
+    let l = model.losses(s0, s1, m, &cfg.loss_weights);
+    let grads = GradientsParams::from_grads(l.total.backward(), &model);
+    let model = optim.step(cfg.lr_schedule.rate(cfg.learning_rate, step, cfg.max_steps), model, grads);
+    let v = LossValues {
+        loss_s: scalar(l.loss_s),
+        loss_c: scalar(l.loss_c),
+        loss_r: scalar(l.loss_r),
+        total: scalar(l.total),
+    };
+    (model, epoch, v)
+}
+
+/// The loss CSV (`losses.csv`), one row per step and per validation.
+struct LossLog {
+    path: PathBuf,
+    csv: std::io::BufWriter<std::fs::File>,
+}
+
+impl LossLog {
+    /// Opens it for a run starting at `start` (see [`open_csv`]).
+    fn open(path: PathBuf, start: u64) -> Result<Self, TrainError> {
+        let csv = open_csv(&path, start)?;
+        Ok(Self { path, csv })
+    }
+
+    fn row(
+        &mut self,
+        step: u64,
+        epoch: u64,
+        split: &str,
+        v: &LossValues,
+        secs: f64,
+    ) -> Result<(), TrainError> {
+        let time = if split == "train" { format!("{secs:.4}") } else { "0".to_string() };
+        writeln!(self.csv, "{step},{epoch},{split},{},{},{},{},{time}", v.loss_s, v.loss_c, v.loss_r, v.total)
+            .map_err(io_err(&self.path))
+    }
+
+    fn flush(&mut self) -> Result<(), TrainError> {
+        self.csv.flush().map_err(io_err(&self.path))
+    }
+}
+
 /// The compositing network's geometry for data set `data` at `h x w`: the
 /// camera of its generation config and its manipulation ranges.
 pub fn geometry_of(data: &Dataset, h: usize, w: usize) -> Result<PlaneGeometry, TrainError> {
     let gen_cfg =
         crate::dataset::GenerateConfig::parse(&data.manifest.config, data.dir().join("manifest.json"))?;
-    let camera = crate::render::CameraModel::from_spec(&gen_cfg.camera, &gen_cfg.kitchen)
+    let camera = crate::render::CameraModel::from_spec(&gen_cfg.world.camera, &gen_cfg.world.kitchen)
         .with_resolution(h as u32, w as u32);
-    Ok(PlaneGeometry::new(&camera, &gen_cfg.kitchen, &gen_cfg.manipulation_ranges))
+    Ok(PlaneGeometry::new(&camera, &gen_cfg.world.kitchen, &gen_cfg.world.manipulation_ranges))
 }
 
 /// Opens the loss CSV for appending, dropping any rows after `start` (a

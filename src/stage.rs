@@ -1,5 +1,7 @@
-//! The scene in the world: [`ActiveScene`] as a resource and the start-up
-//! system that spawns the ingredients as fragments resting on the board.
+//! The scene set up in the world: [`ActiveScene`] as a resource, the
+//! start-up system that spawns the ingredients as fragments resting on the
+//! board ([`ScenePlugin`]), and the kitchen's fixed items (table and board,
+//! [`kitchen_items`]) that physics, capture and export all place.
 
 use crate::fragment::{Fragment, FragmentIds, Lineage, Material, Pose, Velocity};
 use crate::mesh::{Mesh, Shape};
@@ -50,7 +52,7 @@ pub struct SpawnErrors(pub Vec<String>);
 /// resting on the board surface.
 pub fn spawn_ingredients(mut commands: Commands, scene: Res<ActiveScene>, mut ids: ResMut<FragmentIds>) {
     let scene = &scene.0;
-    let origin = scene.file.kitchen.board_origin();
+    let origin = scene.file.world.kitchen.board_origin();
     let mut errors = Vec::new();
     for (i, ing) in scene.file.ingredients.iter().enumerate() {
         let mesh = match scene.ingredient_mesh(i) {
@@ -89,7 +91,7 @@ pub const TABLE_THICKNESS: f64 = 0.05;
 
 /// The board and table as boxes, with their world poses.
 pub fn kitchen_items(scene: &Scene) -> Vec<(String, Mesh, Pose, Material)> {
-    let k = scene.file.kitchen;
+    let k = scene.file.world.kitchen;
     let mut out = Vec::new();
     let table_t = TABLE_THICKNESS;
     let boxes = [
