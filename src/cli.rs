@@ -64,6 +64,27 @@ struct PlannerArgs {
     /// Iterations at most per backprop restart.
     #[arg(long, default_value_t = 100)]
     iterations: usize,
+    /// Candidates per CEM iteration (cem: 50, sim-cem: 48).
+    #[arg(long)]
+    population: Option<usize>,
+    /// Elites a CEM iteration refits to (cem: 8, sim-cem: 8).
+    #[arg(long)]
+    elites: Option<usize>,
+    /// CEM iterations (cem: 20, sim-cem: 8).
+    #[arg(long)]
+    cem_iterations: Option<usize>,
+    /// How sim-cem compares an outcome with the goal: mse, depth, or
+    /// blur:<sigma px> (both blurred, then mse).
+    #[arg(long, default_value = "mse")]
+    sim_loss: mandoline::eval::plan::SimLossKind,
+    /// Simulations run at once by sim-cem, each thread with its own world
+    /// and renderer [default: the number of cores]; plans do not depend on it.
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// CEM with elitism: each iteration refits to the best of its
+    /// population and the last iteration's elites together.
+    #[arg(long)]
+    keep_elites: bool,
     /// Hold these parameters at the sample's true values, e.g. z,roll,pitch,a,b.
     #[arg(long, value_delimiter = ',')]
     fix: Vec<String>,
@@ -115,6 +136,9 @@ struct EvalPlanArgs {
     /// No progress bar.
     #[arg(long, short)]
     quiet: bool,
+    /// Print where the time went: wall and CPU ms per planned sample, by phase.
+    #[arg(long)]
+    profile: bool,
 }
 
 #[derive(clap::Args, Debug)]
@@ -298,12 +322,15 @@ pub fn main() -> ExitCode {
             eval_predict(&a)
         }
         Some(Command::Plan(a)) => {
+            lavapipe_threads_for(a.planner.jobs);
             init_logging_with("error");
             plan(&a)
         }
         Some(Command::EvalPlan(a)) => {
-            init_logging_with("error");
-            eval_plan(&a)
+            lavapipe_threads_for(a.planner.jobs);
+            let profile = a.profile.then(mandoline::profile::PhaseProfile::default);
+            init_logging_profiled("error", profile.clone());
+            eval_plan(&a, profile.as_ref())
         }
         Some(Command::Run(a)) => {
             init_logging(a.quiet);
@@ -953,6 +980,15 @@ fn planning(
     };
     opts.irprop.restarts = a.restarts;
     opts.irprop.max_iterations = a.iterations;
+    let cem =
+        if a.planner == mandoline::eval::PlannerKind::SimCem { &mut opts.sim_cem } else { &mut opts.cem };
+    cem.population = a.population.unwrap_or(cem.population);
+    cem.elites = a.elites.unwrap_or(cem.elites);
+    cem.iterations = a.cem_iterations.unwrap_or(cem.iterations);
+    cem.keep_elites |= a.keep_elites;
+    opts.jobs = a.jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).max(1);
+    opts.sim_loss = a.sim_loss;
+    cem.validate().map_err(|e| BadInput(e.to_string()))?;
     Ok((loaded.map(|(m, _, _)| m), config, opts))
 }
 
@@ -1095,7 +1131,10 @@ fn plan_from_captures(
     Ok(ExitCode::SUCCESS)
 }
 
-fn eval_plan(args: &EvalPlanArgs) -> anyhow::Result<ExitCode> {
+fn eval_plan(
+    args: &EvalPlanArgs,
+    profile: Option<&mandoline::profile::PhaseProfile>,
+) -> anyhow::Result<ExitCode> {
     let a = &args.planner;
     let device = a.common.device.device()?.autodiff();
     let data = Dataset::open(a.common.data()?)?;
@@ -1164,6 +1203,11 @@ fn eval_plan(args: &EvalPlanArgs) -> anyhow::Result<ExitCode> {
     println!("time per plan: median {:.2} s, p95 {:.2} s", r.plan_seconds.median, r.plan_seconds.p95);
     if let Some(p) = &args.json {
         write_json(p, &r)?;
+    }
+    if let Some(profile) = profile {
+        println!("\nwhere the time went, ms per planned sample ({} planned):", r.per_sample.len());
+        let cpu = mandoline::profile::process_cpu_time();
+        print!("{}", mandoline::profile::table(&profile.totals(), r.per_sample.len() as u64, cpu));
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -206,11 +206,13 @@ fn plan(
     };
     let t = std::time::Instant::now();
     let mut sim = |c: &[crate::planner::Candidate]| -> Result<Vec<f32>, String> {
-        c.iter()
-            .map(|m| {
-                let cut = ranges.denormalize(m.map(f64::from));
-                Ok(match replays.outcome(cut, spec.settle_seconds).map_err(|e| e.to_string())? {
-                    Some((_, f, _)) => mse(&state(&f)?, &s1) as f32,
+        let cuts: Vec<Manipulation> = c.iter().map(|m| ranges.denormalize(m.map(f64::from))).collect();
+        let outcomes = replays.outcomes(&cuts, spec.settle_seconds).map_err(|e| e.to_string())?;
+        outcomes
+            .iter()
+            .map(|o| {
+                Ok(match o {
+                    Some((_, f, _)) => mse(&state(f)?, &s1) as f32,
                     None => mse(&s0, &s1) as f32,
                 })
             })

@@ -48,6 +48,14 @@ pub struct SceneRun {
     /// What plans the cuts of the script's PlanCut steps (none: such a
     /// step fails, naming what to add).
     plan_cuts: Option<Box<dyn PlanCutDriver>>,
+    /// The renderer kind captures use (second worlds' renderers are made
+    /// the same, so that their frames are the same).
+    choice: RendererChoice,
+    /// Second worlds simulated at once.
+    jobs: usize,
+    /// Renderers of the further threads of second worlds, kept between
+    /// PlanCut steps.
+    helpers: Vec<Option<Box<dyn Renderer>>>,
 }
 
 /// Plans, makes and reports the cut of a [`Step::PlanCut`] in a live run
@@ -73,6 +81,8 @@ pub struct SceneRunBuilder {
     scene: Scene,
     out_dir: PathBuf,
     renderer: Option<Box<dyn Renderer>>,
+    choice: RendererChoice,
+    jobs: usize,
     setup: Vec<AppSetup>,
     plan_cuts: Option<Box<dyn PlanCutDriver>>,
 }
@@ -88,7 +98,16 @@ impl SceneRunBuilder {
         if captures || choice == RendererChoice::Gpu {
             self.renderer = Some(create_renderer(choice, Lighting::default())?);
         }
+        self.choice = choice;
         Ok(self)
+    }
+
+    /// How many second worlds a PlanCut driver may simulate at once
+    /// ([`SecondWorlds::outcomes`]; default: one per core). Each thread has
+    /// its own world and renderer; the outcomes do not depend on it.
+    pub fn jobs(mut self, jobs: usize) -> Self {
+        self.jobs = jobs.max(1);
+        self
     }
 
     /// Adds plugins to the world, after the [`MandolinePlugins`] group.
@@ -254,11 +273,19 @@ impl SceneRun {
 
     /// A world for `scene` (exports go to `out_dir`) to put together.
     pub fn builder(scene: Scene, out_dir: impl Into<PathBuf>) -> SceneRunBuilder {
-        SceneRunBuilder { scene, out_dir: out_dir.into(), renderer: None, setup: Vec::new(), plan_cuts: None }
+        SceneRunBuilder {
+            scene,
+            out_dir: out_dir.into(),
+            renderer: None,
+            choice: RendererChoice::Auto,
+            jobs: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            setup: Vec::new(),
+            plan_cuts: None,
+        }
     }
 
     fn build(parts: SceneRunBuilder) -> Self {
-        let SceneRunBuilder { scene, out_dir, renderer, setup, plan_cuts } = parts;
+        let SceneRunBuilder { scene, out_dir, renderer, choice, jobs, setup, plan_cuts } = parts;
         let f = &scene.file;
         let script_cuts = f.script.iter().filter(|s| matches!(s, Step::Cut(_))).count() as u32;
         let stroke = stroke_seconds(f);
@@ -286,6 +313,9 @@ impl SceneRun {
             plan_reports: Vec::new(),
             scriptless,
             plan_cuts,
+            choice,
+            jobs,
+            helpers: Vec::new(),
         }
     }
 
@@ -326,11 +356,15 @@ impl SceneRun {
             step,
             plans: self.plans.clone(),
             renderer: self.app.world_mut().remove_resource::<ActiveRenderer>().map(|r| r.0),
+            helpers: std::mem::take(&mut self.helpers),
+            choice: self.choice,
+            jobs: self.jobs,
         };
         let result = f(&mut worlds);
         if let Some(r) = worlds.renderer {
             self.app.insert_resource(ActiveRenderer(r));
         }
+        self.helpers = worlds.helpers;
         result
     }
 
@@ -643,6 +677,12 @@ pub enum SecondWorldError {
     /// The knife cannot make the cut (other than missing every piece).
     #[error("the cut cannot be made: {0}")]
     Cut(#[source] Infeasible),
+    /// A further thread's renderer could not be made.
+    #[error("a renderer for a second world: {0}")]
+    Render(#[source] RenderError),
+    /// A thread simulating second worlds panicked.
+    #[error("a thread simulating second worlds panicked")]
+    Thread,
 }
 
 /// Second worlds ([`SceneRun::second_worlds`]): the scene replayed up to a
@@ -653,24 +693,88 @@ pub struct SecondWorlds {
     step: usize,
     plans: Vec<Manipulation>,
     renderer: Option<Box<dyn Renderer>>,
+    helpers: Vec<Option<Box<dyn Renderer>>>,
+    choice: RendererChoice,
+    jobs: usize,
 }
 
 impl SecondWorlds {
     /// The replayed start, what `cut` leaves (after settling) and the piece
     /// volumes; `None` if the cut misses every piece.
     pub fn outcome(&mut self, cut: Manipulation, settle: f64) -> Result<ReplayOutcome, SecondWorldError> {
-        let mut scene = self.scene.clone();
-        scene.file.script = self.scene.file.script[..self.step]
+        replay_outcome(&self.scene, self.step, &self.plans, cut, settle, &mut self.renderer)
+    }
+
+    /// [`SecondWorlds::outcome`] of each of `cuts`, on up to the run's
+    /// `jobs` threads (the cuts dealt out in turn, each thread with its own
+    /// world and renderer); each outcome is the same whichever thread made it.
+    pub fn outcomes(
+        &mut self,
+        cuts: &[Manipulation],
+        settle: f64,
+    ) -> Result<Vec<ReplayOutcome>, SecondWorldError> {
+        let threads = self.jobs.min(cuts.len());
+        if threads <= 1 {
+            return cuts.iter().map(|c| self.outcome(*c, settle)).collect();
+        }
+        while self.helpers.len() < threads - 1 {
+            let r = create_renderer(self.choice, Lighting::default()).map_err(SecondWorldError::Render)?;
+            self.helpers.push(Some(r));
+        }
+        let (scene, step, plans) = (&self.scene, self.step, &self.plans[..]);
+        let mut renderers: Vec<&mut Option<Box<dyn Renderer>>> =
+            std::iter::once(&mut self.renderer).chain(self.helpers.iter_mut()).take(threads).collect();
+        let mut slots: Vec<Option<Result<ReplayOutcome, SecondWorldError>>> =
+            (0..cuts.len()).map(|_| None).collect();
+        std::thread::scope(|s| {
+            let handles: Vec<_> = renderers
+                .iter_mut()
+                .enumerate()
+                .map(|(t, renderer)| {
+                    s.spawn(move || {
+                        (t..cuts.len())
+                            .step_by(threads)
+                            .map(|k| (k, replay_outcome(scene, step, plans, cuts[k], settle, renderer)))
+                            .collect::<Vec<_>>()
+                    })
+                })
+                .collect();
+            // A thread that panicked leaves its slots empty: reported below.
+            for done in handles.into_iter().filter_map(|h| h.join().ok()) {
+                for (k, r) in done {
+                    slots[k] = Some(r);
+                }
+            }
+        });
+        slots.into_iter().map(|s| s.unwrap_or(Err(SecondWorldError::Thread))).collect()
+    }
+}
+
+/// One second world: `scene` replayed up to script step `step` (earlier
+/// PlanCuts making `plans`), then `cut`, settled for `settle` seconds;
+/// `renderer` is lent to it.
+fn replay_outcome(
+    scene: &Scene,
+    step: usize,
+    plans: &[Manipulation],
+    cut: Manipulation,
+    settle: f64,
+    renderer: &mut Option<Box<dyn Renderer>>,
+) -> Result<ReplayOutcome, SecondWorldError> {
+    {
+        let full = scene;
+        let mut scene = full.clone();
+        scene.file.script = full.file.script[..step]
             .iter()
             .filter(|s| !matches!(s, Step::Capture(_) | Step::Export(_)))
             .cloned()
             .collect();
         let mut parts = SceneRun::builder(scene, std::env::temp_dir());
-        parts.renderer = self.renderer.take();
+        parts.renderer = renderer.take();
         let mut run = parts.build();
         run.replay = true;
         run.app.insert_resource(PlanDriver);
-        run.plans = self.plans.clone();
+        run.plans = plans.to_vec();
         run.app.insert_resource(CaptureSettings { write_files: false, keep_frames: true });
         let result = (|| {
             run.run(|_, _| {}).map_err(SecondWorldError::Run)?;
@@ -684,7 +788,7 @@ impl SecondWorlds {
             let volumes = run.fragments_on_board().iter().map(|(_, v, _)| *v).collect();
             Ok(Some((start, end, volumes)))
         })();
-        self.renderer = run.app.world_mut().remove_resource::<ActiveRenderer>().map(|r| r.0);
+        *renderer = run.app.world_mut().remove_resource::<ActiveRenderer>().map(|r| r.0);
         result
     }
 }

@@ -175,6 +175,36 @@ fn generated(samples: u64) -> (tempfile::TempDir, mandoline::dataset::Dataset) {
 }
 
 #[test]
+fn sim_cem_plans_the_same_whatever_its_thread_count() {
+    use burn::prelude::*;
+    use mandoline::dataset::Split;
+    use mandoline::eval::{PlanOptions, PlannerKind, eval_plan};
+    use mandoline::model::{EmdConfig, NetworkConfig};
+    let (_dir, data) = generated(8);
+    let net = NetworkConfig::Paper(EmdConfig::new().with_height(64).with_width(128));
+    let mut opts = PlanOptions {
+        planner: PlannerKind::SimCem,
+        split: Split::Train,
+        limit: Some(1),
+        ..Default::default()
+    };
+    opts.sim_cem.population = 7;
+    opts.sim_cem.elites = 3;
+    opts.sim_cem.iterations = 2;
+    let device = Device::flex().autodiff();
+    let plans: Vec<_> = [1, 3]
+        .map(|jobs| {
+            let opts = PlanOptions { jobs, ..opts.clone() };
+            let r = eval_plan(None, &net, &data, &opts, &device, &mut |_, _| {}).expect("plans");
+            let s = &r.per_sample[0];
+            (s.plan, s.loss.to_bits(), s.evaluations, s.success)
+        })
+        .into();
+    assert_eq!(plans[0], plans[1], "1 thread against 3");
+    assert!(plans[0].2 > 0, "it simulated candidates: {:?}", plans[0]);
+}
+
+#[test]
 fn sim_cem_recovers_a_known_cut_to_within_5_mm() {
     use burn::prelude::*;
     use mandoline::dataset::Split;
@@ -220,7 +250,14 @@ fn sim_cem_recovers_a_known_cut_to_within_5_mm() {
 #[test]
 fn a_plan_cut_step_plans_makes_and_reports_its_cut() {
     let dir = tempfile::tempdir().expect("tmp");
-    let mut run = mandoline::driver::scene_run(common::scene("plan_cucumber"), dir.path());
+    let built = |scene, out: &std::path::Path, jobs| {
+        mandoline::run::SceneRun::builder(scene, out)
+            .plugins(mandoline::dataset::DatasetPlugin)
+            .plan_cuts(mandoline::driver::ModelPlanCuts)
+            .jobs(jobs)
+            .build()
+    };
+    let mut run = built(common::scene("plan_cucumber"), dir.path(), 3);
     let report = run.run(|_, _| {}).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(report.cuts.splits, 2, "the scripted cut and the planned one");
     let plans = run.plan_reports().to_vec();
@@ -246,9 +283,10 @@ fn a_plan_cut_step_plans_makes_and_reports_its_cut() {
     let json: serde_json::Value =
         serde_json::from_slice(&std::fs::read(dir.path().join("plan.json")).expect("read")).expect("json");
     assert_eq!(json["plan"][0].as_f64(), Some(p.plan[0]));
-    // The same scene and seed plan the same cut.
+    // The same scene and seed plan the same cut, whatever the number of
+    // second worlds simulated at once.
     let again = tempfile::tempdir().expect("tmp");
-    let mut rerun = mandoline::driver::scene_run(common::scene("plan_cucumber"), again.path());
+    let mut rerun = built(common::scene("plan_cucumber"), again.path(), 1);
     rerun.run(|_, _| {}).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(rerun.plan_reports()[0].plan, p.plan);
 }

@@ -61,6 +61,74 @@ impl PlannerKind {
     }
 }
 
+/// How sim-cem compares a simulated outcome with the goal (flat
+/// `[4, h, w]` states: RGB, then normalised depth).
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub enum SimLossKind {
+    /// Mean squared error over every channel.
+    #[default]
+    Mse,
+    /// The same after a Gaussian blur of this many pixels (sigma) of both
+    /// states: a piece that lies a little off costs less than one missing.
+    Blur(f32),
+    /// Mean squared error of the depth channel alone.
+    Depth,
+}
+
+impl std::str::FromStr for SimLossKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "mse" => Ok(Self::Mse),
+            "depth" => Ok(Self::Depth),
+            _ => match s.strip_prefix("blur:").map(str::parse::<f32>) {
+                Some(Ok(px)) if px > 0.0 && px <= 16.0 => Ok(Self::Blur(px)),
+                _ => Err(format!("unknown sim loss {s:?}: use mse, depth or blur:<sigma px in (0, 16]>")),
+            },
+        }
+    }
+}
+
+impl SimLossKind {
+    /// The state as this loss sees it.
+    fn view(&self, s: &[f32], h: usize, w: usize) -> Vec<f32> {
+        match *self {
+            Self::Mse => s.to_vec(),
+            Self::Depth => s[3 * h * w..].to_vec(),
+            Self::Blur(sigma) => blur(s, h, w, sigma),
+        }
+    }
+}
+
+/// A separable Gaussian blur of each channel of a flat `[c, h, w]` state
+/// (kernel radius 3 sigma, edges clamped).
+fn blur(s: &[f32], h: usize, w: usize, sigma: f32) -> Vec<f32> {
+    let r = (3.0 * sigma).ceil() as isize;
+    let k: Vec<f32> = (-r..=r).map(|i| (-(i * i) as f32 / (2.0 * sigma * sigma)).exp()).collect();
+    let sum: f32 = k.iter().sum();
+    let k: Vec<f32> = k.iter().map(|v| v / sum).collect();
+    let clamp = |i: isize, n: usize| i.clamp(0, n as isize - 1) as usize;
+    let mut tmp = vec![0.0f32; s.len()];
+    let mut out = vec![0.0f32; s.len()];
+    for (src, dst) in s.chunks(h * w).zip(tmp.chunks_mut(h * w)) {
+        for y in 0..h {
+            for x in 0..w {
+                dst[y * w + x] =
+                    (-r..=r).map(|d| k[(d + r) as usize] * src[y * w + clamp(x as isize + d, w)]).sum();
+            }
+        }
+    }
+    for (src, dst) in tmp.chunks(h * w).zip(out.chunks_mut(h * w)) {
+        for y in 0..h {
+            for x in 0..w {
+                dst[y * w + x] =
+                    (-r..=r).map(|d| k[(d + r) as usize] * src[clamp(y as isize + d, h) * w + x]).sum();
+            }
+        }
+    }
+    out
+}
+
 /// How to plan and evaluate.
 #[derive(Clone, Debug)]
 pub struct PlanOptions {
@@ -71,8 +139,11 @@ pub struct PlanOptions {
     /// CEM on the model.
     pub cem: CemConfig,
     /// CEM with the simulator in the loop (each evaluation is a simulation,
-    /// so its default budget is smaller: 24 x 8).
+    /// so its default budget is smaller: 48 x 8, shared among `jobs`
+    /// threads).
     pub sim_cem: CemConfig,
+    /// How sim-cem compares an outcome with the goal.
+    pub sim_loss: SimLossKind,
     /// Parameters held at the sample's true values (indices in
     /// [`crate::manipulation::NAMES`] order), as the paper held some.
     pub fix_true: Vec<usize>,
@@ -89,6 +160,10 @@ pub struct PlanOptions {
     pub steps: usize,
     /// Renderer of the simulations.
     pub renderer: RendererChoice,
+    /// Simulations run at once (threads, each with its own world and
+    /// renderer): a population's candidates are shared among them. The
+    /// outcomes do not depend on it.
+    pub jobs: usize,
     /// Plan only cuts the knife can make on the pieces as they lie (the
     /// replayed state's meshes judge each candidate). Off, the planners
     /// search the whole box and infeasible plans fail when executed.
@@ -101,7 +176,8 @@ impl Default for PlanOptions {
             planner: PlannerKind::Backprop,
             irprop: IrpropConfig::default(),
             cem: CemConfig::default(),
-            sim_cem: CemConfig { population: 24, elites: 6, iterations: 8, ..CemConfig::default() },
+            sim_cem: CemConfig { population: 48, elites: 8, iterations: 8, ..CemConfig::default() },
+            sim_loss: SimLossKind::Mse,
             fix_true: Vec::new(),
             seed: 0,
             split: Split::Test,
@@ -109,6 +185,7 @@ impl Default for PlanOptions {
             only_id: None,
             steps: 1,
             renderer: RendererChoice::Auto,
+            jobs: std::thread::available_parallelism().map_or(1, |n| n.get()),
             check_feasibility: true,
         }
     }
@@ -270,31 +347,67 @@ pub struct SimLoss<'a> {
     pub depth: crate::model::DepthRange,
     /// The renderer, reused.
     pub renderer: Option<Box<dyn crate::render::Renderer>>,
+    /// One more renderer for each further thread that simulates candidates
+    /// at once (empty: one at a time).
+    pub helpers: Vec<Option<Box<dyn crate::render::Renderer>>>,
+    /// How an outcome is compared with the goal.
+    pub loss: SimLossKind,
 }
 
 impl SimLoss<'_> {
     /// What `cuts` made one after the other from the initial state leave.
     pub fn sequence(&mut self, cuts: &[Manipulation]) -> Result<Outcome, String> {
-        let [h, w] = self.size;
-        Ok(
-            match replay_sequence(self.cfg, self.meta, cuts, &mut self.renderer).map_err(|e| e.to_string())? {
-                Counterfactual::Outcome(f, v) => {
-                    Some((replayed_state(&f, h, w, &self.depth).map_err(|e| e.to_string())?, v))
-                }
-                Counterfactual::Missed => Some((self.initial.to_vec(), self.meta.volumes_before.clone())),
-                Counterfactual::Infeasible(..) => None,
-            },
-        )
+        sequence_outcome(self.cfg, self.meta, self.initial, self.size, &self.depth, cuts, &mut self.renderer)
     }
 
-    /// The outcome of each cut made after `prefix`.
+    /// The outcome of each cut made after `prefix`, simulated on as many
+    /// threads as there are renderers (the candidates dealt out in turn;
+    /// each outcome is the same whichever thread made it).
     pub fn outcomes(&mut self, cuts: &[Manipulation]) -> Result<Vec<Outcome>, String> {
-        cuts.iter()
+        let sequences: Vec<Vec<Manipulation>> = cuts
+            .iter()
             .map(|m| {
                 let mut all = self.prefix.clone();
                 all.push(*m);
-                self.sequence(&all)
+                all
             })
+            .collect();
+        if self.helpers.is_empty() || cuts.len() < 2 {
+            return sequences.iter().map(|all| self.sequence(all)).collect();
+        }
+        let [h, w] = self.size;
+        let (cfg, meta, initial, depth) = (self.cfg, self.meta, self.initial, &self.depth);
+        let one = |all: &[Manipulation], renderer: &mut Option<Box<dyn crate::render::Renderer>>| {
+            sequence_outcome(cfg, meta, initial, [h, w], depth, all, renderer)
+        };
+        let mut renderers: Vec<&mut Option<Box<dyn crate::render::Renderer>>> =
+            std::iter::once(&mut self.renderer).chain(self.helpers.iter_mut()).collect();
+        let n = renderers.len();
+        let mut slots: Vec<Option<Result<Outcome, String>>> = (0..cuts.len()).map(|_| None).collect();
+        std::thread::scope(|scope| {
+            let handles: Vec<_> = renderers
+                .iter_mut()
+                .enumerate()
+                .map(|(t, renderer)| {
+                    let (sequences, one) = (&sequences, &one);
+                    scope.spawn(move || {
+                        (t..sequences.len())
+                            .step_by(n)
+                            .map(|k| (k, one(&sequences[k], renderer)))
+                            .collect::<Vec<_>>()
+                    })
+                })
+                .collect();
+            // A thread that panicked leaves its slots empty: reported below.
+            for done in handles.into_iter().filter_map(|h| h.join().ok()) {
+                for (k, r) in done {
+                    slots[k] = Some(r);
+                }
+            }
+        });
+        slots
+            .into_iter()
+            .map(|s| s.unwrap_or_else(|| Err("a simulation thread panicked".to_string())))
             .collect()
     }
 
@@ -303,11 +416,34 @@ impl SimLoss<'_> {
         let ranges = self.cfg.world.manipulation_ranges;
         let cuts: Vec<Manipulation> = c.iter().map(|m| to_raw(&ranges, m)).collect();
         let outcomes = self.outcomes(&cuts)?;
+        let [h, w] = self.size;
+        let goal = self.loss.view(&self.goal, h, w);
         Ok(outcomes
             .iter()
-            .map(|o| o.as_ref().map_or(f32::INFINITY, |(s, _)| mse(s, &self.goal) as f32))
+            .map(|o| o.as_ref().map_or(f32::INFINITY, |(s, _)| mse(&self.loss.view(s, h, w), &goal) as f32))
             .collect())
     }
+}
+
+/// What `cuts` made one after the other from sample `meta`'s initial state
+/// leave, as a state at `size` (see [`SimLoss::sequence`]).
+fn sequence_outcome(
+    cfg: &GenerateConfig,
+    meta: &SampleMeta,
+    initial: &[f32],
+    size: [usize; 2],
+    depth: &crate::model::DepthRange,
+    cuts: &[Manipulation],
+    renderer: &mut Option<Box<dyn crate::render::Renderer>>,
+) -> Result<Outcome, String> {
+    let [h, w] = size;
+    Ok(match replay_sequence(cfg, meta, cuts, renderer).map_err(|e| e.to_string())? {
+        Counterfactual::Outcome(f, v) => {
+            Some((replayed_state(&f, h, w, depth).map_err(|e| e.to_string())?, v))
+        }
+        Counterfactual::Missed => Some((initial.to_vec(), meta.volumes_before.clone())),
+        Counterfactual::Infeasible(..) => None,
+    })
 }
 
 /// A simulator as a planning loss: each normalised candidate's loss, or why
@@ -452,6 +588,9 @@ pub fn eval_plan(
         return Err(EvalError::Config("steps must be at least 1".into()));
     }
     let mut renderer = Some(create_renderer(opts.renderer, Lighting::default())?);
+    let mut helpers = (1..opts.jobs.max(1))
+        .map(|_| create_renderer(opts.renderer, Lighting::default()).map(Some))
+        .collect::<Result<Vec<_>, _>>()?;
     let mut report = PlanEval {
         planner: opts.planner.name().into(),
         steps: opts.steps,
@@ -484,12 +623,15 @@ pub fn eval_plan(
             size: [h, w],
             depth: depth.clone(),
             renderer: renderer.take(),
+            helpers: std::mem::take(&mut helpers),
+            loss: opts.sim_loss,
         };
         let goal = sim.sequence(&goal_cuts).map_err(replay_err);
         let (goal, goal_volumes) = match goal {
             Ok(Some(g)) => g,
             Ok(None) => {
                 renderer = sim.renderer.take();
+                helpers = std::mem::take(&mut sim.helpers);
                 report.goals_not_made += 1;
                 continue;
             }
@@ -538,6 +680,7 @@ pub fn eval_plan(
         }
         let seconds = t.elapsed().as_secs_f64();
         renderer = sim.renderer.take();
+        helpers = std::mem::take(&mut sim.helpers);
         let planned = first.unwrap_or_default();
         let mut row = PlannedSample {
             id: s.meta.id,

@@ -113,13 +113,25 @@ pub struct CemConfig {
     /// A draw the feasibility check refuses is drawn again up to this many
     /// times (cheap: no loss is evaluated); then it is left out unscored.
     pub max_redraws: usize,
+    /// Refit each iteration to the best of its population and the last
+    /// iteration's elites together (elitism), instead of its population
+    /// alone. No loss is evaluated twice: an elite keeps its loss.
+    pub keep_elites: bool,
 }
 
 impl Default for CemConfig {
     /// 50 x 20 = 1,000 loss evaluations: the gradient planner's budget at
     /// its defaults (10 restarts x 100 iterations).
     fn default() -> Self {
-        Self { population: 50, elites: 8, iterations: 20, std_initial: 0.6, std_min: 0.01, max_redraws: 20 }
+        Self {
+            population: 50,
+            elites: 8,
+            iterations: 20,
+            std_initial: 0.6,
+            std_min: 0.01,
+            max_redraws: 20,
+            keep_elites: false,
+        }
     }
 }
 
@@ -340,6 +352,7 @@ pub fn cem_feasible(
     apply(&mut mean, fixed);
     let mut std = [cfg.std_initial; MANIPULATION_DIM];
     let mut best = (f32::INFINITY, mean);
+    let mut kept: Vec<(f32, Candidate)> = Vec::new();
     let mut trace = Vec::with_capacity(cfg.iterations);
     let mut evaluations = 0;
     let mut infeasible = 0;
@@ -372,20 +385,29 @@ pub fn cem_feasible(
         let mut got = got.into_iter();
         let loss: Vec<f32> =
             ok.iter().map(|o| if *o { got.next().unwrap_or(f32::INFINITY) } else { f32::INFINITY }).collect();
-        let mut order: Vec<usize> = (0..pop.len()).collect();
-        let key = |k: usize| if loss[k].is_finite() { loss[k] } else { f32::INFINITY };
-        order.sort_by(|a, b| key(*a).total_cmp(&key(*b)));
-        if key(order[0]) < best.0 {
-            best = (key(order[0]), pop[order[0]]);
+        let mut pool: Vec<(f32, Candidate)> = pop
+            .iter()
+            .zip(&loss)
+            .map(|(c, l)| (if l.is_finite() { *l } else { f32::INFINITY }, *c))
+            .collect();
+        if cfg.keep_elites {
+            // The last elites go first, so that a tie keeps the older one.
+            pool.splice(0..0, kept.iter().copied());
+        }
+        // A stable sort: ties keep their order.
+        pool.sort_by(|a, b| a.0.total_cmp(&b.0));
+        if pool[0].0 < best.0 {
+            best = pool[0];
         }
         trace.push(best.0);
-        let elites = &order[..cfg.elites];
+        let elites = &pool[..cfg.elites.min(pool.len())];
         for i in 0..MANIPULATION_DIM {
-            let mu = elites.iter().map(|&k| pop[k][i]).sum::<f32>() / elites.len() as f32;
-            let var = elites.iter().map(|&k| (pop[k][i] - mu).powi(2)).sum::<f32>() / elites.len() as f32;
+            let mu = elites.iter().map(|(_, c)| c[i]).sum::<f32>() / elites.len() as f32;
+            let var = elites.iter().map(|(_, c)| (c[i] - mu).powi(2)).sum::<f32>() / elites.len() as f32;
             mean[i] = mu;
             std[i] = var.sqrt().max(cfg.std_min);
         }
+        kept = elites.iter().filter(|(l, _)| l.is_finite()).copied().collect();
         apply(&mut mean, fixed);
     }
     Ok(Plan {
