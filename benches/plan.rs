@@ -5,7 +5,7 @@
 //!   one batch, 100 iterations (no early stop: the worst case);
 //! - `plan/cem_same_budget`: CEM on the model with the same 1,000 forward
 //!   passes (50 x 20), no gradients;
-//! - `plan/sim_cem`: one sim-cem plan (48 x 8 simulated candidates, on as
+//! - `plan/sim_cem`: one sim-cem plan (240 + 7 x 24 simulated candidates, on as
 //!   many threads as cores) of a
 //!   sample of a small generated data set at 64x128.
 //!

@@ -64,10 +64,14 @@ struct PlannerArgs {
     /// Iterations at most per backprop restart.
     #[arg(long, default_value_t = 100)]
     iterations: usize,
-    /// Candidates per CEM iteration (cem: 50, sim-cem: 48).
+    /// Candidates per CEM iteration (cem: 50, sim-cem: 24 after a first of 240).
     #[arg(long)]
     population: Option<usize>,
-    /// Elites a CEM iteration refits to (cem: 8, sim-cem: 8).
+    /// Candidates of the first CEM iteration, a broad screening (cem:
+    /// --population, sim-cem: 240).
+    #[arg(long)]
+    first_population: Option<usize>,
+    /// Elites a CEM iteration refits to (cem: 8, sim-cem: 6).
     #[arg(long)]
     elites: Option<usize>,
     /// CEM iterations (cem: 20, sim-cem: 8).
@@ -984,6 +988,7 @@ fn planning(
         if a.planner == mandoline::eval::PlannerKind::SimCem { &mut opts.sim_cem } else { &mut opts.cem };
     cem.population = a.population.unwrap_or(cem.population);
     cem.elites = a.elites.unwrap_or(cem.elites);
+    cem.first_population = a.first_population.or(cem.first_population);
     cem.iterations = a.cem_iterations.unwrap_or(cem.iterations);
     cem.keep_elites |= a.keep_elites;
     opts.jobs = a.jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).max(1);

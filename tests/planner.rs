@@ -189,6 +189,7 @@ fn sim_cem_plans_the_same_whatever_its_thread_count() {
         ..Default::default()
     };
     opts.sim_cem.population = 7;
+    opts.sim_cem.first_population = Some(12);
     opts.sim_cem.elites = 3;
     opts.sim_cem.iterations = 2;
     let device = Device::flex().autodiff();

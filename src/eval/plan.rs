@@ -139,8 +139,8 @@ pub struct PlanOptions {
     /// CEM on the model.
     pub cem: CemConfig,
     /// CEM with the simulator in the loop (each evaluation is a simulation,
-    /// so its default budget is smaller: 48 x 8, shared among `jobs`
-    /// threads).
+    /// so its default budget is smaller: a broad first iteration of 240,
+    /// then 7 of 24, 408 in all, shared among `jobs` threads).
     pub sim_cem: CemConfig,
     /// How sim-cem compares an outcome with the goal.
     pub sim_loss: SimLossKind,
@@ -176,7 +176,13 @@ impl Default for PlanOptions {
             planner: PlannerKind::Backprop,
             irprop: IrpropConfig::default(),
             cem: CemConfig::default(),
-            sim_cem: CemConfig { population: 48, elites: 8, iterations: 8, ..CemConfig::default() },
+            sim_cem: CemConfig {
+                population: 24,
+                first_population: Some(240),
+                elites: 6,
+                iterations: 8,
+                ..CemConfig::default()
+            },
             sim_loss: SimLossKind::Mse,
             fix_true: Vec::new(),
             seed: 0,

@@ -102,6 +102,9 @@ impl Default for IrpropConfig {
 pub struct CemConfig {
     /// Candidates drawn per iteration.
     pub population: usize,
+    /// Candidates drawn in the first iteration, a broad screening of the
+    /// whole box (`None`: `population`).
+    pub first_population: Option<usize>,
     /// Best candidates the distribution is refit to.
     pub elites: usize,
     /// Iterations.
@@ -125,6 +128,7 @@ impl Default for CemConfig {
     fn default() -> Self {
         Self {
             population: 50,
+            first_population: None,
             elites: 8,
             iterations: 20,
             std_initial: 0.6,
@@ -144,6 +148,9 @@ impl CemConfig {
         }
         if self.elites == 0 || self.elites > self.population {
             return bad("elites", format!("{} must be in 1..={}", self.elites, self.population));
+        }
+        if self.first_population.is_some_and(|n| n < self.elites) {
+            return bad("first_population", format!("must be at least elites = {}", self.elites));
         }
         if !(self.std_initial > 0.0 && self.std_min >= 0.0 && self.std_min <= self.std_initial) {
             return bad("std_initial", "needs std_initial > 0 and 0 <= std_min <= std_initial".into());
@@ -356,11 +363,15 @@ pub fn cem_feasible(
     let mut trace = Vec::with_capacity(cfg.iterations);
     let mut evaluations = 0;
     let mut infeasible = 0;
-    for _ in 0..cfg.iterations {
+    for iteration in 0..cfg.iterations {
+        let population = match cfg.first_population {
+            Some(n) if iteration == 0 => n,
+            _ => cfg.population,
+        };
         // A draw that `feasible` refuses is drawn again, up to
         // `max_redraws` times, so that the budget goes to cuts that can be made.
-        let mut ok = Vec::with_capacity(cfg.population);
-        let pop: Vec<Candidate> = (0..cfg.population)
+        let mut ok = Vec::with_capacity(population);
+        let pop: Vec<Candidate> = (0..population)
             .map(|_| {
                 let mut c = [0.0; MANIPULATION_DIM];
                 for _ in 0..=cfg.max_redraws {
@@ -500,5 +511,35 @@ mod tests {
         assert!(e.to_string().contains("eta_plus"), "{e}");
         let e = CemConfig { elites: 60, ..Default::default() }.validate().unwrap_err();
         assert!(e.to_string().contains("elites"), "{e}");
+        let e = CemConfig { first_population: Some(3), ..Default::default() }.validate().unwrap_err();
+        assert!(e.to_string().contains("first_population"), "{e}");
+    }
+
+    #[test]
+    fn a_broad_first_iteration_draws_its_own_population_and_elitism_scores_nothing_twice() {
+        let target = [0.3f32, -0.2, 0.1, 0.0, 0.5, -0.4, 0.2, 0.0];
+        let mut sizes = Vec::new();
+        let mut f = |c: &[Candidate]| -> Losses {
+            sizes.push(c.len());
+            Ok(c.iter().map(|m| m.iter().zip(&target).map(|(a, b)| (a - b).powi(2)).sum()).collect())
+        };
+        let cfg = CemConfig {
+            population: 10,
+            first_population: Some(40),
+            elites: 4,
+            iterations: 5,
+            ..Default::default()
+        };
+        let plan = cem(&mut f, &[None; MANIPULATION_DIM], &cfg, 7).expect("plans");
+        assert_eq!(sizes, vec![40, 10, 10, 10, 10]);
+        assert_eq!(plan.evaluations, 80);
+        // Elitism refits to kept elites without scoring them again.
+        let cfg = CemConfig { keep_elites: true, ..cfg };
+        let mut f = |c: &[Candidate]| -> Losses {
+            Ok(c.iter().map(|m| m.iter().zip(&target).map(|(a, b)| (a - b).powi(2)).sum()).collect())
+        };
+        let kept = cem(&mut f, &[None; MANIPULATION_DIM], &cfg, 7).expect("plans");
+        assert_eq!(kept.evaluations, 80);
+        assert!(kept.loss < 0.5 && plan.loss < 0.5, "{} {}", kept.loss, plan.loss);
     }
 }
