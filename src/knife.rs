@@ -9,13 +9,12 @@
 use crate::fragment::{Fragment, Pose};
 use crate::manipulation::{CutPlan, FragmentView, Infeasible, KnifeSpec, Manipulation, plan_cut};
 use crate::mesh::Plane;
-use crate::physics::{BodyHandle, KinematicMove, KinematicMoves, Physics};
+use crate::physics::{BladeShape, BodyHandle, KinematicMove, KinematicMoves, Physics};
 use crate::schedule::{MandolineStartup, MandolineStep, MandolineSystems};
 use crate::stage::ActiveScene;
 use bevy_app::prelude::*;
 use bevy_ecs::prelude::*;
 use glam::{DQuat, DVec3, Vec3};
-use rapier3d::prelude::{ColliderBuilder, Pose3};
 
 /// Adds the knife entity, its motion, and the cut messages.
 #[derive(Default)]
@@ -120,25 +119,23 @@ struct Stroke {
 /// Where the knife waits between strokes, world frame, metres.
 const PARK: Vec3 = Vec3::new(0.0, 0.0, 3.0);
 
-/// The blade collider in the knife's frame (origin: the contact point on the
-/// edge; local y along the blade to the tip, local z up the blade).
-fn blade_collider(k: &KnifeSpec) -> ColliderBuilder {
+/// The blade in the knife's frame (origin: the contact point on the edge;
+/// local y along the blade to the tip, local z up the blade).
+fn blade_shape(k: &KnifeSpec) -> BladeShape {
     let centre_along = k.contact_from_tip - 0.5 * k.blade_length;
-    ColliderBuilder::cuboid(
-        0.5 * k.thickness as f32,
-        0.5 * k.blade_length as f32,
-        0.5 * k.blade_height as f32,
-    )
-    .translation(Vec3::new(0.0, centre_along as f32, 0.5 * k.blade_height as f32))
-    .sensor(true)
-    .user_data(crate::physics::BLADE_USER_DATA)
-    .active_hooks(rapier3d::prelude::ActiveHooks::MODIFY_SOLVER_CONTACTS)
+    BladeShape {
+        half_extents: Vec3::new(
+            0.5 * k.thickness as f32,
+            0.5 * k.blade_length as f32,
+            0.5 * k.blade_height as f32,
+        ),
+        centre: Vec3::new(0.0, centre_along as f32, 0.5 * k.blade_height as f32),
+    }
 }
 
 fn spawn_knife(mut commands: Commands, scene: Res<ActiveScene>, mut physics: ResMut<Physics>) {
     let spec = scene.0.file.world.knife;
-    let friction = physics.spec.friction as f32;
-    let handle = physics.add_kinematic(blade_collider(&spec).friction(friction), PARK);
+    let handle = physics.add_blade(blade_shape(&spec), PARK);
     commands.spawn((Knife { handle }, handle, KinematicMoves::default()));
 }
 
@@ -209,9 +206,7 @@ fn start_strokes(
             cuts_at_end: false,
         });
         if let Ok(mut moves) = knife.single_mut() {
-            moves
-                .0
-                .push(KinematicMove::Teleport(Pose3::from_parts(start.as_vec3(), plan.rotation.as_quat())));
+            moves.0.push(KinematicMove::Teleport(start.as_vec3(), plan.rotation.as_quat()));
         }
         tracing::debug!(cut = req.cut, severs = ?plan.severs, "stroke planned");
         motion.stroke = Some(Stroke {
@@ -247,7 +242,7 @@ fn move_knife(
     let t = if seg.duration > 0.0 { (stroke.elapsed / seg.duration).min(1.0) } else { 1.0 };
     let position = stroke.from.lerp(seg.to, t);
     let rotation = stroke.rotation.as_quat();
-    knife.0.push(KinematicMove::MoveTo(Pose3::from_parts(position.as_vec3(), rotation)));
+    knife.0.push(KinematicMove::MoveTo(position.as_vec3(), rotation));
     knife.0.push(KinematicMove::Solid(seg.solid));
     if t < 1.0 {
         return;
@@ -273,7 +268,7 @@ fn move_knife(
         let cut = stroke.cut;
         motion.stroke = None;
         motion.strokes_finished += 1;
-        knife.0.push(KinematicMove::Teleport(Pose3::from_translation(PARK)));
+        knife.0.push(KinematicMove::Teleport(PARK, glam::Quat::IDENTITY));
         knife.0.push(KinematicMove::Solid(false));
         finished.write(StrokeFinished { cut });
     }

@@ -9,7 +9,7 @@ use crate::schedule::{MandolineStartup, MandolineStep, MandolineSystems};
 use crate::stage::ActiveScene;
 use bevy_app::prelude::*;
 use bevy_ecs::prelude::*;
-use glam::{DVec3, Vec3};
+use glam::{DVec3, Quat, Vec3};
 use rapier3d::prelude::*;
 
 /// Wraps rapier3d: adds [`Physics`], [`SimClock`], [`PhysicsHealth`]; creates
@@ -73,9 +73,18 @@ impl Physics {
         self.world.remove_body(handle.body);
     }
 
-    /// Creates a kinematic (position-driven) body at `at` with `collider`;
-    /// drive it with [`KinematicMoves`].
-    pub fn add_kinematic(&mut self, collider: ColliderBuilder, at: Vec3) -> BodyHandle {
+    /// Creates the knife's blade, a kinematic (position-driven) box body at
+    /// `at`: a sensor until a [`KinematicMoves`] makes it solid, its
+    /// contacts shaped by the blade's solver hook. Drive it with
+    /// [`KinematicMoves`].
+    pub fn add_blade(&mut self, blade: BladeShape, at: Vec3) -> BodyHandle {
+        let collider =
+            ColliderBuilder::cuboid(blade.half_extents.x, blade.half_extents.y, blade.half_extents.z)
+                .translation(blade.centre)
+                .sensor(true)
+                .user_data(BLADE_USER_DATA)
+                .active_hooks(rapier3d::prelude::ActiveHooks::MODIFY_SOLVER_CONTACTS)
+                .friction(self.spec.friction as f32);
         let (body, collider) =
             self.world.insert(RigidBodyBuilder::kinematic_position_based().translation(at), collider);
         BodyHandle { body, collider }
@@ -128,10 +137,11 @@ pub struct BodyHandle {
 /// [`MandolineSystems::Kinematic`], in the order declared.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum KinematicMove {
-    /// Put the body here now, and wake what it touches.
-    Teleport(Pose3),
+    /// Put the body here now (world frame: translation, metres; rotation),
+    /// and wake what it touches.
+    Teleport(Vec3, Quat),
     /// Move it here over the next step.
-    MoveTo(Pose3),
+    MoveTo(Vec3, Quat),
     /// Make its collider solid (`true`), or a sensor that pushes nothing.
     Solid(bool),
 }
@@ -149,14 +159,14 @@ fn apply_kinematic_moves(mut physics: ResMut<Physics>, mut q: Query<(&BodyHandle
         }
         for m in moves.0.drain(..) {
             match m {
-                KinematicMove::Teleport(pose) => {
+                KinematicMove::Teleport(t, r) => {
                     if let Some(body) = physics.world.bodies.get_mut(handle.body) {
-                        body.set_position(pose, true);
+                        body.set_position(Pose3::from_parts(t, r), true);
                     }
                 }
-                KinematicMove::MoveTo(pose) => {
+                KinematicMove::MoveTo(t, r) => {
                     if let Some(body) = physics.world.bodies.get_mut(handle.body) {
-                        body.set_next_kinematic_position(pose);
+                        body.set_next_kinematic_position(Pose3::from_parts(t, r));
                     }
                 }
                 KinematicMove::Solid(solid) => {
@@ -293,6 +303,16 @@ fn init_fragment_bodies(
             }
         }
     }
+}
+
+/// The knife's blade as physics builds it ([`Physics::add_blade`]): a box
+/// in the knife's frame, metres.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BladeShape {
+    /// Half the thickness, length and height.
+    pub half_extents: Vec3,
+    /// The box's centre in the knife's frame.
+    pub centre: Vec3,
 }
 
 /// `user_data` of the knife's blade collider (fragments carry their id).
