@@ -35,6 +35,15 @@ macro_rules! kinds {
             }
         }
 
+        $crate::kind::phrase_traits!($name);
+    };
+}
+
+/// `Display`, `Ord` and `PartialOrd` (by phrase) and `Serialize` (as the
+/// phrase) for a type with `fn as_str(self) -> &'static str`: what makes a
+/// reason a stable counting key.
+macro_rules! phrase_traits {
+    ($name:ty) => {
         impl ::std::fmt::Display for $name {
             fn fmt(&self, f: &mut ::std::fmt::Formatter<'_>) -> ::std::fmt::Result {
                 f.write_str(self.as_str())
@@ -62,6 +71,7 @@ macro_rules! kinds {
 }
 
 pub(crate) use kinds;
+pub(crate) use phrase_traits;
 
 #[cfg(test)]
 mod tests {
