@@ -14,6 +14,7 @@ use crate::physics::{BoardContact, Physics, PhysicsHealth, SimClock, board_conta
 use crate::plugin::MandolinePlugins;
 use crate::render::{
     CameraModel, Frame, Lighting, RenderError, RenderScene, Renderer, RendererChoice, create_renderer,
+    on_renderers,
 };
 use crate::scene::{PlanCutSpec, Scene, SceneFile, Step, step_budget};
 use crate::script::{NO_PLAN_DRIVER, PlanDriver, ScriptError, ScriptRunner, ScriptStatus};
@@ -713,38 +714,16 @@ impl SecondWorlds {
         cuts: &[Manipulation],
         settle: f64,
     ) -> Result<Vec<ReplayOutcome>, SecondWorldError> {
-        let threads = self.jobs.min(cuts.len());
-        if threads <= 1 {
-            return cuts.iter().map(|c| self.outcome(*c, settle)).collect();
-        }
+        let threads = self.jobs.min(cuts.len()).max(1);
         while self.helpers.len() < threads - 1 {
             let r = create_renderer(self.choice, Lighting::default()).map_err(SecondWorldError::Render)?;
             self.helpers.push(Some(r));
         }
         let (scene, step, plans) = (&self.scene, self.step, &self.plans[..]);
-        let mut renderers: Vec<&mut Option<Box<dyn Renderer>>> =
+        let renderers =
             std::iter::once(&mut self.renderer).chain(self.helpers.iter_mut()).take(threads).collect();
-        let mut slots: Vec<Option<Result<ReplayOutcome, SecondWorldError>>> =
-            (0..cuts.len()).map(|_| None).collect();
-        std::thread::scope(|s| {
-            let handles: Vec<_> = renderers
-                .iter_mut()
-                .enumerate()
-                .map(|(t, renderer)| {
-                    s.spawn(move || {
-                        (t..cuts.len())
-                            .step_by(threads)
-                            .map(|k| (k, replay_outcome(scene, step, plans, cuts[k], settle, renderer)))
-                            .collect::<Vec<_>>()
-                    })
-                })
-                .collect();
-            // A thread that panicked leaves its slots empty: reported below.
-            for done in handles.into_iter().filter_map(|h| h.join().ok()) {
-                for (k, r) in done {
-                    slots[k] = Some(r);
-                }
-            }
+        let slots = on_renderers(cuts, renderers, |cut, renderer| {
+            replay_outcome(scene, step, plans, *cut, settle, renderer)
         });
         slots.into_iter().map(|s| s.unwrap_or(Err(SecondWorldError::Thread))).collect()
     }
@@ -761,34 +740,31 @@ fn replay_outcome(
     settle: f64,
     renderer: &mut Option<Box<dyn Renderer>>,
 ) -> Result<ReplayOutcome, SecondWorldError> {
-    {
-        let full = scene;
-        let mut scene = full.clone();
-        scene.file.script = full.file.script[..step]
-            .iter()
-            .filter(|s| !matches!(s, Step::Capture(_) | Step::Export(_)))
-            .cloned()
-            .collect();
-        let mut parts = SceneRun::builder(scene, std::env::temp_dir());
-        parts.renderer = renderer.take();
-        let mut run = parts.build();
-        run.replay = true;
-        run.app.insert_resource(PlanDriver);
-        run.plans = plans.to_vec();
-        run.app.insert_resource(CaptureSettings { write_files: false, keep_frames: true });
-        let result = (|| {
-            run.run(|_, _| {}).map_err(SecondWorldError::Run)?;
-            let start = run.capture("start")?;
-            match run.cut(cut, settle) {
-                Ok(_) => {}
-                Err(Infeasible::Misses { .. }) => return Ok(None),
-                Err(e) => return Err(SecondWorldError::Cut(e)),
-            }
-            let end = run.capture("end")?;
-            let volumes = run.fragments_on_board().iter().map(|(_, v, _)| *v).collect();
-            Ok(Some((start, end, volumes)))
-        })();
-        *renderer = run.app.world_mut().remove_resource::<ActiveRenderer>().map(|r| r.0);
-        result
-    }
+    let mut replayed = scene.clone();
+    replayed.file.script = scene.file.script[..step]
+        .iter()
+        .filter(|s| !matches!(s, Step::Capture(_) | Step::Export(_)))
+        .cloned()
+        .collect();
+    let mut parts = SceneRun::builder(replayed, std::env::temp_dir());
+    parts.renderer = renderer.take();
+    let mut run = parts.build();
+    run.replay = true;
+    run.app.insert_resource(PlanDriver);
+    run.plans = plans.to_vec();
+    run.app.insert_resource(CaptureSettings { write_files: false, keep_frames: true });
+    let result = (|| {
+        run.run(|_, _| {}).map_err(SecondWorldError::Run)?;
+        let start = run.capture("start")?;
+        match run.cut(cut, settle) {
+            Ok(_) => {}
+            Err(Infeasible::Misses { .. }) => return Ok(None),
+            Err(e) => return Err(SecondWorldError::Cut(e)),
+        }
+        let end = run.capture("end")?;
+        let volumes = run.fragments_on_board().iter().map(|(_, v, _)| *v).collect();
+        Ok(Some((start, end, volumes)))
+    })();
+    *renderer = run.app.world_mut().remove_resource::<ActiveRenderer>().map(|r| r.0);
+    result
 }

@@ -16,7 +16,7 @@ use crate::dataset::{
 use crate::manipulation::{CutChecker, Manipulation, Ranges};
 use crate::model::{MANIPULATION_DIM, Network, NetworkConfig};
 use crate::planner::{self, Candidate, CemConfig, Fixed, IrpropConfig, Plan, PlanError};
-use crate::render::{Lighting, RendererChoice, create_renderer};
+use crate::render::{Lighting, RendererChoice, create_renderer, on_renderers};
 use burn::prelude::*;
 use std::time::Instant;
 
@@ -91,11 +91,11 @@ impl std::str::FromStr for SimLossKind {
 
 impl SimLossKind {
     /// The state as this loss sees it.
-    fn view(&self, s: &[f32], h: usize, w: usize) -> Vec<f32> {
+    fn view<'a>(&self, s: &'a [f32], h: usize, w: usize) -> std::borrow::Cow<'a, [f32]> {
         match *self {
-            Self::Mse => s.to_vec(),
-            Self::Depth => s[3 * h * w..].to_vec(),
-            Self::Blur(sigma) => blur(s, h, w, sigma),
+            Self::Mse => s.into(),
+            Self::Depth => s[3 * h * w..].into(),
+            Self::Blur(sigma) => blur(s, h, w, sigma).into(),
         }
     }
 }
@@ -378,38 +378,10 @@ impl SimLoss<'_> {
                 all
             })
             .collect();
-        if self.helpers.is_empty() || cuts.len() < 2 {
-            return sequences.iter().map(|all| self.sequence(all)).collect();
-        }
-        let [h, w] = self.size;
-        let (cfg, meta, initial, depth) = (self.cfg, self.meta, self.initial, &self.depth);
-        let one = |all: &[Manipulation], renderer: &mut Option<Box<dyn crate::render::Renderer>>| {
-            sequence_outcome(cfg, meta, initial, [h, w], depth, all, renderer)
-        };
-        let mut renderers: Vec<&mut Option<Box<dyn crate::render::Renderer>>> =
-            std::iter::once(&mut self.renderer).chain(self.helpers.iter_mut()).collect();
-        let n = renderers.len();
-        let mut slots: Vec<Option<Result<Outcome, String>>> = (0..cuts.len()).map(|_| None).collect();
-        std::thread::scope(|scope| {
-            let handles: Vec<_> = renderers
-                .iter_mut()
-                .enumerate()
-                .map(|(t, renderer)| {
-                    let (sequences, one) = (&sequences, &one);
-                    scope.spawn(move || {
-                        (t..sequences.len())
-                            .step_by(n)
-                            .map(|k| (k, one(&sequences[k], renderer)))
-                            .collect::<Vec<_>>()
-                    })
-                })
-                .collect();
-            // A thread that panicked leaves its slots empty: reported below.
-            for done in handles.into_iter().filter_map(|h| h.join().ok()) {
-                for (k, r) in done {
-                    slots[k] = Some(r);
-                }
-            }
+        let (cfg, meta, initial, size, depth) = (self.cfg, self.meta, self.initial, self.size, &self.depth);
+        let renderers = std::iter::once(&mut self.renderer).chain(self.helpers.iter_mut()).collect();
+        let slots = on_renderers(&sequences, renderers, |all, renderer| {
+            sequence_outcome(cfg, meta, initial, size, depth, all, renderer)
         });
         slots
             .into_iter()
@@ -594,7 +566,9 @@ pub fn eval_plan(
         return Err(EvalError::Config("steps must be at least 1".into()));
     }
     let mut renderer = Some(create_renderer(opts.renderer, Lighting::default())?);
-    let mut helpers = (1..opts.jobs.max(1))
+    // Further threads' renderers: only sim-cem simulates candidates at once.
+    let threads = if opts.planner == PlannerKind::SimCem { opts.jobs.max(1) } else { 1 };
+    let mut helpers = (1..threads)
         .map(|_| create_renderer(opts.renderer, Lighting::default()).map(Some))
         .collect::<Result<Vec<_>, _>>()?;
     let mut report = PlanEval {

@@ -167,6 +167,46 @@ pub enum RenderError {
     BadChoice(String),
 }
 
+/// Runs `job` on each of `items` on one thread per renderer, the items
+/// dealt out in turn (item k to renderer k mod n), each call lent its
+/// thread's renderer. Results come back in item order; `None` where the
+/// thread that had the item panicked. With one renderer it runs here.
+pub fn on_renderers<T: Sync, R: Send>(
+    items: &[T],
+    renderers: Vec<&mut Option<Box<dyn Renderer>>>,
+    job: impl Fn(&T, &mut Option<Box<dyn Renderer>>) -> R + Sync,
+) -> Vec<Option<R>> {
+    let n = renderers.len().max(1);
+    let mut slots: Vec<Option<R>> = (0..items.len()).map(|_| None).collect();
+    if n == 1 {
+        if let Some(renderer) = renderers.into_iter().next() {
+            for (slot, item) in slots.iter_mut().zip(items) {
+                *slot = Some(job(item, renderer));
+            }
+        }
+        return slots;
+    }
+    let job = &job;
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = renderers
+            .into_iter()
+            .enumerate()
+            .map(|(t, renderer)| {
+                scope.spawn(move || {
+                    (t..items.len()).step_by(n).map(|k| (k, job(&items[k], renderer))).collect::<Vec<_>>()
+                })
+            })
+            .collect();
+        // A thread that panicked leaves its slots empty.
+        for done in handles.into_iter().filter_map(|h| h.join().ok()) {
+            for (k, r) in done {
+                slots[k] = Some(r);
+            }
+        }
+    });
+    slots
+}
+
 /// Draws RGB-D frames of a [`RenderScene`] from a [`CameraModel`].
 pub trait Renderer: Send + Sync {
     /// Renders one frame. Buffers are (re)filled from `scene` every call.
@@ -208,4 +248,19 @@ pub fn linear_to_srgb8(c: f32) -> u8 {
     let c = c.clamp(0.0, 1.0);
     let s = if c <= 0.003_130_8 { 12.92 * c } else { 1.055 * c.powf(1.0 / 2.4) - 0.055 };
     (s * 255.0 + 0.5) as u8
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn on_renderers_keeps_item_order_on_any_thread_count() {
+        let items: Vec<u32> = (0..10).collect();
+        for n in [1, 3] {
+            let mut renderers: Vec<Option<Box<dyn Renderer>>> = (0..n).map(|_| None).collect();
+            let out = on_renderers(&items, renderers.iter_mut().collect(), |i, _| i * 2);
+            assert_eq!(out, (0..10).map(|i| Some(i * 2)).collect::<Vec<_>>(), "{n} threads");
+        }
+    }
 }

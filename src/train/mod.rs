@@ -274,12 +274,12 @@ pub fn train(
         }
         let secs = ts.elapsed().as_secs_f64();
         times.push(secs);
-        log.row(step, epoch, "train", &v, secs)?;
+        log.row(step, epoch, "train", &v, Some(secs))?;
         on_event(&TrainEvent::Step { step, losses: v, seconds: secs });
         if step.is_multiple_of(cfg.validate_every) || step == cfg.max_steps {
             let vl = evaluate_losses(&model, &val_set, cfg.batch_size, &cfg.loss_weights, &device);
             let is_best = best.is_none_or(|(_, b): (u64, LossValues)| vl.loss_s < b.loss_s);
-            log.row(step, epoch, "validation", &vl, 0.0)?;
+            log.row(step, epoch, "validation", &vl, None)?;
             log.flush()?;
             if is_best {
                 best = Some((step, vl));
@@ -408,15 +408,16 @@ impl LossLog {
         Ok(Self { path, csv })
     }
 
+    /// One row; `secs` is a training step's time (validation rows write 0).
     fn row(
         &mut self,
         step: u64,
         epoch: u64,
         split: &str,
         v: &LossValues,
-        secs: f64,
+        secs: Option<f64>,
     ) -> Result<(), TrainError> {
-        let time = if split == "train" { format!("{secs:.4}") } else { "0".to_string() };
+        let time = secs.map_or_else(|| "0".to_string(), |s| format!("{s:.4}"));
         writeln!(self.csv, "{step},{epoch},{split},{},{},{},{},{time}", v.loss_s, v.loss_c, v.loss_r, v.total)
             .map_err(io_err(&self.path))
     }
