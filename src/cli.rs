@@ -39,6 +39,9 @@ enum Command {
     Predict(PredictArgs),
     /// Test-set losses and the cut-discrimination accuracy @1cm (re-simulates distractor cuts).
     EvalPredict(EvalArgs),
+    /// Simulate negatives for the margin loss: each sample's cut shifted along its normal
+    /// (as eval-predict's distractors), stored beside the data set (resumable).
+    Negatives(NegativesArgs),
     /// Plan the cut from a sample's initial state to its post-state, execute it, and draw
     /// initial | goal | predicted | executed.
     Plan(PlanArgs),
@@ -242,6 +245,39 @@ struct EvalArgs {
 }
 
 #[derive(clap::Args, Debug)]
+struct NegativesArgs {
+    /// Data-set folder.
+    #[arg(long)]
+    data: PathBuf,
+    /// Split: train, validation or test.
+    #[arg(long, default_value = "train")]
+    split: Split,
+    /// Only the first N samples of the split.
+    #[arg(long)]
+    limit: Option<usize>,
+    /// Shifts of the contact point along the cut's normal, centimetres, each
+    /// used with both signs (comma-separated).
+    #[arg(long, value_delimiter = ',', default_value = "1,2")]
+    shifts_cm: Vec<f64>,
+    /// State size HxW [default: the data set's resolution]; a whole divisor
+    /// of it (the frames are averaged down, as training does).
+    #[arg(long)]
+    size: Option<String>,
+    /// Output folder [default: <data>/negatives_<split>_<limit>_<shifts>mm].
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Simulation threads [default: the number of cores].
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Renderer: auto, gpu or cpu.
+    #[arg(long, default_value = "auto")]
+    renderer: RendererChoice,
+    /// No progress bar.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+#[derive(clap::Args, Debug)]
 struct GenerateArgs {
     /// Generation config (RON), e.g. scenes/cuts_64x128.ron.
     config: PathBuf,
@@ -325,6 +361,11 @@ pub fn main() -> ExitCode {
             init_logging_with("error");
             eval_predict(&a)
         }
+        Some(Command::Negatives(a)) => {
+            lavapipe_threads_for(a.jobs);
+            init_logging_with("error");
+            negatives(&a)
+        }
         Some(Command::Plan(a)) => {
             lavapipe_threads_for(a.planner.jobs);
             init_logging_with("error");
@@ -406,6 +447,7 @@ fn exit_code(e: &anyhow::Error) -> u8 {
                         | TrainError::TooFewSamples { .. }
                         | TrainError::Device(_)
                         | TrainError::Checkpoint { .. }
+                        | TrainError::Negatives { .. }
                         | TrainError::Data(_)
                 )
             })
@@ -652,6 +694,69 @@ fn generate(
             )
         );
     }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn negatives(args: &NegativesArgs) -> anyhow::Result<ExitCode> {
+    use mandoline::train::negatives;
+    let data = Dataset::open(&args.data)?;
+    require(
+        !args.shifts_cm.is_empty() && args.shifts_cm.iter().all(|d| d.is_finite() && *d > 0.0 && *d <= 50.0),
+        format!("--shifts-cm {:?}: give shifts in (0, 50] centimetres, e.g. 1,2", args.shifts_cm),
+    )?;
+    let jobs = args.jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    require(jobs > 0, "--jobs 0: give at least 1")?;
+    let (dh, dw) = (data.manifest.height as usize, data.manifest.width as usize);
+    let size = match &args.size {
+        None => [dh, dw],
+        Some(text) => {
+            let parsed = text.split_once('x').and_then(|(h, w)| Some([h.parse().ok()?, w.parse().ok()?]));
+            let ok = parsed.filter(|[h, w]: &[usize; 2]| {
+                *h > 0 && *w > 0 && dh % h == 0 && dw % w == 0 && dh / h == dw / w
+            });
+            require_some(
+                ok,
+                format!("--size {text}: give HxW, the data set's {dh}x{dw} divided by a whole factor"),
+            )?
+        }
+    };
+    let shifts_m: Vec<f64> = args.shifts_cm.iter().map(|d| d / 100.0).collect();
+    let out =
+        args.out.clone().unwrap_or_else(|| negatives::default_dir(&data, args.split, args.limit, &shifts_m));
+    let bar = indicatif::ProgressBar::new(0);
+    if args.quiet {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    bar.set_style(indicatif::ProgressStyle::with_template(
+        "[{elapsed_precise}] {bar:30} {pos}/{len} parts  ETA {eta}",
+    )?);
+    let spec = negatives::NegativesSpec {
+        split: args.split,
+        limit: args.limit,
+        shifts_m: shifts_m.clone(),
+        size,
+        depth: mandoline::model::DepthRange::new(),
+        renderer: args.renderer,
+        jobs,
+    };
+    let r = negatives::make_negatives(&data, &spec, &out, &mut |done, total| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    })?;
+    bar.finish_and_clear();
+    println!(
+        "{}: negatives of {} samples ({} per sample, {}x{}): {} simulated, {} missed every piece (the initial state), {} could not be made; {} part(s) written, {} kept",
+        out.display(),
+        r.samples,
+        2 * shifts_m.len(),
+        size[0],
+        size[1],
+        r.simulated,
+        r.missed,
+        r.left_out,
+        r.parts_written,
+        r.parts_kept
+    );
     Ok(ExitCode::SUCCESS)
 }
 
@@ -944,7 +1049,8 @@ fn planning(
         None => None,
     };
     require(
-        loaded.is_some() || matches!(a.planner, PlannerKind::SimCem | PlannerKind::Random),
+        loaded.is_some()
+            || matches!(a.planner, PlannerKind::SimCem | PlannerKind::Random | PlannerKind::TruthShift(_)),
         format!(
             "--planner {} plans through a model: give --model (sim-cem and random need none)",
             a.planner.name()
@@ -1037,9 +1143,7 @@ fn plan(args: &PlanArgs) -> anyhow::Result<ExitCode> {
             break;
         }
     }
-    let ranges = mandoline::dataset::GenerateConfig::parse(&data.manifest.config, "manifest.json")?
-        .world
-        .manipulation_ranges;
+    let ranges = data.generate_config()?.world.manipulation_ranges;
     let planned: [f32; 8] =
         ranges.normalize(&mandoline::manipulation::Manipulation::from_array(s.plan)).map(|v| v as f32);
     let predicted = match model.as_ref() {

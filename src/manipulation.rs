@@ -590,6 +590,16 @@ impl CutChecker {
     }
 }
 
+/// Cut `m` with its contact point moved `d` metres along the cut plane's
+/// normal projected on the board (along the ingredient): the distractor
+/// cuts of the evaluation and the negatives of the margin loss.
+pub fn shifted(m: &Manipulation, d: f64) -> Manipulation {
+    let mut s = *m;
+    s.x += d * m.yaw.cos();
+    s.y += d * m.yaw.sin();
+    s
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -237,6 +237,100 @@ fn the_commands_write_a_figure_and_report_the_metrics() {
 }
 
 #[test]
+fn negatives_are_the_distractors_and_a_fine_tune_trains_on_them() {
+    use mandoline::train::negatives::{NegativesSpec, load_negatives, make_negatives};
+    let tmp = tempfile::tempdir().expect("tmp");
+    let data_set = Dataset::open(data()).expect("opens");
+    let depth = mandoline::model::DepthRange::new();
+    let make = |out: &Path, jobs: usize, shifts: &[f64]| {
+        let spec = NegativesSpec {
+            split: Split::Train,
+            limit: Some(6),
+            shifts_m: shifts.to_vec(),
+            size: [16, 32],
+            depth: depth.clone(),
+            renderer: RendererChoice::Cpu,
+            jobs,
+        };
+        make_negatives(&data_set, &spec, out, &mut |_, _| {})
+    };
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    let r = make(&a, 1, &[0.01]).expect("makes");
+    assert_eq!((r.samples, r.parts_written), (6, 1));
+    assert_eq!(r.simulated + r.missed + r.left_out, 6 * 2, "two negatives a sample");
+    make(&b, 2, &[0.01]).expect("makes");
+    let bytes = |d: &Path| std::fs::read(d.join("part-00000.safetensors")).expect("a part");
+    assert_eq!(bytes(&a), bytes(&b), "the same bytes whatever the thread count");
+    // A second run keeps the finished part; other settings are refused.
+    assert_eq!(make(&a, 2, &[0.01]).expect("resumes").parts_kept, 1);
+    let e = make(&a, 1, &[0.02]).expect_err("other shifts");
+    assert!(e.to_string().contains("other settings") && e.to_string().contains("negatives.json"), "{e}");
+    // Each negative is the re-simulated outcome of the shifted cut, as the
+    // evaluation's distractors are.
+    let (info, neg) = load_negatives(&a, &data_set, [16, 32], &depth).expect("loads");
+    assert_eq!((info.samples, neg.per_sample), (6, 2));
+    let cfg = data_set.generate_config().expect("config");
+    let samples: Vec<_> = data_set.samples(Some(Split::Train)).take(6).map(|s| s.expect("sample")).collect();
+    let mut renderer =
+        Some(mandoline::render::create_renderer(RendererChoice::Cpu, Default::default()).expect("renderer"));
+    for (k, s) in samples.iter().enumerate() {
+        assert_eq!(neg.ids[k], s.meta.id);
+        let m = mandoline::manipulation::Manipulation::from_array(s.meta.cut.expect("the cut"));
+        let cut = mandoline::manipulation::shifted(&m, -0.01);
+        let o = mandoline::dataset::resimulate(&cfg, &s.meta, &[cut], &mut renderer).expect("replays");
+        let (state, ok) = neg.state(k, 1);
+        match &o[0] {
+            mandoline::dataset::Counterfactual::Outcome(f, _) => {
+                let want = mandoline::train::replayed_state(f, 16, 32, &depth).expect("state");
+                assert!(ok);
+                let worst = want.iter().zip(&state).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+                assert!(worst < 1e-3, "sample {}: negative differs by {worst}", s.meta.id);
+            }
+            mandoline::dataset::Counterfactual::Missed => assert!(ok),
+            mandoline::dataset::Counterfactual::Infeasible(..) => assert!(!ok),
+        }
+    }
+    // A fine-tune from a trained model on the samples with negatives.
+    let base = tmp.path().join("base");
+    run(&config_of(&base, 2, COMPOSE), true);
+    let tuned = tmp.path().join("tuned");
+    let text =
+        config_of(&tuned, 2, COMPOSE).replace("change: 10.0", "change: 10.0, margin_negatives: 1.0").replace(
+            "validate_every: 3,",
+            &format!("validate_every: 3, negatives: \"{}\", init_from: \"{}\",", a.display(), base.display()),
+        );
+    let cfg = TrainConfig::parse(&text, "tuned.ron").unwrap_or_else(|e| panic!("{e}"));
+    let mut train_samples = 0;
+    train(&cfg, &text, &TrainOptions { fresh: true }, &mut |e| {
+        if let TrainEvent::Started { train_samples: n, .. } = e {
+            train_samples = *n;
+        }
+    })
+    .unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(train_samples, 6, "only the samples that have negatives");
+    // The first step starts from the base model's weights: its loss_s is
+    // the base run's last training loss's neighbour, not a fresh net's.
+    let first = |d: &Path| -> f64 {
+        let text = std::fs::read_to_string(d.join("losses.csv")).expect("csv");
+        let row = text.lines().nth(1).expect("a row").to_string();
+        row.split(',').nth(3).expect("loss_s").parse().expect("a number")
+    };
+    let fresh_dir = tmp.path().join("fresh");
+    let fresh_text = text
+        .replace(&format!("init_from: \"{}\",", base.display()), "")
+        .replace(&tuned.display().to_string(), &fresh_dir.display().to_string());
+    run(&fresh_text, true);
+    assert_ne!(first(&tuned), first(&fresh_dir), "init_from must start from the base weights");
+    // The margin against negatives needs them, and says how to make them.
+    let no_neg = config_of(&tuned, 2, COMPOSE).replace("change: 10.0", "change: 10.0, margin_negatives: 1.0");
+    let e = TrainConfig::parse(&no_neg, "t.ron").expect_err("needs negatives");
+    assert!(
+        e.to_string().contains("margin_negatives") && e.to_string().contains("mandoline negatives"),
+        "{e}"
+    );
+}
+
+#[test]
 fn bad_training_input_is_named_and_exits_2() {
     let tmp = tempfile::tempdir().expect("tmp");
     let out = tmp.path().join("run");
@@ -329,6 +423,35 @@ fn planned_cuts_are_executed_and_scored() {
         serde_json::from_str(&std::fs::read_to_string(&json).expect("json")).expect("json");
     assert!(r["position_error_m"]["x"]["max"].as_f64().expect("x") < 1e-6, "{r}");
     assert_eq!(r["executed_success"]["correct"], 1, "{r}");
+    // The truth-shift ceiling moves the true cut's plane by exactly its
+    // shift (no model needed); a shift of 0 is the true cut.
+    for (mm, offset) in [("0", 0.0), ("7.5", 0.0075)] {
+        let t = Command::new(bin)
+            .args(["eval-plan", "-q", "--limit", "2", "--split", "train", "--renderer", "cpu"])
+            .arg("--planner")
+            .arg(format!("truth-shift:{mm}"))
+            .arg("--data")
+            .arg(data())
+            .arg("--json")
+            .arg(&json)
+            .output()
+            .expect("runs");
+        assert!(t.status.success(), "{}", String::from_utf8_lossy(&t.stderr));
+        let r: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&json).expect("json")).expect("json");
+        for row in r["per_sample"].as_array().expect("rows") {
+            let got = row["plane_offset_m"].as_f64().expect("offset");
+            // Along the board, so a tilted plane (|roll| <= 0.5 rad) is
+            // moved by the shift times the cosine of its tilt.
+            assert!(
+                got <= offset + 1e-5 && got >= 0.87 * offset - 1e-5,
+                "truth-shift:{mm}: plane offset {got}"
+            );
+        }
+        if mm == "0" {
+            assert_eq!(r["executed_success"]["correct"], 2, "{r}");
+        }
+    }
     // A goal of two cuts: planned, executed, planned again from the new state.
     let two = Command::new(bin)
         .args(["eval-plan", "-q", "--limit", "2", "--steps", "2"])
@@ -414,6 +537,7 @@ fn planned_cuts_are_executed_and_scored() {
     for (args, needle) in [
         (vec!["eval-plan", "--planner", "sim-cem", "--fix", "q"], "--fix q"),
         (vec!["eval-plan", "--planner", "cem"], "give --model"),
+        (vec!["eval-plan", "--planner", "truth-shift:-1"], "truth-shift:<mm>"),
         (vec!["plan", "--planner", "sim-cem", "--id", "999999"], "no sample with id 999999"),
     ] {
         let o = Command::new(bin).args(&args).arg("--data").arg(data()).output().expect("runs");

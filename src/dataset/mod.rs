@@ -57,12 +57,20 @@ impl Dataset {
         Ok(Self { dir, manifest })
     }
 
-    /// Every stored sample of `split` (all splits when `None`), in id order,
     /// The data set's folder.
     pub fn dir(&self) -> &Path {
         &self.dir
     }
 
+    /// The generation config the data set was made with, as its manifest
+    /// records it, with the data set's seed: replaying a sample needs it.
+    pub fn generate_config(&self) -> Result<GenerateConfig, ConfigError> {
+        let mut cfg = GenerateConfig::parse(&self.manifest.config, self.dir.join("manifest.json"))?;
+        cfg.seed = self.manifest.seed;
+        Ok(cfg)
+    }
+
+    /// Every stored sample of `split` (all splits when `None`), in id order,
     /// streamed one shard at a time. Missing shard files are errors.
     pub fn samples(&self, split: Option<Split>) -> impl Iterator<Item = Result<Sample, DatasetError>> + '_ {
         self.manifest.shards.iter().flat_map(move |(file, _, _)| {

@@ -20,7 +20,7 @@ use crate::manipulation::Manipulation;
 use crate::model::{DepthRange, LossWeights, Network, NetworkConfig};
 use crate::render::images::turbo;
 use crate::render::{Lighting, RendererChoice, create_renderer};
-use crate::train::{LossValues, Pairs, TrainError, evaluate_losses, frame_to_state};
+use crate::train::{LossValues, Pairs, TrainError, evaluate_losses};
 use burn::prelude::*;
 use image::{Rgb, RgbImage};
 use std::collections::BTreeMap;
@@ -301,27 +301,8 @@ pub struct PredictEval {
     pub replay_mismatch_ids: Vec<u64>,
 }
 
-/// The sample's cut with its contact point moved `d` metres along the cut
-/// plane's normal projected on the board (along the ingredient).
-pub fn shifted(m: &Manipulation, d: f64) -> Manipulation {
-    let mut s = *m;
-    s.x += d * m.yaw.cos();
-    s.y += d * m.yaw.sin();
-    s
-}
-
-/// A re-simulated frame as the network sees it, its depth rounded to f16
-/// as the shards store it, so distractors and the stored truth are alike.
-pub fn replayed_state(
-    f: &crate::render::Frame,
-    h: usize,
-    w: usize,
-    depth: &DepthRange,
-) -> Result<Vec<f32>, TrainError> {
-    let mut f = f.clone();
-    f.depth.iter_mut().for_each(|d| *d = half::f16::from_f32(*d).to_f32());
-    frame_to_state(&f, h, w, depth)
-}
+pub use crate::manipulation::shifted;
+pub use crate::train::replayed_state;
 
 /// Mean squared difference of two flat states.
 pub(crate) fn mse(a: &[f32], b: &[f32]) -> f64 {
@@ -385,9 +366,7 @@ pub(crate) fn replay_set(
 ) -> Result<(GenerateConfig, Pairs, Vec<crate::dataset::Sample>), EvalError> {
     let [height, width] = config.image_size();
     let depth = config.depth();
-    let mut gen_cfg = GenerateConfig::parse(&data.manifest.config, "manifest.json")
-        .map_err(|e| EvalError::Config(e.to_string()))?;
-    gen_cfg.seed = data.manifest.seed;
+    let gen_cfg = data.generate_config().map_err(|e| EvalError::Config(e.to_string()))?;
     let mut pairs = Pairs { height, width, ..Default::default() };
     let mut samples = Vec::new();
     for s in data.samples(split) {

@@ -34,6 +34,11 @@ pub enum PlannerKind {
     /// A baseline: one uniformly random cut (a feasible one when the
     /// feasibility check is on), no model and no search.
     Random,
+    /// A ceiling, not a planner: the true cut with its contact point moved
+    /// this many micrometres along the cut's normal in the board plane
+    /// (`+` for even seeds, `-` for odd ones), to measure how executed
+    /// success falls with the plane's error (`truth-shift:<mm>`).
+    TruthShift(u32),
 }
 
 impl std::str::FromStr for PlannerKind {
@@ -44,7 +49,15 @@ impl std::str::FromStr for PlannerKind {
             "cem" => Ok(Self::Cem),
             "sim-cem" => Ok(Self::SimCem),
             "random" => Ok(Self::Random),
-            _ => Err(format!("unknown planner {s:?}: use backprop, cem, sim-cem or random")),
+            _ => match s.strip_prefix("truth-shift:").map(str::parse::<f64>) {
+                Some(Ok(mm)) if mm.is_finite() && (0.0..=100.0).contains(&mm) => {
+                    Ok(Self::TruthShift((mm * 1000.0).round() as u32))
+                }
+                Some(_) => Err(format!("{s:?}: give truth-shift:<mm> with 0 <= mm <= 100")),
+                None => Err(format!(
+                    "unknown planner {s:?}: use backprop, cem, sim-cem, random or truth-shift:<mm>"
+                )),
+            },
         }
     }
 }
@@ -57,6 +70,7 @@ impl PlannerKind {
             Self::Cem => "cem",
             Self::SimCem => "sim-cem",
             Self::Random => "random",
+            Self::TruthShift(_) => "truth-shift",
         }
     }
 }
@@ -509,6 +523,23 @@ pub fn plan_cut(
             traces: Vec::new(),
         });
     }
+    if let PlannerKind::TruthShift(um) = opts.planner {
+        // `fixed_at` holds the true cut's values whatever `fix_true` says.
+        let ranges = checker
+            .map(|k| k.ranges)
+            .ok_or_else(|| EvalError::Config("truth-shift needs the feasibility check on".into()))?;
+        let d = f64::from(um) * 1e-6 * if seed.is_multiple_of(2) { 1.0 } else { -1.0 };
+        let m =
+            ranges.normalize(&crate::manipulation::shifted(&to_raw(&ranges, fixed_at), d)).map(|v| v as f32);
+        return Ok(Plan {
+            m,
+            loss: f32::NAN,
+            feasible: feasible(&m),
+            infeasible: 0,
+            evaluations: 0,
+            traces: Vec::new(),
+        });
+    }
     if opts.planner == PlannerKind::SimCem {
         let sim = sim.ok_or_else(|| EvalError::Config("sim-cem needs a simulator".into()))?;
         let mut f = |c: &[Candidate]| sim(c).map_err(|message| PlanError::Config { field: "sim", message });
@@ -527,7 +558,7 @@ pub fn plan_cut(
             planner::irprop_minus_feasible(&mut f, &mut feasible, starts, &fixed, &opts.irprop)
                 .map_err(plan_err)
         }
-        PlannerKind::Cem | PlannerKind::SimCem | PlannerKind::Random => {
+        PlannerKind::Cem | PlannerKind::SimCem | PlannerKind::Random | PlannerKind::TruthShift(_) => {
             let inner = device.clone().inner();
             let valid = model.valid();
             let prepared = valid.prepare(s0.inner());

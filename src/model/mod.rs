@@ -363,6 +363,12 @@ pub struct LossWeights {
     pub margin: f64,
     /// Its margin, in units of the sample's own change (see [`margin_loss`]).
     pub margin_width: f64,
+    /// Weight of the margin loss against simulated negatives (the outcomes
+    /// of the sample's cut shifted along its normal, as the evaluation's
+    /// distractors are made; [`negatives_margin_loss`]), with the same
+    /// `margin_width`; 0 (the default): off. It needs negatives in the
+    /// batch (the training config's `negatives`).
+    pub margin_negatives: f64,
 }
 
 impl Default for LossWeights {
@@ -376,6 +382,7 @@ impl Default for LossWeights {
             change_threshold: 0.02,
             margin: 0.0,
             margin_width: 0.5,
+            margin_negatives: 0.0,
         }
     }
 }
@@ -388,8 +395,16 @@ impl LossWeights {
 
     /// Checks every weight is finite and non-negative.
     pub fn validate(&self) -> Result<(), String> {
-        let all =
-            [self.s, self.c, self.r, self.change, self.change_threshold, self.margin, self.margin_width];
+        let all = [
+            self.s,
+            self.c,
+            self.r,
+            self.change,
+            self.change_threshold,
+            self.margin,
+            self.margin_width,
+            self.margin_negatives,
+        ];
         if all.iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
             return Err(format!("{self:?}: weights and threshold must be finite and non-negative"));
         }
@@ -417,6 +432,35 @@ pub fn margin_loss(pred: Tensor<4>, s0: Tensor<4>, s1: Tensor<4>, margin_width: 
     let x = (to_truth - to_initial) / change.clamp_min(1e-9);
     let hinge = burn::tensor::activation::relu(x.add_scalar(margin_width)) * valid.clone();
     hinge.sum() / valid.sum().clamp_min(1.0)
+}
+
+/// The margin loss against simulated negatives: for each negative `n` of a
+/// sample (one `[b, 4, h, w]` tensor per slot, with its validity `[b]`),
+/// `x = (MSE(pred, s1) - MSE(pred, n)) / MSE(n, s1)` is -1 for the truth
+/// and +1 for a copy of the negative; the loss is the mean of
+/// `relu(x + margin_width)` over the negatives that exist and differ from
+/// s1. With s0 as the only negative it is [`margin_loss`]. 0 without
+/// negatives.
+pub fn negatives_margin_loss(
+    pred: Tensor<4>,
+    s1: Tensor<4>,
+    negatives: &[(Tensor<4>, Tensor<1>)],
+    margin_width: f64,
+) -> Tensor<1> {
+    let device = pred.device();
+    let b = pred.dims()[0] as i32;
+    let per = |t: Tensor<4>| t.square().reshape([b, -1]).mean_dim(1).reshape([-1]);
+    let to_truth = per(pred.clone() - s1.clone());
+    let mut sum = Tensor::<1>::zeros([1], &device);
+    let mut count = Tensor::<1>::zeros([1], &device);
+    for (n, valid) in negatives {
+        let apart = per(n.clone() - s1.clone()).detach();
+        let valid = valid.clone() * apart.clone().greater_elem(1e-9).float();
+        let x = (to_truth.clone() - per(pred.clone() - n.clone())) / apart.clamp_min(1e-9);
+        sum = sum + (burn::tensor::activation::relu(x.add_scalar(margin_width)) * valid.clone()).sum();
+        count = count + valid.sum();
+    }
+    sum / count.clamp_min(1.0)
 }
 
 /// The prediction's training loss: MSE, or with `w.change > 0` MSE weighted
@@ -534,6 +578,17 @@ impl Emd {
     /// The training losses of a batch: s0 and s1 encoded as one batch, and
     /// the three latents (prediction, E(s0), E(s1)) decoded as one batch.
     pub fn losses(&self, s0: Tensor<4>, s1: Tensor<4>, m: Tensor<2>, w: &LossWeights) -> Losses {
+        self.losses_and_prediction(s0, s1, m, w).0
+    }
+
+    /// [`Emd::losses`] and the batch's prediction.
+    pub fn losses_and_prediction(
+        &self,
+        s0: Tensor<4>,
+        s1: Tensor<4>,
+        m: Tensor<2>,
+        w: &LossWeights,
+    ) -> (Losses, Tensor<4>) {
         let b = s0.dims()[0];
         let both = Tensor::cat(vec![s0, s1], 0);
         let c = self.encode(both.clone());
@@ -556,9 +611,9 @@ impl Emd {
         let mut total =
             weighted.mul_scalar(w.s) + loss_c.clone().mul_scalar(w.c) + loss_r.clone().mul_scalar(2.0 * w.r);
         if w.margin > 0.0 {
-            total = total + margin_loss(pred, s0, s1, w.margin_width).mul_scalar(w.margin);
+            total = total + margin_loss(pred.clone(), s0, s1, w.margin_width).mul_scalar(w.margin);
         }
-        Losses { loss_s, loss_c, loss_r, total }
+        (Losses { loss_s, loss_c, loss_r, total }, pred)
     }
 
     /// One planning step's gradient: the prediction loss MSE(D(M(c0, m)),
@@ -598,6 +653,38 @@ mod tests {
         assert!(e.to_string().contains("`strides`"), "{e}");
         let e = EmdConfig::new().with_strides(vec![1, 3, 2, 2, 2, 2, 2]).validate().unwrap_err();
         assert!(e.to_string().contains("1 or 2"), "{e}");
+    }
+
+    #[test]
+    fn the_negatives_margin_with_s0_alone_is_the_margin_against_s0() {
+        let device = Device::flex();
+        let t = |seed: u64| {
+            let mut x = seed;
+            let v: Vec<f32> = (0..3 * 4 * 2 * 3)
+                .map(|_| {
+                    x = x.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
+                    ((x >> 33) % 1000) as f32 / 1000.0
+                })
+                .collect();
+            Tensor::<4>::from_data(TensorData::new(v, [3, 4, 2, 3]), &device)
+        };
+        let (pred, s0, s1) = (t(1), t(2), t(3));
+        let valid = Tensor::<1>::ones([3], &device);
+        for width in [0.0, 0.5, 2.0] {
+            let a = margin_loss(pred.clone(), s0.clone(), s1.clone(), width).into_scalar::<f32>();
+            let b = negatives_margin_loss(pred.clone(), s1.clone(), &[(s0.clone(), valid.clone())], width)
+                .into_scalar::<f32>();
+            assert!((a - b).abs() < 1e-6 * a.abs().max(1.0), "width {width}: {a} against {b}");
+        }
+        // A prediction equal to the truth pays nothing at width < 1; equal to
+        // a negative it pays 1 + width; a missing negative counts for nothing.
+        let s0_copy = negatives_margin_loss(s0.clone(), s1.clone(), &[(s0.clone(), valid.clone())], 0.5);
+        assert!((s0_copy.into_scalar::<f32>() - 1.5).abs() < 1e-5);
+        let truth = negatives_margin_loss(s1.clone(), s1.clone(), &[(s0.clone(), valid.clone())], 0.5);
+        assert_eq!(truth.into_scalar::<f32>(), 0.0);
+        let none = Tensor::<1>::zeros([3], &device);
+        let gone = negatives_margin_loss(s0.clone(), s1.clone(), &[(s0, none)], 0.5);
+        assert_eq!(gone.into_scalar::<f32>(), 0.0);
     }
 
     #[test]

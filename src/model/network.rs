@@ -4,7 +4,10 @@
 //! through [`Network`] and never need to know which one they hold.
 
 use super::compose::{self, ComposeConfig, ComposeNet};
-use super::{DepthRange, Emd, EmdConfig, LossWeights, Losses, ModelError, margin_loss, prediction_loss};
+use super::{
+    DepthRange, Emd, EmdConfig, LossWeights, Losses, ModelError, margin_loss, negatives_margin_loss,
+    prediction_loss,
+};
 use burn::module::Module;
 use burn::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -214,20 +217,40 @@ impl Network {
     /// The training losses of a batch. The compositing network has no
     /// latent transition or reconstruction: its `loss_c` and `loss_r` are 0.
     pub fn losses(&self, s0: Tensor<4>, s1: Tensor<4>, m: Tensor<2>, w: &LossWeights) -> Losses {
-        match self {
-            Self::Paper(n) => n.losses(s0, s1, m, w),
+        self.losses_with_negatives(s0, s1, m, &[], w)
+    }
+
+    /// [`Network::losses`], with the margin loss against `negatives` (one
+    /// `[b, 4, h, w]` tensor and its validity `[b]` per negative slot;
+    /// [`negatives_margin_loss`]) added at `w.margin_negatives`.
+    pub fn losses_with_negatives(
+        &self,
+        s0: Tensor<4>,
+        s1: Tensor<4>,
+        m: Tensor<2>,
+        negatives: &[(Tensor<4>, Tensor<1>)],
+        w: &LossWeights,
+    ) -> Losses {
+        let (mut losses, pred) = match self {
+            Self::Paper(n) => n.losses_and_prediction(s0, s1.clone(), m, w),
             Self::Compose(n) => {
                 let device = s0.device();
                 let pred = n.predict(s0.clone(), m);
                 let loss_s = (pred.clone() - s1.clone()).square().mean();
                 let mut total = prediction_loss(pred.clone(), s0.clone(), s1.clone(), w).mul_scalar(w.s);
                 if w.margin > 0.0 {
-                    total = total + margin_loss(pred, s0, s1, w.margin_width).mul_scalar(w.margin);
+                    total = total
+                        + margin_loss(pred.clone(), s0, s1.clone(), w.margin_width).mul_scalar(w.margin);
                 }
                 let zero = Tensor::<1>::zeros([1], &device);
-                Losses { loss_s, loss_c: zero.clone(), loss_r: zero, total }
+                (Losses { loss_s, loss_c: zero.clone(), loss_r: zero, total }, pred)
             }
+        };
+        if w.margin_negatives > 0.0 && !negatives.is_empty() {
+            losses.total = losses.total
+                + negatives_margin_loss(pred, s1, negatives, w.margin_width).mul_scalar(w.margin_negatives);
         }
+        losses
     }
 
     /// One planning step's gradient: the prediction loss MSE(pred(m),

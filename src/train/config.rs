@@ -221,6 +221,18 @@ pub struct TrainConfig {
     /// Validate (and checkpoint) every this many steps.
     #[serde(default = "default_validate_every")]
     pub validate_every: u64,
+    /// A folder of simulated negatives made by `mandoline negatives` for
+    /// the first samples of the training split (relative paths are from
+    /// the working directory): training then uses only those samples, and
+    /// `loss_weights.margin_negatives` weighs the margin loss against them.
+    #[serde(default, deserialize_with = "present")]
+    pub negatives: Option<PathBuf>,
+    /// A fresh run starts from the weights of this model (a run folder or
+    /// a checkpoint folder, as `--model` takes) instead of seeded ones,
+    /// with a fresh optimiser: fine-tuning. It must hold the network this
+    /// config asks for. A run that resumes from its own `last/` ignores it.
+    #[serde(default, deserialize_with = "present")]
+    pub init_from: Option<PathBuf>,
 }
 
 /// An optional field written without `Some(...)`.
@@ -325,6 +337,12 @@ impl TrainConfig {
         }
         if let Err(message) = cfg.loss_weights.validate() {
             return Err(invalid("loss_weights", message));
+        }
+        if cfg.loss_weights.margin_negatives > 0.0 && cfg.negatives.is_none() {
+            return Err(invalid(
+                "loss_weights.margin_negatives",
+                "needs simulated negatives: make them with `mandoline negatives --data <data> --split train --limit N` and give their folder as `negatives`".into(),
+            ));
         }
         Ok(cfg)
     }

@@ -2,6 +2,7 @@
 //! whole splits held in memory, batches with random-contrast augmentation.
 
 use super::TrainError;
+use super::negatives::NegativeStates;
 use crate::dataset::{Dataset, Sample, Split};
 use crate::model::{DepthRange, MANIPULATION_DIM, STATE_CHANNELS};
 use crate::render::Frame;
@@ -44,6 +45,14 @@ pub fn frame_to_state(frame: &Frame, h: usize, w: usize, depth: &DepthRange) -> 
     Ok(out)
 }
 
+/// A re-simulated frame as the network sees it, its depth rounded to f16
+/// as the shards store it, so re-simulated states and stored ones are alike.
+pub fn replayed_state(frame: &Frame, h: usize, w: usize, depth: &DepthRange) -> Result<Vec<f32>, TrainError> {
+    let mut f = frame.clone();
+    f.depth.iter_mut().for_each(|d| *d = half::f16::from_f32(*d).to_f32());
+    frame_to_state(&f, h, w, depth)
+}
+
 /// Every sample of one split, as states, in memory.
 #[derive(Clone, Debug, Default)]
 pub struct Pairs {
@@ -61,6 +70,23 @@ pub struct Pairs {
     pub ids: Vec<u64>,
     /// Earlier cuts of each sample (0: a single cut).
     pub earlier_cuts: Vec<u32>,
+    /// Simulated negatives of each sample, for the margin loss (none: no
+    /// negatives; see [`super::negatives`]).
+    pub negatives: Option<NegativeStates>,
+}
+
+/// A batch as tensors: the states, the cuts and, where the samples have
+/// them, each negative slot `[b, 4, h, w]` with its validity `[b]` (1: the
+/// negative exists).
+pub struct Batch {
+    /// States before the cut.
+    pub s0: Tensor<4>,
+    /// States after it.
+    pub s1: Tensor<4>,
+    /// Normalised cuts.
+    pub m: Tensor<2>,
+    /// One (states, validity) per negative slot; empty without negatives.
+    pub negatives: Vec<(Tensor<4>, Tensor<1>)>,
 }
 
 impl Pairs {
@@ -136,11 +162,34 @@ impl Pairs {
         contrast: Option<((f32, f32), &mut ChaCha8Rng)>,
         device: &Device,
     ) -> (Tensor<4>, Tensor<4>, Tensor<2>) {
+        let b = self.assemble(idx, contrast, device, false);
+        (b.s0, b.s1, b.m)
+    }
+
+    /// As [`Pairs::batch`], with the samples' negatives (scaled by the same
+    /// contrast factor as their sample) when the pairs have them.
+    pub fn batch_with_negatives(
+        &self,
+        idx: &[usize],
+        contrast: Option<((f32, f32), &mut ChaCha8Rng)>,
+        device: &Device,
+    ) -> Batch {
+        self.assemble(idx, contrast, device, true)
+    }
+
+    fn assemble(
+        &self,
+        idx: &[usize],
+        contrast: Option<((f32, f32), &mut ChaCha8Rng)>,
+        device: &Device,
+        with_negatives: bool,
+    ) -> Batch {
         let n = self.state_len();
         let (h, w) = (self.height, self.width);
         let mut s0 = Vec::with_capacity(idx.len() * n);
         let mut s1 = Vec::with_capacity(idx.len() * n);
         let mut m = Vec::with_capacity(idx.len() * MANIPULATION_DIM);
+        let mut factors = Vec::with_capacity(idx.len());
         let mut contrast = contrast;
         for &k in idx {
             let (a, b) = (s0.len(), s1.len());
@@ -151,14 +200,66 @@ impl Pairs {
                 let factor = if *hi > *lo { rng.random_range(*lo..=*hi) } else { *lo };
                 random_contrast(&mut s0[a..a + 3 * h * w], factor);
                 random_contrast(&mut s1[b..b + 3 * h * w], factor);
+                factors.push(Some(factor));
+            } else {
+                factors.push(None);
             }
         }
         let b = idx.len();
-        (
-            Tensor::from_data(TensorData::new(s0, [b, STATE_CHANNELS, h, w]), device),
-            Tensor::from_data(TensorData::new(s1, [b, STATE_CHANNELS, h, w]), device),
-            Tensor::from_data(TensorData::new(m, [b, MANIPULATION_DIM]), device),
-        )
+        let negatives = match self.negatives.as_ref().filter(|_| with_negatives) {
+            None => Vec::new(),
+            Some(neg) => (0..neg.per_sample)
+                .map(|j| {
+                    let mut states = Vec::with_capacity(b * n);
+                    let mut valid = Vec::with_capacity(b);
+                    for (&k, factor) in idx.iter().zip(&factors) {
+                        let (mut state, ok) = neg.state(k, j);
+                        if let Some(f) = factor {
+                            random_contrast(&mut state[..3 * h * w], *f);
+                        }
+                        states.extend(state);
+                        valid.push(if ok { 1.0f32 } else { 0.0 });
+                    }
+                    (
+                        Tensor::from_data(TensorData::new(states, [b, STATE_CHANNELS, h, w]), device),
+                        Tensor::from_data(TensorData::new(valid, [b]), device),
+                    )
+                })
+                .collect(),
+        };
+        Batch {
+            s0: Tensor::from_data(TensorData::new(s0, [b, STATE_CHANNELS, h, w]), device),
+            s1: Tensor::from_data(TensorData::new(s1, [b, STATE_CHANNELS, h, w]), device),
+            m: Tensor::from_data(TensorData::new(m, [b, MANIPULATION_DIM]), device),
+            negatives,
+        }
+    }
+
+    /// Attaches `negatives` (made for the first samples of the same split):
+    /// the pairs are cut to the samples that have them, which must be the
+    /// pairs' first samples, in order.
+    pub fn attach_negatives(&mut self, negatives: NegativeStates) -> Result<(), String> {
+        let n = negatives.ids.len();
+        if n > self.len() || self.ids[..n] != negatives.ids[..] {
+            return Err(format!(
+                "the negatives are for {n} samples that are not the first {n} of the split: make them from this data set's split"
+            ));
+        }
+        if negatives.state_len != self.state_len() {
+            return Err(format!(
+                "negative states hold {} values, the pairs' {}",
+                negatives.state_len,
+                self.state_len()
+            ));
+        }
+        let s = self.state_len();
+        self.pre.truncate(n * s);
+        self.post.truncate(n * s);
+        self.manipulation.truncate(n * MANIPULATION_DIM);
+        self.ids.truncate(n);
+        self.earlier_cuts.truncate(n);
+        self.negatives = Some(negatives);
+        Ok(())
     }
 }
 

@@ -11,11 +11,12 @@
 mod checkpoint;
 mod config;
 mod data;
+pub mod negatives;
 mod plot;
 
 pub use checkpoint::{Checkpoint, CheckpointInfo, load_model};
 pub use config::{DeviceChoice, LrSchedule, ModelSpec, NetworkSpec, TrainConfig};
-pub use data::{Pairs, epoch_order, frame_to_state, random_contrast, step_batch};
+pub use data::{Batch, Pairs, epoch_order, frame_to_state, random_contrast, replayed_state, step_batch};
 pub use plot::loss_curve_png;
 
 use crate::dataset::{Dataset, DatasetError, Split};
@@ -74,6 +75,15 @@ pub enum TrainError {
     #[error("checkpoint {}: {message}", path.display())]
     Checkpoint {
         /// The checkpoint folder or file.
+        path: PathBuf,
+        /// What is wrong and how to fix it.
+        message: String,
+    },
+    /// A folder of simulated negatives is missing, unfinished, damaged or
+    /// made for another data set or network.
+    #[error("negatives {}: {message}", path.display())]
+    Negatives {
+        /// The folder or file.
         path: PathBuf,
         /// What is wrong and how to fix it.
         message: String,
@@ -320,7 +330,33 @@ fn load_splits(
 ) -> Result<(Pairs, Pairs), TrainError> {
     let [h, w] = emd_cfg.image_size();
     let depth = emd_cfg.depth();
-    let train_set = Pairs::load(data, Split::Train, h, w, &depth)?;
+    let train_set = match &cfg.negatives {
+        None => Pairs::load(data, Split::Train, h, w, &depth)?,
+        Some(dir) => {
+            let (info, negatives) = negatives::load_negatives(dir, data, [h, w], &depth)?;
+            if info.split != Split::Train {
+                return Err(TrainError::Negatives {
+                    path: dir.clone(),
+                    message: format!(
+                        "holds negatives of the {:?} split; training needs the train split's",
+                        info.split
+                    ),
+                });
+            }
+            let mut pairs = Pairs::load_limited(data, Split::Train, h, w, &depth, Some(info.samples))?;
+            pairs
+                .attach_negatives(negatives)
+                .map_err(|message| TrainError::Negatives { path: dir.clone(), message })?;
+            pairs
+        }
+    };
+    if let Some(n) = &train_set.negatives {
+        tracing::info!(
+            samples = n.ids.len(),
+            per_sample = n.per_sample,
+            "training on samples with simulated negatives"
+        );
+    }
     let val_set = Pairs::load_limited(data, Split::Validation, h, w, &depth, cfg.validation_samples)?;
     if train_set.len() < cfg.batch_size {
         return Err(TrainError::TooFewSamples {
@@ -364,7 +400,20 @@ fn start_or_resume(
             std::fs::remove_dir_all(&dir).map_err(io_err(&dir))?;
         }
     }
-    let model = emd_cfg.init_seeded(device, cfg.seed)?;
+    let model = match &cfg.init_from {
+        None => emd_cfg.init_seeded(device, cfg.seed)?,
+        Some(dir) => {
+            let (model, config, _) = load_model(dir, device)?;
+            if &config != emd_cfg {
+                return Err(TrainError::Checkpoint {
+                    path: dir.clone(),
+                    message: "init_from holds a different network than the config asks for: give the same `network` as the model's model.json".into(),
+                });
+            }
+            tracing::info!(dir = %dir.display(), "starting from the weights of init_from");
+            model
+        }
+    };
     Ok((model, AdamConfig::new().init(), 0, None))
 }
 
@@ -382,8 +431,14 @@ fn optimise_step(
     let (epoch, idx) = step_batch(train_set.len(), cfg.batch_size, cfg.seed, step);
     let mut rng = ChaCha8Rng::seed_from_u64(crate::dataset::splitmix(cfg.seed ^ 0xa06 ^ (step << 8)));
     let contrast = ((cfg.contrast.0 as f32, cfg.contrast.1 as f32), &mut rng);
-    let (s0, s1, m) = train_set.batch(&idx, Some(contrast), device);
-    let l = model.losses(s0, s1, m, &cfg.loss_weights);
+    // Negatives cost a step time only where their loss is on.
+    let b = if cfg.loss_weights.margin_negatives > 0.0 {
+        train_set.batch_with_negatives(&idx, Some(contrast), device)
+    } else {
+        let (s0, s1, m) = train_set.batch(&idx, Some(contrast), device);
+        Batch { s0, s1, m, negatives: Vec::new() }
+    };
+    let l = model.losses_with_negatives(b.s0, b.s1, b.m, &b.negatives, &cfg.loss_weights);
     let grads = GradientsParams::from_grads(l.total.backward(), &model);
     let model = optim.step(cfg.lr_schedule.rate(cfg.learning_rate, step, cfg.max_steps), model, grads);
     let v = LossValues {
@@ -430,8 +485,7 @@ impl LossLog {
 /// The compositing network's geometry for data set `data` at `h x w`: the
 /// camera of its generation config and its manipulation ranges.
 pub fn geometry_of(data: &Dataset, h: usize, w: usize) -> Result<PlaneGeometry, TrainError> {
-    let gen_cfg =
-        crate::dataset::GenerateConfig::parse(&data.manifest.config, data.dir().join("manifest.json"))?;
+    let gen_cfg = data.generate_config()?;
     let camera = crate::render::CameraModel::from_spec(&gen_cfg.world.camera, &gen_cfg.world.kitchen)
         .with_resolution(h as u32, w as u32);
     Ok(PlaneGeometry::new(&camera, &gen_cfg.world.kitchen, &gen_cfg.world.manipulation_ranges))
