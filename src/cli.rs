@@ -88,6 +88,10 @@ struct PlannerArgs {
     /// and renderer [default: the number of cores]; plans do not depend on it.
     #[arg(long)]
     jobs: Option<usize>,
+    /// Independent CEM searches (cem and sim-cem), the lowest-loss plan
+    /// kept; each costs the whole budget again [default: 1].
+    #[arg(long)]
+    cem_restarts: Option<usize>,
     /// CEM with elitism: each iteration refits to the best of its
     /// population and the last iteration's elites together.
     #[arg(long)]
@@ -1097,6 +1101,7 @@ fn planning(
     cem.first_population = a.first_population.or(cem.first_population);
     cem.iterations = a.cem_iterations.unwrap_or(cem.iterations);
     cem.keep_elites |= a.keep_elites;
+    cem.restarts = a.cem_restarts.unwrap_or(cem.restarts);
     opts.jobs = a.jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).max(1);
     opts.sim_loss = a.sim_loss;
     cem.validate().map_err(|e| BadInput(e.to_string()))?;

@@ -120,6 +120,10 @@ pub struct CemConfig {
     /// iteration's elites together (elitism), instead of its population
     /// alone. No loss is evaluated twice: an elite keeps its loss.
     pub keep_elites: bool,
+    /// Independent searches, each with its own random stream (the first
+    /// with the plan's seed); the plan is the lowest-loss one. Each costs
+    /// the whole budget again.
+    pub restarts: usize,
 }
 
 impl Default for CemConfig {
@@ -135,6 +139,7 @@ impl Default for CemConfig {
             std_min: 0.01,
             max_redraws: 20,
             keep_elites: false,
+            restarts: 1,
         }
     }
 }
@@ -145,6 +150,9 @@ impl CemConfig {
         let bad = |field, message: String| Err(PlanError::Config { field, message });
         if self.population == 0 || self.iterations == 0 {
             return bad("population", "population and iterations must be at least 1".into());
+        }
+        if self.restarts == 0 {
+            return bad("restarts", "must be at least 1".into());
         }
         if self.elites == 0 || self.elites > self.population {
             return bad("elites", format!("{} must be in 1..={}", self.elites, self.population));
@@ -354,6 +362,30 @@ pub fn cem_feasible(
     seed: u64,
 ) -> Result<Plan, PlanError> {
     cfg.validate()?;
+    let mut best = cem_once(f, feasible, fixed, cfg, seed)?;
+    for r in 1..cfg.restarts {
+        let again = cem_once(f, feasible, fixed, cfg, seed ^ (r as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15))?;
+        let (evaluations, infeasible) =
+            (best.evaluations + again.evaluations, best.infeasible + again.infeasible);
+        let mut traces = std::mem::take(&mut best.traces);
+        traces.extend(again.traces.iter().cloned());
+        // A tie keeps the earlier search's plan.
+        if again.loss < best.loss {
+            best = again;
+        }
+        (best.evaluations, best.infeasible, best.traces) = (evaluations, infeasible, traces);
+    }
+    Ok(best)
+}
+
+/// One CEM search of [`cem_feasible`].
+fn cem_once(
+    f: &mut dyn FnMut(&[Candidate]) -> Losses,
+    feasible: &mut dyn FnMut(&Candidate) -> bool,
+    fixed: &Fixed,
+    cfg: &CemConfig,
+    seed: u64,
+) -> Result<Plan, PlanError> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut mean: Candidate = [0.0; MANIPULATION_DIM];
     apply(&mut mean, fixed);
@@ -513,6 +545,35 @@ mod tests {
         assert!(e.to_string().contains("elites"), "{e}");
         let e = CemConfig { first_population: Some(3), ..Default::default() }.validate().unwrap_err();
         assert!(e.to_string().contains("first_population"), "{e}");
+    }
+
+    #[test]
+    fn restarts_keep_the_lowest_loss_search_and_count_every_evaluation() {
+        // A loss with two basins: CEM from a narrow start finds one or the other.
+        let loss = |c: &[Candidate]| -> Losses {
+            Ok(c.iter()
+                .map(|m| {
+                    let d = |t: f32| m.iter().map(|v| (v - t).powi(2)).sum::<f32>();
+                    d(0.6).min(d(-0.6) + 0.05)
+                })
+                .collect())
+        };
+        let cfg =
+            CemConfig { population: 8, elites: 2, iterations: 3, std_initial: 0.3, ..Default::default() };
+        let fixed = [None; MANIPULATION_DIM];
+        let one = |seed| cem(&mut |c: &[Candidate]| loss(c), &fixed, &cfg, seed).expect("plans");
+        let each =
+            [one(11), one(11 ^ 0x9e37_79b9_7f4a_7c15), one(11 ^ 2u64.wrapping_mul(0x9e37_79b9_7f4a_7c15))];
+        let three = CemConfig { restarts: 3, ..cfg.clone() };
+        let plan = cem(&mut |c: &[Candidate]| loss(c), &fixed, &three, 11).expect("plans");
+        let best = each.iter().min_by(|a, b| a.loss.total_cmp(&b.loss)).expect("three");
+        assert_eq!((plan.m, plan.loss), (best.m, best.loss), "the lowest-loss search's plan");
+        assert_eq!(plan.evaluations, each.iter().map(|p| p.evaluations).sum::<usize>());
+        assert_eq!(plan.traces.len(), 3);
+        // One restart is the plain search, bit for bit.
+        assert_eq!(cem(&mut |c: &[Candidate]| loss(c), &fixed, &cfg, 11).expect("plans"), each[0]);
+        let e = CemConfig { restarts: 0, ..cfg }.validate().unwrap_err();
+        assert!(e.to_string().contains("restarts"), "{e}");
     }
 
     #[test]
