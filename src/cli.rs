@@ -727,13 +727,7 @@ fn negatives(args: &NegativesArgs) -> anyhow::Result<ExitCode> {
     let shifts_m: Vec<f64> = args.shifts_cm.iter().map(|d| d / 100.0).collect();
     let out =
         args.out.clone().unwrap_or_else(|| negatives::default_dir(&data, args.split, args.limit, &shifts_m));
-    let bar = indicatif::ProgressBar::new(0);
-    if args.quiet {
-        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
-    }
-    bar.set_style(indicatif::ProgressStyle::with_template(
-        "[{elapsed_precise}] {bar:30} {pos}/{len} parts  ETA {eta}",
-    )?);
+    let bar = count_bar(args.quiet, "parts")?;
     let spec = negatives::NegativesSpec {
         split: args.split,
         limit: args.limit,
@@ -762,6 +756,18 @@ fn negatives(args: &NegativesArgs) -> anyhow::Result<ExitCode> {
         r.parts_kept
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// A progress bar counting `unit` (hidden when `quiet`); its length is set
+/// as the work reports it.
+fn count_bar(quiet: bool, unit: &str) -> anyhow::Result<indicatif::ProgressBar> {
+    let bar = indicatif::ProgressBar::new(0);
+    if quiet {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let template = format!("[{{elapsed_precise}}] {{bar:30}} {{pos}}/{{len}} {unit}  ETA {{eta}}");
+    bar.set_style(indicatif::ProgressStyle::with_template(&template)?);
+    Ok(bar)
 }
 
 fn verify(dir: &Path) -> anyhow::Result<ExitCode> {
@@ -945,13 +951,7 @@ fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
         blur_px: args.blur_px,
         ..Default::default()
     };
-    let bar = indicatif::ProgressBar::new(0);
-    if args.quiet {
-        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
-    }
-    bar.set_style(indicatif::ProgressStyle::with_template(
-        "[{elapsed_precise}] {bar:30} {pos}/{len} samples  ETA {eta}",
-    )?);
+    let bar = count_bar(args.quiet, "samples")?;
     let model = loaded.as_ref().map(|(m, _, _)| m);
     let r = mandoline::eval::eval_predict(model, &config, &data, &opts, &device, &mut |done, total| {
         bar.set_length(total as u64);
@@ -1256,13 +1256,7 @@ fn eval_plan(
     opts.limit = args.limit;
     require(args.steps > 0 && args.steps <= 8, format!("--steps {}: give 1 to 8 cuts per goal", args.steps))?;
     opts.steps = args.steps;
-    let bar = indicatif::ProgressBar::new(0);
-    if args.quiet {
-        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
-    }
-    bar.set_style(indicatif::ProgressStyle::with_template(
-        "[{elapsed_precise}] {bar:30} {pos}/{len} plans  ETA {eta}",
-    )?);
+    let bar = count_bar(args.quiet, "plans")?;
     let r =
         mandoline::eval::eval_plan(model.as_ref(), &config, &data, &opts, &device, &mut |done, total| {
             bar.set_length(total as u64);

@@ -87,6 +87,22 @@ fn run(text: &str, fresh: bool) -> mandoline::train::TrainReport {
     report
 }
 
+/// `mandoline eval-plan ARGS` on the tiny data set, its JSON report
+/// (written to `json`).
+fn eval_plan_json(args: &[&str], json: &Path) -> serde_json::Value {
+    let o = Command::new(env!("CARGO_BIN_EXE_mandoline"))
+        .arg("eval-plan")
+        .args(args)
+        .arg("--data")
+        .arg(data())
+        .arg("--json")
+        .arg(json)
+        .output()
+        .expect("runs");
+    assert!(o.status.success(), "{args:?}: {}", String::from_utf8_lossy(&o.stderr));
+    serde_json::from_str(&std::fs::read_to_string(json).expect("json")).expect("json")
+}
+
 fn csv_rows(dir: &Path) -> Vec<String> {
     let text = std::fs::read_to_string(dir.join("losses.csv")).expect("csv");
     // Wall times differ from run to run: compare everything else.
@@ -407,38 +423,26 @@ fn planned_cuts_are_executed_and_scored() {
     // Holding every parameter at the truth plans the true cut, which
     // executes exactly as recorded: a success with zero error.
     let all = "x,y,z,roll,pitch,yaw,a,b";
-    let fixed = Command::new(bin)
-        .args(["eval-plan", "-q", "--limit", "1", "--fix", all])
-        .args(common)
-        .arg("--model")
-        .arg(&out)
-        .arg("--data")
-        .arg(data())
-        .arg("--json")
-        .arg(&json)
-        .output()
-        .expect("runs");
-    assert!(fixed.status.success(), "{}", String::from_utf8_lossy(&fixed.stderr));
-    let r: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).expect("json")).expect("json");
+    let eval_plan = |args: &[&str]| eval_plan_json(args, &json);
+    let model = out.display().to_string();
+    let r = eval_plan(&[&["-q", "--limit", "1", "--fix", all, "--model", &model][..], &common[..]].concat());
     assert!(r["position_error_m"]["x"]["max"].as_f64().expect("x") < 1e-6, "{r}");
     assert_eq!(r["executed_success"]["correct"], 1, "{r}");
     // The truth-shift ceiling moves the true cut's plane by exactly its
     // shift (no model needed); a shift of 0 is the true cut.
     for (mm, offset) in [("0", 0.0), ("7.5", 0.0075)] {
-        let t = Command::new(bin)
-            .args(["eval-plan", "-q", "--limit", "2", "--split", "train", "--renderer", "cpu"])
-            .arg("--planner")
-            .arg(format!("truth-shift:{mm}"))
-            .arg("--data")
-            .arg(data())
-            .arg("--json")
-            .arg(&json)
-            .output()
-            .expect("runs");
-        assert!(t.status.success(), "{}", String::from_utf8_lossy(&t.stderr));
-        let r: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(&json).expect("json")).expect("json");
+        let planner = format!("truth-shift:{mm}");
+        let r = eval_plan(&[
+            "-q",
+            "--limit",
+            "2",
+            "--split",
+            "train",
+            "--renderer",
+            "cpu",
+            "--planner",
+            &planner,
+        ]);
         for row in r["per_sample"].as_array().expect("rows") {
             let got = row["plane_offset_m"].as_f64().expect("offset");
             // Along the board, so a tilted plane (|roll| <= 0.5 rad) is
@@ -453,20 +457,8 @@ fn planned_cuts_are_executed_and_scored() {
         }
     }
     // A goal of two cuts: planned, executed, planned again from the new state.
-    let two = Command::new(bin)
-        .args(["eval-plan", "-q", "--limit", "2", "--steps", "2"])
-        .args(common)
-        .arg("--model")
-        .arg(&out)
-        .arg("--data")
-        .arg(data())
-        .arg("--json")
-        .arg(&json)
-        .output()
-        .expect("runs");
-    assert!(two.status.success(), "{}", String::from_utf8_lossy(&two.stderr));
-    let r: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).expect("json")).expect("json");
+    let r =
+        eval_plan(&[&["-q", "--limit", "2", "--steps", "2", "--model", &model][..], &common[..]].concat());
     assert_eq!(r["steps"], 2);
     let judged = r["executed_success"]["judged"].as_u64().expect("judged");
     assert_eq!(judged + r["goals_not_made"].as_u64().expect("count"), 2, "{r}");
@@ -558,21 +550,13 @@ fn backprop_through_a_tiny_trained_model_beats_random_plans() {
     let bin = env!("CARGO_BIN_EXE_mandoline");
     // x and y are planned (where the blade comes down); the rest is held at
     // the truth, so every error is the planner's placement.
+    let model = out.display().to_string();
     let plan = |planner: &str| -> serde_json::Value {
         let json = tmp.path().join(format!("{planner}.json"));
-        let e = Command::new(bin)
-            .args(["eval-plan", "-q", "--split", "train", "--limit", "12", "--renderer", "cpu"])
-            .args(["--restarts", "4", "--iterations", "40", "--fix", "z,roll,pitch,yaw,a,b"])
-            .args(["--planner", planner, "--model"])
-            .arg(&out)
-            .arg("--data")
-            .arg(data())
-            .arg("--json")
-            .arg(&json)
-            .output()
-            .expect("runs");
-        assert!(e.status.success(), "{}", String::from_utf8_lossy(&e.stderr));
-        serde_json::from_str(&std::fs::read_to_string(&json).expect("json")).expect("json")
+        let args = ["-q", "--split", "train", "--limit", "12", "--renderer", "cpu", "--restarts", "4"];
+        let more =
+            ["--iterations", "40", "--fix", "z,roll,pitch,yaw,a,b", "--planner", planner, "--model", &model];
+        eval_plan_json(&[&args[..], &more[..]].concat(), &json)
     };
     let (bp, random) = (plan("backprop"), plan("random"));
     let offset = |r: &serde_json::Value| r["plane_offset_m"]["mean"].as_f64().expect("mean");
