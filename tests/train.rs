@@ -547,7 +547,6 @@ fn backprop_through_a_tiny_trained_model_beats_random_plans() {
         .replace("validate_every: 3", "validate_every: 200")
         .replace("learning_rate: 0.001", "learning_rate: 0.003");
     run(&text, true);
-    let bin = env!("CARGO_BIN_EXE_mandoline");
     // x and y are planned (where the blade comes down); the rest is held at
     // the truth, so every error is the planner's placement.
     let model = out.display().to_string();
