@@ -600,6 +600,13 @@ pub fn shifted(m: &Manipulation, d: f64) -> Manipulation {
     s
 }
 
+/// The distractor cuts of `m`: for each shift `d` (metres), `m` shifted by
+/// `+d`, then by `-d` ([`shifted`]). The evaluation judges against their
+/// outcomes, and the margin loss trains against the same.
+pub fn distractor_cuts(m: &Manipulation, shifts_m: &[f64]) -> Vec<Manipulation> {
+    shifts_m.iter().flat_map(|&d| [shifted(m, d), shifted(m, -d)]).collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

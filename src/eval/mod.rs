@@ -426,10 +426,7 @@ pub fn eval_predict(
     for (k, meta) in metas.iter().enumerate() {
         let m = Manipulation::from_array(meta.cut.unwrap_or(raw[k].map(f64::from)));
         let mut cuts = vec![m];
-        for &d in &opts.shifts_m {
-            cuts.push(shifted(&m, d));
-            cuts.push(shifted(&m, -d));
-        }
+        cuts.extend(crate::manipulation::distractor_cuts(&m, &opts.shifts_m));
         let outcomes = resimulate(&gen_cfg, meta, &cuts, &mut renderer)
             .map_err(|source| EvalError::Draw { id: meta.id, source })?;
         let truth = pairs.post_state(k);

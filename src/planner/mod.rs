@@ -364,11 +364,12 @@ pub fn cem_feasible(
     cfg.validate()?;
     let mut best = cem_once(f, feasible, fixed, cfg, seed)?;
     for r in 1..cfg.restarts {
-        let again = cem_once(f, feasible, fixed, cfg, seed ^ (r as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15))?;
+        let mut again =
+            cem_once(f, feasible, fixed, cfg, seed ^ (r as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15))?;
         let (evaluations, infeasible) =
             (best.evaluations + again.evaluations, best.infeasible + again.infeasible);
         let mut traces = std::mem::take(&mut best.traces);
-        traces.extend(again.traces.iter().cloned());
+        traces.append(&mut again.traces);
         // A tie keeps the earlier search's plan.
         if again.loss < best.loss {
             best = again;

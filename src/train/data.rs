@@ -213,11 +213,11 @@ impl Pairs {
                     let mut states = Vec::with_capacity(b * n);
                     let mut valid = Vec::with_capacity(b);
                     for (&k, factor) in idx.iter().zip(&factors) {
-                        let (mut state, ok) = neg.state(k, j);
+                        let at = states.len();
+                        let ok = neg.append_state(k, j, &mut states);
                         if let Some(f) = factor {
-                            random_contrast(&mut state[..3 * h * w], *f);
+                            random_contrast(&mut states[at..at + 3 * h * w], *f);
                         }
-                        states.extend(state);
                         valid.push(if ok { 1.0f32 } else { 0.0 });
                     }
                     (

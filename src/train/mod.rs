@@ -344,19 +344,17 @@ fn load_splits(
                 });
             }
             let mut pairs = Pairs::load_limited(data, Split::Train, h, w, &depth, Some(info.samples))?;
+            tracing::info!(
+                samples = negatives.ids.len(),
+                per_sample = negatives.per_sample,
+                "training on samples with simulated negatives"
+            );
             pairs
                 .attach_negatives(negatives)
                 .map_err(|message| TrainError::Negatives { path: dir.clone(), message })?;
             pairs
         }
     };
-    if let Some(n) = &train_set.negatives {
-        tracing::info!(
-            samples = n.ids.len(),
-            per_sample = n.per_sample,
-            "training on samples with simulated negatives"
-        );
-    }
     let val_set = Pairs::load_limited(data, Split::Validation, h, w, &depth, cfg.validation_samples)?;
     if train_set.len() < cfg.batch_size {
         return Err(TrainError::TooFewSamples {

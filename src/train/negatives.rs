@@ -15,7 +15,7 @@
 
 use super::{TrainError, io_err, replayed_state};
 use crate::dataset::{Counterfactual, Dataset, Split, resimulate};
-use crate::manipulation::{Manipulation, shifted};
+use crate::manipulation::{Manipulation, distractor_cuts};
 use crate::model::{DepthRange, STATE_CHANNELS};
 use crate::render::{Lighting, RendererChoice, create_renderer, on_renderers};
 use half::f16;
@@ -81,11 +81,18 @@ pub struct NegativeStates {
 }
 
 impl NegativeStates {
+    /// Appends negative `j` of sample `k` to `out` as f32; whether it exists.
+    pub fn append_state(&self, k: usize, j: usize, out: &mut Vec<f32>) -> bool {
+        let at = (k * self.per_sample + j) * self.state_len;
+        out.extend(self.states[at..at + self.state_len].iter().map(|h| h.to_f32()));
+        self.valid[k * self.per_sample + j] != 0
+    }
+
     /// Negative `j` of sample `k`, as f32, and whether it exists.
     pub fn state(&self, k: usize, j: usize) -> (Vec<f32>, bool) {
-        let at = (k * self.per_sample + j) * self.state_len;
-        let v = self.states[at..at + self.state_len].iter().map(|h| h.to_f32()).collect();
-        (v, self.valid[k * self.per_sample + j] != 0)
+        let mut v = Vec::with_capacity(self.state_len);
+        let ok = self.append_state(k, j, &mut v);
+        (v, ok)
     }
 }
 
@@ -94,7 +101,7 @@ impl NegativeStates {
 pub struct NegativesReport {
     /// Samples covered.
     pub samples: usize,
-    /// Parts already present (a resumed run), and parts written now.
+    /// Parts already present from an earlier run, kept.
     pub parts_kept: usize,
     /// Parts written by this run.
     pub parts_written: usize,
@@ -199,9 +206,7 @@ pub fn make_negatives(
         }
         let outcomes = on_renderers(chunk, renderers.iter_mut().collect(), |s, r| {
             let m = Manipulation::from_array(s.meta.cut.unwrap_or(s.manipulation.map(f64::from)));
-            let cuts: Vec<Manipulation> =
-                shifts_m.iter().flat_map(|&d| [shifted(&m, d), shifted(&m, -d)]).collect();
-            resimulate(&gen_cfg, &s.meta, &cuts, r)
+            resimulate(&gen_cfg, &s.meta, &distractor_cuts(&m, shifts_m), r)
         });
         let mut states: Vec<f32> =
             Vec::with_capacity(chunk.len() * info.per_sample() * STATE_CHANNELS * h * w);
