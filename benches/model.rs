@@ -20,6 +20,10 @@
 //!   beside `benches/compose_torch.py`, its PyTorch mirror.
 //!
 //! Threads: rayon's pool (`RAYON_NUM_THREADS`, default all cores).
+//!
+//! `MANDOLINE_BENCH_DEVICE=tch` runs the two compositing benches on burn's
+//! LibTorch backend instead of flex (built with `--features tch`; README,
+//! "Backends"); LibTorch's threads follow `OMP_NUM_THREADS`.
 
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
@@ -135,6 +139,13 @@ fn plan_iteration(c: &mut Criterion) {
 }
 
 /// The compositing network at the shipped sizes.
+/// The compositing benches' device: flex, or `MANDOLINE_BENCH_DEVICE`.
+fn compose_device() -> Device {
+    let name = std::env::var("MANDOLINE_BENCH_DEVICE").unwrap_or_else(|_| "flex".into());
+    let choice: mandoline::train::DeviceChoice = name.parse().expect("MANDOLINE_BENCH_DEVICE");
+    choice.device().expect("MANDOLINE_BENCH_DEVICE is built in").autodiff()
+}
+
 fn compose_config() -> NetworkConfig {
     NetworkConfig::Compose(ComposeConfig {
         channels: vec![16, 32, 64, 96],
@@ -147,7 +158,7 @@ fn compose_train_step(c: &mut Criterion) {
     let mut g = c.benchmark_group("compose_train_step");
     g.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(20));
     let (h, w) = (64, 128);
-    let device = Device::flex().autodiff();
+    let device = compose_device();
     let mut model = Some(compose_config().init_seeded(&device, 0).expect("valid"));
     let mut optim = AdamConfig::new().init();
     let (s0, s1, m) = inputs(16, h, w, &device);
@@ -168,7 +179,7 @@ fn compose_plan_iteration(c: &mut Criterion) {
     let mut g = c.benchmark_group("compose_plan_iteration");
     g.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(10));
     let (h, w) = (64, 128);
-    let device = Device::flex().autodiff();
+    let device = compose_device();
     let model = compose_config().init_seeded(&device, 0).expect("valid");
     let (s_init, goal, _) = inputs(1, h, w, &device);
     let goal = goal.repeat_dim(0, 10);

@@ -80,8 +80,9 @@ struct PlannerArgs {
     /// CEM iterations (cem: 20, sim-cem: 8).
     #[arg(long)]
     cem_iterations: Option<usize>,
-    /// How sim-cem compares an outcome with the goal: mse, depth, or
-    /// blur:<sigma px> (both blurred, then mse).
+    /// How sim-cem compares an outcome with the goal: mse, depth,
+    /// blur:<sigma px> (both blurred, then mse), or pieces:<weight> (mse plus
+    /// the weight times the L1 distance of the pieces' size fractions).
     #[arg(long, default_value = "mse")]
     sim_loss: mandoline::eval::plan::SimLossKind,
     /// Simulations run at once by sim-cem, each thread with its own world
@@ -168,7 +169,7 @@ struct TrainArgs {
     /// Wall-clock budget of this invocation, minutes (overrides `max_minutes`).
     #[arg(long)]
     minutes: Option<f64>,
-    /// Device: flex (CPU), cuda, cuda:N or wgpu (overrides `device`).
+    /// Device: flex (CPU), tch (LibTorch on the CPU), cuda, cuda:N or wgpu (overrides `device`).
     #[arg(long)]
     device: Option<DeviceChoice>,
     /// Threads of the CPU backend [default: the number of cores].
@@ -191,7 +192,7 @@ struct DataArgs {
     /// Split: train, validation or test.
     #[arg(long, default_value = "test")]
     split: Split,
-    /// Device: flex (CPU), cuda, cuda:N or wgpu.
+    /// Device: flex (CPU), tch (LibTorch on the CPU), cuda, cuda:N or wgpu.
     #[arg(long, default_value = "flex")]
     device: DeviceChoice,
 }

@@ -11,6 +11,7 @@
 //! what such a cut does); one that cannot be made (a sliver, into the
 //! board) is left out and counted.
 
+pub mod pieces;
 pub mod plan;
 
 pub use plan::{PlanEval, PlanOptions, PlannerKind, eval_plan};

@@ -9,6 +9,7 @@
 //!   the same number of pieces), and its outcome image is closer (MSE) to
 //!   the goal than the initial state is.
 
+use super::pieces::{PieceCounter, fraction_distance};
 use super::{EvalError, Tally, mse, replayed_state};
 use crate::dataset::{
     Counterfactual, Dataset, GenerateConfig, SampleMeta, Split, goal_cuts, replay_checker, replay_sequence,
@@ -87,6 +88,10 @@ pub enum SimLossKind {
     Blur(f32),
     /// Mean squared error of the depth channel alone.
     Depth,
+    /// Mean squared error plus this weight times the L1 distance between
+    /// the pieces' size fractions in the outcome and in the goal
+    /// ([`super::pieces`]): what the cut decides, which the settle leaves.
+    Pieces(f32),
 }
 
 impl std::str::FromStr for SimLossKind {
@@ -95,10 +100,22 @@ impl std::str::FromStr for SimLossKind {
         match s {
             "mse" => Ok(Self::Mse),
             "depth" => Ok(Self::Depth),
-            _ => match s.strip_prefix("blur:").map(str::parse::<f32>) {
-                Some(Ok(px)) if px > 0.0 && px <= 16.0 => Ok(Self::Blur(px)),
-                _ => Err(format!("unknown sim loss {s:?}: use mse, depth or blur:<sigma px in (0, 16]>")),
-            },
+            _ => {
+                let number = |prefix: &str, max: f32| {
+                    s.strip_prefix(prefix)
+                        .and_then(|v| v.parse::<f32>().ok())
+                        .filter(|v| *v > 0.0 && *v <= max)
+                };
+                number("blur:", 16.0)
+                    .map(Self::Blur)
+                    .or_else(|| number("pieces:", 1.0).map(Self::Pieces))
+                    .ok_or_else(|| {
+                        format!(
+                            "unknown sim loss {s:?}: use mse, depth, blur:<sigma px in (0, 16]> or \
+                             pieces:<weight in (0, 1]>"
+                        )
+                    })
+            }
         }
     }
 }
@@ -107,7 +124,7 @@ impl SimLossKind {
     /// The state as this loss sees it.
     fn view<'a>(&self, s: &'a [f32], h: usize, w: usize) -> std::borrow::Cow<'a, [f32]> {
         match *self {
-            Self::Mse => s.into(),
+            Self::Mse | Self::Pieces(_) => s.into(),
             Self::Depth => s[3 * h * w..].into(),
             Self::Blur(sigma) => blur(s, h, w, sigma).into(),
         }
@@ -410,10 +427,36 @@ impl SimLoss<'_> {
         let outcomes = self.outcomes(&cuts)?;
         let [h, w] = self.size;
         let goal = self.loss.view(&self.goal, h, w);
+        let pieces = match self.loss {
+            SimLossKind::Pieces(weight) => {
+                let counter = self.piece_counter();
+                let goal_pieces = counter.fractions(&self.goal);
+                Some((f64::from(weight), counter, goal_pieces))
+            }
+            _ => None,
+        };
         Ok(outcomes
             .iter()
-            .map(|o| o.as_ref().map_or(f32::INFINITY, |(s, _)| mse(&self.loss.view(s, h, w), &goal) as f32))
+            .map(|o| {
+                o.as_ref().map_or(f32::INFINITY, |(s, _)| {
+                    let sizes = pieces.as_ref().map_or(0.0, |(weight, counter, goal_pieces)| {
+                        weight * fraction_distance(&counter.fractions(s), goal_pieces)
+                    });
+                    (mse(&self.loss.view(s, h, w), &goal) + sizes) as f32
+                })
+            })
             .collect())
+    }
+
+    /// Finds the pieces in states at this loss's size, seen by the data
+    /// set's camera.
+    fn piece_counter(&self) -> PieceCounter {
+        let [h, w] = self.size;
+        let world = &self.cfg.world;
+        let camera = crate::render::CameraModel::from_spec(&world.camera, &world.kitchen)
+            .with_resolution(h as u32, w as u32);
+        let geometry = crate::model::PlaneGeometry::new(&camera, &world.kitchen, &world.manipulation_ranges);
+        PieceCounter::new(&geometry, &self.depth, h, w)
     }
 }
 

@@ -118,7 +118,8 @@ impl LrSchedule {
 }
 
 /// Where the network runs. `Flex` (burn's pure-Rust CPU backend) is always
-/// built; `Cuda` needs the `cuda` cargo feature, `Wgpu` the `wgpu-train` one.
+/// built; `Cuda` needs the `cuda` cargo feature, `Wgpu` the `wgpu-train` one,
+/// `LibTorch` the `tch` one.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub enum DeviceChoice {
     /// CPU, pure Rust.
@@ -128,6 +129,8 @@ pub enum DeviceChoice {
     Cuda(usize),
     /// Any GPU through wgpu.
     Wgpu,
+    /// LibTorch on the CPU (PyTorch's kernels, through burn-tch).
+    LibTorch,
 }
 
 impl std::str::FromStr for DeviceChoice {
@@ -136,12 +139,13 @@ impl std::str::FromStr for DeviceChoice {
         match s {
             "flex" | "cpu" => Ok(Self::Flex),
             "wgpu" => Ok(Self::Wgpu),
+            "tch" | "libtorch" => Ok(Self::LibTorch),
             "cuda" => Ok(Self::Cuda(0)),
             s => s
                 .strip_prefix("cuda:")
                 .and_then(|i| i.parse().ok())
                 .map(Self::Cuda)
-                .ok_or_else(|| format!("unknown device {s:?}: use flex, cuda, cuda:N or wgpu")),
+                .ok_or_else(|| format!("unknown device {s:?}: use flex, tch, cuda, cuda:N or wgpu")),
         }
     }
 }
@@ -162,6 +166,17 @@ impl DeviceChoice {
             #[cfg(not(feature = "wgpu-train"))]
             Self::Wgpu => Err(TrainError::Device(
                 "wgpu is not built in: rebuild with `cargo build --release --features wgpu-train`".into(),
+            )),
+            // burn 0.22 marks its LibTorch backend deprecated; it is still
+            // the fastest CPU backend here (README, "Backends").
+            #[cfg(feature = "tch")]
+            #[allow(deprecated)]
+            Self::LibTorch => Ok(Device::libtorch()),
+            #[cfg(not(feature = "tch"))]
+            Self::LibTorch => Err(TrainError::Device(
+                "LibTorch is not built in: `pip install torch==2.9.0`, then rebuild with \
+                 `LIBTORCH_USE_PYTORCH=1 cargo build --release --features tch`"
+                    .into(),
             )),
         }
     }
@@ -386,5 +401,22 @@ mod tests {
         let rates: Vec<f64> = (10..=110).map(|k| s.rate(lr, k, 110)).collect();
         assert!(rates.windows(2).all(|w| w[1] <= w[0]), "the cosine never rises");
         assert_eq!(LrSchedule::Constant.rate(lr, 77, 110), lr);
+    }
+
+    #[test]
+    fn device_names_parse_and_a_backend_not_built_in_says_how_to_build_it() {
+        let parse = |s: &str| s.parse::<DeviceChoice>();
+        assert_eq!(parse("flex"), Ok(DeviceChoice::Flex));
+        assert_eq!(parse("cpu"), Ok(DeviceChoice::Flex));
+        assert_eq!(parse("tch"), Ok(DeviceChoice::LibTorch));
+        assert_eq!(parse("libtorch"), Ok(DeviceChoice::LibTorch));
+        assert_eq!(parse("cuda:3"), Ok(DeviceChoice::Cuda(3)));
+        let e = parse("torch").unwrap_err();
+        assert!(e.contains("\"torch\"") && e.contains("tch"), "{e}");
+        #[cfg(not(feature = "tch"))]
+        {
+            let e = DeviceChoice::LibTorch.device().unwrap_err().to_string();
+            assert!(e.contains("--features tch") && e.contains("torch==2.9.0"), "{e}");
+        }
     }
 }
