@@ -12,7 +12,9 @@
 //! as fractions of their sum and largest first, are compared by L1
 //! distance.
 
-use crate::model::{DepthRange, PlaneGeometry};
+use crate::camera::CameraModel;
+use crate::model::DepthRange;
+use crate::scene::Kitchen;
 
 /// Pixels higher than this above the board's top (metres) belong to a
 /// piece; the board is 1 mm thick, so the table and the floor lie below.
@@ -29,24 +31,19 @@ pub struct PieceCounter {
     /// Each pixel's ray, scaled to unit component along the optical axis,
     /// board coordinates.
     rays: Vec<[f32; 3]>,
+    /// The camera centre in board coordinates, metres.
     eye_m: [f32; 3],
     depth: DepthRange,
 }
 
 impl PieceCounter {
-    /// For `h x w` states of a camera at `geometry`, depth normalised by `depth`.
-    pub fn new(geometry: &PlaneGeometry, depth: &DepthRange, h: usize, w: usize) -> Self {
-        let [tx, ty] = geometry.tan_half;
-        let (f, r, u) = (geometry.forward, geometry.right, geometry.up);
-        let mut rays = Vec::with_capacity(h * w);
-        for i in 0..h {
-            let v = 1.0 - ((i as f32 + 0.5) / h as f32) * 2.0;
-            for j in 0..w {
-                let uu = ((j as f32 + 0.5) / w as f32) * 2.0 - 1.0;
-                rays.push(std::array::from_fn(|c| f[c] + r[c] * uu * tx + u[c] * v * ty));
-            }
-        }
-        Self { h, w, rays, eye_m: geometry.eye_m, depth: depth.clone() }
+    /// For the states `camera` sees over `kitchen` (at the camera's
+    /// resolution), depth normalised by `depth`.
+    pub fn new(camera: &CameraModel, kitchen: &Kitchen, depth: &DepthRange) -> Self {
+        let (h, w) = (camera.height as usize, camera.width as usize);
+        let rays = (0..h * w).map(|p| camera.pixel_ray((p / w) as u32, (p % w) as u32).to_array()).collect();
+        let eye_m = (camera.eye - kitchen.board_origin().as_vec3()).to_array();
+        Self { h, w, rays, eye_m, depth: depth.clone() }
     }
 
     /// Each pixel's z-depth (metres) where it sees a piece, `None` where it
@@ -150,7 +147,10 @@ mod tests {
     }
 
     fn counter() -> PieceCounter {
-        PieceCounter::new(&PlaneGeometry::default(), &DepthRange::new(), H, W)
+        let kitchen = Kitchen::default();
+        let camera = CameraModel::from_spec(&crate::scene::CameraSpec::default(), &kitchen)
+            .with_resolution(H as u32, W as u32);
+        PieceCounter::new(&camera, &kitchen, &DepthRange::new())
     }
 
     #[test]

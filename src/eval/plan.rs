@@ -455,8 +455,7 @@ impl SimLoss<'_> {
         let world = &self.cfg.world;
         let camera = crate::render::CameraModel::from_spec(&world.camera, &world.kitchen)
             .with_resolution(h as u32, w as u32);
-        let geometry = crate::model::PlaneGeometry::new(&camera, &world.kitchen, &world.manipulation_ranges);
-        PieceCounter::new(&geometry, &self.depth, h, w)
+        PieceCounter::new(&camera, &world.kitchen, &self.depth)
     }
 }
 
