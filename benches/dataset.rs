@@ -1,7 +1,9 @@
 //! Data-generation throughput: the whole `generate` (worlds, cuts, renders,
 //! shard writing) of 192 samples of `scenes/cuts_128x256.ron`, the default
-//! config, at 128x256 and 64x128, with its 0-2 earlier cuts and with single
-//! cuts (`earlier_cuts: (0, 0)`), on 1 and 2 jobs, the renderer chosen as
+//! config, at 128x256 and 64x128, with its 0-2 earlier cuts made as
+//! episodes, the same with every sample its own world (`episodes: false`,
+//! `_independent`), and with single cuts (`earlier_cuts: (0, 0)`), on 1
+//! and 2 jobs, the renderer chosen as
 //! `auto` picks it (the GPU path where an adapter exists). Throughput is in
 //! samples per second.
 //!
@@ -31,14 +33,19 @@ fn dataset_bench(c: &mut Criterion) {
     g.sample_size(10);
     g.throughput(Throughput::Elements(SAMPLES));
     for (h, w) in [(128u32, 256u32), (64, 128)] {
-        for (cuts, earlier) in [("0-2_earlier_cuts", "(0, 2)"), ("single_cuts", "(0, 0)")] {
+        for (cuts, earlier, episodes) in [
+            ("0-2_earlier_cuts", "(0, 2)", "true"),
+            ("0-2_earlier_cuts_independent", "(0, 2)", "false"),
+            ("single_cuts", "(0, 0)", "false"),
+        ] {
             let text = base
                 .replace(
                     "resolution: (height: 128, width: 256)",
                     &format!("resolution: (height: {h}, width: {w})"),
                 )
                 .replace("samples: 2048", &format!("samples: {SAMPLES}"))
-                .replace("earlier_cuts: (0, 2)", &format!("earlier_cuts: {earlier}"));
+                .replace("earlier_cuts: (0, 2)", &format!("earlier_cuts: {earlier}"))
+                .replace("episodes: true", &format!("episodes: {episodes}"));
             let cfg = GenerateConfig::parse(&text, "bench.ron").expect("valid");
             for jobs in [1usize, 2] {
                 if user_lp.is_none() {

@@ -2,6 +2,9 @@
 # Generation speed side by side with the usual MuJoCo recipe
 # (benches/peer_mujoco.py), in interleaved rounds on this machine, so that
 # both see the same load. Prints one line per run and a table of medians.
+# `default` is scenes/cuts_128x256.ron (0-2 earlier cuts, as episodes),
+# `independent` the same with every sample its own world (episodes: false),
+# `single-cuts` the same with no earlier cuts.
 #
 #   MANDOLINE_BIN=target/release/mandoline PEER_PYTHON=../peer-venv/bin/python \
 #     ROUNDS=3 SAMPLES=1024 bash benches/generate_vs_mujoco.sh
@@ -19,15 +22,17 @@ chmod 700 "$XDG_RUNTIME_DIR"
 tmp="$(mktemp -d)"
 trap 'rm -rf "$tmp"' EXIT
 
-config() { # resolution earlier-cuts -> config path
-    local f="$tmp/cuts_$1_$2.ron" h="${1%x*}" w="${1#*x}"
+config() { # resolution earlier-cuts episodes(true|false) -> config path
+    local f="$tmp/cuts_$1_${2/, /-}_$3.ron" h="${1%x*}" w="${1#*x}"
     sed -e "s/resolution: (height: 128, width: 256)/resolution: (height: $h, width: $w)/" \
-        -e "s/earlier_cuts: (0, 2)/earlier_cuts: ($2)/" scenes/cuts_128x256.ron >"$f"
+        -e "s/earlier_cuts: ([0-9]*, [0-9]*)/earlier_cuts: ($2)/" \
+        -e "s/episodes: [a-z]*/episodes: $3/" scenes/cuts_128x256.ron >"$f"
+    grep -q "earlier_cuts: ($2)" "$f" && grep -q "episodes: $3" "$f"
     echo "$f"
 }
-mandoline() { # label resolution earlier-cuts jobs
+mandoline() { # label resolution earlier-cuts jobs [episodes]
     local cfg out rate
-    cfg="$(config "$2" "$3")"
+    cfg="$(config "$2" "$3" "${5:-false}")"
     out="$tmp/out"
     rm -rf "$out"
     rate="$("$BIN" generate "$cfg" --out "$out" --samples "$SAMPLES" --jobs "$4" -q --preview 0 2>/dev/null |
@@ -45,11 +50,13 @@ for round in $(seq "$ROUNDS"); do
     echo "# round $round"
     for jobs in 2 1; do
         peer 128x256 "$jobs"
-        mandoline default 128x256 "0, 2" "$jobs"
+        mandoline default 128x256 "0, 2" "$jobs" true
+        mandoline independent 128x256 "0, 2" "$jobs" false
         mandoline single-cuts 128x256 "0, 0" "$jobs"
     done
     peer 64x128 2
-    mandoline default 64x128 "0, 2" 2
+    mandoline default 64x128 "0, 2" 2 true
+    mandoline independent 64x128 "0, 2" 2 false
     mandoline single-cuts 64x128 "0, 0" 2
 done | tee "$tmp/runs.txt"
 

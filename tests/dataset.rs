@@ -204,6 +204,71 @@ fn the_loader_round_trips_and_splits_by_id() {
     assert!((7800..8200).contains(&train), "{train} of 10000 in train");
 }
 
+/// `TINY` as episodes: ids in threes, the successive cuts of one world.
+fn episodes_config() -> String {
+    TINY.replace("earlier_cuts: (0, 1),", "earlier_cuts: (0, 2),\n    episodes: true,")
+        .replace("samples: 10", "samples: 11")
+        .replace("shard_size: 4", "shard_size: 6")
+}
+
+#[test]
+fn episodes_chain_their_states_replay_and_keep_their_bytes_whatever_the_jobs() {
+    use mandoline::dataset::{Counterfactual, draw_seed, make_sample, resimulate};
+    let text = episodes_config();
+    let cfg = GenerateConfig::parse(&text, "episodes.ron").expect("valid");
+    assert_eq!((cfg.episode_len(), cfg.episode_first(7)), (3, 6));
+    let (a, b) = (tempfile::tempdir().expect("tmp"), tempfile::tempdir().expect("tmp"));
+    let ra =
+        generate(&cfg, &text, &opts(a.path(), 1, ShardSelection::default()), &|_| {}).expect("generates");
+    let rb =
+        generate(&cfg, &text, &opts(b.path(), 2, ShardSelection::default()), &|_| {}).expect("generates");
+    assert_eq!(ra.accepted + ra.missing, 11);
+    assert_eq!((ra.accepted, &ra.rejected), (rb.accepted, &rb.rejected));
+    assert!(files(a.path()) == files(b.path()), "1 and 2 jobs give other bytes");
+    let ds = Dataset::open(a.path()).expect("open");
+    assert_eq!(ds.verify(), Vec::<(String, String)>::new());
+    let all: Vec<_> = ds.samples(None).collect::<Result<_, _>>().expect("reads");
+    assert!(all.len() >= 8, "{} of 11 stored", all.len());
+    for s in &all {
+        let first = s.meta.id - s.meta.id % 3;
+        assert_eq!(u64::from(s.meta.earlier_cuts), s.meta.id % 3, "sample {}", s.meta.id);
+        assert_eq!(s.meta.split, Split::of(first), "an episode shares its split");
+        assert_eq!(s.meta.seed, draw_seed(11, first, s.meta.attempt), "seeded by the episode");
+    }
+    // Within one draw, a sample starts where its predecessor ended.
+    let mut chained = 0;
+    for w in all.windows(2) {
+        let (p, n) = (&w[0], &w[1]);
+        if n.meta.id == p.meta.id + 1 && n.meta.id % 3 != 0 && n.meta.attempt == p.meta.attempt {
+            assert!(n.pre == p.post, "sample {}'s pre-state is not {}'s post-state", n.meta.id, p.meta.id);
+            assert_eq!(n.meta.volumes_before, p.meta.volumes_after);
+            chained += 1;
+        }
+    }
+    assert!(chained >= 4, "only {chained} chained pairs");
+    // A replay from the seed reaches each sample's initial state: its
+    // recorded cut gives its post-state again, at every position.
+    let mut renderer =
+        Some(mandoline::render::create_renderer(RendererChoice::Cpu, Default::default()).expect("r"));
+    for s in &all {
+        let cut = mandoline::manipulation::Manipulation::from_array(s.meta.cut.expect("the cut"));
+        let o = resimulate(&cfg, &s.meta, &[cut], &mut renderer).expect("replays");
+        let Counterfactual::Outcome(f, volumes) = &o[0] else { panic!("sample {}: {:?}", s.meta.id, o[0]) };
+        assert!(f.rgb == s.post.rgb, "sample {}: the replayed post-state differs", s.meta.id);
+        // Stored depth is f16: within half its spacing, 2^-11 of the value.
+        let worst =
+            f.depth.iter().zip(&s.post.depth).map(|(x, y)| (x - y).abs() / y.max(0.1)).fold(0.0f32, f32::max);
+        assert!(worst <= 4.9e-4, "sample {}: depth off by {worst} of itself", s.meta.id);
+        // (The metadata's JSON keeps volumes to about 1e-16 of themselves.)
+        assert_eq!(volumes.len(), s.meta.volumes_after.len());
+        assert!(volumes.iter().zip(&s.meta.volumes_after).all(|(a, b)| (a - b).abs() <= 1e-12 * b));
+    }
+    // One sample alone is the stored one.
+    let last = all.last().expect("a sample");
+    let alone = make_sample(&cfg, last.meta.id, &mut renderer).sample.expect("made");
+    assert!(alone.post.rgb == last.post.rgb && alone.meta.attempt == last.meta.attempt);
+}
+
 #[test]
 fn verify_names_a_corrupted_shard() {
     let dir = tempfile::tempdir().expect("tmp");
@@ -249,6 +314,10 @@ fn bad_configs_are_named() {
         ),
         (TINY.replace("seed: 11,", "seed: 11,\n    ingredients: (kinds: []),"), "ingredients.kinds"),
         (TINY.replace("height: 24", "height: 0"), "camera.resolution"),
+        (
+            episodes_config().replace("shard_size: 6", "shard_size: 4"),
+            "not a multiple of the episode length 3",
+        ),
     ];
     for (text, needle) in cases {
         let err = GenerateConfig::parse(&text, "tiny.ron").expect_err("invalid");

@@ -96,6 +96,14 @@ pub struct GenerateConfig {
     /// Earlier random cuts before the recorded one: drawn uniformly from
     /// `min..=max` (0: single cuts only).
     pub earlier_cuts: (u32, u32),
+    /// Samples as episodes: the ids `e·L .. e·L + L` (`L = max - min + 1`
+    /// of `earlier_cuts`) are the successive cuts of one world, sample `k`
+    /// of an episode made after `min + k` earlier cuts, its pre-state the
+    /// state its predecessor's cut left. Each sample costs one cut and one
+    /// render instead of up to `max + 1` cuts and two renders; the earlier
+    /// cuts keep their uniform spread, and an episode's samples share their
+    /// ingredient and their split (see [`GenerateConfig::episode_first`]).
+    pub episodes: bool,
     /// Longest settle after placing and after each cut, seconds (a settle
     /// ends as soon as every body sleeps).
     pub settle_seconds: f64,
@@ -146,6 +154,10 @@ pub struct GenerateConfigRepr {
     /// `min..=max` (0: single cuts only).
     #[serde(default)]
     pub earlier_cuts: (u32, u32),
+    /// Samples as episodes of successive cuts of one world
+    /// ([`GenerateConfig::episodes`]).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub episodes: bool,
     /// Longest settle after placing and after each cut, seconds (a settle
     /// ends as soon as every body sleeps).
     #[serde(default = "default_settle")]
@@ -173,6 +185,7 @@ impl From<GenerateConfigRepr> for GenerateConfig {
             manipulation_ranges,
             ingredients,
             earlier_cuts,
+            episodes,
             settle_seconds,
             max_attempts,
             max_cut_attempts,
@@ -186,6 +199,7 @@ impl From<GenerateConfigRepr> for GenerateConfig {
             world,
             ingredients,
             earlier_cuts,
+            episodes,
             settle_seconds,
             max_attempts,
             max_cut_attempts,
@@ -203,6 +217,7 @@ impl From<GenerateConfig> for GenerateConfigRepr {
             world,
             ingredients,
             earlier_cuts,
+            episodes,
             settle_seconds,
             max_attempts,
             max_cut_attempts,
@@ -221,6 +236,7 @@ impl From<GenerateConfig> for GenerateConfigRepr {
             manipulation_ranges,
             ingredients,
             earlier_cuts,
+            episodes,
             settle_seconds,
             max_attempts,
             max_cut_attempts,
@@ -255,6 +271,19 @@ fn default_cut_attempts() -> u32 {
 pub type ConfigError = crate::scene::SceneError;
 
 impl GenerateConfig {
+    /// Ids per episode: `max - min + 1` of `earlier_cuts` with
+    /// [`GenerateConfig::episodes`], else 1 (every sample its own world).
+    pub fn episode_len(&self) -> u64 {
+        if self.episodes { u64::from(self.earlier_cuts.1.saturating_sub(self.earlier_cuts.0)) + 1 } else { 1 }
+    }
+
+    /// The first id of the episode that holds sample `id` (`id` itself
+    /// without episodes). An episode's draws are seeded by it
+    /// ([`super::draw_seed`]), and its samples take its split.
+    pub fn episode_first(&self, id: u64) -> u64 {
+        id - id % self.episode_len().max(1)
+    }
+
     /// Reads and validates a config file.
     pub fn load(path: impl AsRef<Path>) -> Result<(Self, String), ConfigError> {
         let path = path.as_ref();
@@ -396,6 +425,18 @@ impl GenerateConfig {
                 format!(
                     "({}, {}) is empty; give (min, max) with min <= max",
                     self.earlier_cuts.0, self.earlier_cuts.1
+                ),
+            );
+        }
+        if self.episodes && !self.shard_size.is_multiple_of(self.episode_len()) {
+            return bad(
+                "shard_size",
+                format!(
+                    "{} is not a multiple of the episode length {} (earlier_cuts {:?} with episodes: true): an episode must lie in one shard; make shard_size a multiple of {}",
+                    self.shard_size,
+                    self.episode_len(),
+                    self.earlier_cuts,
+                    self.episode_len()
                 ),
             );
         }

@@ -428,6 +428,7 @@ fn draw_cut(cfg: &GenerateConfig, rng: &mut ChaCha8Rng, sim: &mut SceneRun) -> O
 }
 
 /// The outcome of making one sample id.
+#[derive(Default)]
 pub struct SampleOutcome {
     /// The sample, or `None` if every draw was rejected.
     pub sample: Option<Sample>,
@@ -441,7 +442,15 @@ pub struct SampleOutcome {
 /// Makes sample `id`: draws an ingredient and cuts until one draw passes
 /// every check (up to `max_attempts`). `renderer` is lent to each draw's
 /// world and handed back.
+///
+/// With [`GenerateConfig::episodes`] it makes the sample's episode up to
+/// `id` (a sample depends only on those before it in its episode) and
+/// returns `id`'s outcome.
 pub fn make_sample(cfg: &GenerateConfig, id: u64, renderer: &mut Option<Box<dyn Renderer>>) -> SampleOutcome {
+    if cfg.episodes {
+        let first = cfg.episode_first(id);
+        return make_episode(cfg, first, (id - first + 1) as usize, renderer).pop().unwrap_or_default();
+    }
     let mut rejected = Vec::new();
     for attempt in 0..cfg.max_attempts {
         let seed = draw_seed(cfg.seed, id, attempt);
@@ -657,6 +666,12 @@ fn replay_initial_state(
     rng: &mut ChaCha8Rng,
     sim: &mut SceneRun,
 ) -> Result<(), DrawError> {
+    if cfg.episodes {
+        // An episode's sample made `earlier_cuts` cuts before its own in
+        // the world its seed builds, each followed by one update.
+        episode_state(cfg, rng, sim, meta.earlier_cuts)?;
+        return Ok(());
+    }
     let earlier = prepare_initial_state(cfg, rng, sim)?;
     if earlier != meta.earlier_cuts {
         return Err(DrawError::ReplayMismatch { id: meta.id, made: earlier, recorded: meta.earlier_cuts });
@@ -665,6 +680,120 @@ fn replay_initial_state(
     // schedule update (one physics step): so does the replay.
     sim.capture("pre").map_err(DrawError::Capture)?;
     Ok(())
+}
+
+/// An episode's world brought to the state after `earlier` cuts: settled
+/// after placing, one update, then each cut drawn (as the episode drew it),
+/// made, settled and followed by one update. Every update but the last is
+/// a plain step; the last is the capture it returns. So the episode's
+/// sample `k` starts from the same state whether the episode made it
+/// after its recorded predecessors (whose post-state capture is that
+/// update) or a replay or a retry makes it from the seed.
+fn episode_state(
+    cfg: &GenerateConfig,
+    rng: &mut ChaCha8Rng,
+    sim: &mut SceneRun,
+    earlier: u32,
+) -> Result<std::sync::Arc<Frame>, DrawError> {
+    {
+        let _phase = crate::phase!("settle before the cut");
+        sim.settle(cfg.settle_seconds);
+    }
+    if earlier == 0 {
+        return sim.capture("pre").map_err(DrawError::Capture);
+    }
+    sim.step();
+    for j in 0..earlier {
+        let m = draw_cut(cfg, rng, sim).ok_or(DrawError::NoEarlierCut)?;
+        let outcome = sim.cut(m, cfg.settle_seconds).map_err(DrawError::EarlierCutRejected)?;
+        if outcome.splits == 0 {
+            return Err(DrawError::EarlierCutRefused);
+        }
+        if j + 1 == earlier {
+            return sim.capture("pre").map_err(DrawError::Capture);
+        }
+        sim.step();
+    }
+    Err(DrawError::EarlierCutRefused)
+}
+
+/// Makes the `len` samples of the episode whose first id is `first`
+/// ([`GenerateConfig::episodes`]): one world cut again and again, sample
+/// `k` recorded after `earlier_cuts.0 + k` cuts. A draw that fails at
+/// sample `k` keeps the samples it made before; the next draw (a new world,
+/// its seed from `first` and the draw's number) makes `k`'s earlier cuts
+/// unrecorded and goes on from `k`. A sample whose draws fail
+/// `max_attempts` times is given up (listed as missing), and the episode
+/// goes on after it. Returns one outcome per id.
+pub fn make_episode(
+    cfg: &GenerateConfig,
+    first: u64,
+    len: usize,
+    renderer: &mut Option<Box<dyn Renderer>>,
+) -> Vec<SampleOutcome> {
+    let mut outcomes: Vec<SampleOutcome> = (0..len).map(|_| SampleOutcome::default()).collect();
+    let mut pos = 0;
+    let mut attempt = 0u32;
+    while pos < len {
+        if outcomes[pos].rejected.len() >= cfg.max_attempts as usize {
+            pos += 1;
+            continue;
+        }
+        let seed = draw_seed(cfg.seed, first, attempt);
+        pos = episode_draw(cfg, first, pos, attempt, seed, renderer, &mut outcomes);
+        attempt = attempt.saturating_add(1);
+    }
+    outcomes
+}
+
+/// One draw of an episode from position `from`: fills `outcomes[from..]`
+/// until a sample fails (its reason pushed to its outcome) and returns the
+/// position to go on from.
+fn episode_draw(
+    cfg: &GenerateConfig,
+    first: u64,
+    from: usize,
+    attempt: u32,
+    seed: u64,
+    renderer: &mut Option<Box<dyn Renderer>>,
+    outcomes: &mut [SampleOutcome],
+) -> usize {
+    let (mut sim, mut rng, description) = match build_world(cfg, seed, renderer) {
+        Ok(w) => w,
+        Err(e) => {
+            outcomes[from].rejected.push(e);
+            return from;
+        }
+    };
+    let mut at = from;
+    let result = (|| -> Result<(), DrawError> {
+        let mut pre = episode_state(cfg, &mut rng, &mut sim, cfg.earlier_cuts.0 + from as u32)?;
+        // The health counts are the world's: a sample's share is the rise.
+        let mut depenetrated = sim.report().health.depenetrations;
+        while at < outcomes.len() {
+            let draw = Draw {
+                id: first + at as u64,
+                attempt,
+                seed,
+                earlier: cfg.earlier_cuts.0 + at as u32,
+                split: Split::of(first),
+            };
+            let (sample, post, total) = record_cut(cfg, &draw, &mut rng, &mut sim, &description, &pre)?;
+            outcomes[at].sample = Some(sample);
+            outcomes[at].depenetrations = total.saturating_sub(depenetrated);
+            depenetrated = total;
+            pre = post;
+            at += 1;
+        }
+        Ok(())
+    })();
+    if let Err(e) = result {
+        outcomes[at].rejected.push(e);
+    }
+    take_renderer(&mut sim, renderer);
+    let _phase = crate::phase!("world drop");
+    drop(sim);
+    at
 }
 
 /// A goal made by `k` cuts from sample `meta`'s initial state: its
@@ -708,12 +837,36 @@ fn run_draw(
     sim: &mut SceneRun,
     ingredient: String,
 ) -> Result<(Sample, u32), DrawError> {
-    let settle = cfg.settle_seconds;
     let earlier = prepare_initial_state(cfg, rng, sim)?;
-    let volumes_before: Vec<f64> = sim.fragments_on_board().iter().map(|(_, v, _)| *v).collect();
     let pre = sim.capture("pre").map_err(DrawError::Capture)?;
+    let draw = Draw { id, attempt, seed, earlier, split: Split::of(id) };
+    let (sample, _, depenetrations) = record_cut(cfg, &draw, rng, sim, &ingredient, &pre)?;
+    Ok((sample, depenetrations))
+}
+
+/// What a recorded sample is: its id, draw, seed, earlier cuts and split.
+struct Draw {
+    id: u64,
+    attempt: u32,
+    seed: u64,
+    earlier: u32,
+    split: Split,
+}
+
+/// Draws the recorded cut from the state captured as `pre`, makes it,
+/// captures what it leaves and checks the world's health. Returns the
+/// sample, its post-state frame and the world's depenetration count.
+fn record_cut(
+    cfg: &GenerateConfig,
+    draw: &Draw,
+    rng: &mut ChaCha8Rng,
+    sim: &mut SceneRun,
+    ingredient: &str,
+    pre: &Frame,
+) -> Result<(Sample, std::sync::Arc<Frame>, u32), DrawError> {
+    let volumes_before: Vec<f64> = sim.fragments_on_board().iter().map(|(_, v, _)| *v).collect();
     let m = draw_cut(cfg, rng, sim).ok_or(DrawError::NoCut)?;
-    let outcome = sim.cut(m, settle).map_err(DrawError::CutRejected)?;
+    let outcome = sim.cut(m, cfg.settle_seconds).map_err(DrawError::CutRejected)?;
     if outcome.splits == 0 || outcome.refused > 0 {
         return Err(DrawError::CutRefused);
     }
@@ -733,22 +886,22 @@ fn run_draw(
     let _phase = crate::phase!("sample copy");
     let sample = Sample {
         meta: SampleMeta {
-            id,
-            attempt,
-            seed,
-            ingredient,
+            id: draw.id,
+            attempt: draw.attempt,
+            seed: draw.seed,
+            ingredient: ingredient.to_string(),
             volumes_before,
             volumes_after,
-            earlier_cuts: earlier,
-            split: Split::of(id),
+            earlier_cuts: draw.earlier,
+            split: draw.split,
             cut: Some(raw),
         },
-        pre: (*pre).clone(),
+        pre: pre.clone(),
         post: (*post).clone(),
         manipulation: raw.map(|v| v as f32),
         normalized: norm.map(|v| v as f32),
     };
-    Ok((sample, report.health.depenetrations))
+    Ok((sample, post, report.health.depenetrations))
 }
 
 /// Whether `stem` is the stem of a file a data set writes: `manifest`,
@@ -874,19 +1027,28 @@ pub fn generate(
                 for _ in 0..jobs {
                     s.spawn(|| {
                         let mut renderer = pool.lock().ok().and_then(|mut p| p.pop()).flatten();
+                        // A worker takes a whole episode (one id without
+                        // episodes); shard sizes are multiples of its length.
+                        let step = cfg.episode_len();
                         loop {
-                            let id = next.fetch_add(1, Ordering::Relaxed);
+                            let id = next.fetch_add(step, Ordering::Relaxed);
                             if id >= end {
                                 break;
                             }
-                            let outcome = make_sample(cfg, id, &mut renderer);
-                            let rej = rejected_count
-                                .fetch_add(outcome.rejected.len() as u64, Ordering::Relaxed)
-                                + outcome.rejected.len() as u64;
+                            let outcomes = if cfg.episodes {
+                                make_episode(cfg, id, step.min(end - id) as usize, &mut renderer)
+                            } else {
+                                vec![make_sample(cfg, id, &mut renderer)]
+                            };
+                            let n = outcomes.len() as u64;
+                            let r: u64 = outcomes.iter().map(|o| o.rejected.len() as u64).sum();
+                            let rej = rejected_count.fetch_add(r, Ordering::Relaxed) + r;
                             if let Ok(mut slots) = slots.lock() {
-                                slots[(id - first) as usize] = Some(outcome);
+                                for (k, outcome) in outcomes.into_iter().enumerate() {
+                                    slots[(id - first) as usize + k] = Some(outcome);
+                                }
                             }
-                            let d = done.fetch_add(1, Ordering::Relaxed) + 1;
+                            let d = done.fetch_add(n, Ordering::Relaxed) + n;
                             progress(Progress { done: d, total, rejected: rej });
                         }
                         if let Ok(mut p) = pool.lock() {

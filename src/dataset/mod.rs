@@ -19,8 +19,8 @@ pub use config::{
 };
 pub use generate::{
     Counterfactual, DatasetError, DrawError, DrawKind, GenerateOptions, GenerateReport, LeftOut, Progress,
-    SampleOutcome, ShardSelection, generate, goal_cuts, make_sample, preview_image, replay_checker,
-    replay_sequence, resimulate,
+    SampleOutcome, ShardSelection, generate, goal_cuts, make_episode, make_sample, preview_image,
+    replay_checker, replay_sequence, resimulate,
 };
 pub use plugin::{DatasetPlugin, GenerateFailure, GenerateFinished, GenerateStepError, RequestGenerate};
 pub use shard::{
@@ -97,8 +97,13 @@ impl Dataset {
     pub fn verify(&self) -> Vec<(String, String)> {
         let mut bad: Vec<(String, String)> =
             self.verify_manifest().into_iter().map(|p| ("manifest.json".to_string(), p)).collect();
+        // Draws are seeded by their episode's first id; a config that does
+        // not parse is reported above, and its shards are checked as
+        // samples of their own worlds.
+        let episodes = GenerateConfig::parse(&self.manifest.config, "manifest.json config").ok();
+        let first_of = |id: u64| episodes.as_ref().map_or(id, |c| c.episode_first(id));
         for (file, first, range) in &self.manifest.shards {
-            if let Err(problem) = self.verify_shard(file, *first, *range) {
+            if let Err(problem) = self.verify_shard(file, *first, *range, &first_of) {
                 bad.push((file.clone(), problem.to_string()));
             }
         }
@@ -185,7 +190,13 @@ impl Dataset {
         bad
     }
 
-    fn verify_shard(&self, file: &str, first: u64, range: u64) -> Result<(), ShardProblem> {
+    fn verify_shard(
+        &self,
+        file: &str,
+        first: u64,
+        range: u64,
+        episode_first: &dyn Fn(u64) -> u64,
+    ) -> Result<(), ShardProblem> {
         let path = self.dir.join(file);
         let bytes = std::fs::read(&path).map_err(ShardProblem::Read)?;
         let info = read_info(&self.dir, file)?;
@@ -215,7 +226,7 @@ impl Dataset {
             return Err(ShardProblem::Ids);
         }
         for meta in reader.metas() {
-            let seed = draw_seed(self.manifest.seed, meta.id, meta.attempt);
+            let seed = draw_seed(self.manifest.seed, episode_first(meta.id), meta.attempt);
             if meta.seed != seed {
                 return Err(ShardProblem::Seed {
                     id: meta.id,
