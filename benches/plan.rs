@@ -7,7 +7,10 @@
 //!   passes (50 x 20), no gradients;
 //! - `plan/sim_cem`: one sim-cem plan (240 + 7 x 24 simulated candidates, on as
 //!   many threads as cores) of a
-//!   sample of a small generated data set at 64x128.
+//!   sample of a small generated data set at 64x128, each candidate
+//!   branched from one copied world;
+//! - `plan/sim_cem_replay_each`: the same plan with every candidate's world
+//!   replayed from scratch (`PlanOptions::replay_each`), for the ratio.
 //!
 //! Threads: rayon's pool (`RAYON_NUM_THREADS`, default all cores).
 //!
@@ -99,6 +102,12 @@ fn sim_cem(c: &mut Criterion) {
     g.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(30));
     g.bench_function("sim_cem", |b| {
         b.iter(|| eval_plan(None, &net, &data, &plan, &device, &mut |_, _| {}).expect("plans"))
+    });
+    // The same plan with every candidate replayed from scratch instead of
+    // branched from one copied world: the peer in the same window.
+    let each = PlanOptions { replay_each: true, ..plan.clone() };
+    g.bench_function("sim_cem_replay_each", |b| {
+        b.iter(|| eval_plan(None, &net, &data, &each, &device, &mut |_, _| {}).expect("plans"))
     });
     g.finish();
 }

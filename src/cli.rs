@@ -110,6 +110,11 @@ struct PlannerArgs {
     /// pieces (infeasible plans then fail when executed).
     #[arg(long)]
     no_feasibility: bool,
+    /// sim-cem: replay the initial state for every candidate instead of
+    /// branching each from one copied world (slower, the same plans; for
+    /// comparing the two).
+    #[arg(long)]
+    replay_each: bool,
 }
 
 #[derive(clap::Args, Debug)]
@@ -1091,6 +1096,7 @@ fn planning(
         split: a.common.split,
         renderer: a.renderer,
         check_feasibility: !a.no_feasibility,
+        replay_each: a.replay_each,
         ..Default::default()
     };
     opts.irprop.restarts = a.restarts;

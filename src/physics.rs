@@ -119,6 +119,57 @@ impl Physics {
     }
 }
 
+/// A copy of the rapier world's state: every set a step reads and writes
+/// (bodies, colliders, joints, islands, broad and narrow phase with their
+/// contact caches). The pipelines and the CCD solver are workspace, not
+/// state, so a world restored from it steps exactly as the original would
+/// have (rapier's snapshot contract; a test checks it through whole cuts).
+#[derive(Clone)]
+pub struct PhysicsSnapshot {
+    islands: IslandManager,
+    broad_phase: BroadPhaseBvh,
+    narrow_phase: NarrowPhase,
+    bodies: RigidBodySet,
+    colliders: ColliderSet,
+    impulse_joints: ImpulseJointSet,
+    multibody_joints: MultibodyJointSet,
+    gravity: Vec3,
+    integration_parameters: IntegrationParameters,
+}
+
+impl Physics {
+    /// A copy of the simulated state ([`Physics::restore`] puts it back).
+    pub fn snapshot(&self) -> PhysicsSnapshot {
+        let w = &self.world;
+        PhysicsSnapshot {
+            islands: w.islands.clone(),
+            broad_phase: w.broad_phase.clone(),
+            narrow_phase: w.narrow_phase.clone(),
+            bodies: w.bodies.clone(),
+            colliders: w.colliders.clone(),
+            impulse_joints: w.impulse_joints.clone(),
+            multibody_joints: w.multibody_joints.clone(),
+            gravity: w.gravity,
+            integration_parameters: w.integration_parameters,
+        }
+    }
+
+    /// Puts back the state `snapshot` copied; handles taken since are
+    /// invalid again, those of the snapshot valid.
+    pub fn restore(&mut self, snapshot: &PhysicsSnapshot) {
+        let w = &mut self.world;
+        w.islands.clone_from(&snapshot.islands);
+        w.broad_phase.clone_from(&snapshot.broad_phase);
+        w.narrow_phase.clone_from(&snapshot.narrow_phase);
+        w.bodies.clone_from(&snapshot.bodies);
+        w.colliders.clone_from(&snapshot.colliders);
+        w.impulse_joints.clone_from(&snapshot.impulse_joints);
+        w.multibody_joints.clone_from(&snapshot.multibody_joints);
+        w.gravity = snapshot.gravity;
+        w.integration_parameters = snapshot.integration_parameters;
+    }
+}
+
 /// Handles of an entity's rapier body and collider (added by the engine).
 /// Physics owns the body's lifetime: when the component goes (the entity
 /// is despawned, or the component removed) the body and its collider leave

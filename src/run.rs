@@ -20,6 +20,7 @@ use crate::scene::{PlanCutSpec, Scene, SceneFile, Step, step_budget};
 use crate::script::{NO_PLAN_DRIVER, PlanDriver, ScriptError, ScriptRunner, ScriptStatus};
 use crate::stage::ActiveScene;
 use bevy_app::{App, Plugins};
+use bevy_ecs::query::With;
 use glam::DVec3;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -186,6 +187,56 @@ pub enum RunError {
         /// Seconds simulated.
         seconds: f64,
     },
+}
+
+/// A scriptless world's simulated state, copied by [`SceneRun::snapshot`]
+/// and put back by [`SceneRun::restore`].
+#[derive(Clone)]
+pub struct WorldSnapshot {
+    fragments: Vec<FragmentState>,
+    physics: crate::physics::PhysicsSnapshot,
+    ids: crate::fragment::FragmentIds,
+    stats: CutStats,
+    health: PhysicsHealth,
+    clock: SimClock,
+    motion: KnifeMotion,
+    knife_moves: Option<crate::physics::KinematicMoves>,
+    /// Lengths of the capture log's frames, files and failures.
+    captures: (usize, usize, usize),
+    next_cut: u32,
+}
+
+impl WorldSnapshot {
+    /// Fragments in the copy.
+    pub fn fragments(&self) -> usize {
+        self.fragments.len()
+    }
+}
+
+/// One fragment entity of a [`WorldSnapshot`].
+#[derive(Clone)]
+struct FragmentState {
+    fragment: Fragment,
+    material: Material,
+    pose: Pose,
+    velocity: Option<crate::fragment::Velocity>,
+    body: Option<crate::physics::BodyHandle>,
+    no_collider: bool,
+}
+
+/// Why a world cannot be copied or put back.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum SnapshotError {
+    /// The world runs a script, whose progress a copy does not hold.
+    #[error("the world runs a script; only a scriptless world (a replay, a data-set draw) can be copied")]
+    Scripted,
+    /// The world has not run its first update.
+    #[error("the world has not started; step it once (or settle it) before copying it")]
+    NotStarted,
+    /// The knife is in the middle of a stroke.
+    #[error("the knife is in the middle of a stroke; copy or restore the world between cuts")]
+    KnifeBusy,
 }
 
 /// What [`SceneRun::cut`] did.
@@ -556,6 +607,115 @@ impl SceneRun {
             .collect();
         list.sort_by_key(|(id, _, _)| *id);
         list
+    }
+
+    /// A copy of this world's simulated state now: every fragment (mesh,
+    /// pose, velocity, colours, body), the rapier world, the knife, the
+    /// fragment-id counter, the cut and health counts, the clock and the
+    /// cut numbering. [`SceneRun::restore`] puts it back, so that one
+    /// replayed state can branch into many cuts without replaying it for
+    /// each. Only a scriptless world whose knife is idle can be copied:
+    /// a script's or a stroke's progress is not part of the copy.
+    pub fn snapshot(&mut self) -> Result<WorldSnapshot, SnapshotError> {
+        if !self.scriptless {
+            return Err(SnapshotError::Scripted);
+        }
+        if !self.started() {
+            return Err(SnapshotError::NotStarted);
+        }
+        let world = self.app.world_mut();
+        if !world.resource::<KnifeMotion>().is_idle() {
+            return Err(SnapshotError::KnifeBusy);
+        }
+        let mut q = world.query::<(
+            &Fragment,
+            &Material,
+            &Pose,
+            Option<&crate::fragment::Velocity>,
+            Option<&crate::physics::BodyHandle>,
+            Option<&crate::physics::NoCollider>,
+        )>();
+        // Query order is the order every system meets the fragments in;
+        // restore spawns them in it again.
+        let fragments = q
+            .iter(world)
+            .map(|(f, m, p, v, b, n)| FragmentState {
+                fragment: f.clone(),
+                material: *m,
+                pose: *p,
+                velocity: v.copied(),
+                body: b.copied(),
+                no_collider: n.is_some(),
+            })
+            .collect();
+        let mut knife = world.query_filtered::<&crate::physics::KinematicMoves, With<crate::knife::Knife>>();
+        let knife_moves = knife.iter(world).next().cloned();
+        let log = world.resource::<CaptureLog>();
+        Ok(WorldSnapshot {
+            fragments,
+            physics: world.resource::<Physics>().snapshot(),
+            ids: world.resource::<crate::fragment::FragmentIds>().clone(),
+            stats: world.resource::<CutStats>().clone(),
+            health: world.resource::<PhysicsHealth>().clone(),
+            clock: *world.resource::<SimClock>(),
+            motion: world.resource::<KnifeMotion>().clone(),
+            knife_moves,
+            captures: (log.frames.len(), log.written.len(), log.failed.len()),
+            next_cut: self.next_cut,
+        })
+    }
+
+    /// Puts the state `snapshot` copied back ([`SceneRun::snapshot`]):
+    /// fragments made since are gone, those copied are back as they were
+    /// (as new entities, met in the same order), and the world steps on
+    /// exactly as it did from the copy. Captures taken since are dropped
+    /// from the [`CaptureLog`].
+    pub fn restore(&mut self, snapshot: &WorldSnapshot) -> Result<(), SnapshotError> {
+        if !self.scriptless {
+            return Err(SnapshotError::Scripted);
+        }
+        let world = self.app.world_mut();
+        if !world.resource::<KnifeMotion>().is_idle() {
+            return Err(SnapshotError::KnifeBusy);
+        }
+        let now: Vec<bevy_ecs::entity::Entity> =
+            world.query_filtered::<bevy_ecs::entity::Entity, With<Fragment>>().iter(world).collect();
+        for e in now {
+            // Takes its body out of the rapier world, which is replaced next.
+            world.despawn(e);
+        }
+        world.resource_mut::<Physics>().restore(&snapshot.physics);
+        for f in &snapshot.fragments {
+            let mut e = world.spawn((f.fragment.clone(), f.material, f.pose));
+            if let Some(v) = f.velocity {
+                e.insert(v);
+            }
+            if let Some(b) = f.body {
+                e.insert(b);
+            }
+            if f.no_collider {
+                e.insert(crate::physics::NoCollider);
+            }
+        }
+        world.insert_resource(snapshot.ids.clone());
+        world.insert_resource(snapshot.stats.clone());
+        world.insert_resource(snapshot.health.clone());
+        world.insert_resource(snapshot.clock);
+        world.insert_resource(snapshot.motion.clone());
+        if let Some(moves) = &snapshot.knife_moves {
+            let mut knife =
+                world.query_filtered::<&mut crate::physics::KinematicMoves, With<crate::knife::Knife>>();
+            for mut m in knife.iter_mut(world) {
+                m.clone_from(moves);
+            }
+        }
+        let mut log = world.resource_mut::<CaptureLog>();
+        let (frames, written, failed) = snapshot.captures;
+        log.frames.truncate(frames);
+        log.written.truncate(written);
+        log.failed.truncate(failed);
+        self.next_cut = snapshot.next_cut;
+        Ok(())
     }
 
     /// A [`CutChecker`] for the pieces as they lie now: judges candidate

@@ -4,7 +4,9 @@
 
 mod common;
 
-use mandoline::dataset::{Dataset, GenerateConfig, GenerateOptions, ShardSelection, Split, generate};
+use mandoline::dataset::{
+    Counterfactual, Dataset, GenerateConfig, GenerateOptions, ShardSelection, Split, generate,
+};
 use mandoline::render::RendererChoice;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -213,7 +215,7 @@ fn episodes_config() -> String {
 
 #[test]
 fn episodes_chain_their_states_replay_and_keep_their_bytes_whatever_the_jobs() {
-    use mandoline::dataset::{Counterfactual, draw_seed, make_sample, resimulate};
+    use mandoline::dataset::{draw_seed, make_sample, resimulate};
     let text = episodes_config();
     let cfg = GenerateConfig::parse(&text, "episodes.ron").expect("valid");
     assert_eq!((cfg.episode_len(), cfg.episode_first(7)), (3, 6));
@@ -267,6 +269,48 @@ fn episodes_chain_their_states_replay_and_keep_their_bytes_whatever_the_jobs() {
     let last = all.last().expect("a sample");
     let alone = make_sample(&cfg, last.meta.id, &mut renderer).sample.expect("made");
     assert!(alone.post.rgb == last.post.rgb && alone.meta.attempt == last.meta.attempt);
+}
+
+#[test]
+fn branches_from_one_copied_world_equal_replays_from_scratch() {
+    use mandoline::dataset::{replay_branches, replay_sequence};
+    use mandoline::manipulation::{Manipulation, shifted};
+    let dir = tempfile::tempdir().expect("tmp");
+    make(dir.path(), 2, ShardSelection::default());
+    let ds = Dataset::open(dir.path()).expect("open");
+    let cfg = ds.generate_config().expect("config");
+    let mut renderer =
+        Some(mandoline::render::create_renderer(RendererChoice::Cpu, Default::default()).expect("r"));
+    let samples: Vec<_> = ds.samples(None).take(4).collect::<Result<_, _>>().expect("reads");
+    let mut compared = 0;
+    for s in &samples {
+        let m = Manipulation::from_array(s.meta.cut.expect("the cut"));
+        // The recorded cut among shifted ones, then a prefix of one cut.
+        let branches = [shifted(&m, 0.01), m, shifted(&m, -0.004), m];
+        for prefix in [vec![], vec![shifted(&m, 0.02)]] {
+            let got = replay_branches(&cfg, &s.meta, &prefix, &branches, &mut renderer).expect("branches");
+            assert_eq!(got.len(), branches.len());
+            for (b, g) in branches.iter().zip(&got) {
+                let mut all = prefix.clone();
+                all.push(*b);
+                let want = replay_sequence(&cfg, &s.meta, &all, &mut renderer).expect("replays");
+                match (g, &want) {
+                    (Counterfactual::Outcome(f, v), Counterfactual::Outcome(wf, wv)) => {
+                        assert!(f == wf && v == wv, "sample {}: a branch differs from its replay", s.meta.id);
+                        compared += 1;
+                    }
+                    (g, w) => assert_eq!(format!("{g:?}"), format!("{w:?}"), "sample {}", s.meta.id),
+                }
+            }
+        }
+        // The recorded cut from the copy gives the stored post-state.
+        let got = replay_branches(&cfg, &s.meta, &[], &[m, m], &mut renderer).expect("branches");
+        for g in &got {
+            let Counterfactual::Outcome(f, _) = g else { panic!("sample {}: {g:?}", s.meta.id) };
+            assert!(f.rgb == s.post.rgb, "sample {}: the recorded cut from the copy differs", s.meta.id);
+        }
+    }
+    assert!(compared >= 8, "only {compared} outcomes compared");
 }
 
 #[test]

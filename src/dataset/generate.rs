@@ -266,6 +266,9 @@ pub enum DrawError {
     /// A further cut of a goal would leave a sliver or crumb.
     #[error("a goal cut was refused")]
     GoalCutRefused,
+    /// A replayed world could not be copied or put back.
+    #[error("cannot branch the replayed world: {0}")]
+    Snapshot(#[source] crate::run::SnapshotError),
 }
 
 crate::kind::kinds! {
@@ -314,6 +317,8 @@ crate::kind::kinds! {
         GoalCut => "a goal cut failed",
         /// [`DrawError::GoalCutRefused`].
         GoalCutRefused => "a goal cut was refused",
+        /// [`DrawError::Snapshot`].
+        Snapshot => "cannot branch the replayed world",
     }
 }
 
@@ -343,6 +348,7 @@ impl DrawError {
             Self::NoGoalCut => DrawKind::NoGoalCut,
             Self::GoalCut(_) => DrawKind::GoalCut,
             Self::GoalCutRefused => DrawKind::GoalCutRefused,
+            Self::Snapshot(_) => DrawKind::Snapshot,
         }
     }
 }
@@ -578,8 +584,8 @@ impl LeftOut {
 crate::kind::phrase_traits!(LeftOut);
 
 /// Re-simulates sample `meta` (made with `cfg`) from its initial state once
-/// per cut in `cuts`, each in a fresh copy of its world, and captures what
-/// each cut leaves. The replay is deterministic, so the recorded cut gives
+/// per cut in `cuts`, each from a copy of its replayed world, and captures
+/// what each cut leaves. The replay is deterministic, so the recorded cut gives
 /// the recorded post-state again.
 pub fn resimulate(
     cfg: &GenerateConfig,
@@ -587,7 +593,9 @@ pub fn resimulate(
     cuts: &[Manipulation],
     renderer: &mut Option<Box<dyn Renderer>>,
 ) -> Result<Vec<Counterfactual>, DrawError> {
-    cuts.iter().map(|m| replay_sequence(cfg, meta, std::slice::from_ref(m), renderer)).collect()
+    // One replay, copied, branches into every cut ([`replay_branches`]):
+    // the same outcomes as a fresh replay for each.
+    replay_branches(cfg, meta, &[], cuts, renderer)
 }
 
 /// Re-simulates sample `meta` from its initial state, makes `cuts` one
@@ -604,34 +612,102 @@ pub fn replay_sequence(
     let (mut sim, mut rng, _) = build_world(cfg, meta.seed, renderer)?;
     let result = (|| {
         replay_initial_state(cfg, meta, &mut rng, &mut sim)?;
-        let mut cut_any = false;
-        for m in cuts {
-            match sim.cut(*m, cfg.settle_seconds) {
-                Err(Infeasible::Misses { .. }) => {}
-                Err(e) => return Ok(Counterfactual::Infeasible(LeftOut::Cut(e.kind()), e.to_string())),
-                Ok(o) if o.splits == 0 || o.refused > 0 => {
-                    return Ok(Counterfactual::Infeasible(
-                        LeftOut::Refused,
-                        "the cut was refused (a sliver or crumb)".into(),
-                    ));
-                }
-                Ok(_) => cut_any = true,
-            }
-        }
-        if !cut_any {
-            return Ok(Counterfactual::Missed);
-        }
-        let h = sim.report().health;
-        // A piece off the board is an outcome; a failed simulation is not.
-        if h.non_finite > 0 || h.too_fast > 0 || h.no_collider > 0 || h.below_board > 0 {
-            return Ok(Counterfactual::Infeasible(LeftOut::SimulationFailed, format!("{:?}", h.notes)));
-        }
-        let frame = (*sim.capture("post").map_err(DrawError::Capture)?).clone();
-        let volumes = sim.fragments_on_board().iter().map(|(_, v, _)| *v).collect();
-        Ok(Counterfactual::Outcome(frame, volumes))
+        let cut_any = match make_cuts(&mut sim, cfg, cuts, false) {
+            Ok(cut_any) => cut_any,
+            Err(ended) => return Ok(ended),
+        };
+        finish_sequence(&mut sim, cut_any)
     })();
     take_renderer(&mut sim, renderer);
     result
+}
+
+/// What each of `branches` leaves when made after `prefix` from sample
+/// `meta`'s initial state: for every branch `b`, the outcome
+/// [`replay_sequence`] gives for `prefix` then `b`, with the same bytes.
+/// The initial state and the prefix are replayed once, copied
+/// ([`SceneRun::snapshot`]), and put back before each branch, so a branch
+/// costs its own cut alone.
+pub fn replay_branches(
+    cfg: &GenerateConfig,
+    meta: &SampleMeta,
+    prefix: &[Manipulation],
+    branches: &[Manipulation],
+    renderer: &mut Option<Box<dyn Renderer>>,
+) -> Result<Vec<Counterfactual>, DrawError> {
+    if branches.is_empty() {
+        return Ok(Vec::new());
+    }
+    let (mut sim, mut rng, _) = build_world(cfg, meta.seed, renderer)?;
+    let result = (|| {
+        replay_initial_state(cfg, meta, &mut rng, &mut sim)?;
+        let cut_any = match make_cuts(&mut sim, cfg, prefix, false) {
+            Ok(cut_any) => cut_any,
+            // The prefix cannot be made: no branch can.
+            Err(ended) => return Ok(vec![ended; branches.len()]),
+        };
+        let copy = {
+            let _phase = crate::phase!("snapshot");
+            sim.snapshot().map_err(DrawError::Snapshot)?
+        };
+        let mut out = Vec::with_capacity(branches.len());
+        for (k, b) in branches.iter().enumerate() {
+            if k > 0 {
+                let _phase = crate::phase!("snapshot");
+                sim.restore(&copy).map_err(DrawError::Snapshot)?;
+            }
+            let outcome = match make_cuts(&mut sim, cfg, std::slice::from_ref(b), cut_any) {
+                Ok(cut_any) => finish_sequence(&mut sim, cut_any)?,
+                Err(ended) => ended,
+            };
+            out.push(outcome);
+        }
+        Ok(out)
+    })();
+    take_renderer(&mut sim, renderer);
+    result
+}
+
+/// Makes `cuts` one after the other, each settled. Returns whether any
+/// cut (or `cut_before`) cut something, or the outcome that ends the
+/// sequence: the first cut that cannot be made.
+fn make_cuts(
+    sim: &mut SceneRun,
+    cfg: &GenerateConfig,
+    cuts: &[Manipulation],
+    cut_before: bool,
+) -> Result<bool, Counterfactual> {
+    let mut cut_any = cut_before;
+    for m in cuts {
+        match sim.cut(*m, cfg.settle_seconds) {
+            Err(Infeasible::Misses { .. }) => {}
+            Err(e) => return Err(Counterfactual::Infeasible(LeftOut::Cut(e.kind()), e.to_string())),
+            Ok(o) if o.splits == 0 || o.refused > 0 => {
+                return Err(Counterfactual::Infeasible(
+                    LeftOut::Refused,
+                    "the cut was refused (a sliver or crumb)".into(),
+                ));
+            }
+            Ok(_) => cut_any = true,
+        }
+    }
+    Ok(cut_any)
+}
+
+/// The outcome of a sequence whose cuts were made: missed, failed, or the
+/// state captured now with the pieces' volumes.
+fn finish_sequence(sim: &mut SceneRun, cut_any: bool) -> Result<Counterfactual, DrawError> {
+    if !cut_any {
+        return Ok(Counterfactual::Missed);
+    }
+    let h = sim.report().health;
+    // A piece off the board is an outcome; a failed simulation is not.
+    if h.non_finite > 0 || h.too_fast > 0 || h.no_collider > 0 || h.below_board > 0 {
+        return Ok(Counterfactual::Infeasible(LeftOut::SimulationFailed, format!("{:?}", h.notes)));
+    }
+    let frame = (*sim.capture("post").map_err(DrawError::Capture)?).clone();
+    let volumes = sim.fragments_on_board().iter().map(|(_, v, _)| *v).collect();
+    Ok(Counterfactual::Outcome(frame, volumes))
 }
 
 /// A [`CutChecker`] for the pieces sample `meta` leaves after `cuts` (made

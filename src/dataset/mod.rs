@@ -20,7 +20,7 @@ pub use config::{
 pub use generate::{
     Counterfactual, DatasetError, DrawError, DrawKind, GenerateOptions, GenerateReport, LeftOut, Progress,
     SampleOutcome, ShardSelection, generate, goal_cuts, make_episode, make_sample, preview_image,
-    replay_checker, replay_sequence, resimulate,
+    replay_branches, replay_checker, replay_sequence, resimulate,
 };
 pub use plugin::{DatasetPlugin, GenerateFailure, GenerateFinished, GenerateStepError, RequestGenerate};
 pub use shard::{

@@ -12,7 +12,8 @@
 use super::pieces::{PieceCounter, fraction_distance};
 use super::{EvalError, Tally, mse, replayed_state};
 use crate::dataset::{
-    Counterfactual, Dataset, GenerateConfig, SampleMeta, Split, goal_cuts, replay_checker, replay_sequence,
+    Counterfactual, Dataset, GenerateConfig, SampleMeta, Split, goal_cuts, replay_branches, replay_checker,
+    replay_sequence,
 };
 use crate::manipulation::{CutChecker, Manipulation, Ranges};
 use crate::model::{MANIPULATION_DIM, Network, NetworkConfig};
@@ -199,6 +200,12 @@ pub struct PlanOptions {
     /// replayed state's meshes judge each candidate). Off, the planners
     /// search the whole box and infeasible plans fail when executed.
     pub check_feasibility: bool,
+    /// sim-cem replays the initial state (and the plans already executed)
+    /// for every candidate, as it did before worlds could be copied,
+    /// instead of once per thread and population, branching each
+    /// candidate from a copy ([`replay_branches`]). The plans are the
+    /// same; only the time differs.
+    pub replay_each: bool,
 }
 
 impl Default for PlanOptions {
@@ -224,6 +231,7 @@ impl Default for PlanOptions {
             renderer: RendererChoice::Auto,
             jobs: std::thread::available_parallelism().map_or(1, |n| n.get()),
             check_feasibility: true,
+            replay_each: false,
         }
     }
 }
@@ -389,6 +397,9 @@ pub struct SimLoss<'a> {
     pub helpers: Vec<Option<Box<dyn crate::render::Renderer>>>,
     /// How an outcome is compared with the goal.
     pub loss: SimLossKind,
+    /// Replay the initial state for every candidate
+    /// ([`PlanOptions::replay_each`]).
+    pub replay_each: bool,
 }
 
 impl SimLoss<'_> {
@@ -401,6 +412,35 @@ impl SimLoss<'_> {
     /// threads as there are renderers (the candidates dealt out in turn;
     /// each outcome is the same whichever thread made it).
     pub fn outcomes(&mut self, cuts: &[Manipulation]) -> Result<Vec<Outcome>, String> {
+        if self.replay_each {
+            return self.outcomes_replayed_each(cuts);
+        }
+        // Each thread replays the initial state and the prefix once, then
+        // branches from a copy of it into its candidates (k mod threads).
+        let threads = 1 + self.helpers.len();
+        let dealt: Vec<Vec<Manipulation>> =
+            (0..threads).map(|t| cuts.iter().skip(t).step_by(threads).copied().collect()).collect();
+        let (cfg, meta, initial, size, depth, prefix) =
+            (self.cfg, self.meta, self.initial, self.size, &self.depth, &self.prefix);
+        let renderers = std::iter::once(&mut self.renderer).chain(self.helpers.iter_mut()).collect();
+        let slots = on_renderers(&dealt, renderers, |mine, renderer| {
+            branch_outcomes(cfg, meta, initial, size, depth, prefix, mine, renderer)
+        });
+        let mut per_thread = Vec::with_capacity(threads);
+        for slot in slots {
+            let outcomes = slot.unwrap_or_else(|| Err("a simulation thread panicked".to_string()))?;
+            per_thread.push(outcomes.into_iter());
+        }
+        let mut out = Vec::with_capacity(cuts.len());
+        for k in 0..cuts.len() {
+            let next = per_thread.get_mut(k % threads).and_then(Iterator::next);
+            out.push(next.ok_or_else(|| format!("candidate {k} was not simulated"))?);
+        }
+        Ok(out)
+    }
+
+    /// [`SimLoss::outcomes`] with every candidate replayed from scratch.
+    fn outcomes_replayed_each(&mut self, cuts: &[Manipulation]) -> Result<Vec<Outcome>, String> {
         let sequences: Vec<Vec<Manipulation>> = cuts
             .iter()
             .map(|m| {
@@ -471,7 +511,42 @@ fn sequence_outcome(
     renderer: &mut Option<Box<dyn crate::render::Renderer>>,
 ) -> Result<Outcome, String> {
     let [h, w] = size;
-    Ok(match replay_sequence(cfg, meta, cuts, renderer).map_err(|e| e.to_string())? {
+    let c = replay_sequence(cfg, meta, cuts, renderer).map_err(|e| e.to_string())?;
+    counterfactual_outcome(c, meta, initial, h, w, depth)
+}
+
+/// What each of `cuts`, made after `prefix` from sample `meta`'s initial
+/// state, leaves (see [`SimLoss::outcomes`]); the state and prefix are
+/// replayed once ([`replay_branches`]).
+#[allow(clippy::too_many_arguments)]
+fn branch_outcomes(
+    cfg: &GenerateConfig,
+    meta: &SampleMeta,
+    initial: &[f32],
+    size: [usize; 2],
+    depth: &crate::model::DepthRange,
+    prefix: &[Manipulation],
+    cuts: &[Manipulation],
+    renderer: &mut Option<Box<dyn crate::render::Renderer>>,
+) -> Result<Vec<Outcome>, String> {
+    let [h, w] = size;
+    replay_branches(cfg, meta, prefix, cuts, renderer)
+        .map_err(|e| e.to_string())?
+        .into_iter()
+        .map(|c| counterfactual_outcome(c, meta, initial, h, w, depth))
+        .collect()
+}
+
+/// A counterfactual as a planning outcome: a state at `h` x `w`.
+fn counterfactual_outcome(
+    c: Counterfactual,
+    meta: &SampleMeta,
+    initial: &[f32],
+    h: usize,
+    w: usize,
+    depth: &crate::model::DepthRange,
+) -> Result<Outcome, String> {
+    Ok(match c {
         Counterfactual::Outcome(f, v) => {
             Some((replayed_state(&f, h, w, depth).map_err(|e| e.to_string())?, v))
         }
@@ -678,6 +753,7 @@ pub fn eval_plan(
             renderer: renderer.take(),
             helpers: std::mem::take(&mut helpers),
             loss: opts.sim_loss,
+            replay_each: opts.replay_each,
         };
         let goal = sim.sequence(&goal_cuts).map_err(replay_err);
         let (goal, goal_volumes) = match goal {
