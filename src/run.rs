@@ -228,8 +228,11 @@ struct FragmentState {
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum SnapshotError {
-    /// The world runs a script, whose progress a copy does not hold.
-    #[error("the world runs a script; only a scriptless world (a replay, a data-set draw) can be copied")]
+    /// The world's script is still running, and a copy does not hold its
+    /// progress.
+    #[error(
+        "the world's script is still running; only a world without a script (a replay, a data-set draw) or whose script has ended can be copied"
+    )]
     Scripted,
     /// The world has not run its first update.
     #[error("the world has not started; step it once (or settle it) before copying it")]
@@ -609,15 +612,22 @@ impl SceneRun {
         list
     }
 
+    /// Whether the world can be copied: it has no script, or its script
+    /// has ended (a second world replayed up to a PlanCut step).
+    fn branchable(&self) -> bool {
+        self.scriptless || self.app.world().get_resource::<ScriptRunner>().is_some_and(ScriptRunner::is_done)
+    }
+
     /// A copy of this world's simulated state now: every fragment (mesh,
     /// pose, velocity, colours, body), the rapier world, the knife, the
     /// fragment-id counter, the cut and health counts, the clock and the
     /// cut numbering. [`SceneRun::restore`] puts it back, so that one
     /// replayed state can branch into many cuts without replaying it for
-    /// each. Only a scriptless world whose knife is idle can be copied:
-    /// a script's or a stroke's progress is not part of the copy.
+    /// each. Only a world without a script, or whose script has ended,
+    /// and whose knife is idle can be copied: a script's or a stroke's
+    /// progress is not part of the copy.
     pub fn snapshot(&mut self) -> Result<WorldSnapshot, SnapshotError> {
-        if !self.scriptless {
+        if !self.branchable() {
             return Err(SnapshotError::Scripted);
         }
         if !self.started() {
@@ -671,7 +681,7 @@ impl SceneRun {
     /// exactly as it did from the copy. Captures taken since are dropped
     /// from the [`CaptureLog`].
     pub fn restore(&mut self, snapshot: &WorldSnapshot) -> Result<(), SnapshotError> {
-        if !self.scriptless {
+        if !self.branchable() {
             return Err(SnapshotError::Scripted);
         }
         let world = self.app.world_mut();
@@ -844,6 +854,13 @@ pub enum SecondWorldError {
     /// A thread simulating second worlds panicked.
     #[error("a thread simulating second worlds panicked")]
     Thread,
+    /// The replayed world could not be copied or put back.
+    #[error("cannot branch the second world: {0}")]
+    Snapshot(#[source] SnapshotError),
+    /// The replay that this cut's second world shared failed (the first
+    /// of its cuts holds the error itself).
+    #[error("the shared second world failed: {0}")]
+    Branch(String),
 }
 
 /// Second worlds ([`SceneRun::second_worlds`]): the scene replayed up to a
@@ -882,24 +899,74 @@ impl SecondWorlds {
         let (scene, step, plans) = (&self.scene, self.step, &self.plans[..]);
         let renderers =
             std::iter::once(&mut self.renderer).chain(self.helpers.iter_mut()).take(threads).collect();
-        let slots = on_renderers(cuts, renderers, |cut, renderer| {
-            replay_outcome(scene, step, plans, *cut, settle, renderer)
+        // Each thread replays the scene once and branches from a copy of
+        // it into its cuts (k mod threads).
+        let dealt: Vec<Vec<Manipulation>> =
+            (0..threads).map(|t| cuts.iter().skip(t).step_by(threads).copied().collect()).collect();
+        let slots = on_renderers(&dealt, renderers, |mine, renderer| {
+            replay_branched(scene, step, plans, mine, settle, renderer)
         });
-        slots.into_iter().map(|s| s.unwrap_or(Err(SecondWorldError::Thread))).collect()
+        let mut per_thread: Vec<std::vec::IntoIter<Result<ReplayOutcome, SecondWorldError>>> = slots
+            .into_iter()
+            .zip(&dealt)
+            .map(|(slot, mine)| match slot {
+                Some(Ok(each)) => each.into_iter(),
+                // The replay itself failed (or its thread panicked): so
+                // does every one of its cuts, as each replay would have.
+                Some(Err(e)) => {
+                    let message = e.to_string();
+                    let mut all = vec![Err(e)];
+                    all.extend((1..mine.len()).map(|_| Err(SecondWorldError::Branch(message.clone()))));
+                    all.into_iter()
+                }
+                None => {
+                    (0..mine.len()).map(|_| Err(SecondWorldError::Thread)).collect::<Vec<_>>().into_iter()
+                }
+            })
+            .collect();
+        (0..cuts.len())
+            .map(|k| per_thread[k % threads].next().unwrap_or(Err(SecondWorldError::Thread)))
+            .collect()
     }
 }
 
-/// One second world: `scene` replayed up to script step `step` (earlier
-/// PlanCuts making `plans`), then `cut`, settled for `settle` seconds;
-/// `renderer` is lent to it.
-fn replay_outcome(
+/// Second worlds for each of `cuts` ([`replay_outcome`]'s outcome of each,
+/// with the same bytes): the scene is replayed once, copied, and put back
+/// before each cut. `Err` when the replay itself fails.
+fn replay_branched(
     scene: &Scene,
     step: usize,
     plans: &[Manipulation],
-    cut: Manipulation,
+    cuts: &[Manipulation],
     settle: f64,
     renderer: &mut Option<Box<dyn Renderer>>,
-) -> Result<ReplayOutcome, SecondWorldError> {
+) -> Result<Vec<Result<ReplayOutcome, SecondWorldError>>, SecondWorldError> {
+    let mut run = replay_up_to(scene, step, plans, renderer);
+    let result = (|| {
+        run.run(|_, _| {}).map_err(SecondWorldError::Run)?;
+        let start = run.capture("start")?;
+        let copy = run.snapshot().map_err(SecondWorldError::Snapshot)?;
+        let mut out = Vec::with_capacity(cuts.len());
+        for (k, cut) in cuts.iter().enumerate() {
+            if k > 0 {
+                run.restore(&copy).map_err(SecondWorldError::Snapshot)?;
+            }
+            out.push(branch_outcome(&mut run, start.clone(), *cut, settle));
+        }
+        Ok(out)
+    })();
+    *renderer = run.app.world_mut().remove_resource::<ActiveRenderer>().map(|r| r.0);
+    result
+}
+
+/// The scene's second world before its replay: the script up to `step`
+/// (captures and exports left out), earlier PlanCuts making `plans`.
+fn replay_up_to(
+    scene: &Scene,
+    step: usize,
+    plans: &[Manipulation],
+    renderer: &mut Option<Box<dyn Renderer>>,
+) -> SceneRun {
     let mut replayed = scene.clone();
     replayed.file.script = scene.file.script[..step]
         .iter()
@@ -913,17 +980,42 @@ fn replay_outcome(
     run.app.insert_resource(PlanDriver);
     run.plans = plans.to_vec();
     run.app.insert_resource(CaptureSettings { write_files: false, keep_frames: true });
+    run
+}
+
+/// `cut` made in a replayed second world whose start is `start`.
+fn branch_outcome(
+    run: &mut SceneRun,
+    start: Arc<Frame>,
+    cut: Manipulation,
+    settle: f64,
+) -> Result<ReplayOutcome, SecondWorldError> {
+    match run.cut(cut, settle) {
+        Ok(_) => {}
+        Err(Infeasible::Misses { .. }) => return Ok(None),
+        Err(e) => return Err(SecondWorldError::Cut(e)),
+    }
+    let end = run.capture("end")?;
+    let volumes = run.fragments_on_board().iter().map(|(_, v, _)| *v).collect();
+    Ok(Some((start, end, volumes)))
+}
+
+/// One second world: `scene` replayed up to script step `step` (earlier
+/// PlanCuts making `plans`), then `cut`, settled for `settle` seconds;
+/// `renderer` is lent to it.
+fn replay_outcome(
+    scene: &Scene,
+    step: usize,
+    plans: &[Manipulation],
+    cut: Manipulation,
+    settle: f64,
+    renderer: &mut Option<Box<dyn Renderer>>,
+) -> Result<ReplayOutcome, SecondWorldError> {
+    let mut run = replay_up_to(scene, step, plans, renderer);
     let result = (|| {
         run.run(|_, _| {}).map_err(SecondWorldError::Run)?;
         let start = run.capture("start")?;
-        match run.cut(cut, settle) {
-            Ok(_) => {}
-            Err(Infeasible::Misses { .. }) => return Ok(None),
-            Err(e) => return Err(SecondWorldError::Cut(e)),
-        }
-        let end = run.capture("end")?;
-        let volumes = run.fragments_on_board().iter().map(|(_, v, _)| *v).collect();
-        Ok(Some((start, end, volumes)))
+        branch_outcome(&mut run, start, cut, settle)
     })();
     *renderer = run.app.world_mut().remove_resource::<ActiveRenderer>().map(|r| r.0);
     result

@@ -293,6 +293,37 @@ fn a_plan_cut_step_plans_makes_and_reports_its_cut() {
 }
 
 #[test]
+fn second_worlds_branched_from_one_replay_equal_one_replay_each() {
+    use mandoline::manipulation::{Manipulation, shifted};
+    let dir = tempfile::tempdir().expect("tmp");
+    let mut run =
+        mandoline::run::SceneRun::builder(common::scene("plan_cucumber"), dir.path()).jobs(2).build();
+    let goal = Manipulation { x: 0.04, y: 0.012, z: 0.04, yaw: 0.3, b: 0.012, ..Default::default() };
+    // The goal cut, moved either way, once more (a branch after others),
+    // and one that misses every piece.
+    let miss = Manipulation { x: 0.17, y: 0.1, z: 0.04, ..Default::default() };
+    let cuts = [goal, shifted(&goal, 0.005), shifted(&goal, -0.005), goal, miss];
+    // Step 4 is the PlanCut: its second worlds replay the settle and the cut before it.
+    run.second_worlds(4, |w| {
+        let branched = w.outcomes(&cuts, 1.0).expect("branched outcomes");
+        let mut made = 0;
+        for (cut, b) in cuts.iter().zip(&branched) {
+            let each = w.outcome(*cut, 1.0).expect("one replay");
+            match (b, &each) {
+                (Some((bs, be, bv)), Some((es, ee, ev))) => {
+                    assert!(bs == es && be == ee && bv == ev, "{cut:?}: the branch differs from its replay");
+                    made += 1;
+                }
+                (None, None) => {}
+                _ => panic!("{cut:?}: branched {:?}, replayed {:?}", b.is_some(), each.is_some()),
+            }
+        }
+        assert_eq!(made, 4, "four cuts cut");
+        assert!(branched[0].as_ref().map(|o| &o.1) == branched[3].as_ref().map(|o| &o.1));
+    });
+}
+
+#[test]
 fn a_plan_cut_in_an_app_without_a_driver_fails_clearly() {
     use bevy_app::App;
     use mandoline::plugin::MandolinePlugins;
