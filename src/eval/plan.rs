@@ -405,7 +405,14 @@ pub struct SimLoss<'a> {
 impl SimLoss<'_> {
     /// What `cuts` made one after the other from the initial state leave.
     pub fn sequence(&mut self, cuts: &[Manipulation]) -> Result<Outcome, String> {
-        sequence_outcome(self.cfg, self.meta, self.initial, self.size, &self.depth, cuts, &mut self.renderer)
+        let replayed = Replayed {
+            cfg: self.cfg,
+            meta: self.meta,
+            initial: self.initial,
+            size: self.size,
+            depth: &self.depth,
+        };
+        replayed.sequence(cuts, &mut self.renderer)
     }
 
     /// The outcome of each cut made after `prefix`, simulated on as many
@@ -420,12 +427,17 @@ impl SimLoss<'_> {
         let threads = 1 + self.helpers.len();
         let dealt: Vec<Vec<Manipulation>> =
             (0..threads).map(|t| cuts.iter().skip(t).step_by(threads).copied().collect()).collect();
-        let (cfg, meta, initial, size, depth, prefix) =
-            (self.cfg, self.meta, self.initial, self.size, &self.depth, &self.prefix);
+        let replayed = Replayed {
+            cfg: self.cfg,
+            meta: self.meta,
+            initial: self.initial,
+            size: self.size,
+            depth: &self.depth,
+        };
+        let prefix = &self.prefix;
         let renderers = std::iter::once(&mut self.renderer).chain(self.helpers.iter_mut()).collect();
-        let slots = on_renderers(&dealt, renderers, |mine, renderer| {
-            branch_outcomes(cfg, meta, initial, size, depth, prefix, mine, renderer)
-        });
+        let slots =
+            on_renderers(&dealt, renderers, |mine, renderer| replayed.branches(prefix, mine, renderer));
         let mut per_thread = Vec::with_capacity(threads);
         for slot in slots {
             let outcomes = slot.unwrap_or_else(|| Err("a simulation thread panicked".to_string()))?;
@@ -449,11 +461,15 @@ impl SimLoss<'_> {
                 all
             })
             .collect();
-        let (cfg, meta, initial, size, depth) = (self.cfg, self.meta, self.initial, self.size, &self.depth);
+        let replayed = Replayed {
+            cfg: self.cfg,
+            meta: self.meta,
+            initial: self.initial,
+            size: self.size,
+            depth: &self.depth,
+        };
         let renderers = std::iter::once(&mut self.renderer).chain(self.helpers.iter_mut()).collect();
-        let slots = on_renderers(&sequences, renderers, |all, renderer| {
-            sequence_outcome(cfg, meta, initial, size, depth, all, renderer)
-        });
+        let slots = on_renderers(&sequences, renderers, |all, renderer| replayed.sequence(all, renderer));
         slots
             .into_iter()
             .map(|s| s.unwrap_or_else(|| Err("a simulation thread panicked".to_string())))
@@ -499,60 +515,56 @@ impl SimLoss<'_> {
     }
 }
 
-/// What `cuts` made one after the other from sample `meta`'s initial state
-/// leave, as a state at `size` (see [`SimLoss::sequence`]).
-fn sequence_outcome(
-    cfg: &GenerateConfig,
-    meta: &SampleMeta,
-    initial: &[f32],
+/// What a plan's simulations share: the data set's config, the sample,
+/// its initial state, and the size and depth range outcomes are made at.
+#[derive(Clone, Copy)]
+struct Replayed<'a> {
+    cfg: &'a GenerateConfig,
+    meta: &'a SampleMeta,
+    initial: &'a [f32],
     size: [usize; 2],
-    depth: &crate::model::DepthRange,
-    cuts: &[Manipulation],
-    renderer: &mut Option<Box<dyn crate::render::Renderer>>,
-) -> Result<Outcome, String> {
-    let [h, w] = size;
-    let c = replay_sequence(cfg, meta, cuts, renderer).map_err(|e| e.to_string())?;
-    counterfactual_outcome(c, meta, initial, h, w, depth)
+    depth: &'a crate::model::DepthRange,
 }
 
-/// What each of `cuts`, made after `prefix` from sample `meta`'s initial
-/// state, leaves (see [`SimLoss::outcomes`]); the state and prefix are
-/// replayed once ([`replay_branches`]).
-#[allow(clippy::too_many_arguments)]
-fn branch_outcomes(
-    cfg: &GenerateConfig,
-    meta: &SampleMeta,
-    initial: &[f32],
-    size: [usize; 2],
-    depth: &crate::model::DepthRange,
-    prefix: &[Manipulation],
-    cuts: &[Manipulation],
-    renderer: &mut Option<Box<dyn crate::render::Renderer>>,
-) -> Result<Vec<Outcome>, String> {
-    let [h, w] = size;
-    replay_branches(cfg, meta, prefix, cuts, renderer)
-        .map_err(|e| e.to_string())?
-        .into_iter()
-        .map(|c| counterfactual_outcome(c, meta, initial, h, w, depth))
-        .collect()
-}
+impl Replayed<'_> {
+    /// What `cuts` made one after the other from the initial state leave
+    /// (see [`SimLoss::sequence`]).
+    fn sequence(
+        &self,
+        cuts: &[Manipulation],
+        renderer: &mut Option<Box<dyn crate::render::Renderer>>,
+    ) -> Result<Outcome, String> {
+        let c = replay_sequence(self.cfg, self.meta, cuts, renderer).map_err(|e| e.to_string())?;
+        self.outcome(c)
+    }
 
-/// A counterfactual as a planning outcome: a state at `h` x `w`.
-fn counterfactual_outcome(
-    c: Counterfactual,
-    meta: &SampleMeta,
-    initial: &[f32],
-    h: usize,
-    w: usize,
-    depth: &crate::model::DepthRange,
-) -> Result<Outcome, String> {
-    Ok(match c {
-        Counterfactual::Outcome(f, v) => {
-            Some((replayed_state(&f, h, w, depth).map_err(|e| e.to_string())?, v))
-        }
-        Counterfactual::Missed => Some((initial.to_vec(), meta.volumes_before.clone())),
-        Counterfactual::Infeasible(..) => None,
-    })
+    /// What each of `cuts`, made after `prefix`, leaves (see
+    /// [`SimLoss::outcomes`]); the state and prefix are replayed once
+    /// ([`replay_branches`]).
+    fn branches(
+        &self,
+        prefix: &[Manipulation],
+        cuts: &[Manipulation],
+        renderer: &mut Option<Box<dyn crate::render::Renderer>>,
+    ) -> Result<Vec<Outcome>, String> {
+        replay_branches(self.cfg, self.meta, prefix, cuts, renderer)
+            .map_err(|e| e.to_string())?
+            .into_iter()
+            .map(|c| self.outcome(c))
+            .collect()
+    }
+
+    /// A counterfactual as a planning outcome: a state at `size`.
+    fn outcome(&self, c: Counterfactual) -> Result<Outcome, String> {
+        let [h, w] = self.size;
+        Ok(match c {
+            Counterfactual::Outcome(f, v) => {
+                Some((replayed_state(&f, h, w, self.depth).map_err(|e| e.to_string())?, v))
+            }
+            Counterfactual::Missed => Some((self.initial.to_vec(), self.meta.volumes_before.clone())),
+            Counterfactual::Infeasible(..) => None,
+        })
+    }
 }
 
 /// A simulator as a planning loss: each normalised candidate's loss, or why
