@@ -144,31 +144,46 @@ fn a_killed_run_resumes_without_lost_or_duplicated_samples() {
 #[test]
 fn four_shard_processes_at_once_into_one_folder_give_the_single_run_bytes() {
     // The README's scale-out recipe (xargs -P, a Slurm array, an Indexed
-    // Job): every job writes into the same folder at the same time.
-    let (whole, shared) = (tempfile::tempdir().expect("tmp"), tempfile::tempdir().expect("tmp"));
-    let config = whole.path().join("tiny.ron");
-    std::fs::write(&config, TINY.replace("samples: 10", "samples: 16")).expect("write config");
-    let run = |dir: &Path, shard: &str| {
-        let mut c = Command::new(env!("CARGO_BIN_EXE_mandoline"));
-        c.args(["generate", "-q", "--renderer", "cpu", "--jobs", "1", "--preview", "0", "--shard", shard])
+    // Job): every job writes into the same folder at the same time. Four
+    // shards of independent samples, and four of episodes.
+    let episodes = episodes_config().replace("samples: 11", "samples: 24");
+    for text in [TINY.replace("samples: 10", "samples: 16"), episodes] {
+        let (whole, shared) = (tempfile::tempdir().expect("tmp"), tempfile::tempdir().expect("tmp"));
+        let config = whole.path().join("tiny.ron");
+        std::fs::write(&config, &text).expect("write config");
+        let run = |dir: &Path, shard: &str| {
+            let mut c = Command::new(env!("CARGO_BIN_EXE_mandoline"));
+            c.args([
+                "generate",
+                "-q",
+                "--renderer",
+                "cpu",
+                "--jobs",
+                "1",
+                "--preview",
+                "0",
+                "--shard",
+                shard,
+            ])
             .arg("--out")
             .arg(dir)
             .arg(&config)
             .stdout(std::process::Stdio::null());
-        c
-    };
-    assert!(run(whole.path(), "0/1").status().expect("runs").success());
-    let children: Vec<_> =
-        (0..4).map(|i| run(shared.path(), &format!("{i}/4")).spawn().expect("spawns")).collect();
-    for mut child in children {
-        assert!(child.wait().expect("waits").success(), "a shard job failed");
-    }
-    let a: BTreeMap<_, _> = files(whole.path()).into_iter().filter(|(k, _)| k != "tiny.ron").collect();
-    let b = files(shared.path());
-    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>(), "the same files");
-    assert_eq!(a.len(), 1 + 2 * 4, "manifest, 4 shards and their sidecars");
-    for (name, bytes) in &a {
-        assert!(bytes == &b[name], "{name} differs between one run and four shard jobs at once");
+            c
+        };
+        assert!(run(whole.path(), "0/1").status().expect("runs").success());
+        let children: Vec<_> =
+            (0..4).map(|i| run(shared.path(), &format!("{i}/4")).spawn().expect("spawns")).collect();
+        for mut child in children {
+            assert!(child.wait().expect("waits").success(), "a shard job failed");
+        }
+        let a: BTreeMap<_, _> = files(whole.path()).into_iter().filter(|(k, _)| k != "tiny.ron").collect();
+        let b = files(shared.path());
+        assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>(), "the same files");
+        assert_eq!(a.len(), 1 + 2 * 4, "manifest, 4 shards and their sidecars");
+        for (name, bytes) in &a {
+            assert!(bytes == &b[name], "{name} differs between one run and four shard jobs at once");
+        }
     }
 }
 
