@@ -14,7 +14,7 @@ use crate::physics::{BoardContact, Physics, PhysicsHealth, SimClock, board_conta
 use crate::plugin::MandolinePlugins;
 use crate::render::{
     CameraModel, Frame, Lighting, RenderError, RenderScene, Renderer, RendererChoice, create_renderer,
-    on_renderers,
+    on_renderers_batched,
 };
 use crate::scene::{PlanCutSpec, Scene, SceneFile, Step, step_budget};
 use crate::script::{NO_PLAN_DRIVER, PlanDriver, ScriptError, ScriptRunner, ScriptStatus};
@@ -204,13 +204,6 @@ pub struct WorldSnapshot {
     /// Lengths of the capture log's frames, files and failures.
     captures: (usize, usize, usize),
     next_cut: u32,
-}
-
-impl WorldSnapshot {
-    /// Fragments in the copy.
-    pub fn fragments(&self) -> usize {
-        self.fragments.len()
-    }
 }
 
 /// One fragment entity of a [`WorldSnapshot`].
@@ -901,32 +894,19 @@ impl SecondWorlds {
             std::iter::once(&mut self.renderer).chain(self.helpers.iter_mut()).take(threads).collect();
         // Each thread replays the scene once and branches from a copy of
         // it into its cuts (k mod threads).
-        let dealt: Vec<Vec<Manipulation>> =
-            (0..threads).map(|t| cuts.iter().skip(t).step_by(threads).copied().collect()).collect();
-        let slots = on_renderers(&dealt, renderers, |mine, renderer| {
-            replay_branched(scene, step, plans, mine, settle, renderer)
-        });
-        let mut per_thread: Vec<std::vec::IntoIter<Result<ReplayOutcome, SecondWorldError>>> = slots
-            .into_iter()
-            .zip(&dealt)
-            .map(|(slot, mine)| match slot {
-                Some(Ok(each)) => each.into_iter(),
-                // The replay itself failed (or its thread panicked): so
-                // does every one of its cuts, as each replay would have.
-                Some(Err(e)) => {
+        let slots = on_renderers_batched(cuts, renderers, |mine, renderer| {
+            match replay_branched(scene, step, plans, mine, settle, renderer) {
+                Ok(each) => each,
+                // The replay itself failed: so does every one of its cuts,
+                // as each replay would have (the first holds the error).
+                Err(e) => {
                     let message = e.to_string();
-                    let mut all = vec![Err(e)];
-                    all.extend((1..mine.len()).map(|_| Err(SecondWorldError::Branch(message.clone()))));
-                    all.into_iter()
+                    let rest = (1..mine.len()).map(|_| Err(SecondWorldError::Branch(message.clone())));
+                    std::iter::once(Err(e)).chain(rest).collect()
                 }
-                None => {
-                    (0..mine.len()).map(|_| Err(SecondWorldError::Thread)).collect::<Vec<_>>().into_iter()
-                }
-            })
-            .collect();
-        (0..cuts.len())
-            .map(|k| per_thread[k % threads].next().unwrap_or(Err(SecondWorldError::Thread)))
-            .collect()
+            }
+        });
+        slots.into_iter().map(|s| s.unwrap_or(Err(SecondWorldError::Thread))).collect()
     }
 }
 

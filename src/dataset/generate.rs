@@ -775,22 +775,15 @@ fn episode_state(
         let _phase = crate::phase!("settle before the cut");
         sim.settle(cfg.settle_seconds);
     }
-    if earlier == 0 {
-        return sim.capture("pre").map_err(DrawError::Capture);
-    }
-    sim.step();
-    for j in 0..earlier {
+    for _ in 0..earlier {
+        sim.step();
         let m = draw_cut(cfg, rng, sim).ok_or(DrawError::NoEarlierCut)?;
         let outcome = sim.cut(m, cfg.settle_seconds).map_err(DrawError::EarlierCutRejected)?;
         if outcome.splits == 0 {
             return Err(DrawError::EarlierCutRefused);
         }
-        if j + 1 == earlier {
-            return sim.capture("pre").map_err(DrawError::Capture);
-        }
-        sim.step();
     }
-    Err(DrawError::EarlierCutRefused)
+    sim.capture("pre").map_err(DrawError::Capture)
 }
 
 /// Makes the `len` samples of the episode whose first id is `first`

@@ -18,7 +18,7 @@ use crate::dataset::{
 use crate::manipulation::{CutChecker, Manipulation, Ranges};
 use crate::model::{MANIPULATION_DIM, Network, NetworkConfig};
 use crate::planner::{self, Candidate, CemConfig, Fixed, IrpropConfig, Plan, PlanError};
-use crate::render::{Lighting, RendererChoice, create_renderer, on_renderers};
+use crate::render::{Lighting, RendererChoice, create_renderer, on_renderers, on_renderers_batched};
 use burn::prelude::*;
 use std::time::Instant;
 
@@ -405,6 +405,21 @@ pub struct SimLoss<'a> {
 impl SimLoss<'_> {
     /// What `cuts` made one after the other from the initial state leave.
     pub fn sequence(&mut self, cuts: &[Manipulation]) -> Result<Outcome, String> {
+        let (replayed, _, renderer, _) = self.parts();
+        replayed.sequence(cuts, renderer)
+    }
+
+    /// The shared inputs of the simulations, the cuts already made, the
+    /// renderer and the helpers' renderers, borrowed apart.
+    #[allow(clippy::type_complexity)]
+    fn parts(
+        &mut self,
+    ) -> (
+        Replayed<'_>,
+        &[Manipulation],
+        &mut Option<Box<dyn crate::render::Renderer>>,
+        &mut Vec<Option<Box<dyn crate::render::Renderer>>>,
+    ) {
         let replayed = Replayed {
             cfg: self.cfg,
             meta: self.meta,
@@ -412,64 +427,31 @@ impl SimLoss<'_> {
             size: self.size,
             depth: &self.depth,
         };
-        replayed.sequence(cuts, &mut self.renderer)
+        (replayed, &self.prefix, &mut self.renderer, &mut self.helpers)
     }
 
     /// The outcome of each cut made after `prefix`, simulated on as many
     /// threads as there are renderers (the candidates dealt out in turn;
     /// each outcome is the same whichever thread made it).
     pub fn outcomes(&mut self, cuts: &[Manipulation]) -> Result<Vec<Outcome>, String> {
-        if self.replay_each {
-            return self.outcomes_replayed_each(cuts);
-        }
-        // Each thread replays the initial state and the prefix once, then
-        // branches from a copy of it into its candidates (k mod threads).
-        let threads = 1 + self.helpers.len();
-        let dealt: Vec<Vec<Manipulation>> =
-            (0..threads).map(|t| cuts.iter().skip(t).step_by(threads).copied().collect()).collect();
-        let replayed = Replayed {
-            cfg: self.cfg,
-            meta: self.meta,
-            initial: self.initial,
-            size: self.size,
-            depth: &self.depth,
-        };
-        let prefix = &self.prefix;
-        let renderers = std::iter::once(&mut self.renderer).chain(self.helpers.iter_mut()).collect();
-        let slots =
-            on_renderers(&dealt, renderers, |mine, renderer| replayed.branches(prefix, mine, renderer));
-        let mut per_thread = Vec::with_capacity(threads);
-        for slot in slots {
-            let outcomes = slot.unwrap_or_else(|| Err("a simulation thread panicked".to_string()))?;
-            per_thread.push(outcomes.into_iter());
-        }
-        let mut out = Vec::with_capacity(cuts.len());
-        for k in 0..cuts.len() {
-            let next = per_thread.get_mut(k % threads).and_then(Iterator::next);
-            out.push(next.ok_or_else(|| format!("candidate {k} was not simulated"))?);
-        }
-        Ok(out)
-    }
-
-    /// [`SimLoss::outcomes`] with every candidate replayed from scratch.
-    fn outcomes_replayed_each(&mut self, cuts: &[Manipulation]) -> Result<Vec<Outcome>, String> {
-        let sequences: Vec<Vec<Manipulation>> = cuts
-            .iter()
-            .map(|m| {
-                let mut all = self.prefix.clone();
-                all.push(*m);
-                all
+        let replay_each = self.replay_each;
+        let (replayed, prefix, renderer, helpers) = self.parts();
+        let renderers = std::iter::once(renderer).chain(helpers.iter_mut()).collect();
+        let slots = if replay_each {
+            // Every candidate replayed from scratch (the old way).
+            let sequences: Vec<Vec<Manipulation>> =
+                cuts.iter().map(|m| prefix.iter().chain(std::iter::once(m)).copied().collect()).collect();
+            on_renderers(&sequences, renderers, |all, renderer| replayed.sequence(all, renderer))
+        } else {
+            // Each thread replays the initial state and the prefix once,
+            // then branches from a copy of it into its candidates.
+            on_renderers_batched(cuts, renderers, |mine, renderer| {
+                match replayed.branches(prefix, mine, renderer) {
+                    Ok(each) => each.into_iter().map(Ok).collect(),
+                    Err(e) => mine.iter().map(|_| Err(e.clone())).collect(),
+                }
             })
-            .collect();
-        let replayed = Replayed {
-            cfg: self.cfg,
-            meta: self.meta,
-            initial: self.initial,
-            size: self.size,
-            depth: &self.depth,
         };
-        let renderers = std::iter::once(&mut self.renderer).chain(self.helpers.iter_mut()).collect();
-        let slots = on_renderers(&sequences, renderers, |all, renderer| replayed.sequence(all, renderer));
         slots
             .into_iter()
             .map(|s| s.unwrap_or_else(|| Err("a simulation thread panicked".to_string())))

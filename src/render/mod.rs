@@ -207,6 +207,25 @@ pub fn on_renderers<T: Sync, R: Send>(
     slots
 }
 
+/// Like [`on_renderers`], but each thread gets its share of `items` at
+/// once (item k to renderer k mod n, in order), so that it can set up
+/// once for all of them: `job` returns one result per item it was given.
+/// Results come back in item order; `None` where a thread panicked or
+/// returned too few.
+pub fn on_renderers_batched<T: Sync + Clone, R: Send>(
+    items: &[T],
+    renderers: Vec<&mut Option<Box<dyn Renderer>>>,
+    job: impl Fn(&[T], &mut Option<Box<dyn Renderer>>) -> Vec<R> + Sync,
+) -> Vec<Option<R>> {
+    let n = renderers.len().max(1);
+    let dealt: Vec<Vec<T>> = (0..n).map(|t| items.iter().skip(t).step_by(n).cloned().collect()).collect();
+    let mut per_thread: Vec<std::vec::IntoIter<R>> = on_renderers(&dealt, renderers, |mine, r| job(mine, r))
+        .into_iter()
+        .map(|slot| slot.unwrap_or_default().into_iter())
+        .collect();
+    (0..items.len()).map(|k| per_thread.get_mut(k % n).and_then(Iterator::next)).collect()
+}
+
 /// Draws RGB-D frames of a [`RenderScene`] from a [`CameraModel`].
 pub trait Renderer: Send + Sync {
     /// Renders one frame. Buffers are (re)filled from `scene` every call.
@@ -262,5 +281,24 @@ mod tests {
             let out = on_renderers(&items, renderers.iter_mut().collect(), |i, _| i * 2);
             assert_eq!(out, (0..10).map(|i| Some(i * 2)).collect::<Vec<_>>(), "{n} threads");
         }
+    }
+
+    #[test]
+    fn batched_items_come_back_in_item_order_and_short_batches_leave_gaps() {
+        let items: Vec<u32> = (0..10).collect();
+        for n in [1, 3, 12] {
+            let mut renderers: Vec<Option<Box<dyn Renderer>>> = (0..n).map(|_| None).collect();
+            let out = on_renderers_batched(&items, renderers.iter_mut().collect(), |mine, _| {
+                mine.iter().map(|i| i * 2).collect()
+            });
+            assert_eq!(out, (0..10).map(|i| Some(i * 2)).collect::<Vec<_>>(), "{n} threads");
+        }
+        // A thread that returns one result too few leaves its last item empty.
+        let mut renderers: Vec<Option<Box<dyn Renderer>>> = (0..3).map(|_| None).collect();
+        let out = on_renderers_batched(&items, renderers.iter_mut().collect(), |mine, _| {
+            mine.iter().take(mine.len().saturating_sub(usize::from(mine[0] == 0))).copied().collect()
+        });
+        assert_eq!(out.iter().filter(|o| o.is_none()).count(), 1);
+        assert_eq!(out[9], None, "thread 0 had 0, 3, 6, 9");
     }
 }
