@@ -233,12 +233,28 @@ struct EvalArgs {
     #[command(flatten)]
     common: DataArgs,
     /// Also score a stand-in prediction with the same distractors:
-    /// copy-initial, truth or truth-blur:<sigma_px> (repeat for several).
+    /// copy-initial, truth, truth-blur:<sigma_px>, truth-shift:<mm> (the
+    /// true cut moved mm along its normal, simulated) or truth-mean:<mm>
+    /// (the mean outcome of the true cut moved by ±mm/2 and ±mm); repeat
+    /// for several.
     #[arg(long = "baseline")]
     baselines: Vec<mandoline::eval::Baseline>,
     /// Evaluate only the first N samples of the split.
     #[arg(long)]
     limit: Option<usize>,
+    /// Also judge against expected outcomes: the truth and every distractor
+    /// replaced by the mean outcome of its cut moved by N shifts over
+    /// [-MM, +MM] millimetres along its normal (MM or MM:N, N even, default
+    /// 4). The settle after a cut is chaotic; this judges placement.
+    #[arg(long, value_name = "MM[:N]")]
+    expected: Option<mandoline::eval::Spread>,
+    /// Write a figure (PNG) of samples where the model or a baseline lost:
+    /// initial | truth | model | each baseline | the ±1 cm distractors.
+    #[arg(long)]
+    figure: Option<PathBuf>,
+    /// Rows of --figure.
+    #[arg(long, default_value_t = 6)]
+    figure_rows: usize,
     /// Blur (pixels) applied alike to prediction, truth and distractors in
     /// the second judgement.
     #[arg(long, default_value_t = 2.0)]
@@ -937,7 +953,7 @@ fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
     )?;
     require(
         loaded.is_some() || !args.baselines.is_empty(),
-        "give --model, or at least one --baseline (copy-initial, truth, truth-blur:<sigma_px>)",
+        "give --model, or at least one --baseline (copy-initial, truth, truth-blur:<sigma_px>, truth-shift:<mm>, truth-mean:<mm>)",
     )?;
     let config = loaded.as_ref().map_or_else(
         || {
@@ -955,6 +971,8 @@ fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
         renderer: args.renderer,
         baselines: args.baselines.clone(),
         blur_px: args.blur_px,
+        expected: args.expected,
+        figure_rows: if args.figure.is_some() { args.figure_rows } else { 0 },
         ..Default::default()
     };
     let bar = count_bar(args.quiet, "samples")?;
@@ -989,29 +1007,56 @@ fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
         single_cuts: r.single_cuts,
         sequential_cuts: r.sequential_cuts,
         by_shift: r.by_shift.clone(),
+        failed_ids: r.failed_ids.clone(),
     };
-    let mut rows: Vec<(&str, &Discrimination, &Discrimination)> = Vec::new();
+    let mut rows: Vec<(&str, &Discrimination, &Discrimination, &Discrimination)> = Vec::new();
     if loaded.is_some() {
-        rows.push(("model", &model_whole, &r.blurred));
+        rows.push(("model", &model_whole, &r.blurred, &r.expected));
     }
     for b in &r.baselines {
-        rows.push((b.name.as_str(), &b.whole_image, &b.blurred));
+        rows.push((b.name.as_str(), &b.whole_image, &b.blurred, &b.expected));
     }
     println!();
+    let expected_head = r.expected_spread.map(|e| format!("expected, spread {} mm", e.name()));
     println!(
-        "{:<16} {:>24} {:>24} {:>24}",
+        "{:<16} {:>24} {:>24} {:>24}{}",
         "cut discrim @1cm",
         "as is",
         format!("both blurred {} px", r.blur_px),
-        "blurred: single / seq."
+        "blurred: single / seq.",
+        expected_head
+            .as_ref()
+            .map_or(String::new(), |h| format!(" {h:>24} {:>24}", "expected: single / seq."))
     );
-    for (name, whole, blurred) in rows {
+    for (name, whole, blurred, expected) in rows {
         println!(
-            "{name:<16} {:>24} {:>24} {:>11.1} % / {:.1} %",
+            "{name:<16} {:>24} {:>24} {:>11.1} % / {:.1} %{}",
             pct(&whole.all),
             pct(&blurred.all),
             100.0 * blurred.single_cuts.accuracy(),
-            100.0 * blurred.sequential_cuts.accuracy()
+            100.0 * blurred.sequential_cuts.accuracy(),
+            if expected_head.is_some() {
+                format!(
+                    " {:>24} {:>11.1} % / {:.1} %",
+                    pct(&expected.all),
+                    100.0 * expected.single_cuts.accuracy(),
+                    100.0 * expected.sequential_cuts.accuracy()
+                )
+            } else {
+                String::new()
+            }
+        );
+    }
+    if r.expected_not_judged > 0 {
+        println!(
+            "expected outcomes: {} samples not judged (none of the true cut's spread could be made)",
+            r.expected_not_judged
+        );
+    }
+    for b in r.baselines.iter().filter(|b| b.not_judged > 0) {
+        println!(
+            "{}: not judged on {} samples (none of its shifted cuts could be made)",
+            b.name, b.not_judged
         );
     }
     println!();
@@ -1038,6 +1083,16 @@ fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
             format!("; sample ids {:?}", r.replay_mismatch_ids)
         }
     );
+    if let Some(out) = &args.figure {
+        match &r.figure {
+            Some((fig, ids)) => {
+                let png = mandoline::capture::encode_png(fig)?;
+                write_atomic(out, &png).with_context(|| format!("writing {}", out.display()))?;
+                println!("wrote {} (sample ids {ids:?})", out.display());
+            }
+            None => println!("no figure: no predictor lost on any judged sample"),
+        }
+    }
     if let Some(p) = &args.json {
         write_json(p, &r)?;
     }

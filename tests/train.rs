@@ -5,7 +5,7 @@
 //! bad configs are named.
 
 use mandoline::dataset::{Dataset, GenerateConfig, GenerateOptions, ShardSelection, Split, generate};
-use mandoline::eval::{Baseline, EvalOptions, eval_predict};
+use mandoline::eval::{Baseline, EvalOptions, Spread, eval_predict};
 use mandoline::render::RendererChoice;
 use mandoline::train::{TrainConfig, TrainEvent, TrainOptions, load_model, train};
 use std::path::Path;
@@ -173,11 +173,13 @@ fn evaluation_replays_the_simulator_exactly_and_counts_every_distractor() {
     let device = burn::prelude::Device::flex();
     let (model, cfg, _) = load_model(&out, &device).expect("loads");
     let data = Dataset::open(data()).expect("opens");
+    let spread = Spread { mm: 1.0, n: 2 };
     let opts = EvalOptions {
         split: Split::Train,
         limit: Some(3),
         renderer: RendererChoice::Cpu,
-        baselines: vec![Baseline::Truth, Baseline::CopyInitial],
+        baselines: vec![Baseline::Truth, Baseline::CopyInitial, Baseline::TruthMean(spread)],
+        expected: Some(spread),
         ..Default::default()
     };
     let mut calls = 0;
@@ -193,14 +195,28 @@ fn evaluation_replays_the_simulator_exactly_and_counts_every_distractor() {
     assert!(r.losses.as_ref().is_some_and(|l| l.loss_s.is_finite() && l.loss_s > 0.0));
     // The baselines are judged against the same distractors: the truth is
     // the ceiling under both judgements, the initial state the floor.
-    let [truth, copy] = &r.baselines[..] else { panic!("two baselines, got {:?}", r.baselines) };
-    assert_eq!((truth.name.as_str(), copy.name.as_str()), ("truth", "copy-initial"));
+    let [truth, copy, mean] = &r.baselines[..] else { panic!("three baselines, got {:?}", r.baselines) };
+    assert_eq!(
+        (truth.name.as_str(), copy.name.as_str(), mean.name.as_str()),
+        ("truth", "copy-initial", "truth-mean:1:2")
+    );
     for d in [&truth.whole_image, &truth.blurred] {
         assert_eq!(d.all.judged, r.cut_discrimination_1cm.judged);
         assert_eq!(d.all.correct, d.all.judged, "the truth beats every distractor");
     }
     assert!(copy.whole_image.all.correct < copy.whole_image.all.judged, "copying the initial state fails");
+    assert_eq!(copy.whole_image.failed_ids.len(), copy.whole_image.all.judged - copy.whole_image.all.correct);
     assert_eq!(r.blurred.all.judged, r.cut_discrimination_1cm.judged);
+    // Against expected outcomes, the mean over the same spread is the
+    // expected truth itself, and copying the initial state still fails.
+    assert_eq!(r.expected_spread, Some(spread));
+    assert_eq!(r.expected.all.judged + r.expected_not_judged, r.cut_discrimination_1cm.judged);
+    assert!(mean.expected.all.judged > 0 && mean.not_judged == 0);
+    assert_eq!(
+        mean.expected.all.correct, mean.expected.all.judged,
+        "the expected truth beats every distractor"
+    );
+    assert!(copy.expected.all.correct < copy.expected.all.judged);
 }
 
 #[test]
@@ -238,6 +254,26 @@ fn the_commands_write_a_figure_and_report_the_metrics() {
     for key in ["loss_s", "loss_c", "loss_r", "cut-discrimination accuracy @1cm"] {
         assert!(stdout.contains(key), "{key} missing from:\n{stdout}");
     }
+    // Simulated baselines, the judgement against expected outcomes and the
+    // figure of lost samples (copying the initial state always loses here).
+    let lost = tmp.path().join("lost.png");
+    let e = Command::new(bin)
+        .args(["eval-predict", "-q", "--split", "train", "--limit", "2", "--renderer", "cpu"])
+        .args(["--baseline", "copy-initial", "--baseline", "truth-shift:1", "--expected", "1:2", "--model"])
+        .arg(&out)
+        .arg("--data")
+        .arg(data())
+        .arg("--figure")
+        .arg(&lost)
+        .output()
+        .expect("runs");
+    let stdout = String::from_utf8_lossy(&e.stdout);
+    assert!(e.status.success(), "{}", String::from_utf8_lossy(&e.stderr));
+    assert!(stdout.contains("expected, spread 1:2 mm") && stdout.contains("truth-shift:1"), "{stdout}");
+    let img = image::open(&lost).expect("a PNG");
+    // initial | truth | model | copy-initial | truth-shift:1 | +1 cm | -1 cm; a row per lost sample.
+    assert_eq!(img.width(), 7 * (256 + 6) + 6);
+    assert!([1, 2].map(|rows| 28 + rows * (256 + 6) + 6).contains(&img.height()), "{}", img.height());
     // Baselines alone need no model; a bad one is refused with exit 2.
     let b = Command::new(bin)
         .args(["eval-predict", "-q", "--split", "train", "--limit", "2", "--renderer", "cpu"])
@@ -306,6 +342,34 @@ fn negatives_are_the_distractors_and_a_fine_tune_trains_on_them() {
             mandoline::dataset::Counterfactual::Infeasible(..) => assert!(!ok),
         }
     }
+    // Expected-outcome targets: each post-state becomes the mean of itself
+    // and those of its outcomes that could be made.
+    let pairs = mandoline::train::Pairs::load_limited(&data_set, Split::Train, 16, 32, &depth, Some(6))
+        .expect("pairs");
+    let mut expected = pairs.clone();
+    let averaged = expected.expect_targets(&neg).expect("covers them");
+    assert_eq!(averaged, neg.valid.iter().filter(|v| **v != 0).count());
+    for k in 0..6 {
+        let mut sum: Vec<f64> = pairs.post_state(k).iter().map(|v| f64::from(*v)).collect();
+        let mut n = 1.0;
+        for j in 0..2 {
+            if let (state, true) = neg.state(k, j) {
+                sum.iter_mut().zip(&state).for_each(|(a, v)| *a += f64::from(*v));
+                n += 1.0;
+            }
+        }
+        let worst = sum
+            .iter()
+            .zip(expected.post_state(k))
+            .map(|(a, v)| (a / n - f64::from(*v)).abs())
+            .fold(0.0, f64::max);
+        assert!(worst < 1e-6, "sample {k}: target off by {worst}");
+        assert_eq!(pairs.pre_state(k), expected.pre_state(k), "the pre-states stay");
+    }
+    let mut seven = mandoline::train::Pairs::load_limited(&data_set, Split::Train, 16, 32, &depth, Some(7))
+        .expect("pairs");
+    let e = seven.expect_targets(&neg).expect_err("covers only 6");
+    assert!(e.contains("cover 6 samples") && e.contains("--limit 7"), "{e}");
     // A fine-tune from a trained model on the samples with negatives.
     let base = tmp.path().join("base");
     run(&config_of(&base, 2, COMPOSE), true);
@@ -313,7 +377,12 @@ fn negatives_are_the_distractors_and_a_fine_tune_trains_on_them() {
     let text =
         config_of(&tuned, 2, COMPOSE).replace("change: 10.0", "change: 10.0, margin_negatives: 1.0").replace(
             "validate_every: 3,",
-            &format!("validate_every: 3, negatives: \"{}\", init_from: \"{}\",", a.display(), base.display()),
+            &format!(
+                "validate_every: 3, negatives: \"{}\", expected_targets: \"{}\", init_from: \"{}\",",
+                a.display(),
+                a.display(),
+                base.display()
+            ),
         );
     let cfg = TrainConfig::parse(&text, "tuned.ron").unwrap_or_else(|e| panic!("{e}"));
     let mut train_samples = 0;

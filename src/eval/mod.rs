@@ -81,6 +81,72 @@ pub struct EvalOptions {
     /// Gaussian blur (pixels) applied alike to everything compared in the
     /// second judgement ([`PredictorScores::blurred`]).
     pub blur_px: f64,
+    /// The third judgement ([`PredictorScores::expected`]): the truth and
+    /// every distractor replaced by the mean outcome of its cut moved
+    /// over this spread. `None`: not judged that way.
+    pub expected: Option<Spread>,
+    /// Rows of [`PredictEval::figure`]: the first this many judged samples
+    /// on which the model or a baseline lost to a distractor (0: no figure).
+    pub figure_rows: usize,
+}
+
+/// Shifted copies of a cut along its normal: `n` shifts spread evenly over
+/// [-`mm`, +`mm`] millimetres, 0 left out (`n` = 4: -`mm`, -`mm`/2,
+/// +`mm`/2, +`mm`). Their mean outcome estimates a cut's expected outcome
+/// when its plane is known to within `mm`: the settle after a cut is
+/// chaotic, and cuts a fraction of a millimetre apart settle differently.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct Spread {
+    /// The largest shift, millimetres.
+    pub mm: f64,
+    /// How many shifted cuts (even, 2 to 64).
+    pub n: u32,
+}
+
+impl Spread {
+    /// The signed shifts, metres, from -`mm` up to +`mm`.
+    pub fn shifts_m(&self) -> Vec<f64> {
+        let half = self.n / 2;
+        (1..=half)
+            .rev()
+            .map(|k| -f64::from(k))
+            .chain((1..=half).map(f64::from))
+            .map(|k| k / f64::from(half) * self.mm / 1000.0)
+            .collect()
+    }
+
+    /// As the command line writes it: `<mm>` for 4 shifts, else `<mm>:<n>`.
+    pub fn name(&self) -> String {
+        if self.n == 4 { format!("{}", self.mm) } else { format!("{}:{}", self.mm, self.n) }
+    }
+}
+
+impl std::str::FromStr for Spread {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let (mm, n) = s.split_once(':').map_or((s, None), |(mm, n)| (mm, Some(n)));
+        let n = match n.map(str::parse::<u32>) {
+            None => 4,
+            Some(Ok(n)) if (2..=64).contains(&n) && n % 2 == 0 => n,
+            Some(_) => return Err("give <mm>[:<n>] with n an even count of shifted cuts in [2, 64]".into()),
+        };
+        match mm.parse::<f64>() {
+            Ok(mm) if mm > 0.0 && mm <= 100.0 => Ok(Self { mm, n }),
+            _ => Err("give <mm>[:<n>] with mm in (0, 100] millimetres".into()),
+        }
+    }
+}
+
+/// The mean of `states` (`None` when there are none).
+fn mean_state(states: &[Vec<f32>]) -> Option<Vec<f32>> {
+    let first = states.first()?;
+    let mut mean = vec![0.0f64; first.len()];
+    for s in states {
+        for (m, v) in mean.iter_mut().zip(s) {
+            *m += f64::from(*v);
+        }
+    }
+    Some(mean.iter().map(|m| (m / states.len() as f64) as f32).collect())
 }
 
 impl Default for EvalOptions {
@@ -93,6 +159,8 @@ impl Default for EvalOptions {
             batch: 16,
             baselines: Vec::new(),
             blur_px: 2.0,
+            expected: None,
+            figure_rows: 0,
         }
     }
 }
@@ -127,6 +195,19 @@ pub enum Baseline {
         /// Standard deviation, pixels.
         sigma_px: f64,
     },
+    /// The simulated outcome of the true cut with its contact point moved
+    /// `mm` millimetres along the cut's normal (as the distractors are
+    /// moved): a predictor that places the plane to within `mm` but cannot
+    /// know the exact settle that follows.
+    TruthShift {
+        /// The shift, millimetres.
+        mm: f64,
+    },
+    /// The mean of the simulated outcomes of the true cut moved over a
+    /// [`Spread`]: an estimate of the expected outcome when the plane is
+    /// known to within its `mm`, which is what an MSE-trained predictor
+    /// tends to.
+    TruthMean(Spread),
 }
 
 impl std::str::FromStr for Baseline {
@@ -136,15 +217,27 @@ impl std::str::FromStr for Baseline {
             "copy-initial" => Ok(Self::CopyInitial),
             "truth" => Ok(Self::Truth),
             _ => {
-                let sigma = s.strip_prefix("truth-blur:").ok_or_else(|| {
-                    format!("unknown baseline {s:?}; use copy-initial, truth or truth-blur:<sigma_px>")
-                })?;
-                let sigma_px: f64 =
-                    sigma.parse().map_err(|_| format!("{sigma:?} in {s:?} is not a number of pixels"))?;
-                if !(sigma_px > 0.0 && sigma_px <= 20.0) {
-                    return Err(format!("truth-blur:{sigma_px}: sigma must be in (0, 20] pixels"));
+                let number = |prefix: &str, unit: &str, max: f64| -> Option<Result<f64, String>> {
+                    let v = s.strip_prefix(prefix)?;
+                    Some(match v.parse::<f64>() {
+                        Ok(x) if x > 0.0 && x <= max => Ok(x),
+                        Ok(x) => Err(format!("{prefix}{x}: give a value in (0, {max}] {unit}")),
+                        Err(_) => Err(format!("{v:?} in {s:?} is not a number of {unit}")),
+                    })
+                };
+                if let Some(sigma) = number("truth-blur:", "pixels", 20.0) {
+                    return sigma.map(|sigma_px| Self::TruthBlur { sigma_px });
                 }
-                Ok(Self::TruthBlur { sigma_px })
+                if let Some(mm) = number("truth-shift:", "millimetres", 100.0) {
+                    return mm.map(|mm| Self::TruthShift { mm });
+                }
+                if let Some(spread) = s.strip_prefix("truth-mean:") {
+                    return spread.parse().map(Self::TruthMean).map_err(|e| format!("{s:?}: {e}"));
+                }
+                Err(format!(
+                    "unknown baseline {s:?}; use copy-initial, truth, truth-blur:<sigma_px>, \
+                     truth-shift:<mm> or truth-mean:<mm>"
+                ))
             }
         }
     }
@@ -157,15 +250,40 @@ impl Baseline {
             Self::CopyInitial => "copy-initial".into(),
             Self::Truth => "truth".into(),
             Self::TruthBlur { sigma_px } => format!("truth-blur:{sigma_px}"),
+            Self::TruthShift { mm } => format!("truth-shift:{mm}"),
+            Self::TruthMean(spread) => format!("truth-mean:{}", spread.name()),
         }
     }
 
-    /// Its prediction for a sample (states are channel-major, `4 x h x w`).
-    pub fn predict(&self, pre: &[f32], post: &[f32], h: usize, w: usize) -> Vec<f32> {
+    /// The shifts (metres, signed, along the cut's normal) of the true cut
+    /// whose simulated outcomes this baseline is made of (none for the
+    /// baselines that need no simulation).
+    pub fn shifts_m(&self) -> Vec<f64> {
         match *self {
-            Self::CopyInitial => pre.to_vec(),
-            Self::Truth => post.to_vec(),
-            Self::TruthBlur { sigma_px } => gaussian_blur(post, h, w, sigma_px),
+            Self::CopyInitial | Self::Truth | Self::TruthBlur { .. } => Vec::new(),
+            Self::TruthShift { mm } => vec![mm / 1000.0],
+            Self::TruthMean(spread) => spread.shifts_m(),
+        }
+    }
+
+    /// Its prediction for a sample (states are channel-major, `4 x h x w`),
+    /// given the outcomes of its [`Self::shifts_m`] that could be made (a
+    /// shifted cut that misses every piece leaves `pre`). `None` when it
+    /// needs outcomes and none could be made: the sample is then not
+    /// judged for this baseline, and counted.
+    pub fn predict(
+        &self,
+        pre: &[f32],
+        post: &[f32],
+        shifted: &[Vec<f32>],
+        h: usize,
+        w: usize,
+    ) -> Option<Vec<f32>> {
+        match *self {
+            Self::CopyInitial => Some(pre.to_vec()),
+            Self::Truth => Some(post.to_vec()),
+            Self::TruthBlur { sigma_px } => Some(gaussian_blur(post, h, w, sigma_px)),
+            Self::TruthShift { .. } | Self::TruthMean(_) => mean_state(shifted),
         }
     }
 }
@@ -220,6 +338,9 @@ pub struct Discrimination {
     pub sequential_cuts: Tally,
     /// Per shift (metres): samples whose prediction beat both distractors at that shift.
     pub by_shift: Vec<(f64, Tally)>,
+    /// Ids of the judged samples whose prediction lost to a distractor (to
+    /// compare predictors sample by sample).
+    pub failed_ids: Vec<u64>,
 }
 
 impl Discrimination {
@@ -227,9 +348,12 @@ impl Discrimination {
         Self { by_shift: shifts.iter().map(|s| (*s, Tally::default())).collect(), ..Default::default() }
     }
 
-    /// Adds one sample: `beaten` holds (shift index, beat that distractor).
-    fn record(&mut self, sequential: bool, beaten: &[(usize, bool)]) {
+    /// Adds sample `id`: `beaten` holds (shift index, beat that distractor).
+    fn record(&mut self, id: u64, sequential: bool, beaten: &[(usize, bool)]) {
         let ok = beaten.iter().all(|b| b.1);
+        if !ok {
+            self.failed_ids.push(id);
+        }
         for t in [&mut self.all, if sequential { &mut self.sequential_cuts } else { &mut self.single_cuts }] {
             t.judged += 1;
             t.correct += usize::from(ok);
@@ -260,6 +384,12 @@ pub struct PredictorScores {
     pub whole_image: Discrimination,
     /// MSE after the same Gaussian blur of everything compared.
     pub blurred: Discrimination,
+    /// MSE to the expected outcomes ([`EvalOptions::expected`]; empty
+    /// when not asked for).
+    pub expected: Discrimination,
+    /// Samples with distractors this predictor could not be judged on (a
+    /// simulated baseline none of whose shifted cuts could be made).
+    pub not_judged: usize,
 }
 
 /// What `eval-predict` reports.
@@ -274,6 +404,14 @@ pub struct PredictEval {
     pub blurred: Discrimination,
     /// The blur of [`PredictorScores::blurred`], pixels.
     pub blur_px: f64,
+    /// The model's cut discrimination against expected outcomes
+    /// ([`EvalOptions::expected`]; empty when not asked for).
+    pub expected: Discrimination,
+    /// The spread of the expected outcomes, if they were judged.
+    pub expected_spread: Option<Spread>,
+    /// Samples not judged against expected outcomes: none of the true
+    /// cut's spread could be made.
+    pub expected_not_judged: usize,
     /// Each baseline's scores, judged against the same distractors.
     pub baselines: Vec<PredictorScores>,
     /// Cut-discrimination @1cm, every sample.
@@ -284,6 +422,8 @@ pub struct PredictEval {
     pub sequential_cuts: Tally,
     /// Per shift (metres): samples whose prediction beat both distractors at that shift.
     pub by_shift: Vec<(f64, Tally)>,
+    /// Ids of the samples the model got wrong, on the images as they are.
+    pub failed_ids: Vec<u64>,
     /// Distractors simulated.
     pub distractors_simulated: usize,
     /// Distractors that missed every piece (judged as the initial state).
@@ -300,6 +440,12 @@ pub struct PredictEval {
     pub replay_mismatches: usize,
     /// Ids of up to 8 mismatched samples.
     pub replay_mismatch_ids: Vec<u64>,
+    /// With [`EvalOptions::figure_rows`]: one row per sample where some
+    /// predictor lost, columns initial | truth | the model | each baseline
+    /// | the ±1 cm distractors (blank where one is missing), and the ids
+    /// of its rows.
+    #[serde(skip)]
+    pub figure: Option<(RgbImage, Vec<u64>)>,
 }
 
 pub use crate::manipulation::shifted;
@@ -309,6 +455,9 @@ pub use crate::train::replayed_state;
 pub(crate) fn mse(a: &[f32], b: &[f32]) -> f64 {
     a.iter().zip(b).map(|(x, y)| f64::from(x - y).powi(2)).sum::<f64>() / a.len().max(1) as f64
 }
+
+/// A truth and the distractors it is judged against: (shift index, state).
+type Judged = (Vec<f32>, Vec<(usize, Vec<f32>)>);
 
 /// For each distractor (shift index, state): whether `pred` is closer to
 /// `truth` than to it, by `distance`.
@@ -409,6 +558,8 @@ pub fn eval_predict(
         by_shift: shifts.iter().map(|s| (*s, Tally::default())).collect(),
         blurred: Discrimination::new(shifts),
         blur_px: opts.blur_px,
+        expected: Discrimination::new(shifts),
+        expected_spread: opts.expected,
         baselines: opts
             .baselines
             .iter()
@@ -416,11 +567,14 @@ pub fn eval_predict(
                 name: b.name(),
                 whole_image: Discrimination::new(shifts),
                 blurred: Discrimination::new(shifts),
+                expected: Discrimination::new(shifts),
+                not_judged: 0,
             })
             .collect(),
         ..Default::default()
     };
     let mut model_whole = Discrimination::new(shifts);
+    let mut figure_rows: Vec<(u64, Vec<Vec<f32>>)> = Vec::new();
     let idx: Vec<usize> = (0..pairs.len()).collect();
     let predictions = model.map(|m| predict_states(m, &pairs, &idx, device));
     let mut renderer = Some(create_renderer(opts.renderer, Lighting::default())?);
@@ -428,6 +582,20 @@ pub fn eval_predict(
         let m = Manipulation::from_array(meta.cut.unwrap_or(raw[k].map(f64::from)));
         let mut cuts = vec![m];
         cuts.extend(crate::manipulation::distractor_cuts(&m, &opts.shifts_m));
+        let n_distractors = cuts.len() - 1;
+        // The simulated baselines' shifted cuts follow the distractors.
+        let mut baseline_cuts = Vec::new();
+        for b in &opts.baselines {
+            let offsets = b.shifts_m();
+            baseline_cuts.push(cuts.len()..cuts.len() + offsets.len());
+            cuts.extend(offsets.iter().map(|d| shifted(&m, *d)));
+        }
+        // Then the spread of the true cut and of every distractor.
+        let spread = opts.expected.map(|e| e.shifts_m()).unwrap_or_default();
+        let spread_from = cuts.len();
+        let spread_cuts: Vec<Manipulation> =
+            cuts[..=n_distractors].iter().flat_map(|c| spread.iter().map(move |d| shifted(c, *d))).collect();
+        cuts.extend(spread_cuts);
         let outcomes = resimulate(&gen_cfg, meta, &cuts, &mut renderer)
             .map_err(|source| EvalError::Draw { id: meta.id, source })?;
         let truth = pairs.post_state(k);
@@ -444,7 +612,9 @@ pub fn eval_predict(
             }
         }
         let mut distractors: Vec<(usize, Vec<f32>)> = Vec::new();
-        for (j, o) in outcomes[1..].iter().enumerate() {
+        // The first shift's two distractors (+d, -d) for the figure.
+        let mut nearest: [Option<usize>; 2] = [None, None];
+        for (j, o) in outcomes[1..=n_distractors].iter().enumerate() {
             let state = match o {
                 Counterfactual::Outcome(f, _) => {
                     report.distractors_simulated += 1;
@@ -459,6 +629,9 @@ pub fn eval_predict(
                     continue;
                 }
             };
+            if j < 2 {
+                nearest[j] = Some(distractors.len());
+            }
             distractors.push((j / 2, state));
         }
         if distractors.is_empty() {
@@ -471,14 +644,82 @@ pub fn eval_predict(
                 distractors.iter().map(|(s, d)| (*s, blur(d))).collect();
             let sequential = meta.earlier_cuts > 0;
             let score = |pred: &[f32], whole: &mut Discrimination, blurred: &mut Discrimination| {
-                whole.record(sequential, &judge(pred, truth, &distractors, &mse));
-                blurred.record(sequential, &judge(&blur(pred), &truth_b, &distractors_b, &mse));
+                whole.record(meta.id, sequential, &judge(pred, truth, &distractors, &mse));
+                blurred.record(meta.id, sequential, &judge(&blur(pred), &truth_b, &distractors_b, &mse));
             };
             if let Some(p) = &predictions {
                 score(&p[k], &mut model_whole, &mut report.blurred);
             }
-            for (b, scores) in opts.baselines.iter().zip(report.baselines.iter_mut()) {
-                score(&b.predict(pre, truth, h, w), &mut scores.whole_image, &mut scores.blurred);
+            // The outcomes that could be made (a miss leaves the initial state).
+            let made = |range: std::ops::Range<usize>| -> Result<Vec<Vec<f32>>, EvalError> {
+                let mut made = Vec::new();
+                for o in &outcomes[range] {
+                    match o {
+                        Counterfactual::Outcome(f, _) => made.push(replayed_state(f, h, w, &depth)?),
+                        Counterfactual::Missed => made.push(pre.to_vec()),
+                        Counterfactual::Infeasible(..) => {}
+                    }
+                }
+                Ok(made)
+            };
+            // Expected outcomes: the truth's, then each distractor's that
+            // was judged above (its shift index kept).
+            let mut expected: Option<Judged> = None;
+            if !spread.is_empty() {
+                let mean_of = |i: usize| -> Result<Option<Vec<f32>>, EvalError> {
+                    let from = spread_from + i * spread.len();
+                    Ok(mean_state(&made(from..from + spread.len())?))
+                };
+                match mean_of(0)? {
+                    Some(t) => {
+                        let mut ds = Vec::new();
+                        for (j, o) in outcomes[1..=n_distractors].iter().enumerate() {
+                            if matches!(o, Counterfactual::Infeasible(..)) {
+                                continue;
+                            }
+                            if let Some(d) = mean_of(j + 1)? {
+                                ds.push((j / 2, d));
+                            }
+                        }
+                        expected = Some((t, ds));
+                    }
+                    None => report.expected_not_judged += 1,
+                }
+            }
+            let judge_expected = |pred: &[f32], e: &mut Discrimination| {
+                if let Some((t, ds)) = expected.as_ref().filter(|(_, ds)| !ds.is_empty()) {
+                    e.record(meta.id, sequential, &judge(pred, t, ds, &mse));
+                }
+            };
+            if let Some(p) = &predictions {
+                judge_expected(&p[k], &mut report.expected);
+            }
+            let mut row: Vec<Vec<f32>> = vec![pre.to_vec(), truth.to_vec()];
+            let mut lost = model_whole.failed_ids.last() == Some(&meta.id);
+            if let Some(p) = &predictions {
+                row.push(p[k].clone());
+            }
+            for ((b, scores), range) in
+                opts.baselines.iter().zip(report.baselines.iter_mut()).zip(&baseline_cuts)
+            {
+                match b.predict(pre, truth, &made(range.clone())?, h, w) {
+                    Some(p) => {
+                        score(&p, &mut scores.whole_image, &mut scores.blurred);
+                        judge_expected(&p, &mut scores.expected);
+                        lost |= scores.whole_image.failed_ids.last() == Some(&meta.id);
+                        row.push(p);
+                    }
+                    None => {
+                        scores.not_judged += 1;
+                        row.push(vec![0.0; truth.len()]);
+                    }
+                }
+            }
+            if lost && figure_rows.len() < opts.figure_rows {
+                for d in nearest {
+                    row.push(d.map_or_else(|| vec![0.0; truth.len()], |i| distractors[i].1.clone()));
+                }
+                figure_rows.push((meta.id, row));
             }
         }
         on_sample(k + 1, metas.len());
@@ -487,6 +728,21 @@ pub fn eval_predict(
     report.single_cuts = model_whole.single_cuts;
     report.sequential_cuts = model_whole.sequential_cuts;
     report.by_shift = model_whole.by_shift;
+    report.failed_ids = model_whole.failed_ids;
+    if !figure_rows.is_empty() {
+        let mut names: Vec<String> = vec!["initial".into(), "truth".into()];
+        if model.is_some() {
+            names.push("model".into());
+        }
+        names.extend(opts.baselines.iter().map(Baseline::name));
+        let d_cm = shifts.first().map_or(0.0, |d| d * 100.0);
+        names.extend([format!("+{d_cm} cm"), format!("-{d_cm} cm")]);
+        let names: Vec<&str> = names.iter().map(String::as_str).collect();
+        let rows: Vec<Vec<&[f32]>> =
+            figure_rows.iter().map(|(_, r)| r.iter().map(Vec::as_slice).collect()).collect();
+        let ids = figure_rows.iter().map(|(id, _)| *id).collect();
+        report.figure = Some((state_grid_figure(&rows, &names, h, w), ids));
+    }
     Ok(report)
 }
 
@@ -548,14 +804,27 @@ pub fn prediction_figure(model: &Network, pairs: &Pairs, idx: &[usize], device: 
 
 /// One row of states, each RGB above depth, under `names`.
 pub fn state_row_figure(states: &[&[f32]], names: &[&str], h: usize, w: usize) -> RgbImage {
+    state_grid_figure(&[states.to_vec()], names, h, w)
+}
+
+/// Rows of states, each RGB above depth, under one line of column `names`;
+/// a row shorter than the others leaves its last cells blank.
+pub fn state_grid_figure(rows: &[Vec<&[f32]>], names: &[&str], h: usize, w: usize) -> RgbImage {
     let scale = (256 / w).max(1) as u32;
     let (tw, th) = (w as u32 * scale, 2 * h as u32 * scale);
     let (pad, head) = (6u32, 28u32);
-    let n = states.len() as u32;
-    let mut fig = RgbImage::from_pixel(n * (tw + pad) + pad, head + th + pad, Rgb([255; 3]));
-    for (c, s) in states.iter().enumerate() {
-        let t = image::imageops::resize(&tile(s, h, w), tw, th, image::imageops::FilterType::Nearest);
-        image::imageops::overlay(&mut fig, &t, (pad + c as u32 * (tw + pad)) as i64, head as i64);
+    let n = rows.iter().map(Vec::len).max().unwrap_or(0).max(names.len()) as u32;
+    let mut fig = RgbImage::from_pixel(
+        n * (tw + pad) + pad,
+        head + rows.len() as u32 * (th + pad) + pad,
+        Rgb([255; 3]),
+    );
+    for (r, states) in rows.iter().enumerate() {
+        for (c, s) in states.iter().enumerate() {
+            let t = image::imageops::resize(&tile(s, h, w), tw, th, image::imageops::FilterType::Nearest);
+            let (x, y) = (pad + c as u32 * (tw + pad), head + r as u32 * (th + pad));
+            image::imageops::overlay(&mut fig, &t, x as i64, y as i64);
+        }
     }
     draw_headings(&mut fig, names, tw + pad, pad);
     fig
@@ -607,9 +876,23 @@ mod tests {
         assert_eq!("truth".parse::<Baseline>(), Ok(Baseline::Truth));
         assert_eq!("truth-blur:1.5".parse::<Baseline>(), Ok(Baseline::TruthBlur { sigma_px: 1.5 }));
         assert_eq!(Baseline::TruthBlur { sigma_px: 1.5 }.name(), "truth-blur:1.5");
+        assert_eq!("truth-shift:2".parse::<Baseline>(), Ok(Baseline::TruthShift { mm: 2.0 }));
+        let mean = |mm, n| Baseline::TruthMean(Spread { mm, n });
+        assert_eq!("truth-mean:1.5".parse::<Baseline>(), Ok(mean(1.5, 4)));
+        assert_eq!(mean(1.5, 4).name(), "truth-mean:1.5");
+        assert_eq!("truth-mean:1:8".parse::<Baseline>(), Ok(mean(1.0, 8)));
+        assert_eq!(mean(1.0, 8).name(), "truth-mean:1:8");
         for bad in ["blur", "truth-blur:", "truth-blur:x", "truth-blur:0", "truth-blur:-1", "truth-blur:50"] {
             let e = bad.parse::<Baseline>().expect_err(bad);
-            assert!(e.contains("truth-blur") || e.contains("sigma") || e.contains("pixels"), "{bad}: {e}");
+            assert!(e.contains("truth-blur") || e.contains("pixels"), "{bad}: {e}");
+        }
+        for bad in ["truth-shift:", "truth-shift:0", "truth-mean:-2", "truth-mean:200", "truth-shift:mm"] {
+            let e = bad.parse::<Baseline>().expect_err(bad);
+            assert!(e.contains("millimetres") && e.contains("truth-"), "{bad}: {e}");
+        }
+        for bad in ["truth-mean:1:3", "truth-mean:1:0", "truth-mean:1:66", "truth-mean:1:x"] {
+            let e = bad.parse::<Baseline>().expect_err(bad);
+            assert!(e.contains("even count"), "{bad}: {e}");
         }
     }
 
@@ -636,6 +919,33 @@ mod tests {
         // The blade runs along (-sin yaw, cos yaw): the shift is normal to it.
         assert!((dx * -m.yaw.sin() + dy * m.yaw.cos()).abs() < 1e-12);
         assert_eq!((s.z, s.roll, s.pitch, s.yaw, s.a, s.b), (m.z, m.roll, m.pitch, m.yaw, m.a, m.b));
+    }
+
+    #[test]
+    fn simulated_baselines_ask_for_their_shifts_and_average_what_was_made() {
+        assert!(Baseline::Truth.shifts_m().is_empty());
+        assert_eq!(Baseline::TruthShift { mm: 2.0 }.shifts_m(), vec![0.002]);
+        let mean = |mm, n| Baseline::TruthMean(Spread { mm, n });
+        assert_eq!(mean(2.0, 4).shifts_m(), vec![-0.002, -0.001, 0.001, 0.002]);
+        assert_eq!(mean(3.0, 2).shifts_m(), vec![-0.003, 0.003]);
+        let eight = mean(2.0, 8).shifts_m();
+        assert_eq!(eight.len(), 8);
+        assert!((eight[3] + 0.0005).abs() < 1e-15 && (eight[4] - 0.0005).abs() < 1e-15, "{eight:?}");
+        assert_eq!("2:8".parse::<Spread>(), Ok(Spread { mm: 2.0, n: 8 }));
+        assert_eq!(Spread { mm: 2.0, n: 8 }.name(), "2:8");
+        let (pre, post) = (vec![0.0f32; 4], vec![1.0f32; 4]);
+        let b = mean(2.0, 4);
+        assert_eq!(b.predict(&pre, &post, &[], 1, 1), None);
+        let made = [vec![0.2f32, 0.4, 0.6, 0.8], vec![0.4f32, 0.4, 0.2, 0.0]];
+        let mean = b.predict(&pre, &post, &made, 1, 1).expect("made");
+        for (m, want) in mean.iter().zip([0.3f32, 0.4, 0.4, 0.4]) {
+            assert!((m - want).abs() < 1e-6, "{mean:?}");
+        }
+        assert_eq!(
+            Baseline::TruthShift { mm: 1.0 }.predict(&pre, &post, &made[..1], 1, 1),
+            Some(made[0].clone())
+        );
+        assert_eq!(Baseline::CopyInitial.predict(&pre, &post, &[], 1, 1), Some(pre.clone()));
     }
 
     #[test]

@@ -242,6 +242,16 @@ pub struct TrainConfig {
     /// `loss_weights.margin_negatives` weighs the margin loss against them.
     #[serde(default, deserialize_with = "present")]
     pub negatives: Option<PathBuf>,
+    /// Expected-outcome targets: a folder made by `mandoline negatives`
+    /// with small shifts (e.g. `--shifts-cm 0.05,0.1`: the cut moved by
+    /// ±0.5 and ±1 mm) covering every sample trained on. Each training
+    /// sample's target becomes the mean of its post-state and those
+    /// outcomes that could be made: the settle after a cut is chaotic
+    /// (cuts 0.5 mm apart settle differently), and the mean is the outcome
+    /// to expect of the cut, which the prediction is judged by. Validation
+    /// keeps the stored post-states.
+    #[serde(default, deserialize_with = "present")]
+    pub expected_targets: Option<PathBuf>,
     /// A fresh run starts from the weights of this model (a run folder or
     /// a checkpoint folder, as `--model` takes) instead of seeded ones,
     /// with a fresh optimiser: fine-tuning. It must hold the network this

@@ -235,6 +235,45 @@ impl Pairs {
         }
     }
 
+    /// Replaces each post-state by the mean of it and its sample's outcomes
+    /// in `spread` that could be made (see `TrainConfig::expected_targets`).
+    /// `spread` must cover every sample of the pairs, first to last; the
+    /// number of outcomes averaged in is returned.
+    pub fn expect_targets(&mut self, spread: &NegativeStates) -> Result<usize, String> {
+        let n = self.len();
+        if spread.ids.len() < n || spread.ids[..n] != self.ids[..] {
+            return Err(format!(
+                "the expected-outcome targets cover {} samples, not the {n} trained on (first to last): make them with `mandoline negatives --limit {n}` or more",
+                spread.ids.len()
+            ));
+        }
+        if spread.state_len != self.state_len() {
+            return Err(format!("states hold {} values, the pairs' {}", spread.state_len, self.state_len()));
+        }
+        let s = self.state_len();
+        let mut averaged = 0;
+        let mut state = Vec::with_capacity(s);
+        for k in 0..n {
+            let post = &mut self.post[k * s..(k + 1) * s];
+            let mut sum: Vec<f64> = post.iter().map(|v| f64::from(*v)).collect();
+            let mut count = 1usize;
+            for j in 0..spread.per_sample {
+                state.clear();
+                if spread.append_state(k, j, &mut state) {
+                    for (a, v) in sum.iter_mut().zip(&state) {
+                        *a += f64::from(*v);
+                    }
+                    count += 1;
+                }
+            }
+            for (p, a) in post.iter_mut().zip(&sum) {
+                *p = (a / count as f64) as f32;
+            }
+            averaged += count - 1;
+        }
+        Ok(averaged)
+    }
+
     /// Attaches `negatives` (made for the first samples of the same split):
     /// the pairs are cut to the samples that have them, which must be the
     /// pairs' first samples, in order.

@@ -321,6 +321,28 @@ pub fn train(
     })
 }
 
+/// A folder made by `mandoline negatives` for the training split (its
+/// negatives, or the outcomes of expected targets); another split's is
+/// refused.
+fn train_split_outcomes(
+    dir: &Path,
+    data: &Dataset,
+    size: [usize; 2],
+    depth: &crate::model::DepthRange,
+) -> Result<(negatives::NegativesInfo, negatives::NegativeStates), TrainError> {
+    let (info, states) = negatives::load_negatives(dir, data, size, depth)?;
+    if info.split != Split::Train {
+        return Err(TrainError::Negatives {
+            path: dir.to_path_buf(),
+            message: format!(
+                "holds outcomes of the {:?} split; training needs the train split's",
+                info.split
+            ),
+        });
+    }
+    Ok((info, states))
+}
+
 /// The train and validation pairs at the network's size, refused when
 /// there are too few to train on.
 fn load_splits(
@@ -330,19 +352,10 @@ fn load_splits(
 ) -> Result<(Pairs, Pairs), TrainError> {
     let [h, w] = emd_cfg.image_size();
     let depth = emd_cfg.depth();
-    let train_set = match &cfg.negatives {
+    let mut train_set = match &cfg.negatives {
         None => Pairs::load(data, Split::Train, h, w, &depth)?,
         Some(dir) => {
-            let (info, negatives) = negatives::load_negatives(dir, data, [h, w], &depth)?;
-            if info.split != Split::Train {
-                return Err(TrainError::Negatives {
-                    path: dir.clone(),
-                    message: format!(
-                        "holds negatives of the {:?} split; training needs the train split's",
-                        info.split
-                    ),
-                });
-            }
+            let (info, negatives) = train_split_outcomes(dir, data, [h, w], &depth)?;
             let mut pairs = Pairs::load_limited(data, Split::Train, h, w, &depth, Some(info.samples))?;
             tracing::info!(
                 samples = negatives.ids.len(),
@@ -355,6 +368,18 @@ fn load_splits(
             pairs
         }
     };
+    if let Some(dir) = &cfg.expected_targets {
+        let (info, spread) = train_split_outcomes(dir, data, [h, w], &depth)?;
+        let averaged = train_set
+            .expect_targets(&spread)
+            .map_err(|message| TrainError::Negatives { path: dir.clone(), message })?;
+        tracing::info!(
+            samples = train_set.len(),
+            shifts_m = ?info.shifts_m,
+            outcomes_averaged = averaged,
+            "training targets: each post-state averaged with its shifted cuts' outcomes"
+        );
+    }
     let val_set = Pairs::load_limited(data, Split::Validation, h, w, &depth, cfg.validation_samples)?;
     if train_set.len() < cfg.batch_size {
         return Err(TrainError::TooFewSamples {

@@ -364,7 +364,8 @@ pub fn load_negatives(
 /// The folder `mandoline negatives` writes by default: beside the data
 /// set's shards, named by split, limit and shifts.
 pub fn default_dir(data: &Dataset, split: Split, limit: Option<usize>, shifts_m: &[f64]) -> PathBuf {
-    let shifts: Vec<String> = shifts_m.iter().map(|d| format!("{}", (d * 1000.0).round() as i64)).collect();
+    // Whole millimetres as integers (`10_20mm`), finer shifts to the micrometre (`0.5_1mm`).
+    let shifts: Vec<String> = shifts_m.iter().map(|d| format!("{}", (d * 1e6).round() / 1000.0)).collect();
     let split = format!("{split:?}").to_lowercase();
     let n = limit.map_or("all".to_string(), |n| n.to_string());
     data.dir().join(format!("negatives_{split}_{n}_{}mm", shifts.join("_")))
