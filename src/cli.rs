@@ -234,9 +234,9 @@ struct EvalArgs {
     common: DataArgs,
     /// Also score a stand-in prediction with the same distractors:
     /// copy-initial, truth, truth-blur:<sigma_px>, truth-shift:<mm> (the
-    /// true cut moved mm along its normal, simulated) or truth-mean:<mm>
-    /// (the mean outcome of the true cut moved by ±mm/2 and ±mm); repeat
-    /// for several.
+    /// true cut moved mm along its normal, simulated) or truth-mean:<mm>[:<n>]
+    /// (the mean outcome of the true cut moved by n shifts over ±mm, default
+    /// 4: ±mm/2 and ±mm); repeat for several.
     #[arg(long = "baseline")]
     baselines: Vec<mandoline::eval::Baseline>,
     /// Evaluate only the first N samples of the split.
@@ -1049,7 +1049,7 @@ fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
     }
     if r.expected_not_judged > 0 {
         println!(
-            "expected outcomes: {} samples not judged (none of the true cut's spread could be made)",
+            "expected outcomes: {} samples not judged (no spread of the true cut or of any distractor could be made)",
             r.expected_not_judged
         );
     }

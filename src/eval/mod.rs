@@ -409,8 +409,8 @@ pub struct PredictEval {
     pub expected: Discrimination,
     /// The spread of the expected outcomes, if they were judged.
     pub expected_spread: Option<Spread>,
-    /// Samples not judged against expected outcomes: none of the true
-    /// cut's spread could be made.
+    /// Samples with distractors not judged against expected outcomes: none
+    /// of the true cut's spread, or of every distractor's, could be made.
     pub expected_not_judged: usize,
     /// Each baseline's scores, judged against the same distractors.
     pub baselines: Vec<PredictorScores>,
@@ -670,35 +670,36 @@ pub fn eval_predict(
                     let from = spread_from + i * spread.len();
                     Ok(mean_state(&made(from..from + spread.len())?))
                 };
-                match mean_of(0)? {
-                    Some(t) => {
-                        let mut ds = Vec::new();
-                        for (j, o) in outcomes[1..=n_distractors].iter().enumerate() {
-                            if matches!(o, Counterfactual::Infeasible(..)) {
-                                continue;
-                            }
-                            if let Some(d) = mean_of(j + 1)? {
-                                ds.push((j / 2, d));
-                            }
-                        }
-                        expected = Some((t, ds));
+                let mut ds = Vec::new();
+                for (j, o) in outcomes[1..=n_distractors].iter().enumerate() {
+                    if matches!(o, Counterfactual::Infeasible(..)) {
+                        continue;
                     }
-                    None => report.expected_not_judged += 1,
+                    if let Some(d) = mean_of(j + 1)? {
+                        ds.push((j / 2, d));
+                    }
+                }
+                match mean_of(0)? {
+                    Some(t) if !ds.is_empty() => expected = Some((t, ds)),
+                    _ => report.expected_not_judged += 1,
                 }
             }
             let judge_expected = |pred: &[f32], e: &mut Discrimination| {
-                if let Some((t, ds)) = expected.as_ref().filter(|(_, ds)| !ds.is_empty()) {
+                if let Some((t, ds)) = &expected {
                     e.record(meta.id, sequential, &judge(pred, t, ds, &mse));
                 }
             };
             if let Some(p) = &predictions {
                 judge_expected(&p[k], &mut report.expected);
             }
-            let mut row: Vec<Vec<f32>> = vec![pre.to_vec(), truth.to_vec()];
-            let mut lost = model_whole.failed_ids.last() == Some(&meta.id);
-            if let Some(p) = &predictions {
-                row.push(p[k].clone());
+            // The figure's row, kept only while the figure wants rows.
+            let want_row = figure_rows.len() < opts.figure_rows;
+            let mut row: Vec<Vec<f32>> = Vec::new();
+            if want_row {
+                row.extend([pre.to_vec(), truth.to_vec()]);
+                row.extend(predictions.as_ref().map(|p| p[k].clone()));
             }
+            let mut lost = model_whole.failed_ids.last() == Some(&meta.id);
             for ((b, scores), range) in
                 opts.baselines.iter().zip(report.baselines.iter_mut()).zip(&baseline_cuts)
             {
@@ -707,15 +708,19 @@ pub fn eval_predict(
                         score(&p, &mut scores.whole_image, &mut scores.blurred);
                         judge_expected(&p, &mut scores.expected);
                         lost |= scores.whole_image.failed_ids.last() == Some(&meta.id);
-                        row.push(p);
+                        if want_row {
+                            row.push(p);
+                        }
                     }
                     None => {
                         scores.not_judged += 1;
-                        row.push(vec![0.0; truth.len()]);
+                        if want_row {
+                            row.push(vec![0.0; truth.len()]);
+                        }
                     }
                 }
             }
-            if lost && figure_rows.len() < opts.figure_rows {
+            if lost && want_row {
                 for d in nearest {
                     row.push(d.map_or_else(|| vec![0.0; truth.len()], |i| distractors[i].1.clone()));
                 }
