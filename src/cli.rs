@@ -691,6 +691,14 @@ fn generate(
         report.samples_per_second(),
         report.seconds
     );
+    for (other, n) in &report.kept_other_renderer {
+        println!(
+            "warning: {n} kept shard(s) were rendered by {other}, this run by {}: renderers (and wgpu's GL and \
+             Vulkan backends) can differ in a few bytes, so the data set is not byte for byte one run's; to match \
+             them, set WGPU_BACKEND (gl or vulkan) or --renderer to theirs",
+            report.renderer
+        );
+    }
     let total_rejected: u64 = report.rejected.values().sum();
     println!("rejected draws (each redrawn): {total_rejected}");
     for (reason, n) in &report.rejected {

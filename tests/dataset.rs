@@ -107,8 +107,25 @@ fn a_damaged_or_partial_data_set_resumes_to_the_uninterrupted_one() {
     );
     let report = make(partial.path(), 2, ShardSelection::default());
     assert_eq!((report.resumed_shards, report.written_shards), (1, 2));
+    assert!(report.kept_other_renderer.is_empty(), "{:?}", report.kept_other_renderer);
     assert_eq!(files(partial.path()), files(full.path()));
     assert!(Dataset::open(partial.path()).expect("open").verify().is_empty());
+}
+
+#[test]
+fn a_resume_counts_kept_shards_drawn_by_another_renderer() {
+    let dir = tempfile::tempdir().expect("tmp");
+    make(dir.path(), 1, ShardSelection::default());
+    // Shard 0 as another machine's renderer would have left it; shard 1 to redo.
+    let sidecar = dir.path().join("shard-00000.safetensors.json");
+    let text = std::fs::read_to_string(&sidecar).expect("read");
+    let mut info: serde_json::Value = serde_json::from_str(&text).expect("json");
+    info["renderer"] = "wgpu Gl on another driver".into();
+    std::fs::write(&sidecar, info.to_string()).expect("write");
+    std::fs::remove_file(dir.path().join("shard-00001.safetensors.json")).expect("rm");
+    let report = make(dir.path(), 1, ShardSelection::default());
+    assert_eq!(report.written_shards, 1);
+    assert_eq!(report.kept_other_renderer, BTreeMap::from([("wgpu Gl on another driver".to_string(), 1)]));
 }
 
 #[test]

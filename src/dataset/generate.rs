@@ -104,6 +104,11 @@ pub struct GenerateReport {
     pub seconds: f64,
     /// The renderer used.
     pub renderer: String,
+    /// Kept shards whose sidecar names another renderer than this run's,
+    /// counted by that renderer. Renderers (and wgpu's GL and Vulkan
+    /// backends of one driver) can differ in a few bytes, so such a data set
+    /// is not byte for byte the one a single run makes.
+    pub kept_other_renderer: BTreeMap<String, u64>,
     /// The preview image, if one was made.
     pub preview: Option<PathBuf>,
 }
@@ -1069,6 +1074,14 @@ pub fn generate(
         .first()
         .and_then(|r| r.as_ref())
         .map_or_else(|| "none (every shard was already complete)".to_string(), |r| r.describe());
+    let kept_other_renderer = if todo.is_empty() {
+        BTreeMap::new()
+    } else {
+        kept_by_other_renderers(dir, mine, &todo, &renderer_name)
+    };
+    for (other, n) in &kept_other_renderer {
+        tracing::warn!(shards = n, kept = %other, now = %renderer_name, "kept shards were rendered by another renderer");
+    }
     let pool = Mutex::new(pool);
     let total: u64 = todo.iter().map(|s| s.2).sum();
     let done = AtomicU64::new(0);
@@ -1082,6 +1095,7 @@ pub fn generate(
         written_shards: 0,
         seconds: 0.0,
         renderer: renderer_name,
+        kept_other_renderer,
         preview: None,
     };
     // A shard is encoded, hashed and written on its own thread while the
@@ -1284,6 +1298,25 @@ fn incomplete_shards(dir: &std::path::Path, mine: &[(String, u64, u64)]) -> (Vec
         tracing::info!(resumed, "kept shards already complete");
     }
     (todo, resumed)
+}
+
+/// The shards of `mine` kept (not in `todo`) whose sidecar names a renderer
+/// other than `now`, counted by that renderer.
+fn kept_by_other_renderers(
+    dir: &std::path::Path,
+    mine: &[(String, u64, u64)],
+    todo: &[(String, u64, u64)],
+    now: &str,
+) -> BTreeMap<String, u64> {
+    let mut out = BTreeMap::new();
+    for shard in mine.iter().filter(|s| !todo.iter().any(|t| t.0 == s.0)) {
+        if let Ok(info) = read_info(dir, &shard.0)
+            && info.renderer != now
+        {
+            *out.entry(info.renderer).or_insert(0) += 1;
+        }
+    }
+    out
 }
 
 /// Encodes `samples` as shard `info.file` in `dir`, hashes it, and writes
