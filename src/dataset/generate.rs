@@ -1064,7 +1064,11 @@ pub fn generate(
 
     let mine =
         &shards[(sel.index * files / sel.count) as usize..((sel.index + 1) * files / sel.count) as usize];
-    let (todo, resumed) = incomplete_shards(dir, mine);
+    let (todo, mut kept_renderers) = incomplete_shards(dir, mine);
+    let resumed: u64 = kept_renderers.values().sum();
+    if resumed > 0 {
+        tracing::info!(resumed, "kept shards already complete");
+    }
     let jobs = opts.jobs.max(1);
     let mut pool: Vec<Option<Box<dyn Renderer>>> = Vec::with_capacity(jobs);
     for _ in 0..if todo.is_empty() { 0 } else { jobs } {
@@ -1074,14 +1078,9 @@ pub fn generate(
         .first()
         .and_then(|r| r.as_ref())
         .map_or_else(|| "none (every shard was already complete)".to_string(), |r| r.describe());
-    let kept_other_renderer = if todo.is_empty() {
-        BTreeMap::new()
-    } else {
-        kept_by_other_renderers(dir, mine, &todo, &renderer_name)
-    };
-    for (other, n) in &kept_other_renderer {
-        tracing::warn!(shards = n, kept = %other, now = %renderer_name, "kept shards were rendered by another renderer");
-    }
+    // Only a run that renders can mix renderers.
+    kept_renderers.remove(&renderer_name);
+    let kept_other_renderer = if todo.is_empty() { BTreeMap::new() } else { kept_renderers };
     let pool = Mutex::new(pool);
     let total: u64 = todo.iter().map(|s| s.2).sum();
     let done = AtomicU64::new(0);
@@ -1279,44 +1278,28 @@ fn remove_stale_temporaries(dir: &std::path::Path) {
     }
 }
 
-/// Which of `mine` still need making (a shard is complete when its sidecar
-/// is there and its checksum matches), and how many are complete.
-fn incomplete_shards(dir: &std::path::Path, mine: &[(String, u64, u64)]) -> (Vec<(String, u64, u64)>, u64) {
-    let mut todo = Vec::new();
-    let mut resumed = 0;
-    for shard in mine {
-        let complete = read_info(dir, &shard.0).ok().is_some_and(|info| {
-            std::fs::read(dir.join(&shard.0)).is_ok_and(|b| sha256_hex(&b) == info.sha256)
-        });
-        if complete {
-            resumed += 1;
-        } else {
-            todo.push(shard.clone());
-        }
-    }
-    if resumed > 0 {
-        tracing::info!(resumed, "kept shards already complete");
-    }
-    (todo, resumed)
-}
+/// A planned shard: file name, first id, ids in its range ([`super::shard::plan_shards`]).
+type PlannedShard = (String, u64, u64);
 
-/// The shards of `mine` kept (not in `todo`) whose sidecar names a renderer
-/// other than `now`, counted by that renderer.
-fn kept_by_other_renderers(
+/// Which of `mine` still need making (a shard is complete when its sidecar
+/// is there and its checksum matches), and the renderers of the complete
+/// ones, each with its count.
+fn incomplete_shards(
     dir: &std::path::Path,
-    mine: &[(String, u64, u64)],
-    todo: &[(String, u64, u64)],
-    now: &str,
-) -> BTreeMap<String, u64> {
-    let mut out = BTreeMap::new();
-    for shard in mine.iter().filter(|s| !todo.iter().any(|t| t.0 == s.0)) {
-        if let Ok(info) = read_info(dir, &shard.0)
-            && info.renderer != now
-        {
-            *out.entry(info.renderer).or_insert(0) += 1;
+    mine: &[PlannedShard],
+) -> (Vec<PlannedShard>, BTreeMap<String, u64>) {
+    let mut todo = Vec::new();
+    let mut kept = BTreeMap::new();
+    for shard in mine {
+        let complete = read_info(dir, &shard.0)
+            .ok()
+            .filter(|info| std::fs::read(dir.join(&shard.0)).is_ok_and(|b| sha256_hex(&b) == info.sha256));
+        match complete {
+            Some(info) => *kept.entry(info.renderer).or_insert(0) += 1,
+            None => todo.push(shard.clone()),
         }
     }
-    out
+    (todo, kept)
 }
 
 /// Encodes `samples` as shard `info.file` in `dir`, hashes it, and writes
