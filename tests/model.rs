@@ -191,10 +191,61 @@ fn tiny_compose(d: &Device, seed: u64) -> Network {
     NetworkConfig::Compose(ComposeConfig::tiny()).init_seeded(d, seed).expect("valid")
 }
 
+/// The tiny compositing network that copies s0 through a predicted flow.
+fn tiny_warp(d: &Device, seed: u64) -> Network {
+    let cfg = ComposeConfig { warp: true, ..ComposeConfig::tiny() };
+    NetworkConfig::Compose(cfg).init_seeded(d, seed).expect("valid")
+}
+
+#[test]
+fn the_warp_copies_at_zero_flow_and_moves_by_whole_pixels() {
+    use mandoline::model::compose::warp;
+    let d = device();
+    let (b, c, h, w) = (2usize, 4usize, 6usize, 10usize);
+    let v: Vec<f32> = (0..b * c * h * w).map(|k| ((k * 37) % 101) as f32 / 100.0).collect();
+    let s = Tensor::<4>::from_data(TensorData::new(v.clone(), [b, c, h, w]), &d);
+    let zero = Tensor::<4>::zeros([b, 2, h, w], &d);
+    let same = warp(s.clone(), zero).into_data().try_to_vec::<f32>().expect("f32");
+    let worst = same.iter().zip(&v).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+    assert!(worst < 1e-6, "zero flow changed the image by {worst}");
+    // dx = 2, dy = -1: each pixel takes the value 2 columns right, 1 row up
+    // (the border pixel beyond the edge).
+    let mut f = vec![0.0f32; b * 2 * h * w];
+    for bi in 0..b {
+        for k in 0..h * w {
+            f[bi * 2 * h * w + k] = 2.0;
+            f[bi * 2 * h * w + h * w + k] = -1.0;
+        }
+    }
+    let flow = Tensor::<4>::from_data(TensorData::new(f, [b, 2, h, w]), &d);
+    let got = warp(s, flow).into_data().try_to_vec::<f32>().expect("f32");
+    for bi in 0..b {
+        for ci in 0..c {
+            for i in 0..h {
+                for j in 0..w {
+                    let (si, sj) = (i.saturating_sub(1), (j + 2).min(w - 1));
+                    let at = |i: usize, j: usize| ((bi * c + ci) * h + i) * w + j;
+                    let (g, e) = (got[at(i, j)], v[at(si, sj)]);
+                    assert!((g - e).abs() < 1e-5, "pixel ({bi},{ci},{i},{j}): {g} against {e}");
+                }
+            }
+        }
+    }
+}
+
 #[test]
 fn the_compose_network_overfits_8_samples_to_near_zero_loss() {
+    overfits_8_samples(tiny_compose);
+}
+
+#[test]
+fn the_warping_compose_network_overfits_8_samples_to_near_zero_loss() {
+    overfits_8_samples(tiny_warp);
+}
+
+fn overfits_8_samples(net: fn(&Device, u64) -> Network) {
     let d = device();
-    let mut model = tiny_compose(&d, 4);
+    let mut model = net(&d, 4);
     let mut optim = AdamConfig::new().init();
     let (s0, s1, m) = synthetic(8, &d);
     let w = LossWeights { change: 10.0, ..LossWeights::new() };
@@ -212,7 +263,7 @@ fn the_compose_network_overfits_8_samples_to_near_zero_loss() {
     }
     assert!(last < copy / 100.0, "loss_s {last:e}: copying s0 scores {copy:e}, near zero is 1 % of it");
     // Untrained, it copies s0 almost exactly where nothing changes.
-    let fresh = tiny_compose(&d, 4);
+    let fresh = net(&d, 4);
     let p = fresh.predict(s0.clone(), m.clone());
     let off: f32 = (p - s0).abs().mean().into_scalar();
     assert!(off < 0.1, "the untrained compositing net should start near s0, mean |pred - s0| {off}");
@@ -267,8 +318,17 @@ fn the_plane_distance_channel_matches_a_direct_per_pixel_computation() {
 
 #[test]
 fn the_gradient_through_the_plane_channels_matches_central_differences() {
+    gradient_matches_central_differences(tiny_compose, false);
+}
+
+#[test]
+fn the_gradient_through_the_warp_matches_central_differences() {
+    gradient_matches_central_differences(tiny_warp, true);
+}
+
+fn gradient_matches_central_differences(net: fn(&Device, u64) -> Network, averaged: bool) {
     let d = device();
-    let model = tiny_compose(&d, 11);
+    let model = net(&d, 11);
     // Real depths, so the pixels lie around the cut planes tried.
     let (s0, _) = depth_state(&d);
     let s0 = s0.repeat_dim(0, 2);
@@ -295,7 +355,28 @@ fn the_gradient_through_the_plane_channels_matches_central_differences() {
             model.manipulation_gradient(&prepared, m, goal.clone()).expect("gradient").0[0]
         };
         let numeric = (at(1.0) - at(-1.0)) / (2.0 * eps);
-        let analytic = gv[coord];
+        // The warp samples s0 bilinearly, which is piecewise linear in the
+        // flow: its slope jumps wherever a sample point crosses a pixel
+        // centre, and a central difference is the mean slope over the
+        // step, not the slope at its middle. So with `averaged`, compare it
+        // with the analytic gradient averaged over the step (trapezoid, 9
+        // points): by the fundamental theorem of calculus they agree for
+        // any piecewise smooth loss, and a wrong gradient fails either way.
+        let analytic = if averaged {
+            let k = 8;
+            let slopes: Vec<f32> = (0..=k)
+                .map(|i| {
+                    let mut v = mv.clone();
+                    v[coord] += eps * (2.0 * i as f32 / k as f32 - 1.0);
+                    let m = Tensor::<2>::from_data(TensorData::new(v, [2, 8]), &d);
+                    let (_, g) = model.manipulation_gradient(&prepared, m, goal.clone()).expect("gradient");
+                    g.into_data().try_to_vec::<f32>().expect("f32")[coord]
+                })
+                .collect();
+            (slopes.iter().sum::<f32>() - 0.5 * (slopes[0] + slopes[k])) / k as f32
+        } else {
+            gv[coord]
+        };
         assert!(analytic != 0.0, "no gradient reaches m[{coord}]");
         assert!(
             (numeric - analytic).abs() <= 0.05 * analytic.abs().max(numeric.abs()),
@@ -325,7 +406,12 @@ fn a_state_prepared_by_another_network_kind_is_refused() {
 fn every_network_kind_saves_and_loads_bit_identically() {
     let d = device();
     let (s0, s1, m) = synthetic(4, &d);
-    for cfg in [NetworkConfig::Paper(EmdConfig::tiny()), NetworkConfig::Compose(ComposeConfig::tiny())] {
+    let warp = ComposeConfig { warp: true, ..ComposeConfig::tiny() };
+    for cfg in [
+        NetworkConfig::Paper(EmdConfig::tiny()),
+        NetworkConfig::Compose(ComposeConfig::tiny()),
+        NetworkConfig::Compose(warp),
+    ] {
         let mut model = cfg.init_seeded(&d, 2).expect("valid");
         let mut optim = AdamConfig::new().init();
         for _ in 0..2 {

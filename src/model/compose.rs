@@ -31,6 +31,7 @@ use burn::nn::PaddingConfig2d;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::prelude::*;
 use burn::tensor::activation::{leaky_relu, sigmoid, tanh};
+use burn::tensor::ops::{GridSampleOptions, GridSamplePaddingMode, InterpolateMode};
 use serde::{Deserialize, Serialize};
 
 /// Plane channels per scale: tanh(d/s), exp(-(d/w)^2), side * a, side * b.
@@ -40,6 +41,11 @@ pub const COORD_CHANNELS: usize = 3;
 /// Board coordinates are divided by this before they enter as channels
 /// (metres), so the board spans about [-1, 1].
 const COORD_SCALE_M: f32 = 0.2;
+/// Flow channels of the output when the network warps: dx, dy (pixels).
+pub const FLOW_CHANNELS: usize = 2;
+/// The flow's pre-activation is scaled by this, so a fresh network starts
+/// with displacements of a small fraction of a pixel.
+const FLOW_GAIN: f64 = 0.1;
 /// Pixels with no return (depth channel 1) are placed this deep, metres.
 const NO_HIT_CLAMP_M: f32 = 0.5;
 
@@ -200,6 +206,14 @@ pub struct ComposeConfig {
     pub plane_scale_m: f64,
     /// Width of the Gaussian distance channel, metres.
     pub plane_width_m: f64,
+    /// Copy s0 through a predicted flow (`false`: copy it in place): the
+    /// decoder also outputs a displacement per pixel, at most
+    /// `warp_max_px` pixels each way, and the copied part of the
+    /// prediction is s0 sampled bilinearly there, so pieces can slide
+    /// apart without being redrawn. Starts near zero flow.
+    pub warp: bool,
+    /// Largest displacement of the flow along each image axis, pixels.
+    pub warp_max_px: f64,
     /// Slope of the leaky ReLUs.
     pub leaky_slope: f64,
     /// Depth normalisation.
@@ -222,6 +236,8 @@ impl Default for ComposeConfig {
             coord_channels: true,
             plane_scale_m: 0.01,
             plane_width_m: 0.006,
+            warp: false,
+            warp_max_px: 6.0,
             leaky_slope: 0.1,
             depth: DepthRange::new(),
             geometry: None,
@@ -266,9 +282,13 @@ impl ComposeConfig {
                 );
             }
         }
-        for (field, v) in [("plane_scale_m", self.plane_scale_m), ("plane_width_m", self.plane_width_m)] {
+        for (field, v) in [
+            ("plane_scale_m", self.plane_scale_m),
+            ("plane_width_m", self.plane_width_m),
+            ("warp_max_px", self.warp_max_px),
+        ] {
             if !(v.is_finite() && v > 0.0) {
-                return bad(field, format!("{v} must be positive, metres"));
+                return bad(field, format!("{v} must be positive and finite"));
             }
         }
         if !(self.depth.far_m > self.depth.near_m && self.depth.near_m >= 0.0) {
@@ -307,7 +327,8 @@ impl ComposeConfig {
             let skip = if self.skips { c[k] } else { 0 };
             decoder.push(Block::new(c[k + 1] + skip + extra, c[k], 1, device));
         }
-        let out = Conv2dConfig::new([c[0], STATE_CHANNELS + 1], [3, 3])
+        let flow = if self.warp { FLOW_CHANNELS } else { 0 };
+        let out = Conv2dConfig::new([c[0], STATE_CHANNELS + 1 + flow], [3, 3])
             .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
             .with_initializer(kaiming(1.0 / 3f64.sqrt()))
             .init(device);
@@ -320,6 +341,7 @@ impl ComposeConfig {
             switches: [self.compose, self.skips, self.plane_channels, self.coord_channels],
             leaky_slope: self.leaky_slope,
             plane: [self.plane_scale_m, self.plane_width_m],
+            warp_px: if self.warp { self.warp_max_px } else { 0.0 },
             geometry,
             depth: [self.depth.near_m, self.depth.far_m],
         })
@@ -388,6 +410,8 @@ pub struct ComposeNet {
     leaky_slope: f64,
     /// tanh scale and Gaussian width of the distance channels, metres.
     plane: [f64; 2],
+    /// Largest flow displacement, pixels; 0 when s0 is copied in place.
+    warp_px: f64,
     #[module(skip)]
     geometry: PlaneGeometry,
     /// Depth normalisation (near, far), metres.
@@ -404,6 +428,31 @@ fn pool2(x: Tensor<4>) -> Tensor<4> {
 fn up2(x: Tensor<4>) -> Tensor<4> {
     let [b, c, h, w] = x.dims();
     x.reshape([b, c, h, 1, w, 1]).expand([b, c, h, 2, w, 2]).reshape([b, c, 2 * h, 2 * w])
+}
+
+/// `s` (`[b, c, h, w]`) sampled bilinearly at each pixel centre moved by
+/// `flow` (`[b, 2, h, w]`: dx towards the image's right, dy towards its
+/// bottom, pixels); outside the image the border pixel is taken. Zero flow
+/// returns `s` exactly. Differentiable in `flow` and in `s`.
+pub fn warp(s: Tensor<4>, flow: Tensor<4>) -> Tensor<4> {
+    let [b, _, h, w] = s.dims();
+    let device = s.device();
+    // Pixel centres in grid_sample's [-1, 1] (align_corners = false).
+    let mut base = vec![0.0f32; h * w * 2];
+    for i in 0..h {
+        for j in 0..w {
+            base[2 * (i * w + j)] = (2 * j + 1) as f32 / w as f32 - 1.0;
+            base[2 * (i * w + j) + 1] = (2 * i + 1) as f32 / h as f32 - 1.0;
+        }
+    }
+    let base = Tensor::<4>::from_data(TensorData::new(base, [1, h, w, 2]), &device);
+    let scale = Tensor::<1>::from_data(TensorData::new(vec![2.0 / w as f32, 2.0 / h as f32], [2]), &device)
+        .reshape([1, 1, 1, 2]);
+    let grid = base.expand([b, h, w, 2]) + flow.permute([0, 2, 3, 1]) * scale;
+    let options = GridSampleOptions::new(InterpolateMode::Bilinear)
+        .with_padding_mode(GridSamplePaddingMode::Border)
+        .with_align_corners(false);
+    s.grid_sample_2d(grid, options)
 }
 
 /// `m` (`[b, 8]`) tiled over an `h x w` grid.
@@ -500,10 +549,17 @@ impl ComposeNet {
         let o = self.out.forward(x);
         let c = sigmoid(o.clone().narrow(1, 0, STATE_CHANNELS));
         if compose {
+            let copied = if self.warp_px > 0.0 {
+                let flow = tanh(o.clone().narrow(1, STATE_CHANNELS + 1, FLOW_CHANNELS).mul_scalar(FLOW_GAIN))
+                    .mul_scalar(self.warp_px);
+                warp(p.s0.clone(), flow)
+            } else {
+                p.s0.clone()
+            };
             // Biased towards copying s0 at the start.
             let alpha = sigmoid(o.narrow(1, STATE_CHANNELS, 1).sub_scalar(2.0));
             let a4 = alpha.clone().expand([b, STATE_CHANNELS, h, w]);
-            let pred = a4.clone().neg().add_scalar(1.0) * p.s0.clone() + a4 * c;
+            let pred = a4.clone().neg().add_scalar(1.0) * copied + a4 * c;
             (pred, alpha)
         } else {
             let device = c.device();
