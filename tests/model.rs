@@ -191,10 +191,23 @@ fn tiny_compose(d: &Device, seed: u64) -> Network {
     NetworkConfig::Compose(ComposeConfig::tiny()).init_seeded(d, seed).expect("valid")
 }
 
+/// The tiny compositing network's config with the flow warp on.
+fn tiny_warp_config() -> ComposeConfig {
+    ComposeConfig { warp: true, ..ComposeConfig::tiny() }
+}
+
 /// The tiny compositing network that copies s0 through a predicted flow.
 fn tiny_warp(d: &Device, seed: u64) -> Network {
-    let cfg = ComposeConfig { warp: true, ..ComposeConfig::tiny() };
-    NetworkConfig::Compose(cfg).init_seeded(d, seed).expect("valid")
+    NetworkConfig::Compose(tiny_warp_config()).init_seeded(d, seed).expect("valid")
+}
+
+#[test]
+fn a_warp_without_compositing_or_with_a_bad_range_is_refused_with_the_field_named() {
+    let d = device();
+    let e = ComposeConfig { compose: false, ..tiny_warp_config() }.init(&d).expect_err("nothing to warp");
+    assert!(e.to_string().contains("warp") && e.to_string().contains("compose: true"), "{e}");
+    let e = ComposeConfig { warp_max_px: 0.0, ..tiny_warp_config() }.init(&d).expect_err("no range");
+    assert!(e.to_string().contains("warp_max_px") && e.to_string().contains("pixels"), "{e}");
 }
 
 #[test]
@@ -406,11 +419,10 @@ fn a_state_prepared_by_another_network_kind_is_refused() {
 fn every_network_kind_saves_and_loads_bit_identically() {
     let d = device();
     let (s0, s1, m) = synthetic(4, &d);
-    let warp = ComposeConfig { warp: true, ..ComposeConfig::tiny() };
     for cfg in [
         NetworkConfig::Paper(EmdConfig::tiny()),
         NetworkConfig::Compose(ComposeConfig::tiny()),
-        NetworkConfig::Compose(warp),
+        NetworkConfig::Compose(tiny_warp_config()),
     ] {
         let mut model = cfg.init_seeded(&d, 2).expect("valid");
         let mut optim = AdamConfig::new().init();

@@ -282,14 +282,21 @@ impl ComposeConfig {
                 );
             }
         }
-        for (field, v) in [
-            ("plane_scale_m", self.plane_scale_m),
-            ("plane_width_m", self.plane_width_m),
-            ("warp_max_px", self.warp_max_px),
+        for (field, v, unit) in [
+            ("plane_scale_m", self.plane_scale_m, "metres"),
+            ("plane_width_m", self.plane_width_m, "metres"),
+            ("warp_max_px", self.warp_max_px, "pixels"),
         ] {
             if !(v.is_finite() && v > 0.0) {
-                return bad(field, format!("{v} must be positive and finite"));
+                return bad(field, format!("{v} must be positive, {unit}"));
             }
+        }
+        if self.warp && !self.compose {
+            return bad(
+                "warp",
+                "the flow moves the copy of s0 that compositing keeps: set `compose: true` or `warp: false`"
+                    .into(),
+            );
         }
         if !(self.depth.far_m > self.depth.near_m && self.depth.near_m >= 0.0) {
             return bad("depth", format!("needs 0 <= near_m < far_m, got {:?}", self.depth));
