@@ -474,6 +474,7 @@ fn exit_code(e: &anyhow::Error) -> u8 {
                         | TrainError::Device(_)
                         | TrainError::Checkpoint { .. }
                         | TrainError::Negatives { .. }
+                        | TrainError::Mirror { .. }
                         | TrainError::Data(_)
                 )
             })

@@ -23,6 +23,11 @@ pub const DIM: usize = 8;
 /// Parameter names in vector order.
 pub const NAMES: [&str; DIM] = ["x", "y", "z", "roll", "pitch", "yaw", "a", "b"];
 
+/// The parameters that change sign when the kitchen is mirrored left to
+/// right (board `x -> -x`), in [`NAMES`] order: `x`, `roll`, `yaw` and `b`
+/// (see [`Manipulation::mirrored`]).
+pub const MIRROR_NEGATES: [bool; DIM] = [true, false, false, true, false, true, false, true];
+
 /// One cut: contact point, knife orientation and slide, in board coordinates.
 /// In a scene file, parameters left out are 0.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -57,6 +62,21 @@ impl Manipulation {
     /// From parameters in [`NAMES`] order.
     pub fn from_array(v: [f64; DIM]) -> Self {
         Self { x: v[0], y: v[1], z: v[2], roll: v[3], pitch: v[4], yaw: v[5], a: v[6], b: v[7] }
+    }
+
+    /// The same cut in the kitchen mirrored left to right (board
+    /// `x -> -x`, the reflection `M = diag(-1, 1, 1)`): the blade's
+    /// direction and edge are mirrored (`M along`, `M edge`), so the tip and
+    /// the stroke are, and its normal is `-M normal` so that the knife's
+    /// frame stays right-handed. With `R = Rz(yaw) Ry(roll) Rx(pitch)` that
+    /// is `M R diag(-1, 1, 1) = Rz(-yaw) Ry(-roll) Rx(pitch)`; the slide
+    /// `a along + b normal` mirrors to `a along' - b normal'`. The blade is
+    /// a slab centred on its plane, so flipping the normal changes no
+    /// stroke: the mirrored cut of a mirrored scene is the mirror image of
+    /// the cut.
+    pub fn mirrored(&self) -> Self {
+        let v = self.to_array();
+        Self::from_array(std::array::from_fn(|i| if MIRROR_NEGATES[i] { -v[i] } else { v[i] }))
     }
 
     /// Knife orientation in board coordinates.
@@ -233,6 +253,19 @@ impl Ranges {
             }
         }
         Ok(())
+    }
+
+    /// The first parameter that changes sign under [`Manipulation::mirrored`]
+    /// whose range is not symmetric about 0 (the mirrored cut of a sample
+    /// would then fall outside the ranges), with its range; `None` when
+    /// every one is.
+    pub fn mirror_asymmetry(&self) -> Option<(&'static str, Range)> {
+        NAMES
+            .iter()
+            .zip(self.to_array())
+            .zip(MIRROR_NEGATES)
+            .find(|((_, r), negates)| *negates && (r.0 + r.1).abs() > 1e-9 * (r.1 - r.0).abs().max(1.0))
+            .map(|((name, r), _)| (*name, r))
     }
 
     /// Maps each parameter linearly from its range to [-1, 1].
@@ -613,6 +646,16 @@ mod tests {
     use crate::mesh::Shape;
     use proptest::prelude::*;
 
+    #[test]
+    fn mirroring_needs_symmetric_ranges_for_the_parameters_it_negates() {
+        let r = Ranges::default();
+        assert_eq!(r.mirror_asymmetry(), None);
+        // y and z keep their sign: their ranges may be anything.
+        assert_eq!(Ranges { y: Range(0.0, 0.1), z: Range(0.01, 0.2), ..r }.mirror_asymmetry(), None);
+        assert_eq!(Ranges { x: Range(-0.1, 0.19), ..r }.mirror_asymmetry(), Some(("x", Range(-0.1, 0.19))));
+        assert_eq!(Ranges { b: Range(0.0, 0.03), ..r }.mirror_asymmetry(), Some(("b", Range(0.0, 0.03))));
+    }
+
     fn level(x: f64, z: f64) -> Manipulation {
         Manipulation { x, y: 0.0, z, roll: 0.0, pitch: 0.0, yaw: 0.0, a: 0.0, b: 0.01 }
     }
@@ -631,6 +674,35 @@ mod tests {
             let back = r.normalize(&m);
             for i in 0..DIM {
                 prop_assert!((back[i] - v[i]).abs() < 1e-12);
+            }
+        }
+
+        #[test]
+        fn a_mirrored_cut_mirrors_the_blade_and_flips_the_normal(
+            v in prop::array::uniform8(-1.0f64..=1.0),
+        ) {
+            let r = Ranges::default();
+            let m = r.denormalize(v);
+            let k = m.mirrored();
+            let mirror = |p: DVec3| DVec3::new(-p.x, p.y, p.z);
+            let ((along, edge, normal), (along_k, edge_k, normal_k)) = (m.axes(), k.axes());
+            prop_assert!((along_k - mirror(along)).length() < 1e-12);
+            prop_assert!((edge_k - mirror(edge)).length() < 1e-12);
+            prop_assert!((normal_k + mirror(normal)).length() < 1e-12);
+            prop_assert!((k.contact() - mirror(m.contact())).length() < 1e-15);
+            // The slide a along + b normal mirrors too.
+            let slide = |m: &Manipulation| {
+                let (along, _, normal) = m.axes();
+                along * m.a + normal * m.b
+            };
+            prop_assert!((slide(&k) - mirror(slide(&m))).length() < 1e-12);
+            prop_assert_eq!(k.mirrored(), m);
+            // Symmetric ranges: the normalised cut's mirrored parameters negate.
+            prop_assert!(r.check(&k).is_ok());
+            let (n, nk) = (r.normalize(&m), r.normalize(&k));
+            for i in 0..DIM {
+                let want = if MIRROR_NEGATES[i] { -n[i] } else { n[i] };
+                prop_assert!((nk[i] - want).abs() < 1e-12, "{}: {} vs {}", NAMES[i], nk[i], want);
             }
         }
 

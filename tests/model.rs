@@ -329,6 +329,86 @@ fn the_plane_distance_channel_matches_a_direct_per_pixel_computation() {
     }
 }
 
+/// `t` (`[b, c, h, w]`) mirrored left to right, each channel times `signs`.
+fn mirrored_with_signs(t: Tensor<4>, signs: &[f32]) -> Vec<f32> {
+    let [_, c, h, w] = t.dims();
+    let mut v = t.into_data().try_to_vec::<f32>().expect("f32");
+    mandoline::train::mirror_state(&mut v, w);
+    for (k, x) in v.iter_mut().enumerate() {
+        *x *= signs[(k / (h * w)) % c];
+    }
+    v
+}
+
+fn worst_difference(a: Tensor<4>, b: &[f32]) -> f32 {
+    let a = a.into_data().try_to_vec::<f32>().expect("f32");
+    assert_eq!(a.len(), b.len());
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+}
+
+#[test]
+fn a_mirrored_training_sample_is_the_mirrored_kitchen_s_sample() {
+    use mandoline::manipulation::{MIRROR_NEGATES, Ranges};
+    use mandoline::train::Pairs;
+    use mandoline::train::negatives::NegativeStates;
+    let d = Device::flex();
+    let (h, w) = (16usize, 32usize);
+    let geometry = PlaneGeometry::default();
+    assert_eq!(geometry.camera_mirror_asymmetry(), None, "the paper's camera is on the board's centre line");
+    let (s0, _) = depth_state(&d);
+    let pre = s0.into_data().try_to_vec::<f32>().expect("f32");
+    // A post-state and a negative that differ from the pre-state and are not symmetric themselves.
+    let post: Vec<f32> = pre.iter().enumerate().map(|(k, v)| v * (0.5 + (k % 13) as f32 / 26.0)).collect();
+    let negative: Vec<f32> =
+        pre.iter().enumerate().map(|(k, v)| v * (0.7 + (k % 11) as f32 / 40.0)).collect();
+    let mv = [0.3f64, -0.2, 0.4, 0.5, 0.2, -0.7, 0.6, -0.4];
+    let pairs = Pairs {
+        height: h,
+        width: w,
+        pre: pre.clone(),
+        post: post.clone(),
+        manipulation: mv.map(|v| v as f32).to_vec(),
+        ids: vec![0],
+        earlier_cuts: vec![0],
+        negatives: Some(NegativeStates {
+            ids: vec![0],
+            per_sample: 1,
+            states: negative.iter().map(|v| half::f16::from_f32(*v)).collect(),
+            valid: vec![1],
+            state_len: 4 * h * w,
+        }),
+    };
+    let plain = pairs.augmented_batch(&[0], None, &[false], &d, true);
+    let mirrored = pairs.augmented_batch(&[0], None, &[true], &d, true);
+    // The states and the negative, column by column; the cut, as Manipulation::mirrored says.
+    let same = [1.0f32; 4];
+    assert_eq!(worst_difference(mirrored.s0.clone(), &mirrored_with_signs(plain.s0.clone(), &same)), 0.0);
+    assert_eq!(worst_difference(mirrored.s1.clone(), &mirrored_with_signs(plain.s1.clone(), &same)), 0.0);
+    let (n0, n1) = (plain.negatives[0].0.clone(), mirrored.negatives[0].0.clone());
+    assert_eq!(worst_difference(n1, &mirrored_with_signs(n0, &same)), 0.0);
+    let ranges = Ranges::default();
+    let want = ranges.normalize(&ranges.denormalize(mv).mirrored());
+    let got = mirrored.m.clone().into_data().try_to_vec::<f32>().expect("f32");
+    for (i, (g, t)) in got.iter().zip(want).enumerate() {
+        assert!((f64::from(*g) - t).abs() < 1e-6, "parameter {i}: {g} against {t}");
+        assert_eq!(*g != mv[i] as f32, MIRROR_NEGATES[i] && mv[i] != 0.0);
+    }
+    // What the network sees of the mirrored sample is the mirror of what it
+    // sees of the sample: board x negated, y and z kept; the plane's side
+    // (and side times a) negated, its nearness and side times b kept.
+    let net = ComposeConfig::tiny().init(&d).expect("valid");
+    let (p0, p1) = (net.prepare(plain.s0).points, net.prepare(mirrored.s0).points);
+    let worst = worst_difference(p1.clone(), &mirrored_with_signs(p0.clone(), &[-1.0, 1.0, 1.0]));
+    assert!(worst < 1e-5, "board points of the mirrored state off by {worst} m");
+    let (f0, f1) = (net.plane_features(p0, plain.m), net.plane_features(p1, mirrored.m));
+    let worst = worst_difference(f1, &mirrored_with_signs(f0, &[-1.0, 1.0, -1.0, 1.0]));
+    assert!(worst < 1e-4, "plane channels of the mirrored sample off by {worst}");
+    // Unset flags (or none given) leave the batch as it was.
+    let none = pairs.augmented_batch(&[0], None, &[], &d, true);
+    assert_eq!(worst_difference(none.s0, &pre), 0.0);
+    assert_eq!(worst_difference(none.s1, &post), 0.0);
+}
+
 #[test]
 fn the_gradient_through_the_plane_channels_matches_central_differences() {
     gradient_matches_central_differences(tiny_compose, false);

@@ -51,6 +51,10 @@ const PAPER: &str =
 /// The compositing network at the tiny sizes, with the change-weighted loss.
 const COMPOSE: &str = "network: Compose((height: 16, width: 32, channels: [8, 12, 16])),
     loss_weights: (change: 10.0)";
+/// The same with mirror augmentation.
+const COMPOSE_MIRROR: &str = "network: Compose((height: 16, width: 32, channels: [8, 12, 16])),
+    loss_weights: (change: 10.0),
+    mirror: true";
 
 fn config(out: &Path, max_steps: u64) -> String {
     config_of(out, max_steps, PAPER)
@@ -126,7 +130,7 @@ fn predictions(run: &Path, sub: &str) -> Vec<u32> {
 
 #[test]
 fn a_resumed_run_takes_the_steps_of_the_uninterrupted_one() {
-    for network in [PAPER, COMPOSE] {
+    for network in [PAPER, COMPOSE, COMPOSE_MIRROR] {
         let tmp = tempfile::tempdir().expect("tmp");
         let (whole, split) = (tmp.path().join("whole"), tmp.path().join("split"));
         let a = run(&config_of(&whole, 6, network), true);
@@ -448,6 +452,29 @@ fn bad_training_input_is_named_and_exits_2() {
         assert!(err.contains(needle), "{needle} not named in: {err}");
         assert!(!err.contains("panicked"), "{err}");
     }
+    // Mirroring a data set whose kitchen a mirror does not map to itself.
+    let lopsided = tmp.path().join("lopsided");
+    let gen_text = DATA.replace("samples: 40", "samples: 4").replace("x: (-0.19, 0.19)", "x: (-0.1, 0.19)");
+    let gen_cfg = GenerateConfig::parse(&gen_text, "lopsided.ron").expect("valid");
+    let opts = GenerateOptions {
+        out_dir: lopsided.clone(),
+        jobs: 1,
+        shard: ShardSelection::default(),
+        renderer: RendererChoice::Cpu,
+        preview_samples: 0,
+    };
+    generate(&gen_cfg, &gen_text, &opts, &|_| {}).expect("generates");
+    let text = config_of(&out, 3, COMPOSE_MIRROR)
+        .replace(&data().display().to_string(), &lopsided.display().to_string());
+    let p = tmp.path().join("mirror.ron");
+    std::fs::write(&p, &text).expect("write");
+    let o = Command::new(bin).args(["train", "-q"]).arg(&p).output().expect("runs");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    for needle in ["mirror: true", "manipulation_ranges.x = (-0.1, 0.19)", "mirror: false"] {
+        assert!(err.contains(needle), "{needle} not named in: {err}");
+    }
+    assert!(!out.join("last").exists(), "a refused run left a checkpoint");
     // A checkpoint of another network is refused, not overwritten.
     run(&good, true);
     let other = good.replace("channels: [8, 8, 16, 16]", "channels: [8, 8, 16, 32]");
@@ -643,4 +670,18 @@ fn backprop_through_a_tiny_trained_model_beats_random_plans() {
         offset(&bp),
         offset(&random)
     );
+}
+
+#[test]
+fn every_shipped_training_config_parses() {
+    let mut seen = 0;
+    for entry in std::fs::read_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/scenes")).expect("scenes/") {
+        let path = entry.expect("entry").path();
+        let name = path.file_name().and_then(|n| n.to_str()).unwrap_or_default().to_string();
+        if name.starts_with("train") && name.ends_with(".ron") {
+            TrainConfig::load(&path).unwrap_or_else(|e| panic!("{name}: {e}"));
+            seen += 1;
+        }
+    }
+    assert!(seen >= 2, "found {seen} training configs in scenes/");
 }

@@ -116,6 +116,30 @@ impl PlaneGeometry {
         Ok(())
     }
 
+    /// Why mirroring the images left to right (board `x -> -x`, see
+    /// [`crate::manipulation::Manipulation::mirrored`]) would not show the
+    /// same kitchen mirrored, or `None` when it would: the camera's eye must
+    /// lie on the board's centre line (`x = 0`) and its image right be the
+    /// board's `x` axis. (The ranges are checked by
+    /// [`crate::manipulation::Ranges::mirror_asymmetry`].)
+    pub fn camera_mirror_asymmetry(&self) -> Option<String> {
+        const TOL: f32 = 1e-5;
+        if self.eye_m[0].abs() > TOL {
+            return Some(format!(
+                "the camera's eye is {} m off the board's centre line (x = 0)",
+                self.eye_m[0]
+            ));
+        }
+        let right_is_x =
+            (self.right[0] - 1.0).abs() <= TOL && self.right[1].abs() <= TOL && self.right[2].abs() <= TOL;
+        (!right_is_x || self.forward[0].abs() > TOL || self.up[0].abs() > TOL).then(|| {
+            format!(
+                "the camera's image right {:?} is not the board's x axis (forward {:?}, up {:?})",
+                self.right, self.forward, self.up
+            )
+        })
+    }
+
     /// The ray through each pixel centre, `[1, 3, h, w]`, scaled so its
     /// component along `forward` is 1 (z-depth times it is the offset
     /// from the eye). The same formula as [`CameraModel::pixel_ray`].

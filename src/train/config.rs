@@ -223,6 +223,16 @@ pub struct TrainConfig {
     /// mean by a factor drawn from `(min, max)`; `(1.0, 1.0)` turns it off.
     #[serde(default = "default_contrast")]
     pub contrast: (f64, f64),
+    /// Mirror augmentation: each training sample is mirrored left to right
+    /// with probability 1/2 (drawn from the seed and the step): its states
+    /// and negatives column by column, and its cut by
+    /// [`crate::manipulation::Manipulation::mirrored`]. The mirrored sample
+    /// is the mirrored kitchen's cut, so it needs a camera on the board's
+    /// centre line and ranges of `x`, `roll`, `yaw` and `b` symmetric about
+    /// 0 (checked against the data set when training starts). The light
+    /// is not mirrored: mirrored samples are lit from the other side.
+    #[serde(default)]
+    pub mirror: bool,
     /// Steps to train in all (a resumed run continues to this).
     pub max_steps: u64,
     /// Wall-clock budget of one invocation, minutes (it stops cleanly, with

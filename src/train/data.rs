@@ -4,6 +4,7 @@
 use super::TrainError;
 use super::negatives::NegativeStates;
 use crate::dataset::{Dataset, Sample, Split};
+use crate::manipulation::MIRROR_NEGATES;
 use crate::model::{DepthRange, MANIPULATION_DIM, STATE_CHANNELS};
 use crate::render::Frame;
 use burn::prelude::*;
@@ -162,7 +163,7 @@ impl Pairs {
         contrast: Option<((f32, f32), &mut ChaCha8Rng)>,
         device: &Device,
     ) -> (Tensor<4>, Tensor<4>, Tensor<2>) {
-        let b = self.assemble(idx, contrast, device, false);
+        let b = self.augmented_batch(idx, contrast, &[], device, false);
         (b.s0, b.s1, b.m)
     }
 
@@ -174,13 +175,22 @@ impl Pairs {
         contrast: Option<((f32, f32), &mut ChaCha8Rng)>,
         device: &Device,
     ) -> Batch {
-        self.assemble(idx, contrast, device, true)
+        self.augmented_batch(idx, contrast, &[], device, true)
     }
 
-    fn assemble(
+    /// As [`Pairs::batch_with_negatives`] (negatives only when
+    /// `with_negatives`), with the samples whose `mirrored` flag is set
+    /// mirrored left to right: their states and negatives column by column
+    /// ([`mirror_state`]) and their cuts by
+    /// [`crate::manipulation::Manipulation::mirrored`] (the normalised
+    /// parameters it negates change sign, which is the mirrored cut when
+    /// their ranges are symmetric about 0). Flags past the end of
+    /// `mirrored` count as unset.
+    pub fn augmented_batch(
         &self,
         idx: &[usize],
         contrast: Option<((f32, f32), &mut ChaCha8Rng)>,
+        mirrored: &[bool],
         device: &Device,
         with_negatives: bool,
     ) -> Batch {
@@ -191,11 +201,19 @@ impl Pairs {
         let mut m = Vec::with_capacity(idx.len() * MANIPULATION_DIM);
         let mut factors = Vec::with_capacity(idx.len());
         let mut contrast = contrast;
-        for &k in idx {
+        let flip = |i: usize| mirrored.get(i).copied().unwrap_or(false);
+        for (i, &k) in idx.iter().enumerate() {
             let (a, b) = (s0.len(), s1.len());
             s0.extend_from_slice(self.pre_state(k));
             s1.extend_from_slice(self.post_state(k));
-            m.extend_from_slice(&self.manipulation[k * MANIPULATION_DIM..(k + 1) * MANIPULATION_DIM]);
+            let cut = &self.manipulation[k * MANIPULATION_DIM..(k + 1) * MANIPULATION_DIM];
+            if flip(i) {
+                mirror_state(&mut s0[a..], w);
+                mirror_state(&mut s1[b..], w);
+                m.extend(cut.iter().zip(MIRROR_NEGATES).map(|(v, neg)| if neg { -v } else { *v }));
+            } else {
+                m.extend_from_slice(cut);
+            }
             if let Some(((lo, hi), rng)) = contrast.as_mut() {
                 let factor = if *hi > *lo { rng.random_range(*lo..=*hi) } else { *lo };
                 random_contrast(&mut s0[a..a + 3 * h * w], factor);
@@ -212,9 +230,12 @@ impl Pairs {
                 .map(|j| {
                     let mut states = Vec::with_capacity(b * n);
                     let mut valid = Vec::with_capacity(b);
-                    for (&k, factor) in idx.iter().zip(&factors) {
+                    for (i, (&k, factor)) in idx.iter().zip(&factors).enumerate() {
                         let at = states.len();
                         let ok = neg.append_state(k, j, &mut states);
+                        if flip(i) {
+                            mirror_state(&mut states[at..], w);
+                        }
                         if let Some(f) = factor {
                             random_contrast(&mut states[at..at + 3 * h * w], *f);
                         }
@@ -299,6 +320,15 @@ impl Pairs {
         self.earlier_cuts.truncate(n);
         self.negatives = Some(negatives);
         Ok(())
+    }
+}
+
+/// Mirrors `states` left to right in place: every row of `width` values
+/// (of every channel of every state it holds) is reversed, so column `j`
+/// becomes column `width - 1 - j`.
+pub fn mirror_state(states: &mut [f32], width: usize) {
+    if width > 0 {
+        states.chunks_exact_mut(width).for_each(<[f32]>::reverse);
     }
 }
 

@@ -16,7 +16,9 @@ mod plot;
 
 pub use checkpoint::{Checkpoint, CheckpointInfo, load_model};
 pub use config::{DeviceChoice, LrSchedule, ModelSpec, NetworkSpec, TrainConfig};
-pub use data::{Batch, Pairs, epoch_order, frame_to_state, random_contrast, replayed_state, step_batch};
+pub use data::{
+    Batch, Pairs, epoch_order, frame_to_state, mirror_state, random_contrast, replayed_state, step_batch,
+};
 pub use plot::loss_curve_png;
 
 use crate::dataset::{Dataset, DatasetError, Split};
@@ -98,6 +100,18 @@ pub enum TrainError {
         step: u64,
         /// The value.
         value: f64,
+    },
+    /// `mirror: true` on a data set whose kitchen a mirror does not map to
+    /// itself.
+    #[error(
+        "mirror: true, but the data set {} is not symmetric left to right: {why}; set `mirror: false` or generate the data with a centred camera and symmetric ranges",
+        data.display()
+    )]
+    Mirror {
+        /// The data set folder.
+        data: PathBuf,
+        /// What is not symmetric.
+        why: String,
     },
     /// The loss-curve figure could not be drawn.
     #[error("plot {}: {message}", path.display())]
@@ -248,6 +262,9 @@ pub fn train(
     let data = Dataset::open(&cfg.data)?;
     let emd_cfg = cfg.network_config(&data)?;
     emd_cfg.validate()?;
+    if cfg.mirror {
+        check_mirror(&data, &cfg.data)?;
+    }
     let (train_set, val_set) = load_splits(cfg, &data, &emd_cfg)?;
     let out = cfg.out.clone();
     std::fs::create_dir_all(&out).map_err(io_err(&out))?;
@@ -454,13 +471,10 @@ fn optimise_step(
     let (epoch, idx) = step_batch(train_set.len(), cfg.batch_size, cfg.seed, step);
     let mut rng = ChaCha8Rng::seed_from_u64(crate::dataset::splitmix(cfg.seed ^ 0xa06 ^ (step << 8)));
     let contrast = ((cfg.contrast.0 as f32, cfg.contrast.1 as f32), &mut rng);
+    let mirrored = mirror_flags(cfg, step, idx.len());
     // Negatives cost a step time only where their loss is on.
-    let b = if cfg.loss_weights.margin_negatives > 0.0 {
-        train_set.batch_with_negatives(&idx, Some(contrast), device)
-    } else {
-        let (s0, s1, m) = train_set.batch(&idx, Some(contrast), device);
-        Batch { s0, s1, m, negatives: Vec::new() }
-    };
+    let with_negatives = cfg.loss_weights.margin_negatives > 0.0;
+    let b = train_set.augmented_batch(&idx, Some(contrast), &mirrored, device, with_negatives);
     let l = model.losses_with_negatives(b.s0, b.s1, b.m, &b.negatives, &cfg.loss_weights);
     let grads = GradientsParams::from_grads(l.total.backward(), &model);
     let model = optim.step(cfg.lr_schedule.rate(cfg.learning_rate, step, cfg.max_steps), model, grads);
@@ -471,6 +485,37 @@ fn optimise_step(
         total: scalar(l.total),
     };
     (model, epoch, v)
+}
+
+/// Which samples of step `step`'s batch of `n` are mirrored: none without
+/// `cfg.mirror`, else each with probability 1/2, from a stream of its own
+/// (seed, step), so that the contrast factors stay those of a run without
+/// mirroring.
+pub fn mirror_flags(cfg: &TrainConfig, step: u64, n: usize) -> Vec<bool> {
+    if !cfg.mirror {
+        return vec![false; n];
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(crate::dataset::splitmix(cfg.seed ^ 0x3177_0000 ^ (step << 8)));
+    (0..n).map(|_| rand::Rng::random_bool(&mut rng, 0.5)).collect()
+}
+
+/// Refuses `mirror: true` on a data set whose kitchen is not symmetric
+/// under the mirror (its camera or ranges), naming what is not.
+fn check_mirror(data: &Dataset, dir: &Path) -> Result<(), TrainError> {
+    let gen_cfg = data.generate_config()?;
+    let geometry = geometry_of(data, 1, 1)?;
+    let why = geometry.camera_mirror_asymmetry().or_else(|| {
+        gen_cfg.world.manipulation_ranges.mirror_asymmetry().map(|(name, r)| {
+            format!(
+                "manipulation_ranges.{name} = ({}, {}) is not symmetric about 0, and a mirror negates {name}",
+                r.0, r.1
+            )
+        })
+    });
+    match why {
+        None => Ok(()),
+        Some(why) => Err(TrainError::Mirror { data: dir.to_path_buf(), why }),
+    }
 }
 
 /// The loss CSV (`losses.csv`), one row per step and per validation.
