@@ -262,6 +262,12 @@ struct EvalArgs {
     /// Renderer of the re-simulated distractors: auto, gpu or cpu.
     #[arg(long, default_value = "auto")]
     renderer: RendererChoice,
+    /// Judge the model by the mean of its prediction and the mirror image
+    /// of its prediction for the mirrored sample (states mirrored left to
+    /// right, the cut's x, roll, yaw and b negated), as `mirror: true`
+    /// trains on.
+    #[arg(long)]
+    mirror_average: bool,
     /// Also write the report as JSON here.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -982,8 +988,13 @@ fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
         blur_px: args.blur_px,
         expected: args.expected,
         figure_rows: if args.figure.is_some() { args.figure_rows } else { 0 },
+        mirror_average: args.mirror_average,
         ..Default::default()
     };
+    require(
+        !args.mirror_average || loaded.is_some(),
+        "--mirror-average averages the model's predictions: give --model",
+    )?;
     let bar = count_bar(args.quiet, "samples")?;
     let model = loaded.as_ref().map(|(m, _, _)| m);
     let r = mandoline::eval::eval_predict(model, &config, &data, &opts, &device, &mut |done, total| {
@@ -1001,6 +1012,9 @@ fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
         println!("loss_s {:.6}", l.loss_s);
         println!("loss_c {:.6}", l.loss_c);
         println!("loss_r {:.6}", l.loss_r);
+    }
+    if let Some(l) = r.mirror_averaged_loss_s {
+        println!("judged by the mirror-averaged prediction: its loss_s {l:.6}");
     }
     let pct = |t: &Tally| format!("{:.1} % ({}/{})", 100.0 * t.accuracy(), t.correct, t.judged);
     if loaded.is_some() {

@@ -350,7 +350,10 @@ fn init_fragment_bodies(
                     "fragment {} has no convex hull (degenerate); it does not move",
                     fragment.id
                 ));
-                tracing::error!(fragment = %fragment.id, "fragment has a degenerate hull; no collider");
+                // Counted in the world's health (a data set redraws such a
+                // sample and counts it among its rejected draws): a warning,
+                // like the other physics faults, not an error.
+                tracing::warn!(fragment = %fragment.id, "fragment has a degenerate hull; no collider");
             }
         }
     }

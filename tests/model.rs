@@ -410,6 +410,48 @@ fn a_mirrored_training_sample_is_the_mirrored_kitchen_s_sample() {
 }
 
 #[test]
+fn the_mirror_averaged_prediction_of_a_mirrored_sample_is_the_mirror_of_the_sample_s() {
+    use mandoline::eval::{predict_states, predict_states_mirror_averaged};
+    use mandoline::manipulation::MIRROR_NEGATES;
+    use mandoline::train::{Pairs, mirror_state};
+    let d = Device::flex();
+    let (h, w) = (16usize, 32usize);
+    let (s0, _) = depth_state(&d);
+    let mut pre = s0.into_data().try_to_vec::<f32>().expect("f32");
+    // Colour that is not symmetric, so the mirrored sample is another input.
+    for (k, v) in pre.iter_mut().take(3 * h * w).enumerate() {
+        *v = (k % w) as f32 / w as f32;
+    }
+    let mut mirrored = pre.clone();
+    mirror_state(&mut mirrored, w);
+    let m = [0.3f32, -0.2, 0.4, 0.5, 0.2, -0.7, 0.6, -0.4];
+    let m_mirrored: Vec<f32> = m.iter().zip(MIRROR_NEGATES).map(|(v, n)| if n { -v } else { *v }).collect();
+    let pairs = Pairs {
+        height: h,
+        width: w,
+        pre: [pre.clone(), mirrored].concat(),
+        post: [pre.clone(), pre].concat(),
+        manipulation: [m.to_vec(), m_mirrored].concat(),
+        ids: vec![0, 1],
+        earlier_cuts: vec![0, 0],
+        negatives: None,
+    };
+    let net = tiny_compose(&d, 7);
+    let gap = |p: &[Vec<f32>]| {
+        let mut back = p[1].clone();
+        mirror_state(&mut back, w);
+        back.iter().zip(&p[0]).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max)
+    };
+    let plain = gap(&predict_states(&net, &pairs, &[0, 1], &d));
+    let averaged = gap(&predict_states_mirror_averaged(&net, &pairs, &[0, 1], &d));
+    assert!(
+        plain > 1e-3,
+        "the untrained network is already symmetric ({plain}): the test would prove nothing"
+    );
+    assert!(averaged < 1e-5, "the averaged predictions of a sample and its mirror differ by {averaged}");
+}
+
+#[test]
 fn the_gradient_through_the_plane_channels_matches_central_differences() {
     gradient_matches_central_differences(tiny_compose, false);
 }

@@ -88,6 +88,10 @@ pub struct EvalOptions {
     /// Rows of [`PredictEval::figure`]: the first this many judged samples
     /// on which the model or a baseline lost to a distractor (0: no figure).
     pub figure_rows: usize,
+    /// Judge the model by the mean of its prediction and the mirror image
+    /// of its prediction for the mirrored sample
+    /// ([`predict_states_mirror_averaged`]) rather than by its prediction.
+    pub mirror_average: bool,
 }
 
 /// Shifted copies of a cut along its normal: `n` shifts spread evenly over
@@ -161,6 +165,7 @@ impl Default for EvalOptions {
             blur_px: 2.0,
             expected: None,
             figure_rows: 0,
+            mirror_average: false,
         }
     }
 }
@@ -399,6 +404,10 @@ pub struct PredictEval {
     pub samples: usize,
     /// Mean losses of the model over them (`None`: only baselines were judged).
     pub losses: Option<LossValues>,
+    /// With [`EvalOptions::mirror_average`]: the model was judged by its
+    /// mirror-averaged prediction, and this is that prediction's `loss_s`
+    /// (`losses` stays the network's own).
+    pub mirror_averaged_loss_s: Option<f64>,
     /// The model's cut discrimination @1cm judged after the blur (the
     /// fields below give it on the images as they are).
     pub blurred: Discrimination,
@@ -474,6 +483,36 @@ fn judge(
 /// Predictions for `idx` of `pairs`, as flat states.
 pub fn predict_states(model: &Network, pairs: &Pairs, idx: &[usize], device: &Device) -> Vec<Vec<f32>> {
     predict_states_with_masks(model, pairs, idx, device).0
+}
+
+/// As [`predict_states`], each the mean of the prediction and the mirror
+/// image of the prediction for the mirrored sample (its states mirrored
+/// left to right and its cut by
+/// [`crate::manipulation::Manipulation::mirrored`], as `mirror: true`
+/// trains on): a test-time average over the kitchen's symmetry. Only for
+/// data sets [`crate::train::check_mirror`] accepts.
+pub fn predict_states_mirror_averaged(
+    model: &Network,
+    pairs: &Pairs,
+    idx: &[usize],
+    device: &Device,
+) -> Vec<Vec<f32>> {
+    let mut out = predict_states(model, pairs, idx, device);
+    let model = model.valid();
+    let device = device.clone().inner();
+    let w = pairs.width;
+    let mut at = 0;
+    for chunk in idx.chunks(16) {
+        let b = pairs.augmented_batch(chunk, None, &vec![true; chunk.len()], &device, false);
+        let mut v = model.predict_with_mask(b.s0, b.m).0.into_data().try_to_vec::<f32>().unwrap_or_default();
+        crate::train::mirror_state(&mut v, w);
+        let n = v.len() / chunk.len().max(1);
+        for (plain, mirrored) in out[at..at + chunk.len()].iter_mut().zip(v.chunks(n.max(1))) {
+            plain.iter_mut().zip(mirrored).for_each(|(p, q)| *p = 0.5 * (*p + q));
+        }
+        at += chunk.len();
+    }
+    out
 }
 
 /// Predictions for `idx` of `pairs` as flat states, and the compositing
@@ -576,7 +615,18 @@ pub fn eval_predict(
     let mut model_whole = Discrimination::new(shifts);
     let mut figure_rows: Vec<(u64, Vec<Vec<f32>>)> = Vec::new();
     let idx: Vec<usize> = (0..pairs.len()).collect();
-    let predictions = model.map(|m| predict_states(m, &pairs, &idx, device));
+    let predictions = match model {
+        None => None,
+        Some(m) if opts.mirror_average => {
+            crate::train::check_mirror(data, data.dir())?;
+            let p = predict_states_mirror_averaged(m, &pairs, &idx, device);
+            let loss =
+                p.iter().enumerate().map(|(k, s)| mse(s, pairs.post_state(k))).sum::<f64>() / p.len() as f64;
+            report.mirror_averaged_loss_s = Some(loss);
+            Some(p)
+        }
+        Some(m) => Some(predict_states(m, &pairs, &idx, device)),
+    };
     let mut renderer = Some(create_renderer(opts.renderer, Lighting::default())?);
     for (k, meta) in metas.iter().enumerate() {
         let m = Manipulation::from_array(meta.cut.unwrap_or(raw[k].map(f64::from)));

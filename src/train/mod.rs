@@ -101,10 +101,10 @@ pub enum TrainError {
         /// The value.
         value: f64,
     },
-    /// `mirror: true` on a data set whose kitchen a mirror does not map to
-    /// itself.
+    /// Mirroring asked for on a data set whose kitchen a mirror does not
+    /// map to itself.
     #[error(
-        "mirror: true, but the data set {} is not symmetric left to right: {why}; set `mirror: false` or generate the data with a centred camera and symmetric ranges",
+        "mirroring (mirror: true, or eval-predict --mirror-average) needs a kitchen symmetric left to right, and the data set {} is not: {why}; set `mirror: false` (leave out --mirror-average) or generate the data with a centred camera and symmetric ranges",
         data.display()
     )]
     Mirror {
@@ -499,9 +499,10 @@ pub fn mirror_flags(cfg: &TrainConfig, step: u64, n: usize) -> Vec<bool> {
     (0..n).map(|_| rand::Rng::random_bool(&mut rng, 0.5)).collect()
 }
 
-/// Refuses `mirror: true` on a data set whose kitchen is not symmetric
-/// under the mirror (its camera or ranges), naming what is not.
-fn check_mirror(data: &Dataset, dir: &Path) -> Result<(), TrainError> {
+/// Refuses mirroring (`mirror: true`, `eval-predict --mirror-average`) on
+/// a data set whose kitchen is not symmetric under the mirror (its camera
+/// or ranges), naming what is not; `dir` names the data set in the error.
+pub fn check_mirror(data: &Dataset, dir: &Path) -> Result<(), TrainError> {
     let gen_cfg = data.generate_config()?;
     let geometry = geometry_of(data, 1, 1)?;
     let why = geometry.camera_mirror_asymmetry().or_else(|| {
