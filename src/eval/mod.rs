@@ -504,7 +504,7 @@ pub fn predict_states_mirror_averaged(
     let mut at = 0;
     for chunk in idx.chunks(16) {
         let b = pairs.augmented_batch(chunk, None, &vec![true; chunk.len()], &device, false);
-        let mut v = model.predict_with_mask(b.s0, b.m).0.into_data().try_to_vec::<f32>().unwrap_or_default();
+        let mut v: Vec<f32> = model.predict_with_mask(b.s0, b.m).0.into_data().iter::<f32>().collect();
         crate::train::mirror_state(&mut v, w);
         let n = v.len() / chunk.len().max(1);
         for (plain, mirrored) in out[at..at + chunk.len()].iter_mut().zip(v.chunks(n.max(1))) {
@@ -618,7 +618,7 @@ pub fn eval_predict(
     let predictions = match model {
         None => None,
         Some(m) if opts.mirror_average => {
-            crate::train::check_mirror(data, data.dir())?;
+            crate::train::check_mirror(data)?;
             let p = predict_states_mirror_averaged(m, &pairs, &idx, device);
             let loss =
                 p.iter().enumerate().map(|(k, s)| mse(s, pairs.post_state(k))).sum::<f64>() / p.len() as f64;

@@ -263,7 +263,7 @@ pub fn train(
     let emd_cfg = cfg.network_config(&data)?;
     emd_cfg.validate()?;
     if cfg.mirror {
-        check_mirror(&data, &cfg.data)?;
+        check_mirror(&data)?;
     }
     let (train_set, val_set) = load_splits(cfg, &data, &emd_cfg)?;
     let out = cfg.out.clone();
@@ -491,7 +491,7 @@ fn optimise_step(
 /// `cfg.mirror`, else each with probability 1/2, from a stream of its own
 /// (seed, step), so that the contrast factors stay those of a run without
 /// mirroring.
-pub fn mirror_flags(cfg: &TrainConfig, step: u64, n: usize) -> Vec<bool> {
+fn mirror_flags(cfg: &TrainConfig, step: u64, n: usize) -> Vec<bool> {
     if !cfg.mirror {
         return vec![false; n];
     }
@@ -501,8 +501,8 @@ pub fn mirror_flags(cfg: &TrainConfig, step: u64, n: usize) -> Vec<bool> {
 
 /// Refuses mirroring (`mirror: true`, `eval-predict --mirror-average`) on
 /// a data set whose kitchen is not symmetric under the mirror (its camera
-/// or ranges), naming what is not; `dir` names the data set in the error.
-pub fn check_mirror(data: &Dataset, dir: &Path) -> Result<(), TrainError> {
+/// or ranges), naming the data set and what is not symmetric.
+pub fn check_mirror(data: &Dataset) -> Result<(), TrainError> {
     let gen_cfg = data.generate_config()?;
     let geometry = geometry_of(data, 1, 1)?;
     let why = geometry.camera_mirror_asymmetry().or_else(|| {
@@ -515,7 +515,7 @@ pub fn check_mirror(data: &Dataset, dir: &Path) -> Result<(), TrainError> {
     });
     match why {
         None => Ok(()),
-        Some(why) => Err(TrainError::Mirror { data: dir.to_path_buf(), why }),
+        Some(why) => Err(TrainError::Mirror { data: data.dir().to_path_buf(), why }),
     }
 }
 
