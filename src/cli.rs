@@ -304,6 +304,11 @@ struct NegativesArgs {
     /// Renderer: auto, gpu or cpu.
     #[arg(long, default_value = "auto")]
     renderer: RendererChoice,
+    /// The network's depth range NEAR,FAR in metres (its `depth` field):
+    /// the stored states' depth is normalised by it, and training refuses
+    /// negatives made for another range.
+    #[arg(long, value_delimiter = ',', default_values_t = [0.9, 2.1])]
+    depth_m: Vec<f64>,
     /// No progress bar.
     #[arg(long, short)]
     quiet: bool,
@@ -481,6 +486,7 @@ fn exit_code(e: &anyhow::Error) -> u8 {
                         | TrainError::Checkpoint { .. }
                         | TrainError::Negatives { .. }
                         | TrainError::Mirror { .. }
+                        | TrainError::DepthRange { .. }
                         | TrainError::Data(_)
                 )
             })
@@ -770,7 +776,7 @@ fn negatives(args: &NegativesArgs) -> anyhow::Result<ExitCode> {
         limit: args.limit,
         shifts_m: shifts_m.clone(),
         size,
-        depth: mandoline::model::DepthRange::new(),
+        depth: negatives_depth(&args.depth_m)?,
         renderer: args.renderer,
         jobs,
     };
@@ -793,6 +799,19 @@ fn negatives(args: &NegativesArgs) -> anyhow::Result<ExitCode> {
         r.parts_kept
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// `--depth-m NEAR,FAR` as a depth range, refused unless 0 <= NEAR < FAR.
+fn negatives_depth(depth_m: &[f64]) -> anyhow::Result<mandoline::model::DepthRange> {
+    let ok = match *depth_m {
+        [near, far] if near.is_finite() && far.is_finite() && 0.0 <= near && near < far => Some((near, far)),
+        _ => None,
+    };
+    let (near, far) = require_some(
+        ok,
+        format!("--depth-m {depth_m:?}: give NEAR,FAR in metres with 0 <= NEAR < FAR, e.g. 0.4,0.7"),
+    )?;
+    Ok(mandoline::model::DepthRange::new().with_near_m(near).with_far_m(far))
 }
 
 /// A progress bar counting `unit` (hidden when `quiet`); its length is set
@@ -1024,12 +1043,18 @@ fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
         for (shift, t) in &r.by_shift {
             println!("  beats both distractors at +-{:.0} cm: {}", shift * 100.0, pct(t));
         }
+        let mut lower = 0.0;
+        for (edge, t) in &r.by_yaw {
+            println!("  |yaw| {lower:.2}-{edge:.2} rad: {}", pct(t));
+            lower = *edge;
+        }
     }
     let model_whole = Discrimination {
         all: r.cut_discrimination_1cm,
         single_cuts: r.single_cuts,
         sequential_cuts: r.sequential_cuts,
         by_shift: r.by_shift.clone(),
+        by_yaw: r.by_yaw.clone(),
         failed_ids: r.failed_ids.clone(),
     };
     let mut rows: Vec<(&str, &Discrimination, &Discrimination, &Discrimination)> = Vec::new();

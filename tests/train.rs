@@ -196,6 +196,26 @@ fn evaluation_replays_the_simulator_exactly_and_counts_every_distractor() {
     assert_eq!(r.distractors_simulated + r.distractors_missed + left_out, 3 * 6, "6 distractors a sample");
     assert_eq!(r.cut_discrimination_1cm.judged + r.samples_without_distractors, 3);
     assert_eq!(r.single_cuts.judged + r.sequential_cuts.judged, r.cut_discrimination_1cm.judged);
+    // The |yaw| bands split the judged samples by their cut's yaw.
+    let bands = mandoline::eval::YAW_BANDS_RAD;
+    assert_eq!(r.by_yaw.iter().map(|b| b.0).collect::<Vec<_>>(), bands.to_vec());
+    assert_eq!(r.by_yaw.iter().map(|b| b.1.judged).sum::<usize>(), r.cut_discrimination_1cm.judged);
+    assert_eq!(r.by_yaw.iter().map(|b| b.1.correct).sum::<usize>(), r.cut_discrimination_1cm.correct);
+    if r.samples_without_distractors == 0 {
+        let yaws: Vec<f64> = data
+            .samples(Some(Split::Train))
+            .take(3)
+            .map(|s| {
+                mandoline::manipulation::Manipulation::from_array(s.expect("sample").meta.cut.expect("cut"))
+                    .yaw
+            })
+            .collect();
+        for (b, (edge, t)) in r.by_yaw.iter().enumerate() {
+            let lower = if b == 0 { -1.0 } else { bands[b - 1] };
+            let want = yaws.iter().filter(|y| y.abs() > lower && y.abs() <= *edge).count();
+            assert_eq!(t.judged, want, "band up to {edge} rad of yaws {yaws:?}");
+        }
+    }
     assert!(r.losses.as_ref().is_some_and(|l| l.loss_s.is_finite() && l.loss_s > 0.0));
     // The baselines are judged against the same distractors: the truth is
     // the ceiling under both judgements, the initial state the floor.
@@ -441,6 +461,13 @@ fn bad_training_input_is_named_and_exits_2() {
             ),
             "lr_schedule",
         ),
+        // The tiny data set's board and pieces are about 1.0-1.4 m away: a
+        // 3-4 m range clamps them.
+        (
+            config_of(&out, 3, COMPOSE)
+                .replace("channels: [8, 12, 16]", "channels: [8, 12, 16], depth: (near_m: 3.0, far_m: 4.0)"),
+            "nearer than the network's depth range 3–4 m",
+        ),
     ];
     let bin = env!("CARGO_BIN_EXE_mandoline");
     for (text, needle) in cases {
@@ -451,6 +478,18 @@ fn bad_training_input_is_named_and_exits_2() {
         assert_eq!(o.status.code(), Some(2), "expected exit 2 for {needle}: {err}");
         assert!(err.contains(needle), "{needle} not named in: {err}");
         assert!(!err.contains("panicked"), "{err}");
+    }
+    // Negatives for a depth range that is not one.
+    for bad in ["0.7,0.4", "0.5,0.5"] {
+        let o = Command::new(bin)
+            .args(["negatives", "-q", "--data"])
+            .arg(data())
+            .args(["--limit", "1", "--depth-m", bad])
+            .output()
+            .expect("runs");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "--depth-m {bad}: {err}");
+        assert!(err.contains("--depth-m") && err.contains("NEAR < FAR"), "{err}");
     }
     // Mirroring a data set whose kitchen a mirror does not map to itself.
     let lopsided = tmp.path().join("lopsided");

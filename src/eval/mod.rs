@@ -343,23 +343,41 @@ pub struct Discrimination {
     pub sequential_cuts: Tally,
     /// Per shift (metres): samples whose prediction beat both distractors at that shift.
     pub by_shift: Vec<(f64, Tally)>,
+    /// Per band of the cut's |yaw| (radians; each band's upper edge, see
+    /// [`YAW_BANDS_RAD`]): near 0 the cut plane's normal is the board's x,
+    /// across the camera's view; near pi/2 it is the board's y, along it.
+    pub by_yaw: Vec<(f64, Tally)>,
     /// Ids of the judged samples whose prediction lost to a distractor (to
     /// compare predictors sample by sample).
     pub failed_ids: Vec<u64>,
 }
 
+/// The upper edges of the |yaw| bands of [`Discrimination::by_yaw`],
+/// radians; the last band also holds any |yaw| beyond it.
+pub const YAW_BANDS_RAD: [f64; 5] = [0.3, 0.6, 0.9, 1.2, std::f64::consts::FRAC_PI_2];
+
 impl Discrimination {
     fn new(shifts: &[f64]) -> Self {
-        Self { by_shift: shifts.iter().map(|s| (*s, Tally::default())).collect(), ..Default::default() }
+        Self {
+            by_shift: shifts.iter().map(|s| (*s, Tally::default())).collect(),
+            by_yaw: YAW_BANDS_RAD.iter().map(|e| (*e, Tally::default())).collect(),
+            ..Default::default()
+        }
     }
 
-    /// Adds sample `id`: `beaten` holds (shift index, beat that distractor).
-    fn record(&mut self, id: u64, sequential: bool, beaten: &[(usize, bool)]) {
+    /// Adds sample `id`, whose cut has yaw `yaw_rad`: `beaten` holds
+    /// (shift index, beat that distractor).
+    fn record(&mut self, id: u64, sequential: bool, yaw_rad: f64, beaten: &[(usize, bool)]) {
         let ok = beaten.iter().all(|b| b.1);
         if !ok {
             self.failed_ids.push(id);
         }
-        for t in [&mut self.all, if sequential { &mut self.sequential_cuts } else { &mut self.single_cuts }] {
+        let band = YAW_BANDS_RAD.iter().position(|e| yaw_rad.abs() <= *e).unwrap_or(YAW_BANDS_RAD.len() - 1);
+        let by_yaw = self.by_yaw.get_mut(band).map(|b| &mut b.1);
+        for t in [&mut self.all, if sequential { &mut self.sequential_cuts } else { &mut self.single_cuts }]
+            .into_iter()
+            .chain(by_yaw)
+        {
             t.judged += 1;
             t.correct += usize::from(ok);
         }
@@ -431,6 +449,8 @@ pub struct PredictEval {
     pub sequential_cuts: Tally,
     /// Per shift (metres): samples whose prediction beat both distractors at that shift.
     pub by_shift: Vec<(f64, Tally)>,
+    /// Per band of the cut's |yaw| ([`Discrimination::by_yaw`]).
+    pub by_yaw: Vec<(f64, Tally)>,
     /// Ids of the samples the model got wrong, on the images as they are.
     pub failed_ids: Vec<u64>,
     /// Distractors simulated.
@@ -694,8 +714,13 @@ pub fn eval_predict(
                 distractors.iter().map(|(s, d)| (*s, blur(d))).collect();
             let sequential = meta.earlier_cuts > 0;
             let score = |pred: &[f32], whole: &mut Discrimination, blurred: &mut Discrimination| {
-                whole.record(meta.id, sequential, &judge(pred, truth, &distractors, &mse));
-                blurred.record(meta.id, sequential, &judge(&blur(pred), &truth_b, &distractors_b, &mse));
+                whole.record(meta.id, sequential, m.yaw, &judge(pred, truth, &distractors, &mse));
+                blurred.record(
+                    meta.id,
+                    sequential,
+                    m.yaw,
+                    &judge(&blur(pred), &truth_b, &distractors_b, &mse),
+                );
             };
             if let Some(p) = &predictions {
                 score(&p[k], &mut model_whole, &mut report.blurred);
@@ -736,7 +761,7 @@ pub fn eval_predict(
             }
             let judge_expected = |pred: &[f32], e: &mut Discrimination| {
                 if let Some((t, ds)) = &expected {
-                    e.record(meta.id, sequential, &judge(pred, t, ds, &mse));
+                    e.record(meta.id, sequential, m.yaw, &judge(pred, t, ds, &mse));
                 }
             };
             if let Some(p) = &predictions {
@@ -783,6 +808,7 @@ pub fn eval_predict(
     report.single_cuts = model_whole.single_cuts;
     report.sequential_cuts = model_whole.sequential_cuts;
     report.by_shift = model_whole.by_shift;
+    report.by_yaw = model_whole.by_yaw;
     report.failed_ids = model_whole.failed_ids;
     if !figure_rows.is_empty() {
         let mut names: Vec<String> = vec!["initial".into(), "truth".into()];

@@ -113,6 +113,31 @@ pub enum TrainError {
         /// What is not symmetric.
         why: String,
     },
+    /// The network's depth range clamps the data set's near returns (the
+    /// board and the pieces), or nearly all of them: its depth channel
+    /// would be flat where the cuts are.
+    #[error(
+        "the data set {} has {:.1} % of its depth returns nearer than the network's depth range {near_m}–{far_m} m and {:.1} % farther (returns {:.3}–{:.3} m, in its first {samples} training samples), and the range clamps them: set the network's `depth: (near_m: {:.2}, far_m: {:.2})` (or a range that covers the board and the pieces) in the training config",
+        data.display(), 100.0 * near_fraction, 100.0 * far_fraction, seen_m.0, seen_m.1, suggest_m.0, suggest_m.1
+    )]
+    DepthRange {
+        /// The data set folder.
+        data: PathBuf,
+        /// The network's near depth, metres.
+        near_m: f64,
+        /// The network's far depth, metres.
+        far_m: f64,
+        /// The share of returns nearer than `near_m`.
+        near_fraction: f64,
+        /// The share of returns farther than `far_m`.
+        far_fraction: f64,
+        /// The nearest and farthest return seen, metres.
+        seen_m: (f64, f64),
+        /// A range that covers them, metres.
+        suggest_m: (f64, f64),
+        /// Samples read.
+        samples: usize,
+    },
     /// The loss-curve figure could not be drawn.
     #[error("plot {}: {message}", path.display())]
     Plot {
@@ -360,8 +385,62 @@ fn train_split_outcomes(
     Ok((info, states))
 }
 
+/// The most of a data set's depth returns that may lie nearer than the
+/// network's depth range before training is refused: they are the board
+/// and the pieces, clamped to 0.
+pub const MAX_NEAR_CLAMPED_DEPTH: f64 = 0.01;
+/// The most that may lie farther. Some far clamping is by design: the
+/// floor behind the table, seen by the paper's camera, is many metres away
+/// and lies beyond the default range.
+pub const MAX_FAR_CLAMPED_DEPTH: f64 = 0.6;
+
+/// Refuses a network whose depth range clamps more than
+/// [`MAX_NEAR_CLAMPED_DEPTH`] of the returns (pre- and post-states) of the
+/// first `samples` training samples on its near side, or more than
+/// [`MAX_FAR_CLAMPED_DEPTH`] on its far side: a camera nearer or farther
+/// than the range was made for would leave the depth channel flat.
+pub fn check_depth_range(
+    data: &Dataset,
+    depth: &crate::model::DepthRange,
+    samples: usize,
+) -> Result<(), TrainError> {
+    let (mut returns, mut near, mut far, mut read) = (0usize, 0usize, 0usize, 0usize);
+    let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
+    for sample in data.samples(Some(Split::Train)).take(samples) {
+        let sample = sample?;
+        read += 1;
+        for d in sample.pre.depth.iter().chain(sample.post.depth.iter()).map(|&d| f64::from(d)) {
+            if d > 0.0 {
+                returns += 1;
+                lo = lo.min(d);
+                hi = hi.max(d);
+                near += usize::from(d < depth.near_m);
+                far += usize::from(d > depth.far_m);
+            }
+        }
+    }
+    let share = |k: usize| k as f64 / returns.max(1) as f64;
+    let (near_fraction, far_fraction) = (share(near), share(far));
+    if near_fraction <= MAX_NEAR_CLAMPED_DEPTH && far_fraction <= MAX_FAR_CLAMPED_DEPTH {
+        return Ok(());
+    }
+    let suggest_near = if near_fraction > MAX_NEAR_CLAMPED_DEPTH { 0.9 * lo } else { depth.near_m };
+    let suggest_far = if far_fraction > MAX_FAR_CLAMPED_DEPTH { 1.1 * hi } else { depth.far_m };
+    Err(TrainError::DepthRange {
+        data: data.dir().to_path_buf(),
+        near_m: depth.near_m,
+        far_m: depth.far_m,
+        near_fraction,
+        far_fraction,
+        seen_m: (lo, hi),
+        suggest_m: (suggest_near, suggest_far.max(suggest_near + 0.1)),
+        samples: read,
+    })
+}
+
 /// The train and validation pairs at the network's size, refused when
-/// there are too few to train on.
+/// there are too few to train on, or when the network's depth range does
+/// not cover the data's.
 fn load_splits(
     cfg: &TrainConfig,
     data: &Dataset,
@@ -369,6 +448,7 @@ fn load_splits(
 ) -> Result<(Pairs, Pairs), TrainError> {
     let [h, w] = emd_cfg.image_size();
     let depth = emd_cfg.depth();
+    check_depth_range(data, &depth, 32)?;
     let mut train_set = match &cfg.negatives {
         None => Pairs::load(data, Split::Train, h, w, &depth)?,
         Some(dir) => {
