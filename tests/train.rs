@@ -201,20 +201,18 @@ fn evaluation_replays_the_simulator_exactly_and_counts_every_distractor() {
     assert_eq!(r.by_yaw.iter().map(|b| b.0).collect::<Vec<_>>(), bands.to_vec());
     assert_eq!(r.by_yaw.iter().map(|b| b.1.judged).sum::<usize>(), r.cut_discrimination_1cm.judged);
     assert_eq!(r.by_yaw.iter().map(|b| b.1.correct).sum::<usize>(), r.cut_discrimination_1cm.correct);
-    if r.samples_without_distractors == 0 {
-        let yaws: Vec<f64> = data
-            .samples(Some(Split::Train))
-            .take(3)
-            .map(|s| {
-                mandoline::manipulation::Manipulation::from_array(s.expect("sample").meta.cut.expect("cut"))
-                    .yaw
-            })
-            .collect();
-        for (b, (edge, t)) in r.by_yaw.iter().enumerate() {
-            let lower = if b == 0 { -1.0 } else { bands[b - 1] };
-            let want = yaws.iter().filter(|y| y.abs() > lower && y.abs() <= *edge).count();
-            assert_eq!(t.judged, want, "band up to {edge} rad of yaws {yaws:?}");
-        }
+    assert_eq!(r.samples_without_distractors, 0, "every tiny sample has distractors, so each is in a band");
+    let yaws: Vec<f64> = data
+        .samples(Some(Split::Train))
+        .take(3)
+        .map(|s| {
+            mandoline::manipulation::Manipulation::from_array(s.expect("sample").meta.cut.expect("cut")).yaw
+        })
+        .collect();
+    for (b, (edge, t)) in r.by_yaw.iter().enumerate() {
+        let lower = if b == 0 { -1.0 } else { bands[b - 1] };
+        let want = yaws.iter().filter(|y| y.abs() > lower && y.abs() <= *edge).count();
+        assert_eq!(t.judged, want, "band up to {edge} rad of yaws {yaws:?}");
     }
     assert!(r.losses.as_ref().is_some_and(|l| l.loss_s.is_finite() && l.loss_s > 0.0));
     // The baselines are judged against the same distractors: the truth is
