@@ -475,23 +475,12 @@ fn exit_code(e: &anyhow::Error) -> u8 {
                         | DatasetError::BadManifest { .. }
                 )
             })
-            || cause.downcast_ref::<TrainError>().is_some_and(|t| {
-                matches!(
-                    t,
-                    TrainError::Config(_)
-                        | TrainError::Model(_)
-                        | TrainError::Resolution { .. }
-                        | TrainError::TooFewSamples { .. }
-                        | TrainError::Device(_)
-                        | TrainError::Checkpoint { .. }
-                        | TrainError::Negatives { .. }
-                        | TrainError::Mirror { .. }
-                        | TrainError::DepthRange { .. }
-                        | TrainError::Data(_)
-                )
-            })
-            || cause.downcast_ref::<mandoline::eval::EvalError>().is_some_and(|e| {
-                matches!(e, mandoline::eval::EvalError::Config(_) | mandoline::eval::EvalError::Empty(_))
+            || cause.downcast_ref::<TrainError>().is_some_and(train_bad_input)
+            || cause.downcast_ref::<mandoline::eval::EvalError>().is_some_and(|e| match e {
+                mandoline::eval::EvalError::Config(_) | mandoline::eval::EvalError::Empty(_) => true,
+                // Transparent: the training error is not in the chain itself.
+                mandoline::eval::EvalError::Train(t) => train_bad_input(t),
+                _ => false,
             });
         if bad_input {
             return EXIT_BAD_INPUT;
@@ -504,6 +493,25 @@ fn exit_code(e: &anyhow::Error) -> u8 {
         }
     }
     1
+}
+
+/// Whether a training error is bad input (a config, a flag, a data set or
+/// a checkpoint that does not fit) rather than a failure while running.
+fn train_bad_input(t: &TrainError) -> bool {
+    matches!(
+        t,
+        TrainError::Config(_)
+            | TrainError::Model(_)
+            | TrainError::Resolution { .. }
+            | TrainError::TooFewSamples { .. }
+            | TrainError::Device(_)
+            | TrainError::Checkpoint { .. }
+            | TrainError::Negatives { .. }
+            | TrainError::Mirror { .. }
+            | TrainError::DepthRange { .. }
+            | TrainError::OtherCamera { .. }
+            | TrainError::Data(_)
+    )
 }
 
 /// With a worker per core, each worker's renders are best rasterised on
@@ -948,6 +956,7 @@ fn predict(args: &PredictArgs) -> anyhow::Result<ExitCode> {
     let device = c.device.device()?;
     let (model, config, info) = mandoline::train::load_model(&args.model, &device)?;
     let data = Dataset::open(c.data()?)?;
+    mandoline::train::check_model_data(&config, &data)?;
     let [height, width] = config.image_size();
     let mut pairs = mandoline::train::Pairs { height, width, ..Default::default() };
     for s in data.samples(Some(c.split)).take(args.n) {
@@ -1048,6 +1057,9 @@ fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
             println!("  |yaw| {lower:.2}-{edge:.2} rad: {}", pct(t));
             lower = *edge;
         }
+        for (kind, t) in &r.by_ingredient {
+            println!("  {kind}: {}", pct(t));
+        }
     }
     let model_whole = Discrimination {
         all: r.cut_discrimination_1cm,
@@ -1055,6 +1067,7 @@ fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
         sequential_cuts: r.sequential_cuts,
         by_shift: r.by_shift.clone(),
         by_yaw: r.by_yaw.clone(),
+        by_ingredient: r.by_ingredient.clone(),
         failed_ids: r.failed_ids.clone(),
     };
     let mut rows: Vec<(&str, &Discrimination, &Discrimination, &Discrimination)> = Vec::new();

@@ -253,17 +253,10 @@ fn check_model_matches(config: &NetworkConfig, file: &SceneFile) -> Result<(), S
         CameraModel::from_spec(&file.world.camera, &file.world.kitchen).with_resolution(h as u32, w as u32);
     let here =
         crate::model::PlaneGeometry::new(&camera, &file.world.kitchen, &file.world.manipulation_ranges);
-    let close = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-4);
-    let same = close(&here.eye_m, &trained.eye_m)
-        && close(&here.forward, &trained.forward)
-        && close(&here.tan_half, &trained.tan_half)
-        && here.ranges.iter().zip(&trained.ranges).all(|(a, b)| close(a, b));
-    if same {
-        Ok(())
-    } else {
-        Err(format!(
-            "the model was trained with another camera or other manipulation ranges (camera at {:?} m, ranges {:?}); the scene has its camera at {:?} m and ranges {:?}: use the data set's camera, kitchen and manipulation_ranges in the scene, or plan with SimCem",
-            trained.eye_m, trained.ranges, here.eye_m, here.ranges
-        ))
+    match trained.difference_from(&here) {
+        None => Ok(()),
+        Some(what) => Err(format!(
+            "the model was trained with another camera or other manipulation ranges than the scene's (the model's first: {what}): use the data set's camera, kitchen and manipulation_ranges in the scene, or plan with SimCem"
+        )),
     }
 }

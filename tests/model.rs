@@ -640,3 +640,28 @@ fn the_shipped_default_model_loads_and_predicts() {
         .sum();
     assert!(bytes < 20 << 20, "the shipped model is {bytes} bytes; keep it under 20 MB");
 }
+
+#[test]
+fn a_geometry_names_what_differs_from_another_camera_or_ranges() {
+    use mandoline::manipulation::Ranges;
+    use mandoline::render::CameraModel;
+    use mandoline::scene::{CameraSpec, FieldOfView, Kitchen};
+    let kitchen = Kitchen::default();
+    let of = |spec: &CameraSpec, ranges: &Ranges| {
+        PlaneGeometry::new(&CameraModel::from_spec(spec, &kitchen).with_resolution(64, 128), &kitchen, ranges)
+    };
+    let (spec, ranges) = (CameraSpec::default(), Ranges::default());
+    let paper = of(&spec, &ranges);
+    assert_eq!(paper.difference_from(&of(&spec, &ranges)), None, "the same camera differs from itself");
+    let above =
+        CameraSpec { distance: 0.22, height: 1.275, tilt: 1.156, fov: FieldOfView::Horizontal(0.85), ..spec };
+    let pose = paper.difference_from(&of(&above, &ranges)).expect("another pose");
+    assert!(pose.contains("camera is at") && pose.contains("not at"), "{pose}");
+    let wider = CameraSpec { fov: FieldOfView::Horizontal(0.5), ..CameraSpec::default() };
+    let fov = paper.difference_from(&of(&wider, &ranges)).expect("another field of view");
+    assert!(fov.contains("field of view"), "{fov}");
+    let mut narrower = Ranges::default();
+    narrower.x.0 = -0.1;
+    let r = paper.difference_from(&of(&spec, &narrower)).expect("other ranges");
+    assert!(r.contains("manipulation ranges"), "{r}");
+}

@@ -214,6 +214,18 @@ fn evaluation_replays_the_simulator_exactly_and_counts_every_distractor() {
         let want = yaws.iter().filter(|y| y.abs() > lower && y.abs() <= *edge).count();
         assert_eq!(t.judged, want, "band up to {edge} rad of yaws {yaws:?}");
     }
+    // The ingredient kinds split them by the sample's ingredient.
+    let mut kinds = std::collections::BTreeMap::<String, usize>::new();
+    for s in data.samples(Some(Split::Train)).take(3) {
+        *kinds
+            .entry(mandoline::eval::ingredient_kind(&s.expect("sample").meta.ingredient).to_string())
+            .or_default() += 1;
+    }
+    let judged: std::collections::BTreeMap<String, usize> =
+        r.by_ingredient.iter().map(|(k, t)| (k.clone(), t.judged)).collect();
+    assert_eq!(judged, kinds);
+    assert_eq!(r.by_ingredient.values().map(|t| t.correct).sum::<usize>(), r.cut_discrimination_1cm.correct);
+    assert!(kinds.keys().all(|k| !k.is_empty() && !k.contains('(')), "{kinds:?}");
     assert!(r.losses.as_ref().is_some_and(|l| l.loss_s.is_finite() && l.loss_s > 0.0));
     // The baselines are judged against the same distractors: the truth is
     // the ceiling under both judgements, the initial state the floor.
@@ -512,6 +524,24 @@ fn bad_training_input_is_named_and_exits_2() {
         assert!(err.contains(needle), "{needle} not named in: {err}");
     }
     assert!(!out.join("last").exists(), "a refused run left a checkpoint");
+    // A compositing model judged on a data set drawn with other ranges (or
+    // seen through another camera) than its own: refused, not mispredicted.
+    let compose_run = tmp.path().join("compose_run");
+    run(&config_of(&compose_run, 1, COMPOSE), true);
+    for cmd in ["eval-predict", "predict"] {
+        let o = Command::new(bin)
+            .args([cmd, "--model"])
+            .arg(&compose_run)
+            .arg("--data")
+            .arg(&lopsided)
+            .output()
+            .expect("runs");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{cmd}: {err}");
+        for needle in ["another camera", "manipulation ranges are", &lopsided.display().to_string()] {
+            assert!(err.contains(needle), "{cmd}: {needle} not named in: {err}");
+        }
+    }
     // A checkpoint of another network is refused, not overwritten.
     run(&good, true);
     let other = good.replace("channels: [8, 8, 16, 16]", "channels: [8, 8, 16, 32]");

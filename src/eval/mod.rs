@@ -347,9 +347,29 @@ pub struct Discrimination {
     /// [`YAW_BANDS_RAD`]): near 0 the cut plane's normal is the board's x,
     /// across the camera's view; near pi/2 it is the board's y, along it.
     pub by_yaw: Vec<(f64, Tally)>,
+    /// Per kind of ingredient (`Cuboid`, `Cylinder`, `Carrot`, ...: its
+    /// shape's name in the sample's metadata): round pieces can roll as
+    /// they settle, boxes cannot.
+    pub by_ingredient: std::collections::BTreeMap<String, Tally>,
     /// Ids of the judged samples whose prediction lost to a distractor (to
     /// compare predictors sample by sample).
     pub failed_ids: Vec<u64>,
+}
+
+/// What a judged sample is tallied under: its id, whether earlier cuts came
+/// before its cut, the cut's yaw (radians) and the ingredient's kind.
+#[derive(Clone, Copy, Debug)]
+struct SampleKey<'a> {
+    id: u64,
+    sequential: bool,
+    yaw_rad: f64,
+    ingredient: &'a str,
+}
+
+/// The kind of an ingredient as the sample's metadata writes it
+/// (`Cuboid(size: ...)` is a `Cuboid`).
+pub fn ingredient_kind(ingredient: &str) -> &str {
+    ingredient.split('(').next().unwrap_or(ingredient).trim()
 }
 
 /// The upper edges of the |yaw| bands of [`Discrimination::by_yaw`],
@@ -365,18 +385,23 @@ impl Discrimination {
         }
     }
 
-    /// Adds sample `id`, whose cut has yaw `yaw_rad`: `beaten` holds
-    /// (shift index, beat that distractor).
-    fn record(&mut self, id: u64, sequential: bool, yaw_rad: f64, beaten: &[(usize, bool)]) {
+    /// Adds sample `s`: `beaten` holds (shift index, beat that distractor).
+    fn record(&mut self, s: SampleKey, beaten: &[(usize, bool)]) {
         let ok = beaten.iter().all(|b| b.1);
         if !ok {
-            self.failed_ids.push(id);
+            self.failed_ids.push(s.id);
         }
-        let band = YAW_BANDS_RAD.iter().position(|e| yaw_rad.abs() <= *e).unwrap_or(YAW_BANDS_RAD.len() - 1);
+        let band =
+            YAW_BANDS_RAD.iter().position(|e| s.yaw_rad.abs() <= *e).unwrap_or(YAW_BANDS_RAD.len() - 1);
         let by_yaw = self.by_yaw.get_mut(band).map(|b| &mut b.1);
-        for t in [&mut self.all, if sequential { &mut self.sequential_cuts } else { &mut self.single_cuts }]
-            .into_iter()
-            .chain(by_yaw)
+        let kind = self.by_ingredient.entry(ingredient_kind(s.ingredient).to_string()).or_default();
+        for t in [
+            &mut self.all,
+            if s.sequential { &mut self.sequential_cuts } else { &mut self.single_cuts },
+            kind,
+        ]
+        .into_iter()
+        .chain(by_yaw)
         {
             t.judged += 1;
             t.correct += usize::from(ok);
@@ -451,6 +476,8 @@ pub struct PredictEval {
     pub by_shift: Vec<(f64, Tally)>,
     /// Per band of the cut's |yaw| ([`Discrimination::by_yaw`]).
     pub by_yaw: Vec<(f64, Tally)>,
+    /// Per kind of ingredient ([`Discrimination::by_ingredient`]).
+    pub by_ingredient: std::collections::BTreeMap<String, Tally>,
     /// Ids of the samples the model got wrong, on the images as they are.
     pub failed_ids: Vec<u64>,
     /// Distractors simulated.
@@ -602,6 +629,9 @@ pub fn eval_predict(
     device: &Device,
     on_sample: &mut dyn FnMut(usize, usize),
 ) -> Result<PredictEval, EvalError> {
+    if model.is_some() {
+        crate::train::check_model_data(config, data)?;
+    }
     let [h, w] = config.image_size();
     let depth = config.depth();
     let (gen_cfg, pairs, samples) = replay_set(data, config, Some(opts.split), opts.limit, None)?;
@@ -712,15 +742,15 @@ pub fn eval_predict(
             let truth_b = blur(truth);
             let distractors_b: Vec<(usize, Vec<f32>)> =
                 distractors.iter().map(|(s, d)| (*s, blur(d))).collect();
-            let sequential = meta.earlier_cuts > 0;
+            let key = SampleKey {
+                id: meta.id,
+                sequential: meta.earlier_cuts > 0,
+                yaw_rad: m.yaw,
+                ingredient: &meta.ingredient,
+            };
             let score = |pred: &[f32], whole: &mut Discrimination, blurred: &mut Discrimination| {
-                whole.record(meta.id, sequential, m.yaw, &judge(pred, truth, &distractors, &mse));
-                blurred.record(
-                    meta.id,
-                    sequential,
-                    m.yaw,
-                    &judge(&blur(pred), &truth_b, &distractors_b, &mse),
-                );
+                whole.record(key, &judge(pred, truth, &distractors, &mse));
+                blurred.record(key, &judge(&blur(pred), &truth_b, &distractors_b, &mse));
             };
             if let Some(p) = &predictions {
                 score(&p[k], &mut model_whole, &mut report.blurred);
@@ -761,7 +791,7 @@ pub fn eval_predict(
             }
             let judge_expected = |pred: &[f32], e: &mut Discrimination| {
                 if let Some((t, ds)) = &expected {
-                    e.record(meta.id, sequential, m.yaw, &judge(pred, t, ds, &mse));
+                    e.record(key, &judge(pred, t, ds, &mse));
                 }
             };
             if let Some(p) = &predictions {
@@ -809,6 +839,7 @@ pub fn eval_predict(
     report.sequential_cuts = model_whole.sequential_cuts;
     report.by_shift = model_whole.by_shift;
     report.by_yaw = model_whole.by_yaw;
+    report.by_ingredient = model_whole.by_ingredient;
     report.failed_ids = model_whole.failed_ids;
     if !figure_rows.is_empty() {
         let mut names: Vec<String> = vec!["initial".into(), "truth".into()];

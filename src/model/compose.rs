@@ -98,6 +98,38 @@ impl PlaneGeometry {
         }
     }
 
+    /// What differs between this geometry and `other` (the camera's pose,
+    /// its field of view or the manipulation ranges, each to within
+    /// `1e-4`), or `None` when they describe the same camera and ranges. A
+    /// compositing network reads its plane channels through the geometry it
+    /// was trained with, so it predicts only for data seen through it.
+    pub fn difference_from(&self, other: &PlaneGeometry) -> Option<String> {
+        const TOL: f32 = 1e-4;
+        let close = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| (x - y).abs() <= TOL);
+        let pose = [
+            (&self.eye_m, &other.eye_m),
+            (&self.forward, &other.forward),
+            (&self.right, &other.right),
+            (&self.up, &other.up),
+        ];
+        if !pose.iter().all(|(a, b)| close(&a[..], &b[..])) {
+            return Some(format!(
+                "the camera is at {:?} m looking along {:?}, not at {:?} m looking along {:?}",
+                self.eye_m, self.forward, other.eye_m, other.forward
+            ));
+        }
+        if !close(&self.tan_half, &other.tan_half) {
+            return Some(format!(
+                "the field of view's tan(half angle) is {:?}, not {:?}",
+                self.tan_half, other.tan_half
+            ));
+        }
+        if !self.ranges.iter().zip(&other.ranges).all(|(a, b)| close(a, b)) {
+            return Some(format!("the manipulation ranges are {:?}, not {:?}", self.ranges, other.ranges));
+        }
+        None
+    }
+
     /// Checks the numbers describe a camera and ranges.
     pub fn validate(&self) -> Result<(), ModelError> {
         let flat = self.eye_m.iter().chain(&self.forward).chain(&self.right).chain(&self.up);

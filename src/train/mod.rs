@@ -113,6 +113,18 @@ pub enum TrainError {
         /// What is not symmetric.
         why: String,
     },
+    /// A compositing network meets a data set seen through another camera
+    /// (or drawn with other manipulation ranges) than it was trained on.
+    #[error(
+        "the model was trained on data seen through another camera or drawn with other manipulation ranges than the data set {} (the model's first: {what}): judge it on a data set generated with its camera, kitchen and manipulation_ranges, or train a model on this one",
+        data.display()
+    )]
+    OtherCamera {
+        /// The data set folder.
+        data: PathBuf,
+        /// What differs.
+        what: String,
+    },
     /// The network's depth range clamps the data set's near returns (the
     /// board and the pieces), or nearly all of them: its depth channel
     /// would be flat where the cuts are.
@@ -628,6 +640,24 @@ impl LossLog {
 
     fn flush(&mut self) -> Result<(), TrainError> {
         self.csv.flush().map_err(io_err(&self.path))
+    }
+}
+
+/// Refuses to run a compositing network on a data set seen through another
+/// camera, or drawn with other manipulation ranges, than the one it was
+/// trained on: its plane channels would put the cut elsewhere. The paper's
+/// network carries no geometry and is not checked.
+pub fn check_model_data(config: &NetworkConfig, data: &Dataset) -> Result<(), TrainError> {
+    let NetworkConfig::Compose(c) = config else {
+        return Ok(());
+    };
+    let Some(trained) = &c.geometry else {
+        return Ok(());
+    };
+    let here = geometry_of(data, c.height, c.width)?;
+    match trained.difference_from(&here) {
+        None => Ok(()),
+        Some(what) => Err(TrainError::OtherCamera { data: data.dir().to_path_buf(), what }),
     }
 }
 
