@@ -574,7 +574,8 @@ pub fn predict_states_with_masks(
     let device = device.clone().inner();
     let (mut out, mut masks) = (Vec::new(), Vec::new());
     let rows = |t: Tensor<4>, k: usize| {
-        let v = t.into_data().try_to_vec::<f32>().unwrap_or_default();
+        // Read as f32 whatever the backend's float type (never empty).
+        let v: Vec<f32> = t.into_data().iter::<f32>().collect();
         let n = v.len() / k.max(1);
         v.chunks(n.max(1)).map(<[f32]>::to_vec).collect::<Vec<_>>()
     };
