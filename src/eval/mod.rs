@@ -369,7 +369,7 @@ struct SampleKey<'a> {
 /// The kind of an ingredient as the sample's metadata writes it
 /// (`Cuboid(size: ...)` is a `Cuboid`).
 pub fn ingredient_kind(ingredient: &str) -> &str {
-    ingredient.split('(').next().unwrap_or(ingredient).trim()
+    ingredient.split_once('(').map_or(ingredient, |(kind, _)| kind).trim()
 }
 
 /// The upper edges of the |yaw| bands of [`Discrimination::by_yaw`],
