@@ -12,6 +12,19 @@ use bevy_ecs::prelude::*;
 use glam::{DVec3, Quat, Vec3};
 use rapier3d::prelude::*;
 
+pub mod rolling;
+
+pub use rolling::{Resistance, RollingPass};
+
+/// The physics version: a number that changes whenever the simulation of
+/// the same scene and seed changes (a data set records it, and training and
+/// evaluation warn about data made with another).
+///
+/// - 1: rapier with angular damping 1 /s standing in for rolling friction;
+/// - 2: rolling and spinning resistance at contacts ([`rolling`]), angular
+///   damping 0 by default.
+pub const PHYSICS_VERSION: u32 = 2;
+
 /// Wraps rapier3d: adds [`Physics`], [`SimClock`], [`PhysicsHealth`]; creates
 /// bodies for new fragments, steps, and writes poses back.
 #[derive(Default)]
@@ -43,6 +56,10 @@ pub struct Physics {
     pub world: PhysicsWorld,
     /// Settings it was made with.
     pub spec: PhysicsSpec,
+    /// Each fragment body's rolling and spinning resistance.
+    pub resistances: rolling::Resistances,
+    /// What rolling resistance did in the last step.
+    pub last_rolling: RollingPass,
 }
 
 impl Physics {
@@ -60,7 +77,16 @@ impl Physics {
         // blade pushes was driven 10-20 mm into the board (issue 12). Every
         // contact is recomputed each step instead.
         world.integration_parameters.contact_recycling = false;
-        Self { world, spec }
+        Self { world, spec, resistances: Default::default(), last_rolling: RollingPass::default() }
+    }
+
+    /// One physics step: rapier's, with the blade's contact hook, then
+    /// rolling and spinning resistance ([`rolling`]).
+    pub fn step(&mut self) {
+        self.world.step_with_events(&BladePushesSideways, &());
+        let dt = self.world.integration_parameters.dt;
+        self.last_rolling =
+            rolling::apply_rolling_resistance(&mut self.world, &self.resistances, BLADE_USER_DATA, dt);
     }
 
     /// Whether every dynamic body is asleep.
@@ -71,6 +97,7 @@ impl Physics {
     /// Removes a body and its colliders.
     pub fn remove(&mut self, handle: &BodyHandle) {
         self.world.remove_body(handle.body);
+        self.resistances.remove(&handle.body);
     }
 
     /// Creates the knife's blade, a kinematic (position-driven) box body at
@@ -90,13 +117,15 @@ impl Physics {
         BodyHandle { body, collider }
     }
 
-    /// Creates a dynamic body with a convex-hull collider for a fragment.
-    /// Returns `None` if the fragment's vertices span no volume.
+    /// Creates a dynamic body with a convex-hull collider for a fragment,
+    /// resisting rolling and spinning by `resistance`. Returns `None` if the
+    /// fragment's vertices span no volume.
     pub fn add_fragment(
         &mut self,
         fragment: &Fragment,
         pose: &Pose,
         velocity: &Velocity,
+        resistance: Resistance,
     ) -> Option<BodyHandle> {
         let points: Vec<Vec3> = fragment.mesh.positions.iter().map(|p| p.as_vec3()).collect();
         let collider = ColliderBuilder::convex_hull(&points)?
@@ -115,6 +144,9 @@ impl Physics {
             .build();
         body.activation_mut().time_until_sleep = self.spec.sleep_time as f32;
         let (body, collider) = self.world.insert(body, collider);
+        if resistance != Resistance::default() {
+            self.resistances.insert(body, resistance);
+        }
         Some(BodyHandle { body, collider })
     }
 }
@@ -135,6 +167,7 @@ pub struct PhysicsSnapshot {
     multibody_joints: MultibodyJointSet,
     gravity: Vec3,
     integration_parameters: IntegrationParameters,
+    resistances: rolling::Resistances,
 }
 
 impl Physics {
@@ -151,6 +184,7 @@ impl Physics {
             multibody_joints: w.multibody_joints.clone(),
             gravity: w.gravity,
             integration_parameters: w.integration_parameters,
+            resistances: self.resistances.clone(),
         }
     }
 
@@ -167,6 +201,7 @@ impl Physics {
         w.multibody_joints.clone_from(&snapshot.multibody_joints);
         w.gravity = snapshot.gravity;
         w.integration_parameters = snapshot.integration_parameters;
+        self.resistances.clone_from(&snapshot.resistances);
     }
 }
 
@@ -332,6 +367,7 @@ type Bodiless = (Without<BodyHandle>, Without<NoCollider>);
 
 fn init_fragment_bodies(
     mut commands: Commands,
+    scene: Res<ActiveScene>,
     mut physics: ResMut<Physics>,
     mut health: ResMut<PhysicsHealth>,
     new: Query<(Entity, &Fragment, &Pose, Option<&Velocity>), Bodiless>,
@@ -339,7 +375,8 @@ fn init_fragment_bodies(
     for (entity, fragment, pose, velocity) in &new {
         let _phase = crate::phase!("collider build");
         let velocity = velocity.copied().unwrap_or_default();
-        match physics.add_fragment(fragment, pose, &velocity) {
+        let resistance = resistance_of(&scene.0.file, fragment.lineage.ingredient, &physics.spec);
+        match physics.add_fragment(fragment, pose, &velocity, resistance) {
             Some(handle) => {
                 commands.entity(entity).insert((handle, velocity));
             }
@@ -357,6 +394,16 @@ fn init_fragment_bodies(
             }
         }
     }
+}
+
+/// The rolling and spinning resistance of pieces of the scene's
+/// `ingredient`-th ingredient (the default's where there is no such one).
+pub fn resistance_of(scene: &crate::scene::SceneFile, ingredient: usize, spec: &PhysicsSpec) -> Resistance {
+    let (rolling, spinning) = match scene.ingredients.get(ingredient) {
+        Some(i) => (spec.rolling_resistance.of(&i.shape), spec.spinning_resistance.of(&i.shape)),
+        None => (spec.rolling_resistance.default, spec.spinning_resistance.default),
+    };
+    Resistance { rolling: rolling as f32, spinning: spinning as f32 }
 }
 
 /// The knife's blade as physics builds it ([`Physics::add_blade`]): a box
@@ -401,7 +448,7 @@ impl PhysicsHooks for BladePushesSideways {
 
 fn step_simulation(mut physics: ResMut<Physics>, mut clock: ResMut<SimClock>) {
     let _phase = crate::phase!("physics step");
-    physics.world.step_with_events(&BladePushesSideways, &());
+    physics.step();
     clock.steps += 1;
     clock.time = clock.steps as f64 * physics.spec.dt;
 }
@@ -619,6 +666,12 @@ mod tests {
         let mut world = World::new();
         world.insert_resource(Physics::new(PhysicsSpec::default()));
         world.init_resource::<PhysicsHealth>();
+        let scene = crate::scene::Scene::parse(
+            "Scene(name: \"t\", ingredients: [(shape: Cuboid(size: (0.03, 0.03, 0.03)), skin: (0.5, 0.5, 0.5), flesh: (0.9, 0.9, 0.9))])",
+            "<test>",
+        )
+        .expect("a scene");
+        world.insert_resource(ActiveScene(scene));
         // Collinear vertices: parry finds no convex hull (a flat, coplanar
         // set still gets a thin one).
         let flat = Mesh {

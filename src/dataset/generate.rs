@@ -1195,6 +1195,7 @@ pub fn generate(
 fn manifest_for(cfg: &GenerateConfig, config_text: &str, shards: &[(String, u64, u64)]) -> Manifest {
     Manifest {
         format: FORMAT.into(),
+        physics_version: crate::physics::PHYSICS_VERSION,
         name: cfg.name.clone(),
         seed: cfg.seed,
         samples: cfg.samples,

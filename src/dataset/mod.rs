@@ -54,7 +54,25 @@ impl Dataset {
                 message: format!("format {:?}, expected {FORMAT:?}", manifest.format),
             });
         }
-        Ok(Self { dir, manifest })
+        let data = Self { dir, manifest };
+        if let Some(warning) = data.physics_warning() {
+            tracing::warn!("{warning}");
+        }
+        Ok(data)
+    }
+
+    /// A warning when the data set was simulated with another physics
+    /// version than this build's: its stored outcomes differ from what a
+    /// replay (distractors, expected outcomes, planning) now simulates.
+    pub fn physics_warning(&self) -> Option<String> {
+        let theirs = self.manifest.physics_version.max(1);
+        let ours = crate::physics::PHYSICS_VERSION;
+        (theirs != ours).then(|| {
+            format!(
+                "data set {} was simulated with physics version {theirs}, this build simulates version {ours}: its stored outcomes are not what replays of its cuts give now; make it again with `generate` for comparable numbers",
+                self.dir.display()
+            )
+        })
     }
 
     /// The data set's folder.

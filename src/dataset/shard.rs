@@ -132,6 +132,10 @@ pub struct ShardInfo {
 pub struct Manifest {
     /// Format tag.
     pub format: String,
+    /// The [`crate::physics::PHYSICS_VERSION`] the samples were simulated
+    /// with (0: made before the manifest recorded it, i.e. version 1).
+    #[serde(default)]
+    pub physics_version: u32,
     /// Data-set name.
     pub name: String,
     /// Seed.

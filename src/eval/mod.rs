@@ -438,6 +438,16 @@ pub struct PredictorScores {
     /// Samples with distractors this predictor could not be judged on (a
     /// simulated baseline none of whose shifted cuts could be made).
     pub not_judged: usize,
+    /// For `truth-shift:<mm>`: the settle sensitivity at that shift, the
+    /// median over the judged samples of MSE(outcome of the moved cut,
+    /// true outcome) / MSE(initial state, true outcome). Small means the
+    /// outcome follows the cut; near 1, the settle is chaos.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub settle_sensitivity: Option<f64>,
+    /// The per-sample fractions behind [`Self::settle_sensitivity`], in
+    /// sample order (not written to the report).
+    #[serde(skip)]
+    pub settle_fractions: Vec<f64>,
 }
 
 /// What `eval-predict` reports.
@@ -466,7 +476,12 @@ pub struct PredictEval {
     pub expected_not_judged: usize,
     /// Each baseline's scores, judged against the same distractors.
     pub baselines: Vec<PredictorScores>,
-    /// Cut-discrimination @1cm, every sample.
+    /// The headline: the model's cut discrimination @1cm against expected
+    /// outcomes (the same tally as `expected.all`; empty when expected
+    /// outcomes were not judged). One settle is one draw of a chaotic
+    /// outcome; its mean over the spread is what a predictor can know.
+    pub cut_discrimination_expected_1cm: Tally,
+    /// Cut-discrimination @1cm against the one stored settle, every sample.
     pub cut_discrimination_1cm: Tally,
     /// The same, single cuts only.
     pub single_cuts: Tally,
@@ -506,6 +521,18 @@ pub struct PredictEval {
 
 pub use crate::manipulation::shifted;
 pub use crate::train::replayed_state;
+
+/// The median of `v` (the mean of the middle two for an even count);
+/// `None` when empty.
+pub fn median(v: &[f64]) -> Option<f64> {
+    let mut s: Vec<f64> = v.iter().copied().filter(|x| !x.is_nan()).collect();
+    if s.is_empty() {
+        return None;
+    }
+    s.sort_by(f64::total_cmp);
+    let n = s.len();
+    Some(if n % 2 == 1 { s[n / 2] } else { 0.5 * (s[n / 2 - 1] + s[n / 2]) })
+}
 
 /// Mean squared difference of two flat states.
 pub(crate) fn mse(a: &[f32], b: &[f32]) -> f64 {
@@ -659,6 +686,8 @@ pub fn eval_predict(
                 blurred: Discrimination::new(shifts),
                 expected: Discrimination::new(shifts),
                 not_judged: 0,
+                settle_sensitivity: None,
+                settle_fractions: Vec::new(),
             })
             .collect(),
         ..Default::default()
@@ -811,6 +840,12 @@ pub fn eval_predict(
             {
                 match b.predict(pre, truth, &made(range.clone())?, h, w) {
                     Some(p) => {
+                        if matches!(b, Baseline::TruthShift { .. }) {
+                            let initial = mse(pre, truth);
+                            if initial > 0.0 {
+                                scores.settle_fractions.push(mse(&p, truth) / initial);
+                            }
+                        }
                         score(&p, &mut scores.whole_image, &mut scores.blurred);
                         judge_expected(&p, &mut scores.expected);
                         lost |= scores.whole_image.failed_ids.last() == Some(&meta.id);
@@ -835,6 +870,10 @@ pub fn eval_predict(
         }
         on_sample(k + 1, metas.len());
     }
+    for b in &mut report.baselines {
+        b.settle_sensitivity = median(&b.settle_fractions);
+    }
+    report.cut_discrimination_expected_1cm = report.expected.all;
     report.cut_discrimination_1cm = model_whole.all;
     report.single_cuts = model_whole.single_cuts;
     report.sequential_cuts = model_whole.sequential_cuts;

@@ -266,10 +266,82 @@ pub struct PhysicsSpec {
     pub sleep_time: f64,
     /// Linear damping of fragments, 1/s (air and contact losses).
     pub linear_damping: f64,
-    /// Angular damping of fragments, 1/s: the rolling resistance of soft food
-    /// on a board (without it, round pieces roll for seconds).
+    /// Angular damping of fragments, 1/s: air only (rolling is resisted by
+    /// `rolling_resistance`, which acts at contacts and not in flight).
     pub angular_damping: f64,
+    /// Rolling resistance of each ingredient kind (dimensionless): at each
+    /// contact, a torque of at most `mu_r * R * N` opposes the relative
+    /// rotation, `R` being the piece's distance from its centre of mass to
+    /// the centre of pressure and `N` the normal force (Box2D v3.1's model;
+    /// see `docs/physics.md` for the values and their sources).
+    pub rolling_resistance: PerKind,
+    /// Spinning (torsional) resistance of each ingredient kind
+    /// (dimensionless): the same limit about the contact normal.
+    pub spinning_resistance: PerKind,
 }
+
+/// A material coefficient for each kind of ingredient, with a default for
+/// the kinds not named (`rolling_resistance: (default: 0.024, cylinder:
+/// Some(0.05))`).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PerKind {
+    /// For every kind not named below.
+    pub default: f64,
+    /// Boxes.
+    #[serde(default)]
+    pub cuboid: Option<f64>,
+    /// Flat-ended cylinders.
+    #[serde(default)]
+    pub cylinder: Option<f64>,
+    /// Cucumbers.
+    #[serde(default)]
+    pub cucumber: Option<f64>,
+    /// Carrots.
+    #[serde(default)]
+    pub carrot: Option<f64>,
+    /// Potatoes.
+    #[serde(default)]
+    pub potato: Option<f64>,
+}
+
+impl PerKind {
+    /// The same value for every kind.
+    pub const fn all(value: f64) -> Self {
+        Self { default: value, cuboid: None, cylinder: None, cucumber: None, carrot: None, potato: None }
+    }
+
+    /// The value for ingredients of `shape`'s kind.
+    pub fn of(&self, shape: &Shape) -> f64 {
+        let named = match shape {
+            Shape::Cuboid { .. } => self.cuboid,
+            Shape::Cylinder { .. } => self.cylinder,
+            Shape::Cucumber { .. } => self.cucumber,
+            Shape::Carrot { .. } => self.carrot,
+            Shape::Potato { .. } => self.potato,
+        };
+        named.unwrap_or(self.default)
+    }
+
+    /// Every value with its field name (`default`, `cuboid`, ...).
+    pub fn values(&self) -> impl Iterator<Item = (&'static str, f64)> {
+        [
+            ("default", Some(self.default)),
+            ("cuboid", self.cuboid),
+            ("cylinder", self.cylinder),
+            ("cucumber", self.cucumber),
+            ("carrot", self.carrot),
+            ("potato", self.potato),
+        ]
+        .into_iter()
+        .filter_map(|(k, v)| v.map(|v| (k, v)))
+    }
+}
+
+/// The default rolling and spinning resistance (dimensionless): the DEM
+/// calibration of potato tuber on tuber (0.024; potato on rubber is 0.0062),
+/// the nearest food value published (`docs/physics.md`).
+pub const DEFAULT_ROLLING_RESISTANCE: f64 = 0.024;
 
 impl Default for PhysicsSpec {
     fn default() -> Self {
@@ -285,7 +357,9 @@ impl Default for PhysicsSpec {
             max_speed: 5.0,
             sleep_time: 0.25,
             linear_damping: 0.2,
-            angular_damping: 1.0,
+            angular_damping: 0.0,
+            rolling_resistance: PerKind::all(DEFAULT_ROLLING_RESISTANCE),
+            spinning_resistance: PerKind::all(DEFAULT_ROLLING_RESISTANCE),
         }
     }
 }

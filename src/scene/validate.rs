@@ -259,8 +259,20 @@ fn validate_physics(f: &SceneFile) -> Result<(), Invalid> {
     within("physics.sleep_time", p.sleep_time, 1e-3, 60.0, "s")?;
     within("physics.linear_damping", p.linear_damping, 0.0, 1000.0, "1/s")?;
     within("physics.angular_damping", p.angular_damping, 0.0, 1000.0, "1/s")?;
+    // Above 1 the limit would be a torque larger than the normal force at
+    // the piece's full radius; published values are 0.006-0.3.
+    for (name, table) in
+        [("rolling_resistance", &p.rolling_resistance), ("spinning_resistance", &p.spinning_resistance)]
+    {
+        for (kind, v) in table.values() {
+            within(&format!("physics.{name}.{kind}"), v, 0.0, MAX_RESISTANCE, "")?;
+        }
+    }
     Ok(())
 }
+
+/// The largest rolling or spinning resistance coefficient (dimensionless).
+pub const MAX_RESISTANCE: f64 = 1.0;
 
 /// The manipulation ranges and the tessellation.
 fn validate_ranges(f: &SceneFile) -> Result<(), Invalid> {
