@@ -49,3 +49,15 @@ pub fn is_temporary_name(name: &str) -> Option<&str> {
     let (stem, pid) = rest.rsplit_once('.')?;
     (!stem.is_empty() && !pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit())).then_some(stem)
 }
+
+/// Set when the process was asked to stop (SIGINT or SIGTERM: the command
+/// line's signal handler sets it). Long loops (planning, evaluation,
+/// negatives) check [`interrupted`] between units of work and stop with an
+/// error, so that no file is left half-written: every output is written by
+/// [`write_atomic`] at the end of a unit, or not at all.
+pub static INTERRUPT: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Whether the process was asked to stop ([`INTERRUPT`]).
+pub fn interrupted() -> bool {
+    INTERRUPT.load(std::sync::atomic::Ordering::Relaxed)
+}

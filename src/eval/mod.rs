@@ -61,6 +61,21 @@ pub enum EvalError {
     /// The model could not predict.
     #[error(transparent)]
     Model(#[from] crate::model::ModelError),
+    /// A capture cannot be planned from.
+    #[error("{path}: {message}")]
+    Capture {
+        /// The capture's file.
+        path: std::path::PathBuf,
+        /// What is wrong and how to fix it.
+        message: String,
+    },
+    /// The run would take more than the budget allows.
+    #[error(transparent)]
+    Budget(#[from] plan::BudgetError),
+    /// The process was asked to stop ([`crate::files::interrupted`]); nothing
+    /// was written.
+    #[error("interrupted (SIGINT or SIGTERM): stopped before writing anything")]
+    Interrupted,
 }
 
 /// How to evaluate.
@@ -680,6 +695,9 @@ pub fn eval_predict(
     };
     let mut renderer = Some(create_renderer(opts.renderer, Lighting::default())?);
     for (k, meta) in metas.iter().enumerate() {
+        if crate::files::interrupted() {
+            return Err(EvalError::Interrupted);
+        }
         let m = Manipulation::from_array(meta.cut.unwrap_or(raw[k].map(f64::from)));
         let mut cuts = vec![m];
         cuts.extend(crate::manipulation::distractor_cuts(&m, &opts.shifts_m));

@@ -236,6 +236,461 @@ impl Default for PlanOptions {
     }
 }
 
+/// Most memory the candidates of one population (or one batch of
+/// restarts) may hold at once, bytes: the 2 GB a data-set shard may take
+/// while it is assembled (`dataset::config`), the engine's one memory budget.
+pub const MAX_PLAN_BYTES: f64 = 2e9;
+
+/// Most physics steps one `plan` or `eval-plan` may ask for, all its
+/// simulations together (counted by [`PlanOptions::budget`]). A scene run
+/// may take 2,000,000 steps ([`crate::scene::MAX_RUN_STEPS`], "well under an
+/// hour at 10–60 µs a step"); this is 5,000 such runs, about 28 hours of one
+/// core at the fastest 10 µs a step. A whole 2,000-sample test split of
+/// `scenes/cuts_64x128.ron` planned by the default sim-cem (410 simulations
+/// a plan, each counted at its upper bound of about 6,600 steps:
+/// [`steps_per_simulation`]) is 5.4e9; more than this is a mistake (a
+/// population in the millions), refused before anything runs.
+pub const MAX_PLAN_PHYSICS_STEPS: f64 = 1e10;
+
+/// Most forward passes of the model (one candidate's prediction, with its
+/// gradient for backprop) one `plan` or `eval-plan` may ask for. Measured at
+/// 64x128 with the compositing network (README, `cargo bench --bench
+/// plan`), 1,000 forward passes take about 24 s, so this is about 67 hours;
+/// a whole 2,000-sample test split at backprop's default 1,000 per plan is
+/// 2e6.
+pub const MAX_PLAN_FORWARD_PASSES: f64 = 1e7;
+
+/// What a run of plans may cost at most, counted before it starts
+/// ([`PlanOptions::budget`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct PlanBudget {
+    /// Simulations: sim-cem's candidates, and the goal and the execution of
+    /// every plan.
+    pub simulations: f64,
+    /// Physics steps of those simulations, an upper bound (each counted as
+    /// a whole replay of its sample, as `--replay-each` makes it).
+    pub physics_steps: f64,
+    /// Forward passes of the model.
+    pub forward_passes: f64,
+}
+
+impl PlanBudget {
+    /// Whether it fits [`MAX_PLAN_PHYSICS_STEPS`] and [`MAX_PLAN_FORWARD_PASSES`].
+    pub fn fits(&self) -> bool {
+        self.physics_steps <= MAX_PLAN_PHYSICS_STEPS && self.forward_passes <= MAX_PLAN_FORWARD_PASSES
+    }
+}
+
+impl PlanOptions {
+    /// The CEM settings the planner uses (sim-cem's or the model's).
+    pub fn cem_config(&self) -> &CemConfig {
+        if self.planner == PlannerKind::SimCem { &self.sim_cem } else { &self.cem }
+    }
+
+    /// Candidates one plan scores at most: CEM's first population and
+    /// `iterations - 1` more populations, times its restarts; backprop's
+    /// restarts times its iterations; none for random and truth-shift.
+    pub fn candidates_per_plan(&self) -> f64 {
+        match self.planner {
+            PlannerKind::Backprop => self.irprop.restarts as f64 * self.irprop.max_iterations as f64,
+            PlannerKind::Cem | PlannerKind::SimCem => {
+                let c = self.cem_config();
+                let first = c.first_population.unwrap_or(c.population) as f64;
+                let rest = c.population as f64 * c.iterations.saturating_sub(1) as f64;
+                (first + rest) * c.restarts as f64
+            }
+            PlannerKind::Random | PlannerKind::TruthShift(_) => 0.0,
+        }
+    }
+
+    /// The most candidates held at once: the largest population, or
+    /// backprop's batch of restarts.
+    pub fn largest_batch(&self) -> usize {
+        match self.planner {
+            PlannerKind::Backprop => self.irprop.restarts,
+            PlannerKind::Cem | PlannerKind::SimCem => {
+                let c = self.cem_config();
+                c.population.max(c.first_population.unwrap_or(0))
+            }
+            PlannerKind::Random | PlannerKind::TruthShift(_) => 1,
+        }
+    }
+
+    /// What `plans` plans (samples times `steps`) cost at most, each
+    /// simulation taking at most `steps_per_simulation` physics steps
+    /// ([`steps_per_simulation`]).
+    pub fn budget(&self, plans: f64, steps_per_simulation: f64) -> PlanBudget {
+        let candidates = self.candidates_per_plan() * plans;
+        // Every plan also simulates its goal and its execution.
+        let (simulated, forward) = match self.planner {
+            PlannerKind::SimCem => (candidates, 0.0),
+            PlannerKind::Backprop | PlannerKind::Cem => (0.0, candidates),
+            PlannerKind::Random | PlannerKind::TruthShift(_) => (0.0, 0.0),
+        };
+        let simulations = simulated + 2.0 * plans;
+        PlanBudget { simulations, physics_steps: simulations * steps_per_simulation, forward_passes: forward }
+    }
+}
+
+/// A setting of the planning that a budget names, so that the command line
+/// can name its flag.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PlanSetting {
+    /// CEM's population ([`CemConfig::population`]).
+    Population,
+    /// CEM's first population ([`CemConfig::first_population`]).
+    FirstPopulation,
+    /// CEM's iterations ([`CemConfig::iterations`]).
+    CemIterations,
+    /// CEM's independent searches ([`CemConfig::restarts`]).
+    CemRestarts,
+    /// Backprop's restarts ([`IrpropConfig::restarts`]).
+    Restarts,
+    /// Backprop's iterations ([`IrpropConfig::max_iterations`]).
+    Iterations,
+    /// The samples planned ([`PlanOptions::limit`]).
+    Samples,
+    /// Cuts per goal ([`PlanOptions::steps`]).
+    Steps,
+}
+
+impl PlanSetting {
+    /// Its value in `opts` (`samples` planned).
+    pub fn get(&self, opts: &PlanOptions, samples: usize) -> usize {
+        let c = opts.cem_config();
+        match self {
+            Self::Population => c.population,
+            Self::FirstPopulation => c.first_population.unwrap_or(c.population),
+            Self::CemIterations => c.iterations,
+            Self::CemRestarts => c.restarts,
+            Self::Restarts => opts.irprop.restarts,
+            Self::Iterations => opts.irprop.max_iterations,
+            Self::Samples => samples,
+            Self::Steps => opts.steps,
+        }
+    }
+
+    /// `opts` and `samples` with this setting at `v`.
+    fn set(&self, opts: &PlanOptions, samples: usize, v: usize) -> (PlanOptions, usize) {
+        let mut o = opts.clone();
+        let c = if o.planner == PlannerKind::SimCem { &mut o.sim_cem } else { &mut o.cem };
+        match self {
+            Self::Population => c.population = v,
+            Self::FirstPopulation => c.first_population = Some(v),
+            Self::CemIterations => c.iterations = v,
+            Self::CemRestarts => c.restarts = v,
+            Self::Restarts => o.irprop.restarts = v,
+            Self::Iterations => o.irprop.max_iterations = v,
+            Self::Samples => return (o, v),
+            Self::Steps => o.steps = v,
+        }
+        (o, samples)
+    }
+
+    /// Its name among the options.
+    pub fn field(&self) -> &'static str {
+        match self {
+            Self::Population => "population",
+            Self::FirstPopulation => "first_population",
+            Self::CemIterations => "iterations",
+            Self::CemRestarts => "restarts",
+            Self::Restarts => "irprop.restarts",
+            Self::Iterations => "irprop.max_iterations",
+            Self::Samples => "limit",
+            Self::Steps => "steps",
+        }
+    }
+}
+
+/// A run of plans over a budget ([`check_budget`]): what it would cost and
+/// the settings that would lower it, the one that counts most first.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BudgetError {
+    /// What it would cost, against which limit.
+    pub what: String,
+    /// What to lower, with its value, the largest factor first.
+    pub lower: Vec<(PlanSetting, usize)>,
+    /// The largest value of the first of `lower` that fits, the others as
+    /// they are (0: none does).
+    pub at_most: usize,
+}
+
+impl std::fmt::Display for BudgetError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.render(|s| s.field().to_string()))
+    }
+}
+
+impl std::error::Error for BudgetError {}
+
+impl BudgetError {
+    /// The message, each setting named by `name` (the command line names
+    /// its flags).
+    pub fn render(&self, name: impl Fn(PlanSetting) -> String) -> String {
+        let mut parts = Vec::new();
+        for (k, (setting, v)) in self.lower.iter().enumerate() {
+            if k == 0 && self.at_most > 0 {
+                parts.push(format!(
+                    "{} {v} (to at most {} with the others as they are)",
+                    name(*setting),
+                    self.at_most
+                ));
+            } else {
+                parts.push(format!("{} {v}", name(*setting)));
+            }
+        }
+        if parts.is_empty() {
+            self.what.clone()
+        } else {
+            format!("{}: lower {}", self.what, parts.join(", or "))
+        }
+    }
+}
+
+/// The largest value of `setting` (up to its value in `opts`) with which
+/// planning `samples` samples fits the budget ([`check_budget`]), the
+/// other settings as they are; 0 when none does.
+pub fn largest_fitting(
+    opts: &PlanOptions,
+    samples: usize,
+    steps_per_simulation: f64,
+    config: &NetworkConfig,
+    frame: [usize; 2],
+    setting: PlanSetting,
+) -> usize {
+    let fits = |v: usize| {
+        let (o, n) = setting.set(opts, samples, v);
+        check_budget_once(&o, n, steps_per_simulation, config, frame).is_ok()
+    };
+    let (mut lo, mut hi) = (0usize, setting.get(opts, samples));
+    if fits(hi) {
+        return hi;
+    }
+    // fits(lo) or lo == 0; !fits(hi).
+    while hi - lo > 1 {
+        let mid = lo + (hi - lo) / 2;
+        if fits(mid) { lo = mid } else { hi = mid }
+    }
+    lo
+}
+
+/// Checks that planning `samples` samples as `opts` says fits
+/// [`MAX_PLAN_PHYSICS_STEPS`] and [`MAX_PLAN_FORWARD_PASSES`] (each
+/// simulation taking at most `steps_per_simulation` physics steps), and
+/// that the largest population fits [`MAX_PLAN_BYTES`] ([`candidate_bytes`],
+/// the data rendered at `frame`).
+pub fn check_budget(
+    opts: &PlanOptions,
+    samples: usize,
+    steps_per_simulation: f64,
+    config: &NetworkConfig,
+    frame: [usize; 2],
+) -> Result<(), BudgetError> {
+    check_budget_once(opts, samples, steps_per_simulation, config, frame).map_err(|mut e| {
+        if let Some((setting, _)) = e.lower.first() {
+            e.at_most = largest_fitting(opts, samples, steps_per_simulation, config, frame, *setting);
+        }
+        e
+    })
+}
+
+/// [`check_budget`] without [`BudgetError::at_most`].
+fn check_budget_once(
+    opts: &PlanOptions,
+    samples: usize,
+    steps_per_simulation: f64,
+    config: &NetworkConfig,
+    frame: [usize; 2],
+) -> Result<(), BudgetError> {
+    let simulated = opts.planner == PlannerKind::SimCem;
+    let per = candidate_bytes(config, frame, simulated, opts.planner == PlannerKind::Backprop);
+    let batch = opts.largest_batch();
+    if batch as f64 * per > MAX_PLAN_BYTES {
+        let c = opts.cem_config();
+        let setting = match opts.planner {
+            PlannerKind::Backprop => PlanSetting::Restarts,
+            _ if c.first_population.is_some_and(|f| f > c.population) => PlanSetting::FirstPopulation,
+            _ => PlanSetting::Population,
+        };
+        let [h, w] = config.image_size();
+        return Err(BudgetError {
+            what: format!(
+                "{batch} candidates at once would hold {:.1} GB ({:.0} bytes each at {h}x{w}), over the limit of \
+                 {:.0} GB",
+                batch as f64 * per / 1e9,
+                per,
+                MAX_PLAN_BYTES / 1e9,
+            ),
+            lower: vec![(setting, batch)],
+            at_most: max_batch(per),
+        });
+    }
+    let plans = (samples * opts.steps) as f64;
+    let budget = opts.budget(plans, steps_per_simulation);
+    if budget.fits() {
+        return Ok(());
+    }
+    let mut lower: Vec<(PlanSetting, usize)> = match opts.planner {
+        PlannerKind::Backprop => {
+            vec![
+                (PlanSetting::Iterations, opts.irprop.max_iterations),
+                (PlanSetting::Restarts, opts.irprop.restarts),
+            ]
+        }
+        PlannerKind::Cem | PlannerKind::SimCem => {
+            let c = opts.cem_config();
+            let first = c.first_population.unwrap_or(c.population);
+            let rest = c.population.saturating_mul(c.iterations.saturating_sub(1));
+            let mut v = if c.first_population.is_some() && first >= rest {
+                vec![(PlanSetting::FirstPopulation, first)]
+            } else {
+                Vec::new()
+            };
+            let mut pair =
+                [(PlanSetting::Population, c.population), (PlanSetting::CemIterations, c.iterations)];
+            pair.sort_by_key(|(_, n)| std::cmp::Reverse(*n));
+            v.extend(pair);
+            if c.first_population.is_some() && first < rest {
+                v.push((PlanSetting::FirstPopulation, first));
+            }
+            v.push((PlanSetting::CemRestarts, c.restarts));
+            v
+        }
+        PlannerKind::Random | PlannerKind::TruthShift(_) => Vec::new(),
+    };
+    lower.push((PlanSetting::Samples, samples));
+    lower.push((PlanSetting::Steps, opts.steps));
+    lower.retain(|(_, n)| *n > 1);
+    let what = if budget.forward_passes > MAX_PLAN_FORWARD_PASSES {
+        format!(
+            "{plans} plan(s) of {} candidates each would take {:.3e} forward passes of the model, over the limit \
+             of {MAX_PLAN_FORWARD_PASSES:.0e}",
+            opts.candidates_per_plan(),
+            budget.forward_passes
+        )
+    } else {
+        format!(
+            "{plans} plan(s) would take {:.3e} simulations of up to {steps_per_simulation:.0} physics steps each, \
+             {:.3e} steps, over the limit of {MAX_PLAN_PHYSICS_STEPS:.0e}",
+            budget.simulations, budget.physics_steps
+        )
+    };
+    Err(BudgetError { what, lower, at_most: 0 })
+}
+
+/// The most candidates of `bytes` each that fit [`MAX_PLAN_BYTES`] at once.
+pub fn max_batch(bytes: f64) -> usize {
+    (MAX_PLAN_BYTES / bytes.max(1.0)).floor() as usize
+}
+
+/// The record a capture `path` (`<name>`, `<name>.png` or
+/// `<name>_depth.png`) has beside it: `<name>.json`.
+pub fn capture_record_path(path: &std::path::Path) -> std::path::PathBuf {
+    let text = path.to_string_lossy();
+    let stem = text.strip_suffix("_depth.png").or_else(|| text.strip_suffix(".png")).unwrap_or(&text);
+    std::path::PathBuf::from(format!("{stem}.json"))
+}
+
+/// Refuses a capture seen through another camera than the one the
+/// compositing network `config` was trained with (the same check as
+/// [`crate::train::check_model_data`], [`crate::model::PlaneGeometry::difference_from`]):
+/// its plane channels would put the cut elsewhere. The camera is read from
+/// the `<name>.json` a Capture step writes beside the images
+/// ([`capture_record_path`]). That record gives the camera in the world
+/// frame and not the board it looks at, so the board is taken to be the
+/// default kitchen's (every shipped scene and data set uses it). The
+/// paper's network carries no geometry and is not checked.
+pub fn check_capture_camera(config: &NetworkConfig, capture: &std::path::Path) -> Result<(), EvalError> {
+    let NetworkConfig::Compose(c) = config else {
+        return Ok(());
+    };
+    let Some(trained) = &c.geometry else {
+        return Ok(());
+    };
+    let record = capture_record_path(capture);
+    let bad = |message: String| EvalError::Capture { path: record.clone(), message };
+    let text = std::fs::read_to_string(&record).map_err(|e| {
+        bad(format!(
+            "cannot read the capture's record ({e}): a scene's Capture step writes it beside <name>.png, and the \
+             model's camera is checked against it"
+        ))
+    })?;
+    #[derive(serde::Deserialize)]
+    struct Record {
+        camera: crate::camera::CameraModel,
+    }
+    let camera = serde_json::from_str::<Record>(&text)
+        .map_err(|e| bad(format!("not a capture record with a camera: {e}")))?
+        .camera;
+    let kitchen = crate::scene::Kitchen::default();
+    let mut here =
+        crate::model::PlaneGeometry::new(&camera, &kitchen, &crate::manipulation::Ranges::default());
+    // A capture records no manipulation ranges: the model's are used.
+    here.ranges = trained.ranges;
+    match trained.difference_from(&here) {
+        None => Ok(()),
+        Some(what) => Err(bad(format!(
+            "the capture was seen through another camera than the model was trained with (the model's first: \
+             {what}): capture with the camera of the model's data set"
+        ))),
+    }
+}
+
+/// Physics steps one simulation of a sample of `cfg` may take, with
+/// `extra_cuts` more cuts than a sample holds (the plans before it of a
+/// goal of several cuts): a whole replay, the placement settle, then each
+/// earlier cut, the recorded one and the extra ones, each a stroke and a
+/// settle. An upper bound: a candidate branched from a copied world takes
+/// only its own stroke and settle.
+pub fn steps_per_simulation(cfg: &GenerateConfig, extra_cuts: usize) -> f64 {
+    let stroke = crate::scene::stroke_seconds(&cfg.world.knife, &cfg.world.manipulation_ranges);
+    let cuts = f64::from(cfg.earlier_cuts.1) + 1.0 + extra_cuts as f64;
+    ((cuts + 1.0) * cfg.settle_seconds + cuts * stroke) / cfg.world.physics.dt + cuts + 1.0
+}
+
+/// Memory each candidate of a population holds while it is scored, bytes,
+/// for the network `config` planning on data rendered at `frame` (rows,
+/// columns):
+/// - sim-cem (`simulated`): its rendered frame (RGB bytes and f32 depth, 7
+///   bytes a pixel) and its outcome as a state (4 f32 channels at the
+///   network's size, 16 bytes a pixel);
+/// - through the model: the network's activations for its row of the
+///   batch, three f32 maps a block (its input, convolution and
+///   activation) at each scale's channels and size, in the encoder and
+///   again in the decoder, kept for the backward pass, plus the input and
+///   output channels at full size; twice that with the gradient
+///   (`gradient`).
+pub fn candidate_bytes(config: &NetworkConfig, frame: [usize; 2], simulated: bool, gradient: bool) -> f64 {
+    let [h, w] = config.image_size();
+    let pixels = (h * w) as f64;
+    if simulated {
+        return 7.0 * (frame[0] * frame[1]) as f64 + 16.0 * pixels;
+    }
+    // Channels of each scale and its size relative to full resolution.
+    let scales: Vec<(f64, f64)> = match config {
+        NetworkConfig::Compose(c) => {
+            c.channels.iter().enumerate().map(|(s, ch)| (*ch as f64, 0.25f64.powi(s as i32))).collect()
+        }
+        NetworkConfig::Paper(e) => {
+            let mut area = 1.0;
+            e.channels
+                .iter()
+                .zip(&e.strides)
+                .map(|(ch, stride)| {
+                    area /= (*stride * *stride) as f64;
+                    (*ch as f64, area)
+                })
+                .collect()
+        }
+    };
+    let maps: f64 = scales.iter().map(|(ch, area)| 3.0 * 2.0 * ch * area).sum::<f64>();
+    // State, tiled manipulation, plane and coordinate channels in; state,
+    // mask and flow out.
+    let io = (crate::model::STATE_CHANNELS + MANIPULATION_DIM + 4 + 3 + 7) as f64;
+    let bytes = 4.0 * (maps + io) * pixels;
+    if gradient { 2.0 * bytes } else { bytes }
+}
+
 /// min / max / mean of a set of errors.
 #[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
 pub struct Stats {
@@ -441,15 +896,29 @@ impl SimLoss<'_> {
             // Every candidate replayed from scratch (the old way).
             let sequences: Vec<Vec<Manipulation>> =
                 cuts.iter().map(|m| prefix.iter().chain(std::iter::once(m)).copied().collect()).collect();
-            on_renderers(&sequences, renderers, |all, renderer| replayed.sequence(all, renderer))
-        } else {
-            // Each thread replays the initial state and the prefix once,
-            // then branches from a copy of it into its candidates.
-            on_renderers_batched(cuts, renderers, |mine, renderer| {
-                match replayed.branches(prefix, mine, renderer) {
-                    Ok(each) => each.into_iter().map(Ok).collect(),
-                    Err(e) => mine.iter().map(|_| Err(e.clone())).collect(),
+            on_renderers(&sequences, renderers, |all, renderer| {
+                if crate::files::interrupted() {
+                    return Err(INTERRUPTED.to_string());
                 }
+                replayed.sequence(all, renderer)
+            })
+        } else {
+            // Each thread replays the initial state and the prefix once
+            // every BRANCH_BATCH candidates, then branches from a copy of
+            // it into them; between batches it stops if asked to.
+            on_renderers_batched(cuts, renderers, |mine, renderer| {
+                let mut out = Vec::with_capacity(mine.len());
+                for batch in mine.chunks(BRANCH_BATCH) {
+                    if crate::files::interrupted() {
+                        out.extend(batch.iter().map(|_| Err(INTERRUPTED.to_string())));
+                        continue;
+                    }
+                    match replayed.branches(prefix, batch, renderer) {
+                        Ok(each) => out.extend(each.into_iter().map(Ok)),
+                        Err(e) => out.extend(batch.iter().map(|_| Err(e.clone()))),
+                    }
+                }
+                out
             })
         };
         slots
@@ -460,6 +929,9 @@ impl SimLoss<'_> {
 
     /// Each candidate's loss.
     pub fn losses(&mut self, c: &[Candidate]) -> Result<Vec<f32>, String> {
+        if crate::files::interrupted() {
+            return Err(INTERRUPTED.into());
+        }
         let ranges = self.cfg.world.manipulation_ranges;
         let cuts: Vec<Manipulation> = c.iter().map(|m| to_raw(&ranges, m)).collect();
         let outcomes = self.outcomes(&cuts)?;
@@ -549,6 +1021,16 @@ impl Replayed<'_> {
     }
 }
 
+/// Most candidates one thread branches from one replay of the initial
+/// state: at about 3 ms a candidate at 64x128 (10 ms at 16x32 on a loaded
+/// machine) a batch takes well under a second, so a plan stops within one
+/// when asked to; sim-cem's default populations (240 first, then 24, over
+/// 2 threads) replay once or twice a population, as before.
+const BRANCH_BATCH: usize = 64;
+
+/// Why a loss stopped when the process was asked to stop.
+const INTERRUPTED: &str = "interrupted";
+
 /// A simulator as a planning loss: each normalised candidate's loss, or why
 /// the simulation failed.
 pub type SimLossFn<'a> = dyn FnMut(&[Candidate]) -> Result<Vec<f32>, String> + 'a;
@@ -615,7 +1097,17 @@ pub fn plan_cut(
             fixed[i] = Some(fixed_at[i]);
         }
     }
-    let plan_err = |e: PlanError| EvalError::Config(e.to_string());
+    let plan_err = |e: PlanError| {
+        if crate::files::interrupted() { EvalError::Interrupted } else { EvalError::Config(e.to_string()) }
+    };
+    // A model's loss stops between batches when the process is asked to stop.
+    let stop = || {
+        if crate::files::interrupted() {
+            Err(PlanError::Config { field: "interrupted", message: INTERRUPTED.into() })
+        } else {
+            Ok(())
+        }
+    };
     let mut feasible = |c: &Candidate| match checker {
         Some(k) => k.feasible(&to_raw(&k.ranges, c)),
         None => true,
@@ -665,7 +1157,8 @@ pub fn plan_cut(
             // One row, repeated for the restarts still running.
             let prepared = model.prepare(s0).detach();
             let starts = planner::random_starts(opts.irprop.restarts, &fixed, seed);
-            let mut f = planner::model_gradient(model, &prepared, &s1, device);
+            let mut inner = planner::model_gradient(model, &prepared, &s1, device);
+            let mut f = |c: &[Candidate]| stop().and_then(|()| inner(c));
             planner::irprop_minus_feasible(&mut f, &mut feasible, starts, &fixed, &opts.irprop)
                 .map_err(plan_err)
         }
@@ -674,7 +1167,8 @@ pub fn plan_cut(
             let valid = model.valid();
             let prepared = valid.prepare(s0.inner());
             let goal = s1.inner();
-            let mut f = planner::model_loss(&valid, &prepared, &goal, &inner);
+            let mut loss = planner::model_loss(&valid, &prepared, &goal, &inner);
+            let mut f = |c: &[Candidate]| stop().and_then(|()| loss(c));
             planner::cem_feasible(&mut f, &mut feasible, &fixed, &opts.cem, seed).map_err(plan_err)
         }
     }
@@ -694,6 +1188,10 @@ pub fn eval_plan(
     device: &Device,
     on_sample: &mut dyn FnMut(usize, usize),
 ) -> Result<PlanEval, EvalError> {
+    if model.is_some() {
+        // A model plans only data seen through its camera, drawn with its ranges.
+        crate::train::check_model_data(config, data)?;
+    }
     let [h, w] = config.image_size();
     let depth = config.depth();
     let split = if opts.only_id.is_some() { None } else { Some(opts.split) };
@@ -707,6 +1205,9 @@ pub fn eval_plan(
     if opts.steps == 0 {
         return Err(EvalError::Config("steps must be at least 1".into()));
     }
+    let frame =
+        [gen_cfg.world.camera.resolution.height as usize, gen_cfg.world.camera.resolution.width as usize];
+    check_budget(opts, pairs.len(), steps_per_simulation(&gen_cfg, opts.steps - 1), config, frame)?;
     let mut renderer = Some(create_renderer(opts.renderer, Lighting::default())?);
     // Further threads' renderers: only sim-cem simulates candidates at once.
     let threads = if opts.planner == PlannerKind::SimCem { opts.jobs.max(1) } else { 1 };
@@ -721,6 +1222,9 @@ pub fn eval_plan(
     };
     let ranges = gen_cfg.world.manipulation_ranges;
     for (k, s) in samples.iter().enumerate() {
+        if crate::files::interrupted() {
+            return Err(EvalError::Interrupted);
+        }
         let truth = Manipulation::from_array(s.meta.cut.unwrap_or(s.manipulation.map(f64::from)));
         let seed = crate::dataset::splitmix(opts.seed ^ s.meta.id);
         let replay_err = |message| EvalError::Replay { id: s.meta.id, message };
@@ -750,6 +1254,9 @@ pub fn eval_plan(
             replay_each: opts.replay_each,
         };
         let goal = sim.sequence(&goal_cuts).map_err(replay_err);
+        if crate::files::interrupted() {
+            return Err(EvalError::Interrupted);
+        }
         let (goal, goal_volumes) = match goal {
             Ok(Some(g)) => g,
             Ok(None) => {
@@ -797,6 +1304,7 @@ pub fn eval_plan(
                     executable = false;
                     break;
                 }
+                Err(_) if crate::files::interrupted() => return Err(EvalError::Interrupted),
                 Err(e) => return Err(replay_err(e)),
             }
             sim.prefix = executed;

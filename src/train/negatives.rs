@@ -196,7 +196,14 @@ pub fn make_negatives(
         .map(|_| create_renderer(renderer, Lighting::default()).map(Some))
         .collect::<Result<Vec<_>, _>>()
         .map_err(|e| bad(out, format!("renderer: {e}")))?;
+    // Asked to stop (SIGINT, SIGTERM): the parts written so far are kept
+    // and a run with the same settings continues after them.
+    let stopped =
+        || bad(out, "interrupted: the finished parts are kept; the same command continues after them");
     for (p, chunk) in samples.chunks(PART_SIZE).enumerate() {
+        if crate::files::interrupted() {
+            return Err(stopped());
+        }
         let path = out.join(part_name(p));
         let ids: Vec<u64> = chunk.iter().map(|s| s.meta.id).collect();
         if path.exists() && read_part(&path, &info).is_ok_and(|(got, _, _)| got == ids) {
@@ -205,16 +212,23 @@ pub fn make_negatives(
             continue;
         }
         let outcomes = on_renderers(chunk, renderers.iter_mut().collect(), |s, r| {
+            if crate::files::interrupted() {
+                return Ok(None);
+            }
             let m = Manipulation::from_array(s.meta.cut.unwrap_or(s.manipulation.map(f64::from)));
-            resimulate(&gen_cfg, &s.meta, &distractor_cuts(&m, shifts_m), r)
+            resimulate(&gen_cfg, &s.meta, &distractor_cuts(&m, shifts_m), r).map(Some)
         });
+        if crate::files::interrupted() {
+            return Err(stopped());
+        }
         let mut states: Vec<f32> =
             Vec::with_capacity(chunk.len() * info.per_sample() * STATE_CHANNELS * h * w);
         let mut valid = Vec::with_capacity(chunk.len() * info.per_sample());
         for (s, o) in chunk.iter().zip(outcomes) {
             let o = o
                 .ok_or_else(|| bad(out, format!("sample {}: a simulation thread panicked", s.meta.id)))?
-                .map_err(|e| bad(out, format!("sample {}: {e}", s.meta.id)))?;
+                .map_err(|e| bad(out, format!("sample {}: {e}", s.meta.id)))?
+                .ok_or_else(stopped)?;
             for c in o {
                 let (state, ok) = match c {
                     Counterfactual::Outcome(f, _) => {
