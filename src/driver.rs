@@ -15,7 +15,7 @@ use crate::manipulation::Manipulation;
 use crate::model::NetworkConfig;
 use crate::render::{Frame, RenderError, RendererChoice};
 use crate::run::{PlanCutDriver, PlanCutReport, SceneRun};
-use crate::scene::{PlanCutSpec, Scene, SceneFile, ScenePlanner};
+use crate::scene::{PlanCutSpec, Scene, SceneError, SceneFile, ScenePlanner, Step};
 use crate::script::ScriptError;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -40,6 +40,40 @@ pub fn scene_run_with_renderer(
         .plugins(DatasetPlugin)
         .plan_cuts(ModelPlanCuts)
         .build())
+}
+
+/// Checks what validating a scene cannot (the scene module knows no
+/// model): every PlanCut's `model` folder exists, its checkpoint loads,
+/// and it was trained with the scene's camera and manipulation ranges. Run
+/// it before the scene, so that a missing or unusable model is bad input
+/// found before anything is simulated, not a failed step.
+pub fn check_scene(scene: &Scene) -> Result<(), SceneError> {
+    for (i, step) in scene.file.script.iter().enumerate() {
+        let Step::PlanCut(spec) = step else { continue };
+        let Some(rel) = &spec.model else { continue };
+        let dir = model_dir(scene, rel);
+        let invalid = |message: String| SceneError::Invalid {
+            path: scene.path.clone(),
+            field: format!("script[{i}].PlanCut.model"),
+            message,
+        };
+        if !dir.is_dir() {
+            return Err(invalid(format!(
+                "{rel:?}: no folder {} (relative to the scene file): give a trained model's folder",
+                dir.display()
+            )));
+        }
+        let device = burn::prelude::Device::flex();
+        let (_, config, _) = crate::train::load_model(&dir, &device)
+            .map_err(|e| invalid(format!("{rel:?}: the model in {} does not load: {e}", dir.display())))?;
+        check_model_matches(&config, &scene.file).map_err(invalid)?;
+    }
+    Ok(())
+}
+
+/// A PlanCut's model folder: `rel` relative to the scene file's folder.
+fn model_dir(scene: &Scene, rel: &str) -> PathBuf {
+    scene.path.parent().unwrap_or(std::path::Path::new(".")).join(rel)
 }
 
 /// The models' view of a frame for PlanCut: 64x128 (the shipped model's
@@ -173,7 +207,7 @@ fn plan(
     }
     let (model, config, device) = match &spec.model {
         Some(rel) => {
-            let dir = scene.path.parent().unwrap_or(std::path::Path::new(".")).join(rel);
+            let dir = model_dir(scene, rel);
             let device = burn::prelude::Device::flex().autodiff();
             let (m, c, _) = crate::train::load_model(&dir, &device)
                 .map_err(|e| format!("model {}: {e}", dir.display()))?;

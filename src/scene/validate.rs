@@ -496,21 +496,39 @@ fn validate_budget(f: &SceneFile) -> Result<(), Invalid> {
     let stroke = stroke_seconds(&f.world.knife, &f.world.manipulation_ranges);
     let mut total = 0.0f64;
     for (i, step) in f.script.iter().enumerate() {
-        let steps = step_budget(step, p.dt, stroke);
+        // A PlanCut's own cut and settle are made outside the script's
+        // update loop (so `step_budget` counts none), but they are physics
+        // steps of this run all the same. Each of its plan's candidates is
+        // simulated in a second world that replays this run up to its cut:
+        // at most 408 simulations (sim-cem's default budget, the most a
+        // PlanCut asks for) of at most MAX_RUN_STEPS each, 8.2e8 steps,
+        // inside the planner's budget (`eval::plan::MAX_PLAN_PHYSICS_STEPS`).
+        let steps = match step {
+            Step::PlanCut(plan) => ((stroke + plan.settle_seconds) / p.dt).ceil() + 1.0,
+            _ => step_budget(step, p.dt, stroke),
+        };
         total += steps;
         if total > MAX_RUN_STEPS as f64 {
             let what = match step {
                 Step::Settle(t) => {
                     format!("Settle({t}) is {steps:.3e} physics steps at physics.dt = {} s", p.dt)
                 }
+                Step::PlanCut(plan) => format!(
+                    "the PlanCut's cut and its settle_seconds = {} s may take {steps:.3e} physics steps at physics.dt = {} s",
+                    plan.settle_seconds, p.dt
+                ),
                 Step::Cut(_) => format!(
                     "a cut's stroke may take {stroke:.1} s of simulated time, {steps:.3e} physics steps at physics.dt = {} s",
                     p.dt
                 ),
                 _ => format!("this step brings the run to {total:.3e} physics steps"),
             };
+            let field = match step {
+                Step::PlanCut(_) => format!("script[{i}].PlanCut.settle_seconds"),
+                _ => format!("script[{i}]"),
+            };
             return Err(bad(
-                format!("script[{i}]"),
+                field,
                 format!(
                     "{what}; with the steps before it the run would take {total:.3e} steps, over the limit of {MAX_RUN_STEPS}: raise physics.dt or shorten the script"
                 ),
