@@ -368,10 +368,115 @@ struct RunArgs {
 const EXIT_BAD_INPUT: u8 = 2;
 const EXIT_SCRIPT: u8 = 3;
 const EXIT_PHYSICS: u8 = 4;
+/// Stopped by SIGINT or SIGTERM (128 + SIGINT, as shells report it).
+const EXIT_INTERRUPTED: u8 = 130;
+
+/// Most threads of a command (`--jobs`, `--threads`): each simulation job
+/// holds a world and a renderer, as `generate`'s do.
+const MAX_JOBS: usize = 1024;
+
+/// Most rows of a figure (`predict --n`, `eval-predict --figure-rows`), as
+/// `generate --preview`: one PNG, each row a few states wide.
+const MAX_FIGURE_ROWS: usize = 64;
+
+/// Most training steps (`train --steps`): at the fastest step measured
+/// (0.27 s, the compositing network on LibTorch, README) a month of
+/// training.
+const MAX_TRAIN_STEPS: u64 = 10_000_000;
+
+/// Longest wall-clock budget of `train --minutes`: a month, as
+/// [`MAX_TRAIN_STEPS`].
+const MAX_TRAIN_MINUTES: f64 = 43_200.0;
+
+/// Most samples a `--limit` can name: a data set's most
+/// ([`mandoline::dataset::MAX_SAMPLES`]).
+const MAX_LIMIT: usize = mandoline::dataset::MAX_SAMPLES as usize;
+
+/// `--flag value`, refused with its range `lo..=hi` (and why) unless within it.
+fn bounded<T: PartialOrd + std::fmt::Display + Copy>(
+    flag: &str,
+    v: T,
+    lo: T,
+    hi: T,
+    why: &str,
+) -> anyhow::Result<T> {
+    require(
+        v >= lo && v <= hi,
+        format!(
+            "{flag} {v}: give {lo} to {hi}{}",
+            if why.is_empty() { String::new() } else { format!(" ({why})") }
+        ),
+    )?;
+    Ok(v)
+}
+
+/// `--jobs`: the number of cores when not given, refused outside 1..=[`MAX_JOBS`].
+fn jobs_flag(jobs: Option<usize>) -> anyhow::Result<usize> {
+    let jobs = jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    require(jobs > 0, "--jobs 0: give at least 1")?;
+    bounded("--jobs", jobs, 1, MAX_JOBS, "each job holds a world and a renderer")
+}
+
+/// A `--limit`, refused outside 1..=[`MAX_LIMIT`].
+fn limit_flag(limit: Option<usize>) -> anyhow::Result<Option<usize>> {
+    if let Some(n) = limit {
+        require(n > 0, "--limit 0: give at least 1 sample")?;
+        bounded("--limit", n, 1, MAX_LIMIT, "a data set holds at most that many samples")?;
+    }
+    Ok(limit)
+}
+
+/// Refuses an output file that cannot be written, before any work: a
+/// folder, or a file in a folder that does not exist and cannot be made,
+/// or is not writable.
+fn check_output(flag: &str, path: &Path) -> anyhow::Result<()> {
+    use std::os::unix::ffi::OsStrExt;
+    let bad = |why: &str| BadInput(format!("{flag} {}: {why}", path.display()));
+    if path.is_dir() {
+        return Err(bad("is a folder; give a file name").into());
+    }
+    if path.file_name().is_none() {
+        return Err(bad("names no file; give a file name").into());
+    }
+    // The nearest folder that exists must let us write (write_atomic makes
+    // the missing ones).
+    let mut dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    while !dir.exists() {
+        match dir.parent() {
+            Some(p) if !p.as_os_str().is_empty() => dir = p,
+            _ => {
+                dir = Path::new(".");
+                break;
+            }
+        }
+    }
+    if !dir.is_dir() {
+        return Err(bad(&format!("{} is a file, not a folder", dir.display())).into());
+    }
+    let c = std::ffi::CString::new(dir.as_os_str().as_bytes()).map_err(|_| bad("contains a NUL byte"))?;
+    // SAFETY: `c` is a valid NUL-terminated path.
+    let writable = unsafe { libc::access(c.as_ptr(), libc::W_OK | libc::X_OK) } == 0;
+    if !writable {
+        return Err(bad(&format!("the folder {} is not writable", dir.display())).into());
+    }
+    Ok(())
+}
+
+/// Writes an output file atomically; a failure is bad input naming `flag`.
+fn write_output(flag: &str, path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
+    write_atomic(path, bytes).map_err(|e| BadInput(format!("{flag} {}: {e}", path.display())))?;
+    Ok(())
+}
 
 pub fn main() -> ExitCode {
     private_runtime_dir();
     let cli = Cli::parse();
+    if matches!(
+        cli.command,
+        Some(Command::Plan(_) | Command::EvalPlan(_) | Command::EvalPredict(_) | Command::Negatives(_))
+    ) {
+        stop_on_signals();
+    }
     let result = match cli.command {
         Some(Command::Generate(g)) => {
             lavapipe_threads_for(g.jobs);
@@ -424,10 +529,45 @@ pub fn main() -> ExitCode {
         }
     };
     match result {
+        Err(e) if mandoline::files::interrupted() => {
+            eprintln!("error: interrupted: {e:#}");
+            ExitCode::from(EXIT_INTERRUPTED)
+        }
         Ok(code) => code,
         Err(e) => {
             eprintln!("error: {e:#}");
             ExitCode::from(exit_code(&e))
+        }
+    }
+}
+
+/// The first SIGINT or SIGTERM sets [`mandoline::files::INTERRUPT`]: the
+/// long loops stop at their next check (within a second), write nothing
+/// half-made, and the command exits [`EXIT_INTERRUPTED`]. A second one
+/// ends the process at once.
+extern "C" fn on_signal(_: libc::c_int) {
+    use std::sync::atomic::Ordering;
+    if mandoline::files::INTERRUPT.swap(true, Ordering::SeqCst) {
+        // SAFETY: _exit is async-signal-safe.
+        unsafe { libc::_exit(i32::from(EXIT_INTERRUPTED)) };
+    }
+}
+
+/// Installs [`on_signal`] for SIGINT and SIGTERM.
+fn stop_on_signals() {
+    let handler: extern "C" fn(libc::c_int) = on_signal;
+    for signal in [libc::SIGINT, libc::SIGTERM] {
+        // SAFETY: the handler only touches an atomic and calls _exit, both
+        // async-signal-safe; sigaction is given a zeroed, then filled, struct.
+        let rc = unsafe {
+            let mut action: libc::sigaction = std::mem::zeroed();
+            action.sa_sigaction = handler as libc::sighandler_t;
+            action.sa_flags = libc::SA_RESTART;
+            libc::sigemptyset(&mut action.sa_mask);
+            libc::sigaction(signal, &action, std::ptr::null_mut())
+        };
+        if rc != 0 {
+            tracing::debug!("sigaction({signal}) failed: {}", std::io::Error::last_os_error());
         }
     }
 }
@@ -442,10 +582,11 @@ fn require(ok: bool, message: impl Into<String>) -> anyhow::Result<()> {
     if ok { Ok(()) } else { Err(BadInput(message.into()).into()) }
 }
 
-/// Writes `value` as pretty JSON to `path`, atomically, and says so.
+/// Writes `value` as pretty JSON to `path` (the `--json` flag),
+/// atomically, and says so.
 fn write_json(path: &Path, value: &impl serde::Serialize) -> anyhow::Result<()> {
     let json = serde_json::to_string_pretty(value)?;
-    write_atomic(path, json.as_bytes()).with_context(|| format!("writing {}", path.display()))?;
+    write_output("--json", path, json.as_bytes())?;
     println!("wrote {}", path.display());
     Ok(())
 }
@@ -477,7 +618,10 @@ fn exit_code(e: &anyhow::Error) -> u8 {
             })
             || cause.downcast_ref::<TrainError>().is_some_and(train_bad_input)
             || cause.downcast_ref::<mandoline::eval::EvalError>().is_some_and(|e| match e {
-                mandoline::eval::EvalError::Config(_) | mandoline::eval::EvalError::Empty(_) => true,
+                mandoline::eval::EvalError::Config(_)
+                | mandoline::eval::EvalError::Empty(_)
+                | mandoline::eval::EvalError::Capture { .. }
+                | mandoline::eval::EvalError::Budget(_) => true,
                 // Transparent: the training error is not in the chain itself.
                 mandoline::eval::EvalError::Train(t) => train_bad_input(t),
                 _ => false,
@@ -591,6 +735,8 @@ fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
         );
     };
     let scene = Scene::load(path)?;
+    // What validation cannot see: the PlanCut models load and fit the scene.
+    mandoline::driver::check_scene(&scene)?;
     let out = args.out.clone().unwrap_or_else(|| Path::new("out").join(&scene.file.name));
     let steps = scene.file.script.len();
     tracing::info!(scene = %path.display(), steps, out = %out.display(), "running");
@@ -667,9 +813,7 @@ fn generate(
     if let Some(s) = args.seed {
         text.push_str(&format!("\n// --seed {s}\n"));
     }
-    let jobs = args.jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    require(jobs > 0, "--jobs 0: give at least 1")?;
-    require(jobs <= 1024, format!("--jobs {jobs}: at most 1024 (each job holds a world and a renderer)"))?;
+    let jobs = jobs_flag(args.jobs)?;
     require(args.preview <= 64, format!("--preview {}: at most 64 samples in preview.png", args.preview))?;
     let opts = GenerateOptions {
         out_dir: args.out.clone(),
@@ -759,8 +903,8 @@ fn negatives(args: &NegativesArgs) -> anyhow::Result<ExitCode> {
         !args.shifts_cm.is_empty() && args.shifts_cm.iter().all(|d| d.is_finite() && *d > 0.0 && *d <= 50.0),
         format!("--shifts-cm {:?}: give shifts in (0, 50] centimetres, e.g. 1,2", args.shifts_cm),
     )?;
-    let jobs = args.jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    require(jobs > 0, "--jobs 0: give at least 1")?;
+    let jobs = jobs_flag(args.jobs)?;
+    let limit = limit_flag(args.limit)?;
     let (dh, dw) = (data.manifest.height as usize, data.manifest.width as usize);
     let size = match &args.size {
         None => [dh, dw],
@@ -775,13 +919,31 @@ fn negatives(args: &NegativesArgs) -> anyhow::Result<ExitCode> {
             )?
         }
     };
+    // A part of PART_SIZE samples is made in memory: for each of its 2 x
+    // shifts negatives the rendered frame (7 bytes a pixel at the data
+    // set's size) and the state (4 channels, f32 then f16: 24 bytes a pixel
+    // at --size); at most the 2 GB a data-set shard may take.
+    let per_shift =
+        (negatives::PART_SIZE * 2) as f64 * (24.0 * (size[0] * size[1]) as f64 + 7.0 * (dh * dw) as f64);
+    let most = ((2e9 / per_shift).floor() as usize).max(1);
+    bounded(
+        "--shifts-cm",
+        args.shifts_cm.len(),
+        1,
+        most,
+        &format!(
+            "shifts, each made with both signs: a part of {} samples at {}x{} must fit 2 GB",
+            negatives::PART_SIZE,
+            size[0],
+            size[1]
+        ),
+    )?;
     let shifts_m: Vec<f64> = args.shifts_cm.iter().map(|d| d / 100.0).collect();
-    let out =
-        args.out.clone().unwrap_or_else(|| negatives::default_dir(&data, args.split, args.limit, &shifts_m));
+    let out = args.out.clone().unwrap_or_else(|| negatives::default_dir(&data, args.split, limit, &shifts_m));
     let bar = count_bar(args.quiet, "parts")?;
     let spec = negatives::NegativesSpec {
         split: args.split,
-        limit: args.limit,
+        limit,
         shifts_m: shifts_m.clone(),
         size,
         depth: negatives_depth(&args.depth_m)?,
@@ -856,6 +1018,7 @@ fn with_threads<T: Send>(threads: Option<usize>, f: impl FnOnce() -> T + Send) -
         None => Ok(f()),
         Some(n) => {
             require(n > 0, "--threads 0: give at least 1")?;
+            bounded("--threads", n, 1, MAX_JOBS, "as --jobs")?;
             let pool = rayon::ThreadPoolBuilder::new().num_threads(n).build()?;
             Ok(pool.install(f))
         }
@@ -875,11 +1038,13 @@ fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     }
     if let Some(n) = args.steps {
         require(n > 0, "--steps 0: give at least 1")?;
+        bounded("--steps", n, 1, MAX_TRAIN_STEPS, "a month at the fastest step measured")?;
         cfg.max_steps = n;
         note(format!("--steps {n}"));
     }
     if let Some(m) = args.minutes {
         require(m > 0.0 && m.is_finite(), "--minutes must be a positive number")?;
+        bounded("--minutes", m, 0.0, MAX_TRAIN_MINUTES, "a month at most")?;
         cfg.max_minutes = Some(m);
     }
     if let Some(d) = args.device {
@@ -953,6 +1118,10 @@ fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
 fn predict(args: &PredictArgs) -> anyhow::Result<ExitCode> {
     let c = &args.common;
     require(args.n > 0, "--n 0: give at least 1 sample")?;
+    bounded("--n", args.n, 1, MAX_FIGURE_ROWS, "rows of one figure, as generate --preview")?;
+    if let Some(out) = &args.out {
+        check_output("--out", out)?;
+    }
     let device = c.device.device()?;
     let (model, config, info) = mandoline::train::load_model(&args.model, &device)?;
     let data = Dataset::open(c.data()?)?;
@@ -968,7 +1137,7 @@ fn predict(args: &PredictArgs) -> anyhow::Result<ExitCode> {
     let split = format!("{:?}", c.split).to_lowercase();
     let out = args.out.clone().unwrap_or_else(|| args.model.join(format!("predictions_{split}.png")));
     let png = mandoline::capture::encode_png(&fig)?;
-    write_atomic(&out, &png).with_context(|| format!("writing {}", out.display()))?;
+    write_output("--out", &out, &png)?;
     println!(
         "{} sample(s) of the {split} split, model at step {} : wrote {}",
         pairs.len(),
@@ -984,6 +1153,19 @@ fn predict(args: &PredictArgs) -> anyhow::Result<ExitCode> {
 
 fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
     use mandoline::eval::{Discrimination, Tally};
+    let limit = limit_flag(args.limit)?;
+    bounded(
+        "--figure-rows",
+        args.figure_rows,
+        1,
+        MAX_FIGURE_ROWS,
+        "rows of one figure, as generate --preview",
+    )?;
+    for (flag, path) in [("--json", &args.json), ("--figure", &args.figure)] {
+        if let Some(p) = path {
+            check_output(flag, p)?;
+        }
+    }
     let device = args.common.device.device()?;
     let data = Dataset::open(args.common.data()?)?;
     let loaded = match &args.model {
@@ -1010,7 +1192,7 @@ fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
     );
     let opts = mandoline::eval::EvalOptions {
         split: args.common.split,
-        limit: args.limit,
+        limit,
         renderer: args.renderer,
         baselines: args.baselines.clone(),
         blur_px: args.blur_px,
@@ -1148,7 +1330,7 @@ fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
         match &r.figure {
             Some((fig, ids)) => {
                 let png = mandoline::capture::encode_png(fig)?;
-                write_atomic(out, &png).with_context(|| format!("writing {}", out.display()))?;
+                write_output("--figure", out, &png)?;
                 println!("wrote {} (sample ids {ids:?})", out.display());
             }
             None => println!("no figure: no predictor lost on any judged sample"),
@@ -1158,6 +1340,14 @@ fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
         write_json(p, &r)?;
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// A planning error, with a budget's settings named by their flags.
+fn plan_error(e: mandoline::eval::EvalError) -> anyhow::Error {
+    match &e {
+        mandoline::eval::EvalError::Budget(b) => budget_input(b).into(),
+        _ => e.into(),
+    }
 }
 
 /// The model (if any), its config and the planning options of `a`.
@@ -1181,11 +1371,6 @@ fn planning(
             "--planner {} plans through a model: give --model (sim-cem and random need none)",
             a.planner.name()
         ),
-    )?;
-    require(a.restarts > 0 && a.restarts <= 1024, format!("--restarts {}: give 1 to 1024", a.restarts))?;
-    require(
-        a.iterations > 0 && a.iterations <= 100_000,
-        format!("--iterations {}: give 1 to 100000", a.iterations),
     )?;
     let mut fix_true = Vec::new();
     for name in &a.fix {
@@ -1225,14 +1410,121 @@ fn planning(
     cem.iterations = a.cem_iterations.unwrap_or(cem.iterations);
     cem.keep_elites |= a.keep_elites;
     cem.restarts = a.cem_restarts.unwrap_or(cem.restarts);
-    opts.jobs = a.jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).max(1);
+    opts.jobs = jobs_flag(a.jobs)?;
     opts.sim_loss = a.sim_loss;
-    cem.validate().map_err(|e| BadInput(e.to_string()))?;
+    // The data the plans simulate: its frames' size and a simulation's
+    // physics steps (captures: the model's size, no simulation).
+    let (frame, steps_per_simulation) = match data {
+        Some(d) => {
+            let gen_cfg = d.generate_config().map_err(|e| BadInput(e.to_string()))?;
+            let spp = mandoline::eval::plan::steps_per_simulation(&gen_cfg, 0);
+            ([d.manifest.height as usize, d.manifest.width as usize], spp)
+        }
+        None => (config.image_size(), 0.0),
+    };
+    check_plan_flags(a, &opts, &config, frame, steps_per_simulation)?;
+    opts.cem_config().validate().map_err(|e| BadInput(e.to_string()))?;
     Ok((loaded.map(|(m, _, _)| m), config, opts))
+}
+
+/// The flag of a planning setting a budget names.
+fn plan_flag(s: mandoline::eval::plan::PlanSetting) -> String {
+    use mandoline::eval::plan::PlanSetting as S;
+    match s {
+        S::Population => "--population",
+        S::FirstPopulation => "--first-population",
+        S::CemIterations => "--cem-iterations",
+        S::CemRestarts => "--cem-restarts",
+        S::Restarts => "--restarts",
+        S::Iterations => "--iterations",
+        S::Samples => "--limit",
+        S::Steps => "--steps",
+    }
+    .to_string()
+}
+
+/// A budget error with the flags named, as bad input.
+fn budget_input(e: &mandoline::eval::plan::BudgetError) -> BadInput {
+    BadInput(e.render(plan_flag))
+}
+
+/// Bounds on the planner's flags, each derived from a budget, and one
+/// plan's whole cost: the populations and backprop's batch of restarts
+/// must fit [`mandoline::eval::plan::MAX_PLAN_BYTES`] at once (memory per
+/// candidate: [`mandoline::eval::plan::candidate_bytes`]); the counts
+/// (iterations, restarts) are bounded by what one plan may cost
+/// ([`mandoline::eval::plan::MAX_PLAN_PHYSICS_STEPS`] for sim-cem's
+/// simulations, [`mandoline::eval::plan::MAX_PLAN_FORWARD_PASSES`] for the
+/// model's), the others as given.
+fn check_plan_flags(
+    a: &PlannerArgs,
+    opts: &mandoline::eval::PlanOptions,
+    config: &mandoline::model::NetworkConfig,
+    frame: [usize; 2],
+    steps_per_simulation: f64,
+) -> anyhow::Result<()> {
+    use mandoline::eval::PlannerKind;
+    use mandoline::eval::plan::{PlanSetting, candidate_bytes, largest_fitting, max_batch};
+    let [h, w] = config.image_size();
+    let sim = opts.planner == PlannerKind::SimCem;
+    let per = candidate_bytes(config, frame, sim, false);
+    let most = max_batch(per).max(1);
+    let memory = format!("each candidate holds {:.0} kB at {h}x{w}; 2 GB at once", per / 1e3);
+    let c = opts.cem_config();
+    bounded("--population", c.population, 1, most, &memory)?;
+    if let Some(first) = c.first_population {
+        bounded("--first-population", first, c.elites.max(1), most, &format!("at least --elites; {memory}"))?;
+    }
+    bounded("--elites", c.elites, 1, c.population, "at most --population")?;
+    let grad = candidate_bytes(config, frame, false, true);
+    bounded(
+        "--restarts",
+        opts.irprop.restarts,
+        1,
+        max_batch(grad).max(1),
+        &format!(
+            "one batch; each restart holds {:.0} kB at {h}x{w} with its gradient; 2 GB at once",
+            grad / 1e3
+        ),
+    )?;
+    require(a.iterations > 0, "--iterations 0: give at least 1")?;
+    require(c.iterations > 0, "--cem-iterations 0: give at least 1")?;
+    require(c.restarts > 0, "--cem-restarts 0: give at least 1")?;
+    // One plan's cost, each count at most what fits with the others as given.
+    let counts: &[(PlanSetting, &str)] = match opts.planner {
+        PlannerKind::Backprop => {
+            &[(PlanSetting::Iterations, "--iterations"), (PlanSetting::Restarts, "--restarts")]
+        }
+        PlannerKind::Cem | PlannerKind::SimCem => {
+            &[(PlanSetting::CemIterations, "--cem-iterations"), (PlanSetting::CemRestarts, "--cem-restarts")]
+        }
+        PlannerKind::Random | PlannerKind::TruthShift(_) => &[],
+    };
+    let limit = if sim {
+        format!(
+            "one plan's simulations of up to {steps_per_simulation:.0} physics steps each must fit {:.0e} steps",
+            mandoline::eval::plan::MAX_PLAN_PHYSICS_STEPS
+        )
+    } else {
+        format!("one plan's forward passes must fit {:.0e}", mandoline::eval::plan::MAX_PLAN_FORWARD_PASSES)
+    };
+    for (setting, flag) in counts {
+        let v = setting.get(opts, 1);
+        let most = largest_fitting(opts, 1, steps_per_simulation, config, frame, *setting);
+        if most < v {
+            bounded(flag, v, 1, most.max(1), &limit)?;
+        }
+    }
+    mandoline::eval::plan::check_budget(opts, 1, steps_per_simulation, config, frame)
+        .map_err(|e| budget_input(&e))?;
+    Ok(())
 }
 
 fn plan(args: &PlanArgs) -> anyhow::Result<ExitCode> {
     let a = &args.planner;
+    if let Some(out) = &args.out {
+        check_output("--out", out)?;
+    }
     let device = a.common.device.device()?.autodiff();
     if let (Some(initial), Some(goal)) = (&args.initial, &args.goal) {
         return plan_from_captures(args, initial, goal, &device);
@@ -1241,7 +1533,8 @@ fn plan(args: &PlanArgs) -> anyhow::Result<ExitCode> {
     let data = Dataset::open(a.common.data()?)?;
     let (model, config, mut opts) = planning(a, Some(&data), &device)?;
     opts.only_id = Some(id);
-    let r = mandoline::eval::eval_plan(model.as_ref(), &config, &data, &opts, &device, &mut |_, _| {})?;
+    let r = mandoline::eval::eval_plan(model.as_ref(), &config, &data, &opts, &device, &mut |_, _| {})
+        .map_err(plan_error)?;
     let s = &r.per_sample[0];
     let names = mandoline::manipulation::NAMES;
     println!(
@@ -1290,7 +1583,7 @@ fn plan(args: &PlanArgs) -> anyhow::Result<ExitCode> {
     let fig = mandoline::eval::state_row_figure(&states, &["initial", "goal", "predicted", "executed"], h, w);
     let out = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("plan_{}.png", s.id)));
     let png = mandoline::capture::encode_png(&fig)?;
-    write_atomic(&out, &png).with_context(|| format!("writing {}", out.display()))?;
+    write_output("--out", &out, &png)?;
     println!("wrote {}", out.display());
     Ok(ExitCode::SUCCESS)
 }
@@ -1331,6 +1624,11 @@ fn plan_from_captures(
             .map_err(|e| BadInput(format!("{}: {e}", p.display())).into())
     };
     let (s0, s1) = (read(initial)?, read(goal)?);
+    // A model plans only what its camera sees: each capture's record says
+    // which camera took it.
+    for capture in [initial, goal] {
+        mandoline::eval::plan::check_capture_camera(&config, capture).map_err(|e| BadInput(e.to_string()))?;
+    }
     let t = std::time::Instant::now();
     let problem = mandoline::eval::plan::PlanProblem {
         current: &s0,
@@ -1339,7 +1637,8 @@ fn plan_from_captures(
         checker: None,
         fixed_at: &[0.0; 8],
     };
-    let plan = mandoline::eval::plan::plan_cut(Some(&model), &problem, None, &opts, a.seed, device)?;
+    let plan = mandoline::eval::plan::plan_cut(Some(&model), &problem, None, &opts, a.seed, device)
+        .map_err(plan_error)?;
     let seconds = t.elapsed().as_secs_f64();
     let raw: Vec<f64> =
         plan.m.iter().zip(&ranges).map(|(v, [lo, hi])| f64::from(lo + (v + 1.0) * 0.5 * (hi - lo))).collect();
@@ -1363,7 +1662,7 @@ fn plan_from_captures(
     );
     let out = args.out.clone().unwrap_or_else(|| PathBuf::from("plan.png"));
     let png = mandoline::capture::encode_png(&fig)?;
-    write_atomic(&out, &png).with_context(|| format!("writing {}", out.display()))?;
+    write_output("--out", &out, &png)?;
     println!("wrote {}", out.display());
     Ok(ExitCode::SUCCESS)
 }
@@ -1373,18 +1672,22 @@ fn eval_plan(
     profile: Option<&mandoline::profile::PhaseProfile>,
 ) -> anyhow::Result<ExitCode> {
     let a = &args.planner;
+    if let Some(p) = &args.json {
+        check_output("--json", p)?;
+    }
+    let limit = limit_flag(args.limit)?;
+    require(args.steps > 0 && args.steps <= 8, format!("--steps {}: give 1 to 8 cuts per goal", args.steps))?;
     let device = a.common.device.device()?.autodiff();
     let data = Dataset::open(a.common.data()?)?;
     let (model, config, mut opts) = planning(a, Some(&data), &device)?;
-    opts.limit = args.limit;
-    require(args.steps > 0 && args.steps <= 8, format!("--steps {}: give 1 to 8 cuts per goal", args.steps))?;
+    opts.limit = limit;
     opts.steps = args.steps;
     let bar = count_bar(args.quiet, "plans")?;
-    let r =
-        mandoline::eval::eval_plan(model.as_ref(), &config, &data, &opts, &device, &mut |done, total| {
-            bar.set_length(total as u64);
-            bar.set_position(done as u64);
-        })?;
+    let r = mandoline::eval::eval_plan(model.as_ref(), &config, &data, &opts, &device, &mut |done, total| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    })
+    .map_err(plan_error)?;
     bar.finish_and_clear();
     let split = format!("{:?}", a.common.split).to_lowercase();
     let what = a.model.as_ref().map_or("no model".to_string(), |p| format!("model {}", p.display()));
