@@ -501,3 +501,159 @@ mod properties {
         }
     }
 }
+
+/// Issue 32: every numeric flag of the planning and evaluation commands is
+/// bounded, `--jobs 0` is refused everywhere, a plan's budget is checked
+/// before it starts, and an unwritable output is bad input, all before
+/// anything is simulated.
+#[test]
+fn planning_and_evaluation_flags_are_bounded_before_anything_runs() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let data = tiny_dataset(dir.path());
+    let run = |args: &[&str]| {
+        let started = std::time::Instant::now();
+        let out = mandoline().args(args).arg("--data").arg(&data).output().expect("runs");
+        assert!(started.elapsed().as_secs() < 20, "{args:?} took {:?}", started.elapsed());
+        out
+    };
+    let sim = ["--planner", "sim-cem", "--renderer", "cpu", "--split", "train"];
+    let with = |cmd: &str, extra: &[&str]| -> Vec<String> {
+        let mut v = vec![cmd.to_string()];
+        v.extend(sim.iter().chain(extra).map(|s| s.to_string()));
+        v
+    };
+    let cases: Vec<(Vec<String>, Vec<&str>)> = vec![
+        (with("plan", &["--id", "0", "--jobs", "0"]), vec!["--jobs 0"]),
+        (with("eval-plan", &["--jobs", "0"]), vec!["--jobs 0"]),
+        (with("plan", &["--id", "0", "--jobs", "100000"]), vec!["--jobs 100000", "1 to 1024"]),
+        (
+            with("eval-plan", &["--population", "4000000000"]),
+            vec!["--population 4000000000", "give 1 to", "2 GB"],
+        ),
+        (with("eval-plan", &["--elites", "0"]), vec!["--elites 0", "give 1 to 24"]),
+        (with("eval-plan", &["--elites", "30"]), vec!["--elites 30", "give 1 to 24"]),
+        (with("eval-plan", &["--first-population", "2"]), vec!["--first-population 2", "give 6 to"]),
+        (with("eval-plan", &["--cem-iterations", "0"]), vec!["--cem-iterations 0"]),
+        (with("eval-plan", &["--cem-restarts", "0"]), vec!["--cem-restarts 0"]),
+        (
+            with("eval-plan", &["--cem-iterations", "100000000"]),
+            vec!["--cem-iterations 100000000", "give 1 to", "physics steps"],
+        ),
+        (with("eval-plan", &["--limit", "0"]), vec!["--limit 0"]),
+        (with("eval-plan", &["--steps", "9"]), vec!["--steps 9", "1 to 8"]),
+        (
+            vec!["eval-plan".into(), "--planner".into(), "random".into(), "--restarts".into(), "0".into()],
+            vec!["--restarts 0", "give 1 to"],
+        ),
+        (
+            vec!["eval-plan".into(), "--planner".into(), "random".into(), "--iterations".into(), "0".into()],
+            vec!["--iterations 0"],
+        ),
+        (with("eval-plan", &["--json", "/"]), vec!["--json /", "is a folder"]),
+        (
+            vec!["eval-predict".into(), "--baseline".into(), "truth".into(), "--limit".into(), "0".into()],
+            vec!["--limit 0"],
+        ),
+        (
+            vec![
+                "eval-predict".into(),
+                "--baseline".into(),
+                "truth".into(),
+                "--figure-rows".into(),
+                "1000".into(),
+            ],
+            vec!["--figure-rows 1000", "1 to 64"],
+        ),
+        (
+            vec!["eval-predict".into(), "--baseline".into(), "truth".into(), "--figure".into(), "/".into()],
+            vec!["--figure /", "is a folder"],
+        ),
+        (vec!["negatives".into(), "--jobs".into(), "0".into()], vec!["--jobs 0"]),
+        (vec!["negatives".into(), "--limit".into(), "0".into()], vec!["--limit 0"]),
+        (
+            vec!["negatives".into(), "--shifts-cm".into(), vec!["1"; 300].join(",")],
+            vec!["--shifts-cm 300", "give 1 to 246"],
+        ),
+        (
+            vec!["predict".into(), "--model".into(), "no-model".into(), "--n".into(), "1000".into()],
+            vec!["--n 1000", "1 to 64"],
+        ),
+        (
+            vec!["predict".into(), "--model".into(), "no-model".into(), "--out".into(), "/".into()],
+            vec!["--out /"],
+        ),
+    ];
+    for (args, needles) in &cases {
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        assert_bad_input(&run(&args), needles);
+    }
+    // The whole run's budget: one plan of a million simulations fits, a
+    // goal of two such plans does not; the flag to lower is named.
+    let big =
+        ["--population", "500", "--first-population", "500", "--cem-iterations", "2000", "--limit", "1"];
+    assert_bad_input(
+        &run(&with("eval-plan", &[&big[..], &["--steps", "2"]].concat())
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>()),
+        &["steps, over the limit of 1e10", "lower --cem-iterations 2000 (to at most", "--steps 2"],
+    );
+    assert!(!dir.path().join("plan_0.png").exists(), "nothing was written");
+}
+
+/// Issue 32: SIGINT during `eval-plan` ends it within a second, with exit
+/// 130 and no JSON report, whole or half-written.
+#[test]
+fn an_interrupted_eval_plan_stops_at_once_and_writes_nothing() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let data = tiny_dataset(dir.path());
+    let out = dir.path().join("report");
+    std::fs::create_dir_all(&out).expect("mkdir");
+    let json = out.join("plans.json");
+    // A long search: many plans of a broad first population.
+    let mut child = mandoline()
+        .args([
+            "eval-plan",
+            "-q",
+            "--planner",
+            "sim-cem",
+            "--renderer",
+            "cpu",
+            "--split",
+            "train",
+            "--jobs",
+            "1",
+        ])
+        .args(["--first-population", "4000", "--data"])
+        .arg(&data)
+        .arg("--json")
+        .arg(&json)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("starts");
+    std::thread::sleep(std::time::Duration::from_millis(2500));
+    assert!(child.try_wait().expect("polls").is_none(), "eval-plan ended before it was interrupted");
+    // SAFETY: kill() with a child's pid and SIGINT has no memory effects.
+    let rc = unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGINT) };
+    assert_eq!(rc, 0, "kill");
+    let sent = std::time::Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().expect("polls") {
+            break s;
+        }
+        if sent.elapsed().as_secs() > 20 {
+            let _ = child.kill();
+            panic!("eval-plan did not stop within 20 s of SIGINT");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    };
+    let stopped_in = sent.elapsed();
+    let stderr = std::io::read_to_string(child.stderr.take().expect("stderr")).expect("reads");
+    assert_eq!(status.code(), Some(130), "{stderr}");
+    assert!(stderr.contains("interrupted") && !stderr.contains("panicked"), "{stderr}");
+    // A second on an idle machine; the 2-core CI machine is shared.
+    assert!(stopped_in.as_secs_f64() < 3.0, "stopped {stopped_in:?} after SIGINT");
+    let left: Vec<_> = std::fs::read_dir(&out).expect("ls").flatten().map(|e| e.path()).collect();
+    assert!(left.is_empty(), "an interrupted eval-plan left {left:?}");
+}

@@ -528,9 +528,12 @@ fn bad_training_input_is_named_and_exits_2() {
     // seen through another camera) than its own: refused, not mispredicted.
     let compose_run = tmp.path().join("compose_run");
     run(&config_of(&compose_run, 1, COMPOSE), true);
-    for cmd in ["eval-predict", "predict"] {
+    // plan and eval-plan make the same check (issue 32).
+    for cmd in ["eval-predict", "predict", "eval-plan", "plan"] {
         let o = Command::new(bin)
-            .args([cmd, "--model"])
+            .arg(cmd)
+            .args(if cmd == "plan" { &["--id", "0"][..] } else { &[][..] })
+            .arg("--model")
             .arg(&compose_run)
             .arg("--data")
             .arg(&lopsided)
@@ -671,6 +674,46 @@ fn planned_cuts_are_executed_and_scored() {
     assert!(p.status.success(), "{}", String::from_utf8_lossy(&p.stderr));
     assert!(stdout.contains("board coordinates") && stdout.contains("yaw"), "{stdout}");
     assert_eq!(image::open(&fig).expect("a PNG").width(), 4 * (256 + 6) + 6);
+    // Captures seen through another camera than the model's, or with no
+    // record of theirs, are refused (issue 32).
+    let far = tmp.path().join("far.ron");
+    std::fs::write(
+        &far,
+        r#"Scene(name: "far", camera: (resolution: (height: 16, width: 32), distance: 1.0),
+    ingredients: [(shape: Cucumber(length: 0.2, radius: 0.02), skin: (0.2, 0.4, 0.1), flesh: (0.8, 0.9, 0.6))],
+    script: [Settle(0.1), Capture("pre")])"#,
+    )
+    .expect("write");
+    let far_caps = tmp.path().join("far");
+    let made = Command::new(bin).arg(&far).arg("-q").arg("--out").arg(&far_caps).output().expect("runs");
+    assert!(made.status.success(), "{}", String::from_utf8_lossy(&made.stderr));
+    let bare = tmp.path().join("bare");
+    std::fs::create_dir_all(&bare).expect("mkdir");
+    for f in ["pre.png", "pre_depth.png"] {
+        std::fs::copy(caps.join(f), bare.join(f)).expect("copy");
+    }
+    for (initial, needles) in [
+        (far_caps.join("pre"), vec!["far/pre.json", "another camera"]),
+        (bare.join("pre.png"), vec!["bare/pre.json", "cannot read the capture's record"]),
+    ] {
+        let o = Command::new(bin)
+            .args(["plan", "--restarts", "2", "--iterations", "3", "--model"])
+            .arg(&out)
+            .arg("--initial")
+            .arg(&initial)
+            .arg("--goal")
+            .arg(caps.join("post.png"))
+            .arg("--out")
+            .arg(tmp.path().join("refused.png"))
+            .output()
+            .expect("runs");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{err}");
+        for n in needles {
+            assert!(err.contains(n), "{n} not in {err}");
+        }
+    }
+    assert!(!tmp.path().join("refused.png").exists());
     // Bad captures input: a planner that needs a world, a missing goal.
     for (extra, needle) in [(&["--planner", "sim-cem"][..], "needs a world"), (&[][..], "missing.png")] {
         let o = Command::new(bin)
