@@ -89,7 +89,7 @@ fn half_cylinder(mu: f32) -> Vec<(f64, f64)> {
         )
         .expect("a hull")
         .body;
-    let mut out = vec![(0.0, 400.0)];
+    let mut out = vec![(0.0, -400.0)];
     for k in 1..=(SECONDS / DT) as usize {
         physics.step();
         let up = physics.world.bodies[body].rotation() * Vec3::Z;
@@ -124,46 +124,51 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     if let Some(dir) = std::path::Path::new(&out).parent() {
         std::fs::create_dir_all(dir)?;
     }
-    let root = BitMapBackend::new(&out, (1200, 480)).into_drawing_area();
-    root.fill(&WHITE)?;
-    let (left, right) = root.split_horizontally(600);
-    let colour = |k: usize| Palette99::pick(k * 2 + 1).to_rgba();
-    let max_d = rounds.iter().flat_map(|r| r.iter().map(|p| p.1)).fold(10.0, f64::max) * 1.05;
-    let mut a = ChartBuilder::on(&left)
-        .caption("cucumber round on its edge, pushed at 0.2 m/s", ("sans-serif", 18))
-        .margin(10)
-        .x_label_area_size(36)
-        .y_label_area_size(56)
-        .build_cartesian_2d(0.0..SECONDS, 0.0..max_d)?;
-    a.configure_mesh().x_desc("time (s)").y_desc("distance rolled (mm)").draw()?;
-    for (k, r) in rounds.iter().enumerate() {
-        a.draw_series(LineSeries::new(r.iter().copied(), colour(k).stroke_width(2)))?
-            .label(format!("mu_r = {}", MU[k]))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], colour(k).stroke_width(2)));
+    let (w, h) = (1200u32, 480u32);
+    let mut buf = vec![0u8; (w * h * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let (left, right) = root.split_horizontally(600);
+        let colour = |k: usize| Palette99::pick(k * 2 + 1).to_rgba();
+        let max_d = rounds.iter().flat_map(|r| r.iter().map(|p| p.1)).fold(10.0, f64::max) * 1.05;
+        let mut a = ChartBuilder::on(&left)
+            .caption("cucumber round on its edge, pushed at 0.2 m/s", ("sans-serif", 18))
+            .margin(10)
+            .x_label_area_size(36)
+            .y_label_area_size(56)
+            .build_cartesian_2d(0.0..SECONDS, 0.0..max_d)?;
+        a.configure_mesh().x_desc("time (s)").y_desc("distance rolled (mm)").draw()?;
+        for (k, r) in rounds.iter().enumerate() {
+            a.draw_series(LineSeries::new(r.iter().copied(), colour(k).stroke_width(2)))?
+                .label(format!("mu_r = {}", MU[k]))
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], colour(k).stroke_width(2)));
+        }
+        a.configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .border_style(BLACK)
+            .background_style(WHITE.mix(0.85))
+            .draw()?;
+        let mut b = ChartBuilder::on(&right)
+            .caption("half cylinder tipped 0.4 rad and let go", ("sans-serif", 18))
+            .margin(10)
+            .x_label_area_size(36)
+            .y_label_area_size(56)
+            .build_cartesian_2d(0.0..SECONDS, -450.0..450.0)?;
+        b.configure_mesh().x_desc("time (s)").y_desc("tilt of the flat face (mrad)").draw()?;
+        for (k, h) in halves.iter().enumerate() {
+            b.draw_series(LineSeries::new(h.iter().copied(), colour(k).stroke_width(2)))?
+                .label(format!("mu_r = {}", MU[k]))
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], colour(k).stroke_width(2)));
+        }
+        b.configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .border_style(BLACK)
+            .background_style(WHITE.mix(0.85))
+            .draw()?;
+        root.present()?;
     }
-    a.configure_series_labels()
-        .position(SeriesLabelPosition::LowerRight)
-        .border_style(BLACK)
-        .background_style(WHITE.mix(0.85))
-        .draw()?;
-    let mut b = ChartBuilder::on(&right)
-        .caption("half cylinder tipped 0.4 rad and let go", ("sans-serif", 18))
-        .margin(10)
-        .x_label_area_size(36)
-        .y_label_area_size(56)
-        .build_cartesian_2d(0.0..SECONDS, -450.0..450.0)?;
-    b.configure_mesh().x_desc("time (s)").y_desc("tilt of the flat face (mrad)").draw()?;
-    for (k, h) in halves.iter().enumerate() {
-        b.draw_series(LineSeries::new(h.iter().copied(), colour(k).stroke_width(2)))?
-            .label(format!("mu_r = {}", MU[k]))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], colour(k).stroke_width(2)));
-    }
-    b.configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .border_style(BLACK)
-        .background_style(WHITE.mix(0.85))
-        .draw()?;
-    root.present()?;
+    image::RgbImage::from_raw(w, h, buf).ok_or("bad buffer")?.save(&out)?;
     println!("wrote {out}");
     Ok(())
 }

@@ -21,6 +21,12 @@
 //!   turn would raise gets a plain couple about its centre of mass instead),
 //!   and it is a static limit: a piece whose roll it can stop stays put, so
 //!   a piece can rest on a slope;
+//! - rolling resistance is, physically, the pressure shifted `mu_r * R`
+//!   ahead within the contact patch: where the hull already touches over a
+//!   wider support across the roll (lying on a face), its own contacts
+//!   resist more, and the pair is left to them; spin is resisted by
+//!   rapier's twist friction wherever a manifold has two or more points, so
+//!   only point contacts get spinning resistance here;
 //! - the step's position update is corrected by the same velocity change
 //!   over one step, as if the impulse had been applied inside the solve
 //!   before integration (otherwise a held piece would creep by one step's
@@ -66,6 +72,18 @@ struct PairContact {
     point: Vec3,
     /// Total normal impulse of the step, N s.
     impulse: f32,
+    /// The points that carried it, world frame.
+    points: Vec<Vec3>,
+}
+
+impl PairContact {
+    /// How wide the contact is across `direction` (a unit tangent), metres:
+    /// the spread of its points' positions along it.
+    fn width_along(&self, direction: Vec3) -> f32 {
+        let along = self.points.iter().map(|p| p.dot(direction));
+        let (lo, hi) = along.fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), x| (lo.min(x), hi.max(x)));
+        if hi >= lo { hi - lo } else { 0.0 }
+    }
 }
 
 /// Applies rolling and spinning resistance to every touching pair after a
@@ -128,6 +146,7 @@ fn pair_contacts(world: &PhysicsWorld, resistances: &Resistances, blade_user_dat
         let mut impulse = 0.0f32;
         let mut weighted_point = Vec3::ZERO;
         let mut weighted_normal = Vec3::ZERO;
+        let mut points = Vec::new();
         for manifold in pair.solver_manifolds() {
             let normal = manifold.data.normal;
             for point in &manifold.points {
@@ -136,13 +155,15 @@ fn pair_contacts(world: &PhysicsWorld, resistances: &Resistances, blade_user_dat
                     continue;
                 }
                 impulse += lambda;
-                weighted_point += lambda * pose1.transform_point(point.local_p1);
+                let at = pose1.transform_point(point.local_p1);
+                points.push(at);
+                weighted_point += lambda * at;
                 weighted_normal += lambda * normal;
             }
         }
         let normal = weighted_normal.normalize_or_zero();
         if impulse > 0.0 && normal != Vec3::ZERO {
-            out.push(PairContact { body1: b1, body2: b2, normal, point: weighted_point / impulse, impulse });
+            out.push(PairContact { body1: b1, body2: b2, normal, point: weighted_point / impulse, impulse, points });
         }
     }
     out
@@ -218,9 +239,23 @@ fn resist_pair(world: &mut PhysicsWorld, c: &PairContact, k: Resistance, dt: f32
     let roll = relative - spin;
     let mut at_limit = false;
     let mut deltas: Deltas = [(Vec3::ZERO, Vec3::ZERO); 2];
-    for (part, coefficient) in [(roll, k.rolling), (spin, k.spinning)] {
+    for (part, coefficient, is_roll) in [(roll, k.rolling, true), (spin, k.spinning, false)] {
         let limit = coefficient * radius * c.impulse;
         if !(limit > 0.0) || part.length_squared() == 0.0 {
+            continue;
+        }
+        // The model shifts the pressure by `mu_r * R` within the contact
+        // patch. Where the hull already touches over a wider support across
+        // the roll (a face, not an edge or a point), its own contacts
+        // resist more than that, and are left to do so. Spin is resisted
+        // by rapier's twist friction wherever a manifold has two or more
+        // points, so only point contacts get it here.
+        let geometric = if is_roll {
+            c.width_along(c.normal.cross(part.normalize_or_zero())) > 2.0 * coefficient * radius
+        } else {
+            c.points.len() > 1
+        };
+        if geometric {
             continue;
         }
         let state = |s: &BodyState, d: &(Vec3, Vec3)| (s.linvel + d.0, s.angvel + d.1);
