@@ -19,6 +19,7 @@ pub mod manipulation;
 pub mod mesh;
 pub mod model;
 pub mod physics;
+pub mod physics_face_hull;
 pub mod planner;
 pub mod plugin;
 pub mod profile;

@@ -60,6 +60,11 @@ impl Physics {
         // blade pushes was driven 10-20 mm into the board (issue 12). Every
         // contact is recomputed each step instead.
         world.integration_parameters.contact_recycling = false;
+        probe::with(|t| {
+            if let Some(f) = t.configure {
+                f(&mut world);
+            }
+        });
         Self { world, spec }
     }
 
@@ -98,13 +103,19 @@ impl Physics {
         pose: &Pose,
         velocity: &Velocity,
     ) -> Option<BodyHandle> {
-        let points: Vec<Vec3> = fragment.mesh.positions.iter().map(|p| p.as_vec3()).collect();
-        let collider = ColliderBuilder::convex_hull(&points)?
+        let mut points: Vec<Vec3> = fragment.mesh.positions.iter().map(|p| p.as_vec3()).collect();
+        if let Some(f) = probe::with(|t| t.hull_points) {
+            points = f(&points);
+        }
+        let mut collider = ColliderBuilder::convex_hull(&points)?
             .density(self.spec.density as f32)
             .friction(self.spec.friction as f32)
             .restitution(self.spec.restitution as f32)
             .user_data(fragment.id.0 as u128)
             .build();
+        if let Some(f) = probe::with(|t| t.collider) {
+            f(&mut collider);
+        }
         let mut body = RigidBodyBuilder::dynamic()
             .pose(Pose3::from_parts(pose.translation, pose.rotation))
             .linvel(velocity.linear)
@@ -114,6 +125,9 @@ impl Physics {
             .user_data(fragment.id.0 as u128)
             .build();
         body.activation_mut().time_until_sleep = self.spec.sleep_time as f32;
+        if let Some(f) = probe::with(|t| t.body) {
+            f(&mut body);
+        }
         let (body, collider) = self.world.insert(body, collider);
         Some(BodyHandle { body, collider })
     }
@@ -401,9 +415,61 @@ impl PhysicsHooks for BladePushesSideways {
 
 fn step_simulation(mut physics: ResMut<Physics>, mut clock: ResMut<SimClock>) {
     let _phase = crate::phase!("physics step");
-    physics.world.step_with_events(&BladePushesSideways, &());
+    if probe::with(|t| t.no_blade_hook) {
+        physics.world.step_with_events(&(), &());
+    } else {
+        physics.world.step_with_events(&BladePushesSideways, &());
+    }
     clock.steps += 1;
     clock.time = clock.steps as f64 * physics.spec.dt;
+    if let Some(f) = probe::with(|t| t.after_step) {
+        f(&mut physics.world, clock.steps);
+    }
+}
+
+/// Sink investigation only (examples/sink_probe.rs, branch sink-probe):
+/// per-thread hooks into world set-up, hull building and stepping, and a
+/// switch that turns the lift-out off. All `None`/`false` by default, so
+/// the engine behaves as without them.
+pub mod probe {
+    use rapier3d::prelude::*;
+    use std::cell::RefCell;
+
+    /// Maps a fragment's mesh vertices to the points its hull is built from.
+    pub type HullPoints = fn(&[Vec3]) -> Vec<Vec3>;
+
+    /// The hooks of this thread.
+    #[derive(Clone, Copy, Default)]
+    pub struct Tweaks {
+        /// Called on a new world after the engine's settings.
+        pub configure: Option<fn(&mut PhysicsWorld)>,
+        /// Maps a fragment's mesh vertices to the points its hull is built from.
+        pub hull_points: Option<HullPoints>,
+        /// Edits a fragment's collider before insertion.
+        pub collider: Option<fn(&mut Collider)>,
+        /// Edits a fragment's body before insertion.
+        pub body: Option<fn(&mut RigidBody)>,
+        /// Called after every step, before the lift-out, with the step count.
+        pub after_step: Option<fn(&mut PhysicsWorld, u64)>,
+        /// Skips `depenetrate_fragments`.
+        pub no_lift_out: bool,
+        /// Steps without the blade's solver hook.
+        pub no_blade_hook: bool,
+    }
+
+    thread_local! {
+        static TWEAKS: RefCell<Tweaks> = RefCell::new(Tweaks::default());
+    }
+
+    /// Sets this thread's hooks.
+    pub fn set(t: Tweaks) {
+        TWEAKS.with(|c| *c.borrow_mut() = t);
+    }
+
+    /// Reads this thread's hooks.
+    pub fn with<R>(f: impl FnOnce(&Tweaks) -> R) -> R {
+        TWEAKS.with(|c| f(&c.borrow()))
+    }
 }
 
 /// How far a piece may reach into the board after a step before it is
@@ -428,6 +494,9 @@ fn depenetrate_fragments(
     q: Query<(&Fragment, &BodyHandle)>,
 ) {
     let _phase = crate::phase!("depenetrate");
+    if probe::with(|t| t.no_lift_out) {
+        return;
+    }
     let k = scene.0.file.world.kitchen;
     let origin = k.board_origin();
     for (f, h) in &q {
