@@ -12,6 +12,7 @@ use bevy_ecs::prelude::*;
 use glam::{DVec3, Quat, Vec3};
 use rapier3d::prelude::*;
 
+pub mod face_hull;
 pub mod rolling;
 
 pub use rolling::{Resistance, RollingPass};
@@ -22,8 +23,14 @@ pub use rolling::{Resistance, RollingPass};
 ///
 /// - 1: rapier with angular damping 1 /s standing in for rolling friction;
 /// - 2: rolling and spinning resistance at contacts ([`rolling`]), angular
-///   damping 0 by default.
+///   damping 0 by default; hulls whose contact faces span the whole face
+///   ([`face_hull`]) and a 10 mm prediction distance (pieces sank into the
+///   board: `docs/experiments/sinking.md`).
 pub const PHYSICS_VERSION: u32 = 2;
+
+/// The prediction distance in rapier's length units (10 mm at the default
+/// 0.05 m length unit): contacts are made this far ahead.
+pub const PREDICTION_DISTANCE_LENGTH_UNITS: f32 = 0.2;
 
 /// Wraps rapier3d: adds [`Physics`], [`SimClock`], [`PhysicsHealth`]; creates
 /// bodies for new fragments, steps, and writes poses back.
@@ -77,13 +84,28 @@ impl Physics {
         // blade pushes was driven 10-20 mm into the board (issue 12). Every
         // contact is recomputed each step instead.
         world.integration_parameters.contact_recycling = false;
+        // parry makes contacts only within the prediction distance (0.02
+        // length units by default: 1 mm here), so a piece falling or
+        // turning faster than that per step (0.12 m/s at 120 Hz) got no
+        // contact in advance and landed inside the board
+        // (docs/experiments/sinking.md).
+        world.integration_parameters.normalized_prediction_distance = PREDICTION_DISTANCE_LENGTH_UNITS;
+        probe::with(|t| {
+            if let Some(f) = t.configure {
+                f(&mut world);
+            }
+        });
         Self { world, spec, resistances: Default::default(), last_rolling: RollingPass::default() }
     }
 
     /// One physics step: rapier's, with the blade's contact hook, then
     /// rolling and spinning resistance ([`rolling`]).
     pub fn step(&mut self) {
-        self.world.step_with_events(&BladePushesSideways, &());
+        if probe::with(|t| t.no_blade_hook) {
+            self.world.step_with_events(&(), &());
+        } else {
+            self.world.step_with_events(&BladePushesSideways, &());
+        }
         let dt = self.world.integration_parameters.dt;
         self.last_rolling =
             rolling::apply_rolling_resistance(&mut self.world, &self.resistances, BLADE_USER_DATA, dt);
@@ -127,13 +149,22 @@ impl Physics {
         velocity: &Velocity,
         resistance: Resistance,
     ) -> Option<BodyHandle> {
-        let points: Vec<Vec3> = fragment.mesh.positions.iter().map(|p| p.as_vec3()).collect();
-        let collider = ColliderBuilder::convex_hull(&points)?
+        let mut points: Vec<Vec3> = fragment.mesh.positions.iter().map(|p| p.as_vec3()).collect();
+        if let Some(f) = probe::with(|t| t.hull_points) {
+            points = f(&points);
+        }
+        // parry's own hull clips a face's first four vertices and trusts
+        // sliver faces whose planes cut the hull ([`face_hull`]).
+        let hull = face_hull::FaceHull::from_points(&points)?;
+        let mut collider = ColliderBuilder::new(SharedShape::new(hull))
             .density(self.spec.density as f32)
             .friction(self.spec.friction as f32)
             .restitution(self.spec.restitution as f32)
             .user_data(fragment.id.0 as u128)
             .build();
+        if let Some(f) = probe::with(|t| t.collider) {
+            f(&mut collider);
+        }
         let mut body = RigidBodyBuilder::dynamic()
             .pose(Pose3::from_parts(pose.translation, pose.rotation))
             .linvel(velocity.linear)
@@ -143,6 +174,9 @@ impl Physics {
             .user_data(fragment.id.0 as u128)
             .build();
         body.activation_mut().time_until_sleep = self.spec.sleep_time as f32;
+        if let Some(f) = probe::with(|t| t.body) {
+            f(&mut body);
+        }
         let (body, collider) = self.world.insert(body, collider);
         if resistance != Resistance::default() {
             self.resistances.insert(body, resistance);
@@ -451,6 +485,54 @@ fn step_simulation(mut physics: ResMut<Physics>, mut clock: ResMut<SimClock>) {
     physics.step();
     clock.steps += 1;
     clock.time = clock.steps as f64 * physics.spec.dt;
+    if let Some(f) = probe::with(|t| t.after_step) {
+        f(&mut physics.world, clock.steps);
+    }
+}
+
+/// Sink investigation only (examples/sink_probe.rs, branch sink-probe):
+/// per-thread hooks into world set-up, hull building and stepping, and a
+/// switch that turns the lift-out off. All `None`/`false` by default, so
+/// the engine behaves as without them.
+pub mod probe {
+    use rapier3d::prelude::*;
+    use std::cell::RefCell;
+
+    /// Maps a fragment's mesh vertices to the points its hull is built from.
+    pub type HullPoints = fn(&[Vec3]) -> Vec<Vec3>;
+
+    /// The hooks of this thread.
+    #[derive(Clone, Copy, Default)]
+    pub struct Tweaks {
+        /// Called on a new world after the engine's settings.
+        pub configure: Option<fn(&mut PhysicsWorld)>,
+        /// Maps a fragment's mesh vertices to the points its hull is built from.
+        pub hull_points: Option<HullPoints>,
+        /// Edits a fragment's collider before insertion.
+        pub collider: Option<fn(&mut Collider)>,
+        /// Edits a fragment's body before insertion.
+        pub body: Option<fn(&mut RigidBody)>,
+        /// Called after every step, before the lift-out, with the step count.
+        pub after_step: Option<fn(&mut PhysicsWorld, u64)>,
+        /// Skips `depenetrate_fragments`.
+        pub no_lift_out: bool,
+        /// Steps without the blade's solver hook.
+        pub no_blade_hook: bool,
+    }
+
+    thread_local! {
+        static TWEAKS: RefCell<Tweaks> = RefCell::new(Tweaks::default());
+    }
+
+    /// Sets this thread's hooks.
+    pub fn set(t: Tweaks) {
+        TWEAKS.with(|c| *c.borrow_mut() = t);
+    }
+
+    /// Reads this thread's hooks.
+    pub fn with<R>(f: impl FnOnce(&Tweaks) -> R) -> R {
+        TWEAKS.with(|c| f(&c.borrow()))
+    }
 }
 
 /// How far a piece may reach into the board after a step before it is
@@ -475,6 +557,9 @@ fn depenetrate_fragments(
     q: Query<(&Fragment, &BodyHandle)>,
 ) {
     let _phase = crate::phase!("depenetrate");
+    if probe::with(|t| t.no_lift_out) {
+        return;
+    }
     let k = scene.0.file.world.kitchen;
     let origin = k.board_origin();
     for (f, h) in &q {

@@ -163,7 +163,14 @@ fn pair_contacts(world: &PhysicsWorld, resistances: &Resistances, blade_user_dat
         }
         let normal = weighted_normal.normalize_or_zero();
         if impulse > 0.0 && normal != Vec3::ZERO {
-            out.push(PairContact { body1: b1, body2: b2, normal, point: weighted_point / impulse, impulse, points });
+            out.push(PairContact {
+                body1: b1,
+                body2: b2,
+                normal,
+                point: weighted_point / impulse,
+                impulse,
+                points,
+            });
         }
     }
     out
