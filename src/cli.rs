@@ -242,12 +242,17 @@ struct EvalArgs {
     /// Evaluate only the first N samples of the split.
     #[arg(long)]
     limit: Option<usize>,
-    /// Also judge against expected outcomes: the truth and every distractor
-    /// replaced by the mean outcome of its cut moved by N shifts over
-    /// [-MM, +MM] millimetres along its normal (MM or MM:N, N even, default
-    /// 4). The settle after a cut is chaotic; this judges placement.
-    #[arg(long, value_name = "MM[:N]")]
-    expected: Option<mandoline::eval::Spread>,
+    /// The headline judgement, against expected outcomes: the truth and
+    /// every distractor replaced by the mean outcome of its cut moved by N
+    /// shifts over [-MM, +MM] millimetres along its normal (MM or MM:N, N
+    /// even, 4 when not given). The settle after a cut is chaotic: one
+    /// settle is one draw of it, and the mean is what a predictor can know.
+    #[arg(long, value_name = "MM[:N]", default_value = "1:8")]
+    expected: mandoline::eval::Spread,
+    /// Judge only against the one stored settle (no expected outcomes:
+    /// 9x fewer simulations).
+    #[arg(long)]
+    no_expected: bool,
     /// Write a figure (PNG) of samples where the model or a baseline lost:
     /// initial | truth | model | each baseline | the ±1 cm distractors.
     #[arg(long)]
@@ -1196,7 +1201,7 @@ fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
         renderer: args.renderer,
         baselines: args.baselines.clone(),
         blur_px: args.blur_px,
-        expected: args.expected,
+        expected: (!args.no_expected).then_some(args.expected),
         figure_rows: if args.figure.is_some() { args.figure_rows } else { 0 },
         mirror_average: args.mirror_average,
         ..Default::default()
@@ -1228,7 +1233,22 @@ fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
     }
     let pct = |t: &Tally| format!("{:.1} % ({}/{})", 100.0 * t.accuracy(), t.correct, t.judged);
     if loaded.is_some() {
-        println!("cut-discrimination accuracy @1cm: {}", pct(&r.cut_discrimination_1cm));
+        if let Some(spread) = r.expected_spread {
+            println!(
+                "cut discrimination against expected outcomes @1cm (spread {} mm): {}",
+                spread.name(),
+                pct(&r.cut_discrimination_expected_1cm)
+            );
+            println!(
+                "  single cuts: {}, sequential cuts: {}",
+                pct(&r.expected.single_cuts),
+                pct(&r.expected.sequential_cuts)
+            );
+        }
+        println!(
+            "cut-discrimination accuracy @1cm against the one stored settle: {}",
+            pct(&r.cut_discrimination_1cm)
+        );
         println!("  single cuts: {}", pct(&r.single_cuts));
         println!("  sequential cuts: {}", pct(&r.sequential_cuts));
         for (shift, t) in &r.by_shift {
@@ -1295,6 +1315,16 @@ fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
             "expected outcomes: {} samples not judged (no spread of the true cut or of any distractor could be made)",
             r.expected_not_judged
         );
+    }
+    for b in &r.baselines {
+        if let Some(f) = b.settle_sensitivity {
+            println!(
+                "settle sensitivity ({}): median MSE to the truth {:.2} % of the initial state's, over {} samples",
+                b.name,
+                100.0 * f,
+                b.settle_fractions.len()
+            );
+        }
     }
     for b in r.baselines.iter().filter(|b| b.not_judged > 0) {
         println!(

@@ -67,6 +67,25 @@ fn same_config_and_seed_give_the_same_bytes_whatever_the_jobs() {
 }
 
 #[test]
+fn the_manifest_records_the_physics_version_and_older_data_is_warned_about() {
+    let dir = tempfile::tempdir().expect("tmp");
+    make(dir.path(), 1, ShardSelection::default());
+    let data = Dataset::open(dir.path()).expect("opens");
+    assert_eq!(data.manifest.physics_version, mandoline::physics::PHYSICS_VERSION);
+    assert_eq!(data.physics_warning(), None);
+    // A manifest written before the field existed reads as version 1.
+    let path = dir.path().join("manifest.json");
+    let text = std::fs::read_to_string(&path).expect("manifest");
+    let old = text.replace(&format!("\"physics_version\": {},\n", mandoline::physics::PHYSICS_VERSION), "");
+    assert_ne!(old, text, "the manifest names its physics version");
+    std::fs::write(&path, old).expect("write");
+    let data = Dataset::open(dir.path()).expect("an old data set still opens");
+    assert_eq!(data.manifest.physics_version, 0);
+    let warning = data.physics_warning().expect("a warning");
+    assert!(warning.contains("physics version 1") && warning.contains("generate"), "{warning}");
+}
+
+#[test]
 fn shard_jobs_merge_into_the_single_run_data_set() {
     let (whole, part0, part1) = (
         tempfile::tempdir().expect("tmp"),

@@ -182,6 +182,7 @@ fn build(fixture: &Fixture, hull: Hull) -> (PhysicsWorld, ColliderHandle) {
 /// Prints the piece's depth and its contacts with the board at every step
 /// (`SINK_TRACE=<fixture file> cargo test --release --test sink_fixture trace -- --nocapture`).
 #[test]
+#[ignore = "a diagnostic that prints (set SINK_TRACE and pass --ignored), not a check"]
 fn trace() {
     let Ok(name) = std::env::var("SINK_TRACE") else { return };
     let f = load(&name);
@@ -330,6 +331,7 @@ fn bad_faces(poly: &rapier3d::parry::shape::ConvexPolyhedron, tol: f32) -> Vec<(
 }
 
 #[test]
+#[ignore = "a diagnostic that prints (set SINK_SURVEY and pass --ignored), not a check"]
 fn survey() {
     if std::env::var("SINK_SURVEY").is_err() {
         return;
@@ -352,6 +354,7 @@ fn survey() {
 }
 
 #[test]
+#[ignore = "a diagnostic that prints (set SINK_FACES and pass --ignored), not a check"]
 fn list_bad_faces() {
     let Ok(name) = std::env::var("SINK_FACES") else { return };
     let f = load(&name);

@@ -285,9 +285,18 @@ fn the_commands_write_a_figure_and_report_the_metrics() {
         .expect("runs");
     let stdout = String::from_utf8_lossy(&e.stdout);
     assert!(e.status.success(), "{}", String::from_utf8_lossy(&e.stderr));
-    for key in ["loss_s", "loss_c", "loss_r", "cut-discrimination accuracy @1cm"] {
+    for key in [
+        "loss_s",
+        "loss_c",
+        "loss_r",
+        "cut discrimination against expected outcomes @1cm (spread 1:8 mm)",
+        "cut-discrimination accuracy @1cm against the one stored settle",
+    ] {
         assert!(stdout.contains(key), "{key} missing from:\n{stdout}");
     }
+    // The headline comes first.
+    let headline = stdout.find("against expected outcomes").expect("the headline");
+    assert!(headline < stdout.find("against the one stored settle").expect("one settle"), "{stdout}");
     // Simulated baselines, the judgement against expected outcomes and the
     // figure of lost samples (copying the initial state always loses here).
     let lost = tmp.path().join("lost.png");
@@ -304,6 +313,7 @@ fn the_commands_write_a_figure_and_report_the_metrics() {
     let stdout = String::from_utf8_lossy(&e.stdout);
     assert!(e.status.success(), "{}", String::from_utf8_lossy(&e.stderr));
     assert!(stdout.contains("expected, spread 1:2 mm") && stdout.contains("truth-shift:1"), "{stdout}");
+    assert!(stdout.contains("settle sensitivity (truth-shift:1): median MSE to the truth"), "{stdout}");
     let img = image::open(&lost).expect("a PNG");
     // initial | truth | model | copy-initial | truth-shift:1 | +1 cm | -1 cm; a row per lost sample.
     assert_eq!(img.width(), 7 * (256 + 6) + 6);
@@ -311,7 +321,7 @@ fn the_commands_write_a_figure_and_report_the_metrics() {
     // Baselines alone need no model; a bad one is refused with exit 2.
     let b = Command::new(bin)
         .args(["eval-predict", "-q", "--split", "train", "--limit", "2", "--renderer", "cpu"])
-        .args(["--baseline", "truth", "--baseline", "truth-blur:1", "--data"])
+        .args(["--baseline", "truth", "--baseline", "truth-blur:1", "--no-expected", "--data"])
         .arg(data())
         .output()
         .expect("runs");
