@@ -1,5 +1,5 @@
 //! Data-generation throughput: the whole `generate` (worlds, cuts, renders,
-//! shard writing) of 192 samples of `scenes/cuts_128x256.ron`, the default
+//! shard writing) of 192 samples of `configs/generate/cuts_128x256.ron`, the default
 //! config, at 128x256 and 64x128, with its 0-2 earlier cuts made as
 //! episodes, the same with every sample its own world (`episodes: false`,
 //! `_independent`), and with single cuts (`earlier_cuts: (0, 0)`), on 1
@@ -20,8 +20,9 @@ use mandoline::render::RendererChoice;
 const SAMPLES: u64 = 192;
 
 fn dataset_bench(c: &mut Criterion) {
-    let base = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/cuts_128x256.ron"))
-        .expect("config");
+    let base =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/generate/cuts_128x256.ron"))
+            .expect("config");
     // As `mandoline generate` does: no transparent huge pages (each fresh
     // 2 MiB page would be zeroed whole).
     // SAFETY: prctl(PR_SET_THP_DISABLE) takes integers and changes only

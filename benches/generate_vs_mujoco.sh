@@ -2,7 +2,7 @@
 # Generation speed side by side with the usual MuJoCo recipe
 # (benches/peer_mujoco.py), in interleaved rounds on this machine, so that
 # both see the same load. Prints one line per run and a table of medians.
-# `default` is scenes/cuts_128x256.ron (0-2 earlier cuts, as episodes),
+# `default` is configs/generate/cuts_128x256.ron (0-2 earlier cuts, as episodes),
 # `independent` the same with every sample its own world (episodes: false),
 # `single-cuts` the same with no earlier cuts.
 #
@@ -26,7 +26,7 @@ config() { # resolution earlier-cuts episodes(true|false) -> config path
     local f="$tmp/cuts_$1_${2/, /-}_$3.ron" h="${1%x*}" w="${1#*x}"
     sed -e "s/resolution: (height: 128, width: 256)/resolution: (height: $h, width: $w)/" \
         -e "s/earlier_cuts: ([0-9]*, [0-9]*)/earlier_cuts: ($2)/" \
-        -e "s/episodes: [a-z]*/episodes: $3/" scenes/cuts_128x256.ron >"$f"
+        -e "s/episodes: [a-z]*/episodes: $3/" configs/generate/cuts_128x256.ron >"$f"
     grep -q "earlier_cuts: ($2)" "$f" && grep -q "episodes: $3" "$f"
     echo "$f"
 }

@@ -76,8 +76,9 @@ fn plans(c: &mut Criterion) {
 }
 
 fn sim_cem(c: &mut Criterion) {
-    let base = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/cuts_64x128.ron"))
-        .expect("config");
+    let base =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/generate/cuts_64x128.ron"))
+            .expect("config");
     let text = base.replace("samples: 2048", "samples: 24");
     let cfg = GenerateConfig::parse(&text, "bench.ron").expect("valid");
     let dir = tempfile::tempdir().expect("tmp");

@@ -4,9 +4,9 @@
 //! Needs the probe hooks of `mandoline::physics::probe` (branch sink-probe).
 //!
 //!   # a batch: samples FROM..FROM+COUNT of the config, JOBS threads
-//!   cargo run --release --example sink_probe -- batch scenes/cuts_64x128.ron FROM COUNT JOBS
+//!   cargo run --release --example sink_probe -- batch configs/generate/cuts_64x128.ron FROM COUNT JOBS
 //!   # catch the first sink of sample ID and dump it BEFORE steps earlier
-//!   cargo run --release --example sink_probe -- catch scenes/cuts_64x128.ron ID BEFORE OUT.json
+//!   cargo run --release --example sink_probe -- catch configs/generate/cuts_64x128.ron ID BEFORE OUT.json
 //!
 //! Variants come from environment variables (see `Variant::from_env`):
 //!   SINK_IP="key=value,..."   IntegrationParameters (see `configure`)
@@ -694,7 +694,7 @@ fn run_sample(cfg: &GenerateConfig, id: u64, renderer: &mut Option<Box<dyn Rende
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let mode = args.get(1).map(String::as_str).unwrap_or("batch");
-    let config = args.get(2).map(String::as_str).unwrap_or("scenes/cuts_64x128.ron");
+    let config = args.get(2).map(String::as_str).unwrap_or("configs/generate/cuts_64x128.ron");
     let (mut cfg, _) = GenerateConfig::load(config).expect("config");
     // SINK_SPEC="dt=...,solver_iterations=...,angular_damping=...": the config's physics.
     for (k, v) in std::env::var("SINK_SPEC").map(|s| parse_kv(&s)).unwrap_or_default() {

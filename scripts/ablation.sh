@@ -29,7 +29,7 @@ if [ -z "${MANDOLINE_BIN:-}" ]; then
   cargo build --release --quiet
 fi
 BIN=${MANDOLINE_BIN:-${CARGO_TARGET_DIR:-target}/release/mandoline}
-BASE=scenes/train_compose_64x128.ron
+BASE=configs/train/train_compose_64x128.ron
 
 # name | seconds a step on 2 cores | sed edits of the base config
 ROWS=(

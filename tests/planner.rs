@@ -157,8 +157,9 @@ fn only_feasible_candidates_become_plans() {
 /// A small data set at 64x128 (the shipped resolution), made here.
 fn generated(samples: u64) -> (tempfile::TempDir, mandoline::dataset::Dataset) {
     use mandoline::dataset::{Dataset, GenerateConfig, GenerateOptions, ShardSelection, generate};
-    let base = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/cuts_64x128.ron"))
-        .expect("config");
+    let base =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/generate/cuts_64x128.ron"))
+            .expect("config");
     let text = base.replace("samples: 2048", &format!("samples: {samples}")).replace("(0, 2)", "(0, 0)");
     let cfg = GenerateConfig::parse(&text, "test.ron").expect("valid");
     let dir = tempfile::tempdir().expect("tmp");

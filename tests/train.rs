@@ -744,7 +744,7 @@ fn planned_cuts_are_executed_and_scored() {
     // Bad input: an unknown parameter, a missing model, an id not in the data.
     for (args, needle) in [
         (vec!["eval-plan", "--planner", "sim-cem", "--fix", "q"], "--fix q"),
-        (vec!["eval-plan", "--planner", "cem"], "give --model"),
+        (vec!["eval-plan", "--planner", "cem", "--model", "no/such/model"], "no/such/model"),
         (vec!["eval-plan", "--planner", "truth-shift:-1"], "truth-shift:<mm>"),
         (vec!["plan", "--planner", "sim-cem", "--id", "999999"], "no sample with id 999999"),
     ] {
@@ -795,13 +795,16 @@ fn backprop_through_a_tiny_trained_model_beats_random_plans() {
 #[test]
 fn every_shipped_training_config_parses() {
     let mut seen = 0;
-    for entry in std::fs::read_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/scenes")).expect("scenes/") {
-        let path = entry.expect("entry").path();
-        let name = path.file_name().and_then(|n| n.to_str()).unwrap_or_default().to_string();
-        if name.starts_with("train") && name.ends_with(".ron") {
-            TrainConfig::load(&path).unwrap_or_else(|e| panic!("{name}: {e}"));
-            seen += 1;
+    for dir in ["configs/train", "docs/experiments/configs"] {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(dir);
+        for entry in std::fs::read_dir(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display())) {
+            let path = entry.expect("entry").path();
+            let name = path.file_name().and_then(|n| n.to_str()).unwrap_or_default().to_string();
+            if name.starts_with("train") && name.ends_with(".ron") {
+                TrainConfig::load(&path).unwrap_or_else(|e| panic!("{name}: {e}"));
+                seen += 1;
+            }
         }
     }
-    assert!(seen >= 2, "found {seen} training configs in scenes/");
+    assert!(seen >= 17, "found {seen} training configs in configs/train/ and docs/experiments/configs/");
 }

@@ -246,7 +246,7 @@ pub const MAX_PLAN_BYTES: f64 = 2e9;
 /// may take 2,000,000 steps ([`crate::scene::MAX_RUN_STEPS`], "well under an
 /// hour at 10–60 µs a step"); this is 5,000 such runs, about 28 hours of one
 /// core at the fastest 10 µs a step. A whole 2,000-sample test split of
-/// `scenes/cuts_64x128.ron` planned by the default sim-cem (410 simulations
+/// `configs/generate/cuts_64x128.ron` planned by the default sim-cem (410 simulations
 /// a plan, each counted at its upper bound of about 6,600 steps:
 /// [`steps_per_simulation`]) is 5.4e9; more than this is a mistake (a
 /// population in the millions), refused before anything runs.
