@@ -620,9 +620,9 @@ fn the_margin_loss_is_zero_at_the_truth_and_counts_a_copy_of_the_initial_state()
 
 #[test]
 fn the_shipped_default_model_loads_and_predicts() {
-    // assets/models/compose_64x128: the README's real run, so that predict,
+    // assets/models/default: what `--model` defaults to, so that predict,
     // eval-predict and the planners work on a fresh clone.
-    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/models/compose_64x128");
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/models/default");
     let d = Device::flex();
     let (model, cfg, info) = mandoline::train::load_model(&dir, &d).expect("the shipped model loads");
     assert_eq!((model.kind(), cfg.image_size()), ("compose", [64, 128]));
