@@ -12,6 +12,45 @@ use mandoline::train::{DeviceChoice, TrainConfig, TrainError, TrainEvent, TrainO
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
+/// The shipped default model (a checkpoint folder), used by `predict`,
+/// `plan` and `eval-plan` when no `--model` is given: relative to the
+/// working directory, or else to the crate this binary was built from.
+pub const DEFAULT_MODEL: &str = "assets/models/default";
+
+/// Where outputs go unless a flag names them: never a tracked folder.
+const OUT_DIR: &str = "out";
+
+/// [`DEFAULT_MODEL`] as a path that exists when either place holds it.
+fn default_model() -> PathBuf {
+    let here = PathBuf::from(DEFAULT_MODEL);
+    if here.exists() { here } else { Path::new(env!("CARGO_MANIFEST_DIR")).join(DEFAULT_MODEL) }
+}
+
+/// Parses a command line as `mandoline` does, without running it (the
+/// documentation tests check every command the docs show with it).
+#[allow(dead_code)] // for tests/docs.rs, which includes this file
+pub fn parse_only<I, T>(args: I) -> Result<(), clap::Error>
+where
+    I: IntoIterator<Item = T>,
+    T: Into<std::ffi::OsString> + Clone,
+{
+    Cli::try_parse_from(args).map(|_| ())
+}
+
+/// Every subcommand's name with its long flags (`--flag`), for the
+/// documentation tests.
+#[allow(dead_code)] // for tests/docs.rs, which includes this file
+pub fn subcommand_flags() -> Vec<(String, Vec<String>)> {
+    use clap::CommandFactory;
+    Cli::command()
+        .get_subcommands()
+        .map(|c| {
+            let flags = c.get_arguments().filter_map(|a| a.get_long().map(|l| format!("--{l}"))).collect();
+            (c.get_name().to_string(), flags)
+        })
+        .collect()
+}
+
 /// mandoline: simulate a knife cutting food at any plane, headless.
 #[derive(Parser, Debug)]
 #[command(version, about, args_conflicts_with_subcommands = true)]
@@ -51,8 +90,9 @@ enum Command {
 
 #[derive(clap::Args, Debug)]
 struct PlannerArgs {
-    /// A run folder of `mandoline train` or a checkpoint folder (e.g.
-    /// assets/models/compose_64x128); sim-cem needs none.
+    /// A run folder of `mandoline train` or a checkpoint folder [default:
+    /// assets/models/default for the planners that plan through a model,
+    /// backprop and cem; sim-cem, random and truth-shift use none].
     #[arg(long)]
     model: Option<PathBuf>,
     #[command(flatten)]
@@ -131,7 +171,7 @@ struct PlanArgs {
     /// The goal state as a capture; with --initial.
     #[arg(long, requires = "initial")]
     goal: Option<PathBuf>,
-    /// Output PNG [default: plan_<id>.png, or plan.png from captures].
+    /// Output PNG [default: out/plan_<id>.png, or out/plan.png from captures].
     #[arg(long)]
     out: Option<PathBuf>,
 }
@@ -160,7 +200,7 @@ struct EvalPlanArgs {
 
 #[derive(clap::Args, Debug)]
 struct TrainArgs {
-    /// Training config (RON), e.g. scenes/train_64x128.ron.
+    /// Training config (RON), e.g. configs/train/train_compose_64x128.ron.
     config: PathBuf,
     /// Data-set folder (overrides the config's `data`).
     #[arg(long)]
@@ -211,15 +251,16 @@ impl DataArgs {
 
 #[derive(clap::Args, Debug)]
 struct PredictArgs {
-    /// A run folder of `mandoline train` (uses its best/ checkpoint) or a checkpoint folder.
+    /// A run folder of `mandoline train` (uses its best/ checkpoint) or a
+    /// checkpoint folder [default: assets/models/default].
     #[arg(long)]
-    model: PathBuf,
+    model: Option<PathBuf>,
     #[command(flatten)]
     common: DataArgs,
     /// Samples (rows) in the figure.
     #[arg(long, default_value_t = 8)]
     n: usize,
-    /// Output PNG [default: <model>/predictions_<split>.png].
+    /// Output PNG [default: out/<model folder name>/predictions_<split>.png].
     #[arg(long)]
     out: Option<PathBuf>,
 }
@@ -321,7 +362,7 @@ struct NegativesArgs {
 
 #[derive(clap::Args, Debug)]
 struct GenerateArgs {
-    /// Generation config (RON), e.g. scenes/cuts_64x128.ron.
+    /// Generation config (RON), e.g. configs/generate/cuts_64x128.ron.
     config: PathBuf,
     /// Output folder.
     #[arg(long)]
@@ -1128,7 +1169,8 @@ fn predict(args: &PredictArgs) -> anyhow::Result<ExitCode> {
         check_output("--out", out)?;
     }
     let device = c.device.device()?;
-    let (model, config, info) = mandoline::train::load_model(&args.model, &device)?;
+    let model_dir = args.model.clone().unwrap_or_else(default_model);
+    let (model, config, info) = mandoline::train::load_model(&model_dir, &device)?;
     let data = Dataset::open(c.data()?)?;
     mandoline::train::check_model_data(&config, &data)?;
     let [height, width] = config.image_size();
@@ -1140,7 +1182,14 @@ fn predict(args: &PredictArgs) -> anyhow::Result<ExitCode> {
     let idx: Vec<usize> = (0..pairs.len()).collect();
     let fig = mandoline::eval::prediction_figure(&model, &pairs, &idx, &device);
     let split = format!("{:?}", c.split).to_lowercase();
-    let out = args.out.clone().unwrap_or_else(|| args.model.join(format!("predictions_{split}.png")));
+    let out = args.out.clone().unwrap_or_else(|| {
+        // The model folder's own name (a run folder's, or a checkpoint's).
+        let name = std::fs::canonicalize(&model_dir)
+            .ok()
+            .and_then(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()))
+            .unwrap_or_else(|| "model".into());
+        Path::new(OUT_DIR).join(name).join(format!("predictions_{split}.png"))
+    });
     let png = mandoline::capture::encode_png(&fig)?;
     write_output("--out", &out, &png)?;
     println!(
@@ -1390,13 +1439,15 @@ fn planning(
     device: &burn::prelude::Device,
 ) -> anyhow::Result<Planning> {
     use mandoline::eval::PlannerKind;
-    let loaded = match &a.model {
+    let needs_model =
+        !matches!(a.planner, PlannerKind::SimCem | PlannerKind::Random | PlannerKind::TruthShift(_));
+    let model_dir = a.model.clone().or_else(|| needs_model.then(default_model));
+    let loaded = match &model_dir {
         Some(path) => Some(mandoline::train::load_model(path, device)?),
         None => None,
     };
     require(
-        loaded.is_some()
-            || matches!(a.planner, PlannerKind::SimCem | PlannerKind::Random | PlannerKind::TruthShift(_)),
+        loaded.is_some() || !needs_model,
         format!(
             "--planner {} plans through a model: give --model (sim-cem and random need none)",
             a.planner.name()
@@ -1611,7 +1662,7 @@ fn plan(args: &PlanArgs) -> anyhow::Result<ExitCode> {
         s.executed_state.as_deref().unwrap_or(&blank),
     ];
     let fig = mandoline::eval::state_row_figure(&states, &["initial", "goal", "predicted", "executed"], h, w);
-    let out = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("plan_{}.png", s.id)));
+    let out = args.out.clone().unwrap_or_else(|| Path::new(OUT_DIR).join(format!("plan_{}.png", s.id)));
     let png = mandoline::capture::encode_png(&fig)?;
     write_output("--out", &out, &png)?;
     println!("wrote {}", out.display());
@@ -1690,7 +1741,7 @@ fn plan_from_captures(
         h,
         w,
     );
-    let out = args.out.clone().unwrap_or_else(|| PathBuf::from("plan.png"));
+    let out = args.out.clone().unwrap_or_else(|| Path::new(OUT_DIR).join("plan.png"));
     let png = mandoline::capture::encode_png(&fig)?;
     write_output("--out", &out, &png)?;
     println!("wrote {}", out.display());
@@ -1720,7 +1771,11 @@ fn eval_plan(
     .map_err(plan_error)?;
     bar.finish_and_clear();
     let split = format!("{:?}", a.common.split).to_lowercase();
-    let what = a.model.as_ref().map_or("no model".to_string(), |p| format!("model {}", p.display()));
+    let what = match (&a.model, &model) {
+        (Some(p), _) => format!("model {}", p.display()),
+        (None, Some(_)) => format!("model {DEFAULT_MODEL} (the default)"),
+        (None, None) => "no model".to_string(),
+    };
     println!(
         "planner {}, {what}, data {}, {split} split: {} samples",
         r.planner,
