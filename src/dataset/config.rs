@@ -75,7 +75,7 @@ impl Default for IngredientRanges {
 
 /// A data-set generation config: its name, seed and size, the world its
 /// samples are made in (the scene's [`WorldSettings`]), and how samples
-/// are drawn. Written flat in a `.ron` file ([`GenerateConfigRepr`]).
+/// are drawn. Written flat in a `.ron` file (`GenerateConfigRepr`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(from = "GenerateConfigRepr", into = "GenerateConfigRepr")]
 pub struct GenerateConfig {

@@ -193,7 +193,7 @@ impl PlaneGeometry {
 
     /// Each pixel's point in board coordinates, metres, `[b, 3, h, w]`,
     /// from the depth channel of `s` (`[b, 4, h, w]`). Pixels with no
-    /// return are put at most [`NO_HIT_CLAMP_M`] below the board.
+    /// return are put at most `NO_HIT_CLAMP_M` (0.5 m) below the board.
     pub fn board_points(&self, s: Tensor<4>, depth: &DepthRange) -> Tensor<4> {
         let [b, _, h, w] = s.dims();
         let device = s.device();
