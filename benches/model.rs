@@ -1,6 +1,6 @@
 //! EMD-net timings at the paper's sizes, to set beside
 //! `../shared/reference/emd_torch.py` run in the same window with the same
-//! thread count (README, "Benchmarks"):
+//! thread count (docs/benchmarks.md):
 //!
 //! - `emd_train_step/<HxW>`: one Adam step on batch 16 with
 //!   `loss_s + loss_c + 2 loss_r` (the reference's `train` mode);
@@ -15,15 +15,15 @@
 //!   `plan` mode).
 //!
 //! - `compose_train_step/64x128` and `compose_plan_iteration/64x128`: the
-//!   same two for the compositing network (the default, `scenes/
-//!   train_compose_64x128.ron`'s sizes, change-weighted loss), to set
+//!   same two for the compositing network (the default,
+//!   `configs/train/train_compose_64x128.ron`'s sizes, change-weighted loss), to set
 //!   beside `benches/compose_torch.py`, its PyTorch mirror.
 //!
 //! Threads: rayon's pool (`RAYON_NUM_THREADS`, default all cores).
 //!
 //! `MANDOLINE_BENCH_DEVICE=tch` runs the two compositing benches on burn's
-//! LibTorch backend instead of flex (built with `--features tch`; README,
-//! "Backends"); LibTorch's threads follow `OMP_NUM_THREADS`.
+//! LibTorch backend instead of flex (built with `--features tch`;
+//! docs/training.md, "Backends"); LibTorch's threads follow `OMP_NUM_THREADS`.
 
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The README's ablation table (issue 9): each row trains for the same
+# The ablation table of docs/experiments/ablation.md (issue 9): each row trains for the same
 # wall-clock budget on the same data with the same seed, then is judged on
 # the same test samples with eval-predict. Resumable: run it again and it
 # finishes the rows left unfinished (each row's budget counts the training

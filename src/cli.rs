@@ -426,7 +426,7 @@ const MAX_JOBS: usize = 1024;
 const MAX_FIGURE_ROWS: usize = 64;
 
 /// Most training steps (`train --steps`): at the fastest step measured
-/// (0.27 s, the compositing network on LibTorch, README) a month of
+/// (0.27 s, the compositing network on LibTorch, docs/training.md) a month of
 /// training.
 const MAX_TRAIN_STEPS: u64 = 10_000_000;
 

@@ -1,5 +1,5 @@
-//! The import order of `src/` (DESIGN.md, "Which way imports run"; the
-//! README's "How it works" draws it). It reads the sources and fails,
+//! The import order of `src/` (docs/architecture.md, "Which way imports
+//! run", draws it). It reads the sources and fails,
 //! naming the file, the line and the path, when
 //! - a module imports one in a higher layer,
 //! - two top-level modules import each other, directly or through others,
@@ -301,7 +301,7 @@ fn problems(tree: &Tree) -> Vec<String> {
     for module in g.keys() {
         if layer_of(module).is_none() {
             out.push(format!(
-                "src/{module}: the top-level module `{module}` is in no layer: add it to LAYERS in tests/architecture.rs (and to the README's picture)"
+                "src/{module}: the top-level module `{module}` is in no layer: add it to LAYERS in tests/architecture.rs (and to the picture in docs/architecture.md)"
             ));
         }
     }

@@ -179,7 +179,7 @@ fn a_killed_run_resumes_without_lost_or_duplicated_samples() {
 
 #[test]
 fn four_shard_processes_at_once_into_one_folder_give_the_single_run_bytes() {
-    // The README's scale-out recipe (xargs -P, a Slurm array, an Indexed
+    // docs/datasets.md's scale-out recipe (xargs -P, a Slurm array, an Indexed
     // Job): every job writes into the same folder at the same time. Four
     // shards of independent samples, and four of episodes.
     let episodes = episodes_config().replace("samples: 11", "samples: 24");

@@ -20,8 +20,9 @@
 //! - **M acts on the latent**: residual blocks at the bottleneck see the
 //!   latent, the tiled manipulation and the plane channels there.
 //!
-//! Every channel group can be switched off in the config (the README's
-//! ablation table); the weights' layout follows the switches.
+//! Every channel group can be switched off in the config (the ablation
+//! table of docs/experiments/ablation.md); the weights' layout follows the
+//! switches.
 
 use super::{DepthRange, MANIPULATION_DIM, ModelError, STATE_CHANNELS, kaiming};
 use crate::camera::CameraModel;

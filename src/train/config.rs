@@ -168,7 +168,7 @@ impl DeviceChoice {
                 "wgpu is not built in: rebuild with `cargo build --release --features wgpu-train`".into(),
             )),
             // burn 0.22 marks its LibTorch backend deprecated; it is still
-            // the fastest CPU backend here (README, "Backends").
+            // the fastest CPU backend here (docs/training.md, "Backends").
             #[cfg(feature = "tch")]
             #[allow(deprecated)]
             Self::LibTorch => Ok(Device::libtorch()),
