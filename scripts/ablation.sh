@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The README's ablation table (issue 9): each row trains for the same
+# The ablation table of docs/experiments/ablation.md (issue 9): each row trains for the same
 # wall-clock budget on the same data with the same seed, then is judged on
 # the same test samples with eval-predict. Resumable: run it again and it
 # finishes the rows left unfinished (each row's budget counts the training
@@ -29,7 +29,7 @@ if [ -z "${MANDOLINE_BIN:-}" ]; then
   cargo build --release --quiet
 fi
 BIN=${MANDOLINE_BIN:-${CARGO_TARGET_DIR:-target}/release/mandoline}
-BASE=scenes/train_compose_64x128.ron
+BASE=configs/train/train_compose_64x128.ron
 
 # name | seconds a step on 2 cores | sed edits of the base config
 ROWS=(

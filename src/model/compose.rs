@@ -20,8 +20,9 @@
 //! - **M acts on the latent**: residual blocks at the bottleneck see the
 //!   latent, the tiled manipulation and the plane channels there.
 //!
-//! Every channel group can be switched off in the config (the README's
-//! ablation table); the weights' layout follows the switches.
+//! Every channel group can be switched off in the config (the ablation
+//! table of docs/experiments/ablation.md); the weights' layout follows the
+//! switches.
 
 use super::{DepthRange, MANIPULATION_DIM, ModelError, STATE_CHANNELS, kaiming};
 use crate::camera::CameraModel;
@@ -193,7 +194,7 @@ impl PlaneGeometry {
 
     /// Each pixel's point in board coordinates, metres, `[b, 3, h, w]`,
     /// from the depth channel of `s` (`[b, 4, h, w]`). Pixels with no
-    /// return are put at most [`NO_HIT_CLAMP_M`] below the board.
+    /// return are put at most `NO_HIT_CLAMP_M` (0.5 m) below the board.
     pub fn board_points(&self, s: Tensor<4>, depth: &DepthRange) -> Tensor<4> {
         let [b, _, h, w] = s.dims();
         let device = s.device();
