@@ -225,6 +225,8 @@ struct ProbeState {
     caught: Option<Fixture>,
     params: Option<IntegrationParameters>,
     gravity: Vec3,
+    /// The sample being made (for the CORR lines).
+    sample: u64,
 }
 
 thread_local! {
@@ -341,6 +343,69 @@ fn after_step(w: &mut PhysicsWorld, step: u64) {
                 }
             }
             s.deep_last = deep_now;
+        }
+        if std::env::var("SINK_CORR").is_ok() {
+            // One line per lift-out to come (the engine lifts every awake
+            // piece deeper than 1 mm after this hook): what the piece is doing.
+            let sample = s.sample;
+            let (mut blade_v, mut blade_solid) = (0.0f32, false);
+            for (_, c) in w.colliders.iter() {
+                if c.user_data == BLADE_USER_DATA {
+                    blade_solid = !c.is_sensor();
+                    if let Some(b) = c.parent().and_then(|b| w.bodies.get(b)) {
+                        blade_v = b.linvel().length();
+                    }
+                }
+            }
+            for (h, c) in w.colliders.iter() {
+                if c.user_data == BLADE_USER_DATA {
+                    continue;
+                }
+                let Some(b) = c.parent().and_then(|b| w.bodies.get(b)) else { continue };
+                if !b.is_dynamic() || b.is_sleeping() {
+                    continue;
+                }
+                let d = depth_of(c, &board);
+                if d <= 1e-3 {
+                    continue;
+                }
+                let born = s.born.get(&h).copied().unwrap_or(step);
+                let mut blade = false;
+                let mut blade_near = false;
+                let mut others = 0;
+                for pair in w.narrow_phase.contact_pairs_with(h) {
+                    let o = if pair.collider1 == h { pair.collider2 } else { pair.collider1 };
+                    let is_blade = w.colliders.get(o).is_some_and(|oc| oc.user_data == BLADE_USER_DATA);
+                    if is_blade && pair.manifolds().iter().any(|m| !m.points.is_empty()) {
+                        blade_near = true;
+                    }
+                    if !pair.has_any_active_contact() {
+                        continue;
+                    }
+                    match w.colliders.get(o) {
+                        Some(_) if is_blade => blade = true,
+                        Some(oc) if oc.parent().and_then(|p| w.bodies.get(p)).is_some_and(|p| p.is_dynamic()) => others += 1,
+                        _ => {}
+                    }
+                }
+                let r = c.shape().compute_local_bounding_sphere().radius;
+                let npts = hull_of(c).map_or(0, |p| p.points().len());
+                eprintln!(
+                    "CORR sample {sample} world {} step {step} piece {} age {} depth {:.3} |v| {:.4} vz {:.4} |w| {:.3} r {:.2} wrdt {:.3} blade {blade} blade_near {blade_near} blade_solid {blade_solid} blade_v {:.3} neighbours {others} mass {:.5} npts {npts} inertia {:.3e}",
+                    s.world_max_depth.len(),
+                    c.user_data,
+                    step - born,
+                    d * 1e3,
+                    b.linvel().length(),
+                    b.linvel().z,
+                    b.angvel().length(),
+                    r * 1e3,
+                    b.angvel().length() * r * w.integration_parameters.dt * 1e3,
+                    blade_v,
+                    b.mass(),
+                    b.mass_properties().local_mprops.principal_inertia().min_element(),
+                );
+            }
         }
         let mut deepest: Option<(f32, ColliderHandle)> = None;
         for (h, c) in w.colliders.iter() {
@@ -645,6 +710,9 @@ fn install() {
         after_step: Some(after_step),
         no_lift_out: v.no_lift_out,
         no_blade_hook: v.no_blade_hook,
+        split_at: std::env::var("SINK_SPLIT_AT").ok().map(|s| s.parse().expect("SINK_SPLIT_AT metres")),
+        max_split: std::env::var("SINK_MAX_SPLIT").ok().map(|s| s.parse().expect("SINK_MAX_SPLIT")),
+        blade_mode: std::env::var("SINK_BLADE").map_or(0, |s| s.parse().expect("SINK_BLADE bits")),
     });
 }
 
@@ -668,7 +736,7 @@ fn run_sample(cfg: &GenerateConfig, id: u64, renderer: &mut Option<Box<dyn Rende
     STATE.with(|s| {
         let mut s = s.borrow_mut();
         let keep = s.keep;
-        *s = ProbeState { keep, ..Default::default() };
+        *s = ProbeState { keep, sample: id, ..Default::default() };
     });
     let out = make_sample(cfg, id, renderer);
     STATE.with(|s| {

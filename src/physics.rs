@@ -26,7 +26,30 @@ pub use rolling::{Resistance, RollingPass};
 ///   damping 0 by default; hulls whose contact faces span the whole face
 ///   ([`face_hull`]) and a 10 mm prediction distance (pieces sank into the
 ///   board: `docs/experiments/sinking.md`).
-pub const PHYSICS_VERSION: u32 = 2;
+/// - 3: a step is split into up to [`MAX_SPLIT`] rapier steps while a piece
+///   moves more than [`SPLIT_REACH`] per step.
+pub const PHYSICS_VERSION: u32 = 3;
+
+/// How far an awake piece may move in one rapier step (its speed plus its
+/// spin times its bounding radius, times the step), metres; a faster one
+/// has the step split into shorter ones ([`Physics::step`]).
+///
+/// parry's manifold between a hull and the board holds the points of ONE
+/// support face: a vertex elsewhere that the step swings down into the
+/// board has no contact, speculative or not, whatever the prediction
+/// distance. The blade sets pieces spinning at 5-75 rad/s during its slide
+/// (a vertex 20-60 mm out moves 2-25 mm per 1/120 s step), and pieces
+/// falling over after a cut turn at 5-10 rad/s: these were 150 of the 178
+/// stored samples with a lift-out in 2048 draws of cuts_64x128 (dt 1/120 s).
+/// Splitting while a piece moves more than 1 mm per step (up to 4 ways)
+/// leaves 38 of 2048 (377 corrections, from 771), at no slowdown
+/// measurable in the noise; dt 1/240 for all steps costs ~40 %
+/// (docs/experiments/sinking.md). Resting pieces cost
+/// nothing: the split only happens while something moves fast.
+pub const SPLIT_REACH: f32 = 1e-3;
+
+/// The most rapier steps one step is split into ([`SPLIT_REACH`]).
+pub const MAX_SPLIT: usize = 4;
 
 /// The prediction distance in rapier's length units (10 mm at the default
 /// 0.05 m length unit): contacts are made this far ahead.
@@ -67,6 +90,8 @@ pub struct Physics {
     pub resistances: rolling::Resistances,
     /// What rolling resistance did in the last step.
     pub last_rolling: RollingPass,
+    /// How many rapier steps the last step was split into ([`SPLIT_REACH`]).
+    pub last_split: usize,
 }
 
 impl Physics {
@@ -95,18 +120,87 @@ impl Physics {
                 f(&mut world);
             }
         });
-        Self { world, spec, resistances: Default::default(), last_rolling: RollingPass::default() }
+        Self {
+            world,
+            spec,
+            resistances: Default::default(),
+            last_rolling: RollingPass::default(),
+            last_split: 1,
+        }
     }
 
-    /// One physics step: rapier's, with the blade's contact hook, then
-    /// rolling and spinning resistance ([`rolling`]).
+    /// One physics step of `dt`: rapier's, with the blade's contact hook,
+    /// then rolling and spinning resistance ([`rolling`]); split into up to
+    /// [`MAX_SPLIT`] shorter rapier steps while a piece moves fast
+    /// ([`SPLIT_REACH`]).
     pub fn step(&mut self) {
+        let dt = self.world.integration_parameters.dt;
+        let n = self.substeps();
+        self.last_split = n;
+        if n == 1 {
+            self.rapier_step(dt);
+            return;
+        }
+        // Kinematic bodies (the blade) go to their next pose over the whole
+        // step: each substep takes its share of the way.
+        let moves: Vec<(RigidBodyHandle, Pose3, Pose3)> = self
+            .world
+            .bodies
+            .iter()
+            .filter(|(_, b)| b.is_kinematic() && b.position() != b.next_position())
+            .map(|(h, b)| (h, *b.position(), *b.next_position()))
+            .collect();
+        self.world.integration_parameters.dt = dt / n as f32;
+        for k in 1..=n {
+            let t = k as f32 / n as f32;
+            for (h, from, to) in &moves {
+                if let Some(b) = self.world.bodies.get_mut(*h) {
+                    b.set_next_kinematic_position(Pose3::from_parts(
+                        from.translation.lerp(to.translation, t),
+                        from.rotation.slerp(to.rotation, t),
+                    ));
+                }
+            }
+            self.rapier_step(dt / n as f32);
+        }
+        self.world.integration_parameters.dt = dt;
+    }
+
+    /// How many rapier steps this step is split into: enough that no awake
+    /// piece moves more than [`SPLIT_REACH`] per rapier step (its speed
+    /// plus its spin times its bounding radius), at most [`MAX_SPLIT`].
+    fn substeps(&self) -> usize {
+        let (at, most) = probe::with(|t| (t.split_at, t.max_split));
+        let (at, most) = (at.unwrap_or(SPLIT_REACH), most.unwrap_or(MAX_SPLIT));
+        if at <= 0.0 || most <= 1 {
+            return 1;
+        }
+        let dt = self.world.integration_parameters.dt;
+        let mut reach = 0.0f32;
+        for (_, b) in self.world.bodies.iter() {
+            if !b.is_dynamic() || b.is_sleeping() {
+                continue;
+            }
+            let r = b
+                .colliders()
+                .iter()
+                .filter_map(|c| self.world.colliders.get(*c))
+                .map(|c| c.shape().compute_local_bounding_sphere().radius)
+                .fold(0.0f32, f32::max);
+            reach = reach.max((b.linvel().length() + b.angvel().length() * r) * dt);
+        }
+        if !reach.is_finite() {
+            return 1;
+        }
+        ((reach / at).ceil() as usize).clamp(1, most)
+    }
+
+    fn rapier_step(&mut self, dt: f32) {
         if probe::with(|t| t.no_blade_hook) {
             self.world.step_with_events(&(), &());
         } else {
             self.world.step_with_events(&BladePushesSideways, &());
         }
-        let dt = self.world.integration_parameters.dt;
         self.last_rolling =
             rolling::apply_rolling_resistance(&mut self.world, &self.resistances, BLADE_USER_DATA, dt);
     }
@@ -469,13 +563,53 @@ impl PhysicsHooks for BladePushesSideways {
         if !(blade(context.collider1) || blade(context.collider2)) {
             return;
         }
+        let blade_first = blade(context.collider1);
+        // Variants measured in docs/experiments/sinking.md (probe only; 0,
+        // the engine's, is the hook as it was): none reached fewer samples
+        // with a lift-out than splitting fast steps, with or without them.
+        let mode = probe::with(|t| t.blade_mode);
         let Some(rigid) = context.rigid_mut() else { return };
         let n = *rigid.normal;
+        // The direction the piece is pushed (the normal points from collider 1 to 2).
+        let push = if blade_first { n } else { -n };
         let flat = Vec3::new(n.x, n.y, 0.0);
-        if flat.length() < 0.2 {
-            rigid.solver_contacts.clear();
-        } else {
+        let drop_below = if mode & 4 != 0 { 0.7 } else { 0.2 };
+        if mode & 1 != 0 {
+            *rigid.friction = 0.0;
+        }
+        if mode & 64 != 0 {
+            *rigid.friction *= 0.3;
+        }
+        if flat.length() < drop_below {
+            if mode & 8 != 0 && push.z >= 0.0 {
+                // keep: it lifts the piece
+            } else {
+                rigid.solver_contacts.clear();
+                return;
+            }
+        } else if !(mode & 8 != 0 && push.z >= 0.0) {
             *rigid.normal = flat.normalize();
+        }
+        if mode & 2 != 0 {
+            for c in rigid.solver_contacts.iter_mut() {
+                c.dist = c.dist.max(0.0);
+            }
+        }
+        if mode & 16 != 0 {
+            // scale the separation to the flattened direction
+            let f = flat.length().max(0.2);
+            for c in rigid.solver_contacts.iter_mut() {
+                if c.dist < 0.0 {
+                    c.dist *= f;
+                }
+            }
+        }
+        if mode & 32 != 0 {
+            // The blade never pushes a piece faster than it moves: no
+            // positional correction for penetrations deeper than 0.1 mm.
+            for c in rigid.solver_contacts.iter_mut() {
+                c.dist = c.dist.max(-1e-4);
+            }
         }
     }
 }
@@ -518,6 +652,12 @@ pub mod probe {
         pub no_lift_out: bool,
         /// Steps without the blade's solver hook.
         pub no_blade_hook: bool,
+        /// Variants of the blade's hook (bits; 0: as is).
+        pub blade_mode: u32,
+        /// Overrides [`super::SPLIT_REACH`] (0: never split).
+        pub split_at: Option<f32>,
+        /// Overrides [`super::MAX_SPLIT`].
+        pub max_split: Option<usize>,
     }
 
     thread_local! {

@@ -175,3 +175,86 @@ fn a_rolling_round_stops_sooner_the_more_it_resists() {
     let free = roll_distance(0.0);
     assert!(free > 3.0 * roll_distance(0.05), "without resistance it rolled only {:.1} mm", free * 1e3);
 }
+
+/// A step is split while a piece moves fast (`physics::SPLIT_REACH`), not
+/// once it rests; a split step still takes a kinematic body (the blade)
+/// exactly to the pose it was sent to, at the same speed throughout; and
+/// boxes dropped spinning at 40 rad/s onto the ground at 120 Hz stay out
+/// of it (they do unsplit too: these shapes' support faces hold them; the
+/// data-set draws that sank are measured in docs/experiments/sinking.md).
+#[test]
+fn fast_steps_are_split_and_a_spinning_cube_stays_out_of_the_ground() {
+    for (size, w) in [
+        (DVec3::splat(0.03), Vec3::new(40.0, 15.0, 0.0)),
+        (DVec3::new(0.08, 0.02, 0.006), Vec3::new(0.0, 40.0, 0.0)),
+        (DVec3::new(0.08, 0.02, 0.006), Vec3::new(10.0, 40.0, 20.0)),
+        (DVec3::new(0.06, 0.03, 0.003), Vec3::new(30.0, 30.0, 5.0)),
+    ] {
+        let split = spinning_cube_deepest(size, w);
+        // The same without splitting (the engine before physics version 3).
+        mandoline::physics::probe::set(mandoline::physics::probe::Tweaks {
+            split_at: Some(0.0),
+            ..Default::default()
+        });
+        let whole = spinning_cube_deepest(size, w);
+        mandoline::physics::probe::set(Default::default());
+        eprintln!("{size:?} {w:?} deepest {:.3} mm split, {:.3} mm unsplit", split * 1e3, whole * 1e3);
+        assert!(split < 1e-3, "the cube reached {:.2} mm into the ground", split * 1e3);
+    }
+}
+
+/// How deep the cube of the test above reaches into the ground, metres.
+fn spinning_cube_deepest(size: DVec3, spin: Vec3) -> f32 {
+    let spec =
+        PhysicsSpec { dt: 1.0 / 120.0, angular_damping: 0.0, linear_damping: 0.0, ..PhysicsSpec::default() };
+    let mut physics = Physics::new(spec);
+    physics.world.insert(
+        RigidBodyBuilder::fixed().translation(Vec3::new(0.0, 0.0, -0.05)),
+        ColliderBuilder::cuboid(1.0, 1.0, 0.05).friction(spec.friction as f32),
+    );
+    let (blade, _) = physics.world.insert(
+        RigidBodyBuilder::kinematic_position_based().translation(Vec3::new(0.5, 0.0, 0.2)),
+        ColliderBuilder::cuboid(0.01, 0.01, 0.01).sensor(true),
+    );
+    let mesh = Shape::Cuboid { size }.mesh().expect("a cube");
+    let volume = mesh.volume();
+    let cube = Fragment {
+        id: FragmentId(1),
+        mesh: Arc::new(mesh),
+        volume,
+        lineage: Lineage { parent: None, cut: None, ingredient: 0 },
+    };
+    let handle = physics
+        .add_fragment(
+            &cube,
+            &Pose { translation: Vec3::new(0.0, 0.0, 0.04), rotation: Quat::from_rotation_z(0.3) },
+            &Velocity { linear: Vec3::new(0.1, 0.0, -0.3), angular: spin },
+            Resistance::default(),
+        )
+        .expect("a hull");
+    let mut deepest = f32::NEG_INFINITY;
+    let mut splits = Vec::new();
+    for step in 0..120 {
+        let target = Vec3::new(0.5 + 0.001 * (step + 1) as f32, 0.0, 0.2);
+        if let Some(b) = physics.world.bodies.get_mut(blade) {
+            b.set_next_kinematic_position(Pose3::from_parts(target, Quat::IDENTITY));
+        }
+        physics.step();
+        splits.push(physics.last_split);
+        let b = &physics.world.bodies[blade];
+        assert!(
+            (b.translation() - target).length() < 1e-6,
+            "step {step}: the blade is at {:?}",
+            b.translation()
+        );
+        if step > 0 {
+            assert!((b.linvel().x - 0.12).abs() < 1e-3, "step {step}: the blade moves at {:?}", b.linvel());
+        }
+        let c = &physics.world.colliders[handle.collider];
+        deepest = deepest.max(-c.compute_aabb().mins.z);
+    }
+    let splitting = mandoline::physics::probe::with(|t| t.split_at) != Some(0.0);
+    assert_eq!(splits[0] > 1, splitting, "{splits:?}");
+    assert_eq!(*splits.last().expect("steps"), 1, "{splits:?}");
+    deepest
+}

@@ -248,7 +248,7 @@ fn resist_pair(world: &mut PhysicsWorld, c: &PairContact, k: Resistance, dt: f32
     let mut deltas: Deltas = [(Vec3::ZERO, Vec3::ZERO); 2];
     for (part, coefficient, is_roll) in [(roll, k.rolling, true), (spin, k.spinning, false)] {
         let limit = coefficient * radius * c.impulse;
-        if !(limit > 0.0) || part.length_squared() == 0.0 {
+        if limit.is_nan() || limit <= 0.0 || part.length_squared() == 0.0 {
             continue;
         }
         // The model shifts the pressure by `mu_r * R` within the contact
