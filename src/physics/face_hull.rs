@@ -80,22 +80,23 @@ impl FaceHull {
     }
 }
 
-/// Indices (into `v`, a convex polygon in order) of four vertices spanning a
-/// large quadrilateral, in polygon order: a far pair `a`, `c` (a diameter,
-/// found by two farthest-point sweeps), then on each side of `ac` the vertex
-/// farthest from it. At least half the largest inscribed quadrilateral.
-fn spanning_quad(v: &[Vector]) -> [usize; 4] {
-    let n = v.len();
+/// Indices (into a convex polygon of `n` vertices in order, vertex `i` at
+/// `v(i)`) of four vertices spanning a large quadrilateral, in polygon
+/// order: a far pair `a`, `c` (a diameter, found by two farthest-point
+/// sweeps), then on each side of `ac` the vertex farthest from it. At least
+/// half the largest inscribed quadrilateral. It allocates nothing: it runs
+/// for every contact manifold of every step.
+fn spanning_quad(n: usize, v: impl Fn(usize) -> Vector) -> [usize; 4] {
     let farthest = |from: usize| {
         (0..n)
-            .max_by(|&i, &j| v[i].distance_squared(v[from]).total_cmp(&v[j].distance_squared(v[from])))
+            .max_by(|&i, &j| v(i).distance_squared(v(from)).total_cmp(&v(j).distance_squared(v(from))))
             .unwrap_or(0)
     };
     let a = farthest(0);
     let c = farthest(a);
     let (a, c) = if a < c { (a, c) } else { (c, a) };
-    let ac = v[c] - v[a];
-    let off = |i: usize| (v[i] - v[a]).cross(ac).length_squared();
+    let ac = v(c) - v(a);
+    let off = |i: usize| (v(i) - v(a)).cross(ac).length_squared();
     let best = |range: &mut dyn Iterator<Item = usize>, fallback: usize| {
         range.max_by(|&i, &j| off(i).total_cmp(&off(j))).unwrap_or(fallback)
     };
@@ -123,12 +124,8 @@ impl PolygonalFeatureMap for FaceHull {
         let vids = &poly.vertices_adj_to_face()[first..first + n];
         let eids = &poly.edges_adj_to_face()[first..first + n];
         let points = poly.points();
-        let pick: [usize; 4] = if n <= 4 {
-            [0, 1, 2, 3]
-        } else {
-            let v: Vec<Vector> = vids.iter().map(|&i| points[i as usize]).collect();
-            spanning_quad(&v)
-        };
+        let pick: [usize; 4] =
+            if n <= 4 { [0, 1, 2, 3] } else { spanning_quad(n, |k| points[vids[k] as usize]) };
         let m = n.min(4);
         for (k, &j) in pick[..m].iter().enumerate() {
             out.vertices[k] = points[vids[j] as usize];
