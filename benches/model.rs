@@ -29,6 +29,7 @@ use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
 use burn::tensor::Distribution;
 use criterion::{Criterion, criterion_group, criterion_main};
+use mandoline::model::compose::{ConvKind, ManipulationInput, Stem};
 use mandoline::model::{
     ComposeConfig, EmdConfig, LossWeights, MANIPULATION_DIM, NetworkConfig, PlaneGeometry,
 };
@@ -196,8 +197,99 @@ fn compose_plan_iteration(c: &mut Criterion) {
     g.finish();
 }
 
+/// The CPU-step variants of the compositing network
+/// (docs/experiments/cpu-step-network.md): name, stem, channels, 3x3
+/// convolutions, how `m` enters.
+const VARIANTS: [(&str, Stem, &[usize], ConvKind, ManipulationInput); 10] = [
+    ("default", Stem::Full, &[16, 32, 64, 96], ConvKind::Dense, ManipulationInput::Tiled),
+    ("bias", Stem::Full, &[16, 32, 64, 96], ConvKind::Dense, ManipulationInput::Bias),
+    ("separable", Stem::Full, &[16, 32, 64, 96], ConvKind::Separable, ManipulationInput::Tiled),
+    ("grouped4", Stem::Full, &[16, 32, 64, 96], ConvKind::Grouped(4), ManipulationInput::Tiled),
+    ("s2d", Stem::SpaceToDepth, &[32, 64, 96], ConvKind::Dense, ManipulationInput::Tiled),
+    ("s2d_bias", Stem::SpaceToDepth, &[32, 64, 96], ConvKind::Dense, ManipulationInput::Bias),
+    ("s2d_narrow_bias", Stem::SpaceToDepth, &[24, 48, 96], ConvKind::Dense, ManipulationInput::Bias),
+    ("s2d_grouped4_bias", Stem::SpaceToDepth, &[32, 64, 96], ConvKind::Grouped(4), ManipulationInput::Bias),
+    ("s2d_separable_bias", Stem::SpaceToDepth, &[32, 64, 96], ConvKind::Separable, ManipulationInput::Bias),
+    ("s2d4_bias", Stem::SpaceToDepth, &[32, 64, 96, 128], ConvKind::Dense, ManipulationInput::Bias),
+];
+
+/// One training step of each CPU-step variant, batch 16 at 64x128, the
+/// change-weighted loss (`compose_cpu_step/<variant>`; filter by name to
+/// interleave rounds).
+fn compose_cpu_step(c: &mut Criterion) {
+    let mut g = c.benchmark_group("compose_cpu_step");
+    g.sample_size(10).warm_up_time(Duration::from_secs(2)).measurement_time(Duration::from_secs(15));
+    let (h, w) = (64, 128);
+    let device = compose_device();
+    let (s0, s1, m) = inputs(16, h, w, &device);
+    let weights = LossWeights { change: 10.0, ..LossWeights::new() };
+    for (name, stem, channels, conv, manipulation_input) in VARIANTS {
+        let cfg = NetworkConfig::Compose(ComposeConfig {
+            channels: channels.to_vec(),
+            geometry: Some(PlaneGeometry::default()),
+            stem,
+            conv,
+            manipulation_input,
+            ..ComposeConfig::default()
+        });
+        let net = cfg.init_seeded(&device, 0).expect("valid");
+        // Beside compose_torch.py's "params", to check the mirror.
+        eprintln!("compose_cpu_step/{name}: {} parameters", net.num_params());
+        let mut model = Some(net);
+        let mut optim = AdamConfig::new().init();
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                let net = model.take().expect("model");
+                let l = net.losses(s0.clone(), s1.clone(), m.clone(), &weights);
+                let grads = GradientsParams::from_grads(l.total.backward(), &net);
+                model = Some(optim.step(1e-3, net, grads));
+                l.loss_s.into_scalar::<f32>()
+            })
+        });
+    }
+    g.finish();
+}
+
+/// What caching the input channels could save: the board points and the
+/// plane and coordinate channels of a batch of 16 at 64x128, with their
+/// 2x2 pools, as a training step builds them.
+fn compose_input_channels(c: &mut Criterion) {
+    let mut g = c.benchmark_group("compose_input_channels");
+    g.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(5));
+    let device = compose_device();
+    let cfg = ComposeConfig {
+        channels: vec![16, 32, 64, 96],
+        geometry: Some(PlaneGeometry::default()),
+        ..ComposeConfig::default()
+    };
+    let net = cfg.init(&device).expect("valid");
+    let (s0, _, m) = inputs(16, 64, 128, &device);
+    g.bench_function("64x128", |b| {
+        b.iter(|| {
+            let p = net.prepare(s0.clone());
+            let plane = net.plane_features(p.points.clone(), m.clone());
+            let mut x = Tensor::cat(vec![plane, p.points.div_scalar(0.2)], 1);
+            let mut sum = x.clone().sum();
+            for _ in 0..3 {
+                let [b, c, h, w] = x.dims();
+                x = x.reshape([b, c, h / 2, 2, w / 2, 2]).mean_dim(5).mean_dim(3).reshape([
+                    b,
+                    c,
+                    h / 2,
+                    w / 2,
+                ]);
+                sum = sum + x.clone().sum();
+            }
+            sum.into_scalar::<f32>()
+        })
+    });
+    g.finish();
+}
+
 criterion_group!(
     benches,
+    compose_cpu_step,
+    compose_input_channels,
     train_step,
     train_step_unbatched,
     forward,

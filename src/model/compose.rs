@@ -30,6 +30,7 @@ use crate::manipulation::Ranges;
 use crate::scene::{CameraSpec, Kitchen};
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::{Linear, LinearConfig};
 use burn::prelude::*;
 use burn::tensor::activation::{leaky_relu, sigmoid, tanh};
 use burn::tensor::ops::{GridSampleOptions, GridSamplePaddingMode, InterpolateMode};
@@ -278,6 +279,56 @@ pub struct ComposeConfig {
     /// Camera and ranges; `None` in a training config (filled in from the
     /// data set's manifest), required to build the network.
     pub geometry: Option<PlaneGeometry>,
+    /// How the image enters the first scale: at full resolution (`Full`,
+    /// the shipped networks), or folded 2x2 into channels
+    /// (`SpaceToDepth`), so that every scale of `channels` runs at half the
+    /// resolution before it and no convolution runs at full resolution.
+    pub stem: Stem,
+    /// The 3x3 convolutions of each block: dense (`Dense`, the shipped
+    /// networks), `Separable` (a depthwise 3x3, then a 1x1 mixing the
+    /// channels) or `Grouped(g)` (the second convolution of each block in
+    /// `g` groups).
+    pub conv: ConvKind,
+    /// How `m` enters the first block and the M blocks: as 8 tiled
+    /// channels of their first convolution (`Tiled`, the shipped networks),
+    /// or as a per-channel bias of that convolution's output, a linear map
+    /// of `m` (`Bias`): the same function away from the image border, with
+    /// 8 input channels fewer.
+    pub manipulation_input: ManipulationInput,
+}
+
+/// How the image enters the compositing network's first scale.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Stem {
+    /// At full resolution.
+    #[default]
+    Full,
+    /// Each 2x2 block of pixels folded into 4 times the channels
+    /// (`pixel_unshuffle`), and the output unfolded back
+    /// (`pixel_shuffle`): the first scale runs at half resolution.
+    SpaceToDepth,
+}
+
+/// The 3x3 convolutions of the compositing network's blocks.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ConvKind {
+    /// Dense 3x3 convolutions.
+    #[default]
+    Dense,
+    /// A depthwise 3x3 convolution, then a dense 1x1.
+    Separable,
+    /// The second convolution of each block split into this many groups.
+    Grouped(usize),
+}
+
+/// How the manipulation enters the first block and the M blocks.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ManipulationInput {
+    /// As 8 tiled channels of the first convolution's input.
+    #[default]
+    Tiled,
+    /// As a bias of the first convolution's output, linear in `m`.
+    Bias,
 }
 
 impl Default for ComposeConfig {
@@ -298,6 +349,9 @@ impl Default for ComposeConfig {
             leaky_slope: 0.1,
             depth: DepthRange::new(),
             geometry: None,
+            stem: Stem::Full,
+            conv: ConvKind::Dense,
+            manipulation_input: ManipulationInput::Tiled,
         }
     }
 }
@@ -330,12 +384,14 @@ impl ComposeConfig {
                 format!("{:?}: give at least two scales, each with channels", self.channels),
             );
         }
-        let f = 1usize << (self.channels.len() - 1);
+        let f = 1usize << (self.channels.len() - 1 + usize::from(self.stem == Stem::SpaceToDepth));
         for (field, v) in [("height", self.height), ("width", self.width)] {
             if v == 0 || v % f != 0 {
                 return bad(
                     field,
-                    format!("{v} is not a positive multiple of {f} (2 to the number of scales less one)"),
+                    format!(
+                        "{v} is not a positive multiple of {f} (2 to the number of scales less one, once more with `stem: SpaceToDepth`)"
+                    ),
                 );
             }
         }
@@ -353,6 +409,14 @@ impl ComposeConfig {
                 "warp",
                 "the flow moves the copy of s0 that compositing keeps: set `compose: true` or `warp: false`"
                     .into(),
+            );
+        }
+        if let ConvKind::Grouped(g) = self.conv
+            && (g == 0 || self.channels.iter().any(|c| c % g != 0))
+        {
+            return bad(
+                "conv",
+                format!("Grouped({g}): every scale's channels {:?} must be a multiple of it", self.channels),
             );
         }
         if !(self.depth.far_m > self.depth.near_m && self.depth.near_m >= 0.0) {
@@ -374,25 +438,32 @@ impl ComposeConfig {
         self.validate()?;
         let geometry = self.geometry.clone().unwrap_or_default();
         let extra = self.extra_channels();
+        // Channels a full-resolution map has at the first scale.
+        let fold = if self.stem == Stem::SpaceToDepth { 4 } else { 1 };
+        let tiled = self.manipulation_input == ManipulationInput::Tiled;
+        let m_in = if tiled { MANIPULATION_DIM } else { 0 };
         let c = &self.channels;
         let n = c.len();
+        let kind = self.conv;
         let mut encoder = Vec::with_capacity(n);
-        let mut c_in = STATE_CHANNELS + MANIPULATION_DIM + extra;
+        let mut c_in = fold * (STATE_CHANNELS + extra) + m_in;
         for (k, &c_out) in c.iter().enumerate() {
-            encoder.push(Block::new(c_in, c_out, if k == 0 { 1 } else { 2 }, device));
+            let bias_m = k == 0 && !tiled;
+            encoder.push(Block::new(c_in, c_out, if k == 0 { 1 } else { 2 }, kind, bias_m, device));
             c_in = c_out;
         }
         let latent = c[n - 1];
         let manipulation = (0..self.manipulation_blocks)
-            .map(|_| Block::new(latent + MANIPULATION_DIM + extra, latent, 1, device))
+            .map(|_| Block::new(latent + m_in + extra, latent, 1, kind, !tiled, device))
             .collect();
         let mut decoder = Vec::with_capacity(n - 1);
         for k in (0..n - 1).rev() {
             let skip = if self.skips { c[k] } else { 0 };
-            decoder.push(Block::new(c[k + 1] + skip + extra, c[k], 1, device));
+            let e = if k == 0 { fold * extra } else { extra };
+            decoder.push(Block::new(c[k + 1] + skip + e, c[k], 1, kind, false, device));
         }
         let flow = if self.warp { FLOW_CHANNELS } else { 0 };
-        let out = Conv2dConfig::new([c[0], STATE_CHANNELS + 1 + flow], [3, 3])
+        let out = Conv2dConfig::new([c[0], fold * (STATE_CHANNELS + 1 + flow)], [3, 3])
             .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
             .with_initializer(kaiming(1.0 / 3f64.sqrt()))
             .init(device);
@@ -408,33 +479,76 @@ impl ComposeConfig {
             warp_px: if self.warp { self.warp_max_px } else { 0.0 },
             geometry,
             depth: [self.depth.near_m, self.depth.far_m],
+            layout: [self.stem == Stem::SpaceToDepth, tiled],
         })
     }
 }
 
 /// Two 3x3 convolutions, each followed by a leaky ReLU; the first may have
-/// stride 2.
+/// stride 2. A separable block's 3x3 convolutions are depthwise, each
+/// followed by a 1x1 (`*_point`); a block fed `m` as a bias adds `bias_m(m)`
+/// to its first convolution's output.
 #[derive(Module, Debug)]
 pub struct Block {
     first: Conv2d,
     second: Conv2d,
+    first_point: Option<Conv2d>,
+    second_point: Option<Conv2d>,
+    bias_m: Option<Linear>,
 }
 
 impl Block {
-    fn new(c_in: usize, c_out: usize, stride: usize, device: &Device) -> Self {
-        let conv = |i, o, s| {
+    fn new(c_in: usize, c_out: usize, stride: usize, kind: ConvKind, bias_m: bool, device: &Device) -> Self {
+        let conv = |i, o, s, groups| {
             Conv2dConfig::new([i, o], [3, 3])
                 .with_stride([s, s])
+                .with_groups(groups)
                 .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
                 .with_initializer(kaiming(2f64.sqrt()))
                 .init(device)
         };
-        Self { first: conv(c_in, c_out, stride), second: conv(c_out, c_out, 1) }
+        let point =
+            |i, o| Conv2dConfig::new([i, o], [1, 1]).with_initializer(kaiming(2f64.sqrt())).init(device);
+        let bias_m = bias_m.then(|| LinearConfig::new(MANIPULATION_DIM, c_out).init(device));
+        match kind {
+            ConvKind::Dense => Self {
+                first: conv(c_in, c_out, stride, 1),
+                second: conv(c_out, c_out, 1, 1),
+                first_point: None,
+                second_point: None,
+                bias_m,
+            },
+            ConvKind::Grouped(g) => Self {
+                first: conv(c_in, c_out, stride, 1),
+                second: conv(c_out, c_out, 1, g),
+                first_point: None,
+                second_point: None,
+                bias_m,
+            },
+            ConvKind::Separable => Self {
+                first: conv(c_in, c_in, stride, c_in),
+                second: conv(c_out, c_out, 1, c_out),
+                first_point: Some(point(c_in, c_out)),
+                second_point: Some(point(c_out, c_out)),
+                bias_m,
+            },
+        }
     }
 
-    fn forward(&self, x: Tensor<4>, slope: f64) -> Tensor<4> {
-        let x = leaky_relu(self.first.forward(x), slope);
-        leaky_relu(self.second.forward(x), slope)
+    fn forward(&self, x: Tensor<4>, m: &Tensor<2>, slope: f64) -> Tensor<4> {
+        let mut x = self.first.forward(x);
+        if let Some(p) = &self.first_point {
+            x = p.forward(x);
+        }
+        if let Some(lin) = &self.bias_m {
+            let [b, c, _, _] = x.dims();
+            x = x + lin.forward(m.clone()).reshape([b, c, 1, 1]);
+        }
+        let mut x = self.second.forward(leaky_relu(x, slope));
+        if let Some(p) = &self.second_point {
+            x = p.forward(x);
+        }
+        leaky_relu(x, slope)
     }
 }
 
@@ -480,6 +594,8 @@ pub struct ComposeNet {
     geometry: PlaneGeometry,
     /// Depth normalisation (near, far), metres.
     depth: [f64; 2],
+    /// Space-to-depth stem; `m` tiled (else a bias).
+    layout: [bool; 2],
 }
 
 /// 2x2 average pooling.
@@ -517,6 +633,21 @@ pub fn warp(s: Tensor<4>, flow: Tensor<4>) -> Tensor<4> {
         .with_padding_mode(GridSamplePaddingMode::Border)
         .with_align_corners(false);
     s.grid_sample_2d(grid, options)
+}
+
+/// Each 2x2 block of pixels folded into channels: `[b, c, h, w]` to
+/// `[b, 4c, h/2, w/2]`, channel `4 i + 2 dy + dx` holding channel `i`'s
+/// pixel `(2 y + dy, 2 x + dx)` (PyTorch's `pixel_unshuffle`).
+pub fn space_to_depth(x: Tensor<4>) -> Tensor<4> {
+    let [b, c, h, w] = x.dims();
+    x.reshape([b, c, h / 2, 2, w / 2, 2]).permute([0, 1, 3, 5, 2, 4]).reshape([b, 4 * c, h / 2, w / 2])
+}
+
+/// The inverse of [`space_to_depth`] (PyTorch's `pixel_shuffle`).
+pub fn depth_to_space(x: Tensor<4>) -> Tensor<4> {
+    let [b, c4, h, w] = x.dims();
+    let c = c4 / 4;
+    x.reshape([b, c, 2, 2, h, w]).permute([0, 1, 4, 2, 5, 3]).reshape([b, c, 2 * h, 2 * w])
 }
 
 /// `m` (`[b, 8]`) tiled over an `h x w` grid.
@@ -559,7 +690,10 @@ impl ComposeNet {
         Tensor::cat(vec![side.clone(), near, side.clone() * slide(6), side * slide(7)], 1)
     }
 
-    /// The extra channels of every scale, full resolution first.
+    /// The extra channels of every scale, the first scale first: at full
+    /// resolution and pooled 2x2 for each next scale; with the
+    /// space-to-depth stem the first scale's are the full-resolution ones
+    /// folded into channels, and each next scale's pooled from them.
     fn extras(&self, p: &Prepared, m: &Tensor<2>) -> Vec<Option<Tensor<4>>> {
         let [_, plane, coords] = [self.switches[0], self.switches[2], self.switches[3]];
         let mut parts = Vec::new();
@@ -571,6 +705,16 @@ impl ComposeNet {
         }
         let mut x = if parts.is_empty() { None } else { Some(Tensor::cat(parts, 1)) };
         let mut out = Vec::with_capacity(self.encoder.len());
+        if self.layout[0] {
+            out.push(x.clone().map(space_to_depth));
+            x = x.map(pool2).map(pool2);
+            for _ in 1..self.encoder.len() {
+                let next = x.clone().map(pool2);
+                out.push(x);
+                x = next;
+            }
+            return out;
+        }
         for _ in 0..self.encoder.len() {
             let next = x.clone().map(pool2);
             out.push(x);
@@ -583,24 +727,33 @@ impl ComposeNet {
     /// the network does not composite).
     pub fn predict_with_mask(&self, p: &Prepared, m: Tensor<2>) -> (Tensor<4>, Tensor<4>) {
         let [compose, skips, _, _] = self.switches;
+        let [folded, tiled] = self.layout;
         let [b, _, h, w] = p.s0.dims();
         let extras = self.extras(p, &m);
         let with = |x: Tensor<4>, k: usize| match &extras[k] {
             Some(e) => Tensor::cat(vec![x, e.clone()], 1),
             None => x,
         };
+        let with_m = |x: Tensor<4>| {
+            if tiled {
+                let [_, _, h, w] = x.dims();
+                Tensor::cat(vec![x, tile(m.clone(), h, w)], 1)
+            } else {
+                x
+            }
+        };
         let slope = self.leaky_slope;
-        let mut x = with(Tensor::cat(vec![p.s0.clone(), tile(m.clone(), h, w)], 1), 0);
+        let s0 = if folded { space_to_depth(p.s0.clone()) } else { p.s0.clone() };
+        let mut x = with(with_m(s0), 0);
         let mut feats = Vec::with_capacity(self.encoder.len());
         for block in &self.encoder {
-            x = block.forward(x, slope);
+            x = block.forward(x, &m, slope);
             feats.push(x.clone());
         }
         let n = self.encoder.len();
-        let [_, _, lh, lw] = x.dims();
         for block in &self.manipulation {
-            let input = with(Tensor::cat(vec![x.clone(), tile(m.clone(), lh, lw)], 1), n - 1);
-            x = x + block.forward(input, slope);
+            let input = with(with_m(x.clone()), n - 1);
+            x = x + block.forward(input, &m, slope);
         }
         for (i, block) in self.decoder.iter().enumerate() {
             let k = n - 2 - i;
@@ -608,9 +761,10 @@ impl ComposeNet {
             if skips {
                 parts.push(feats[k].clone());
             }
-            x = block.forward(with(Tensor::cat(parts, 1), k), slope);
+            x = block.forward(with(Tensor::cat(parts, 1), k), &m, slope);
         }
         let o = self.out.forward(x);
+        let o = if folded { depth_to_space(o) } else { o };
         let c = sigmoid(o.clone().narrow(1, 0, STATE_CHANNELS));
         if compose {
             let copied = if self.warp_px > 0.0 {
