@@ -14,8 +14,9 @@
 //! `benches/peer_mujoco.py`: run it in the same window and quote the ratio.
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use mandoline::dataset::{GenerateConfig, GenerateOptions, ShardSelection, generate};
-use mandoline::render::RendererChoice;
+use mandoline::engine::dataset::GenerateConfig;
+use mandoline::engine::render::RendererChoice;
+use mandoline::lab::generate::{GenerateOptions, ShardSelection, generate};
 
 const SAMPLES: u64 = 192;
 

@@ -4,12 +4,12 @@
 
 use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
 use glam::DVec3;
-use mandoline::knife::{KnifeMotion, RequestCut};
-use mandoline::manipulation::Manipulation;
-use mandoline::mesh::{Plane, Shape, SplitOptions, Tessellation, split, split_into_pieces};
-use mandoline::physics::Physics;
-use mandoline::run::SceneRun;
-use mandoline::scene::Scene;
+use mandoline::core::manipulation::Manipulation;
+use mandoline::core::mesh::{Plane, Shape, SplitOptions, Tessellation, split, split_into_pieces};
+use mandoline::core::scene::Scene;
+use mandoline::engine::knife::{KnifeMotion, RequestCut};
+use mandoline::engine::physics::Physics;
+use mandoline::engine::run::SceneRun;
 use std::hint::black_box;
 
 fn split_bench(c: &mut Criterion) {

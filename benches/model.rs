@@ -29,7 +29,7 @@ use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
 use burn::tensor::Distribution;
 use criterion::{Criterion, criterion_group, criterion_main};
-use mandoline::model::{
+use mandoline::learn::model::{
     ComposeConfig, EmdConfig, LossWeights, MANIPULATION_DIM, NetworkConfig, PlaneGeometry,
 };
 use std::time::Duration;
@@ -142,7 +142,7 @@ fn plan_iteration(c: &mut Criterion) {
 /// The compositing benches' device: flex, or `MANDOLINE_BENCH_DEVICE`.
 fn compose_device() -> Device {
     let name = std::env::var("MANDOLINE_BENCH_DEVICE").unwrap_or_else(|_| "flex".into());
-    let choice: mandoline::train::DeviceChoice = name.parse().expect("MANDOLINE_BENCH_DEVICE");
+    let choice: mandoline::learn::train::DeviceChoice = name.parse().expect("MANDOLINE_BENCH_DEVICE");
     choice.device().expect("MANDOLINE_BENCH_DEVICE is built in").autodiff()
 }
 

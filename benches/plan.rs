@@ -23,13 +23,15 @@ use burn::module::Module;
 use burn::prelude::*;
 use burn::tensor::Distribution;
 use criterion::{Criterion, criterion_group, criterion_main};
-use mandoline::dataset::{Dataset, GenerateConfig, GenerateOptions, ShardSelection, Split, generate};
-use mandoline::eval::{PlanOptions, PlannerKind, eval_plan};
-use mandoline::model::{ComposeConfig, NetworkConfig, PlaneGeometry};
-use mandoline::planner::{
+use mandoline::engine::dataset::{Dataset, GenerateConfig, Split};
+use mandoline::engine::render::RendererChoice;
+use mandoline::lab::eval::eval_plan;
+use mandoline::lab::generate::{GenerateOptions, ShardSelection, generate};
+use mandoline::learn::model::{ComposeConfig, NetworkConfig, PlaneGeometry};
+use mandoline::plan::planner::{
     CemConfig, IrpropConfig, cem, irprop_minus, model_gradient, model_loss, random_starts,
 };
-use mandoline::render::RendererChoice;
+use mandoline::plan::solve::{PlanOptions, PlannerKind};
 use std::time::Duration;
 
 #[global_allocator]
@@ -91,7 +93,7 @@ fn sim_cem(c: &mut Criterion) {
     };
     generate(&cfg, &text, &opts, &|_| {}).expect("generates");
     let data = Dataset::open(dir.path()).expect("opens");
-    let net = NetworkConfig::Paper(mandoline::model::EmdConfig::new().with_height(64).with_width(128));
+    let net = NetworkConfig::Paper(mandoline::learn::model::EmdConfig::new().with_height(64).with_width(128));
     let plan = PlanOptions {
         planner: PlannerKind::SimCem,
         split: Split::Train,

@@ -4,11 +4,11 @@
 //! adapter exists) and the CPU ray caster (on rayon's threads).
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use mandoline::render::{
+use mandoline::core::scene::Scene;
+use mandoline::engine::render::{
     CameraModel, GpuRenderer, Lighting, RayCaster, RenderScene, Renderer, RendererChoice,
 };
-use mandoline::run::SceneRun;
-use mandoline::scene::Scene;
+use mandoline::engine::run::SceneRun;
 
 fn cut_cucumber() -> (RenderScene, CameraModel) {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/cucumber.ron");

@@ -8,11 +8,11 @@
 //! ```
 
 use glam::{DVec3, Quat, Vec3};
-use mandoline::fragment::{Fragment, FragmentId, Lineage, Pose, Velocity};
-use mandoline::mesh::{Mesh, Shape, Tessellation};
-use mandoline::physics::{Physics, Resistance};
+use mandoline::core::mesh::{Mesh, Shape, Tessellation};
+use mandoline::core::scene::PhysicsSpec;
+use mandoline::engine::fragment::{Fragment, FragmentId, Lineage, Pose, Velocity};
+use mandoline::engine::physics::{Physics, Resistance};
 use mandoline::rapier::prelude::*;
-use mandoline::scene::PhysicsSpec;
 use plotters::prelude::*;
 use std::sync::Arc;
 

@@ -1,9 +1,9 @@
 use glam::{DVec3, Quat, Vec3};
-use mandoline::fragment::{Fragment, FragmentId, Lineage, Pose, Velocity};
-use mandoline::mesh::{Mesh, Shape, Tessellation};
-use mandoline::physics::{Physics, Resistance};
+use mandoline::core::mesh::{Mesh, Shape, Tessellation};
+use mandoline::core::scene::PhysicsSpec;
+use mandoline::engine::fragment::{Fragment, FragmentId, Lineage, Pose, Velocity};
+use mandoline::engine::physics::{Physics, Resistance};
 use mandoline::rapier::prelude::*;
-use mandoline::scene::PhysicsSpec;
 use std::sync::Arc;
 fn main() {
     let mu: f32 = std::env::args().nth(1).and_then(|s| s.parse().ok()).unwrap_or(0.1);

@@ -1,7 +1,7 @@
 //! Catches pieces sinking into the board in data-set draws, and measures
 //! variants of the physics settings and hulls on a batch of draws.
 //!
-//! Needs the probe hooks of `mandoline::physics::probe` (branch sink-probe).
+//! Needs the probe hooks of `mandoline::engine::physics::probe` (branch sink-probe).
 //!
 //!   # a batch: samples FROM..FROM+COUNT of the config, JOBS threads
 //!   cargo run --release --example sink_probe -- batch configs/generate/cuts_64x128.ron FROM COUNT JOBS
@@ -15,11 +15,13 @@
 //!   SINK_COLLIDER="skin=M"
 //!   SINK_NO_BLADE_HOOK=1, SINK_NO_LIFT_OUT=1
 
-use mandoline::dataset::{GenerateConfig, make_sample};
-use mandoline::physics::BLADE_USER_DATA;
-use mandoline::physics::face_hull::FaceHull;
-use mandoline::physics::probe::{self, Tweaks};
-use mandoline::render::Renderer;
+use mandoline::engine::dataset::GenerateConfig;
+
+use mandoline::engine::physics::BLADE_USER_DATA;
+use mandoline::engine::physics::face_hull::FaceHull;
+use mandoline::engine::physics::probe::{self, Tweaks};
+use mandoline::engine::render::Renderer;
+use mandoline::lab::generate::make_sample;
 use rapier3d::prelude::*;
 use serde::Serialize;
 use std::cell::RefCell;

@@ -2,13 +2,14 @@
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
-use mandoline::dataset::{Dataset, GenerateConfig, GenerateOptions, ShardSelection, Split};
-use mandoline::export::ExportError;
-use mandoline::files::write_atomic;
-use mandoline::render::{RenderError, RendererChoice};
-use mandoline::run::{RunError, RunReport};
-use mandoline::scene::{Scene, SceneError};
-use mandoline::train::{DeviceChoice, TrainConfig, TrainError, TrainEvent, TrainOptions};
+use mandoline::core::files::write_atomic;
+use mandoline::core::scene::{Scene, SceneError};
+use mandoline::engine::dataset::{Dataset, GenerateConfig, Split};
+use mandoline::engine::export::ExportError;
+use mandoline::engine::render::{RenderError, RendererChoice};
+use mandoline::engine::run::{RunError, RunReport};
+use mandoline::lab::generate::{GenerateOptions, ShardSelection};
+use mandoline::learn::train::{DeviceChoice, TrainConfig, TrainError, TrainEvent, TrainOptions};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -100,7 +101,7 @@ struct PlannerArgs {
     /// backprop (iRprop- through the model), cem (on the model), sim-cem (the
     /// simulator in the loop) or random (a baseline: one random feasible cut).
     #[arg(long, default_value = "backprop")]
-    planner: mandoline::eval::PlannerKind,
+    planner: mandoline::plan::solve::PlannerKind,
     /// Restarts of backprop (one batch).
     #[arg(long, default_value_t = 10)]
     restarts: usize,
@@ -124,7 +125,7 @@ struct PlannerArgs {
     /// blur:<sigma px> (both blurred, then mse), or pieces:<weight> (mse plus
     /// the weight times the L1 distance of the pieces' size fractions).
     #[arg(long, default_value = "mse")]
-    sim_loss: mandoline::eval::plan::SimLossKind,
+    sim_loss: mandoline::plan::solve::SimLossKind,
     /// Simulations run at once by sim-cem, each thread with its own world
     /// and renderer [default: the number of cores]; plans do not depend on it.
     #[arg(long)]
@@ -279,7 +280,7 @@ struct EvalArgs {
     /// (the mean outcome of the true cut moved by n shifts over ±mm, default
     /// 4: ±mm/2 and ±mm); repeat for several.
     #[arg(long = "baseline")]
-    baselines: Vec<mandoline::eval::Baseline>,
+    baselines: Vec<mandoline::lab::eval::Baseline>,
     /// Evaluate only the first N samples of the split.
     #[arg(long)]
     limit: Option<usize>,
@@ -289,7 +290,7 @@ struct EvalArgs {
     /// even, 4 when not given). The settle after a cut is chaotic: one
     /// settle is one draw of it, and the mean is what a predictor can know.
     #[arg(long, value_name = "MM[:N]", default_value = "1:8")]
-    expected: mandoline::eval::Spread,
+    expected: mandoline::lab::eval::Spread,
     /// Judge only against the one stored settle (no expected outcomes:
     /// 9x fewer simulations).
     #[arg(long)]
@@ -435,8 +436,8 @@ const MAX_TRAIN_STEPS: u64 = 10_000_000;
 const MAX_TRAIN_MINUTES: f64 = 43_200.0;
 
 /// Most samples a `--limit` can name: a data set's most
-/// ([`mandoline::dataset::MAX_SAMPLES`]).
-const MAX_LIMIT: usize = mandoline::dataset::MAX_SAMPLES as usize;
+/// ([`mandoline::engine::dataset::MAX_SAMPLES`]).
+const MAX_LIMIT: usize = mandoline::engine::dataset::MAX_SAMPLES as usize;
 
 /// `--flag value`, refused with its range `lo..=hi` (and why) unless within it.
 fn bounded<T: PartialOrd + std::fmt::Display + Copy>(
@@ -529,7 +530,7 @@ pub fn main() -> ExitCode {
             no_transparent_huge_pages();
             // Rejected draws are counted in the report; per-event warnings
             // of the worlds would only bury the progress bar.
-            let profile = g.profile.then(mandoline::profile::PhaseProfile::default);
+            let profile = g.profile.then(mandoline::core::profile::PhaseProfile::default);
             init_logging_profiled("error", profile.clone());
             generate(&g, profile.as_ref())
         }
@@ -561,7 +562,7 @@ pub fn main() -> ExitCode {
         }
         Some(Command::EvalPlan(a)) => {
             lavapipe_threads_for(a.planner.jobs);
-            let profile = a.profile.then(mandoline::profile::PhaseProfile::default);
+            let profile = a.profile.then(mandoline::core::profile::PhaseProfile::default);
             init_logging_profiled("error", profile.clone());
             eval_plan(&a, profile.as_ref())
         }
@@ -575,7 +576,7 @@ pub fn main() -> ExitCode {
         }
     };
     match result {
-        Err(e) if mandoline::files::interrupted() => {
+        Err(e) if mandoline::core::files::interrupted() => {
             eprintln!("error: interrupted: {e:#}");
             ExitCode::from(EXIT_INTERRUPTED)
         }
@@ -587,13 +588,13 @@ pub fn main() -> ExitCode {
     }
 }
 
-/// The first SIGINT or SIGTERM sets [`mandoline::files::INTERRUPT`]: the
+/// The first SIGINT or SIGTERM sets [`mandoline::core::files::INTERRUPT`]: the
 /// long loops stop at their next check (within a second), write nothing
 /// half-made, and the command exits [`EXIT_INTERRUPTED`]. A second one
 /// ends the process at once.
 extern "C" fn on_signal(_: libc::c_int) {
     use std::sync::atomic::Ordering;
-    if mandoline::files::INTERRUPT.swap(true, Ordering::SeqCst) {
+    if mandoline::core::files::INTERRUPT.swap(true, Ordering::SeqCst) {
         // SAFETY: _exit is async-signal-safe.
         unsafe { libc::_exit(i32::from(EXIT_INTERRUPTED)) };
     }
@@ -646,8 +647,8 @@ fn require_some<T>(v: Option<T>, message: impl Into<String>) -> anyhow::Result<T
 /// 4 physics failed, 3 a script step or a data set failed, 1 anything else
 /// (an I/O error while writing, a bug).
 fn exit_code(e: &anyhow::Error) -> u8 {
-    use mandoline::dataset::DatasetError;
-    use mandoline::script::ScriptError;
+    use mandoline::engine::dataset::DatasetError;
+    use mandoline::engine::script::ScriptError;
     for cause in e.chain() {
         let bad_input = cause.is::<BadInput>()
             || cause.is::<SceneError>()
@@ -663,13 +664,13 @@ fn exit_code(e: &anyhow::Error) -> u8 {
                 )
             })
             || cause.downcast_ref::<TrainError>().is_some_and(train_bad_input)
-            || cause.downcast_ref::<mandoline::eval::EvalError>().is_some_and(|e| match e {
-                mandoline::eval::EvalError::Config(_)
-                | mandoline::eval::EvalError::Empty(_)
-                | mandoline::eval::EvalError::Capture { .. }
-                | mandoline::eval::EvalError::Budget(_) => true,
+            || cause.downcast_ref::<mandoline::lab::eval::EvalError>().is_some_and(|e| match e {
+                mandoline::lab::eval::EvalError::Config(_)
+                | mandoline::lab::eval::EvalError::Empty(_)
+                | mandoline::lab::eval::EvalError::Capture { .. }
+                | mandoline::lab::eval::EvalError::Budget(_) => true,
                 // Transparent: the training error is not in the chain itself.
-                mandoline::eval::EvalError::Train(t) => train_bad_input(t),
+                mandoline::lab::eval::EvalError::Train(t) => train_bad_input(t),
                 _ => false,
             });
         if bad_input {
@@ -762,7 +763,7 @@ fn init_logging_with(default: &str) {
 
 /// Logs to stderr at `RUST_LOG` (or `default`), and sums the engine's
 /// phase spans into `profile` when one is given.
-fn init_logging_profiled(default: &str, profile: Option<mandoline::profile::PhaseProfile>) {
+fn init_logging_profiled(default: &str, profile: Option<mandoline::core::profile::PhaseProfile>) {
     use tracing_subscriber::Layer;
     use tracing_subscriber::layer::SubscriberExt;
     use tracing_subscriber::util::SubscriberInitExt;
@@ -770,7 +771,7 @@ fn init_logging_profiled(default: &str, profile: Option<mandoline::profile::Phas
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
     let log =
         tracing_subscriber::fmt::layer().with_writer(std::io::stderr).with_target(false).with_filter(filter);
-    let phases = profile.map(|p| p.with_filter(mandoline::profile::PhaseProfile::filter()));
+    let phases = profile.map(|p| p.with_filter(mandoline::core::profile::PhaseProfile::filter()));
     tracing_subscriber::registry().with(log).with(phases).init();
 }
 
@@ -782,13 +783,13 @@ fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     };
     let scene = Scene::load(path)?;
     // What validation cannot see: the PlanCut models load and fit the scene.
-    mandoline::driver::check_scene(&scene)?;
+    mandoline::plan::driver::check_scene(&scene)?;
     let out = args.out.clone().unwrap_or_else(|| Path::new("out").join(&scene.file.name));
     let steps = scene.file.script.len();
     tracing::info!(scene = %path.display(), steps, out = %out.display(), "running");
     let started = std::time::Instant::now();
     let mut last = usize::MAX;
-    let mut sim = mandoline::driver::scene_run_with_renderer(scene, &out, args.renderer)?;
+    let mut sim = mandoline::lab::run_scene::scene_run_with_renderer(scene, &out, args.renderer)?;
     let report = sim.run(|at, total| {
         if at != last && at < total {
             last = at;
@@ -848,7 +849,7 @@ fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
 
 fn generate(
     args: &GenerateArgs,
-    profile: Option<&mandoline::profile::PhaseProfile>,
+    profile: Option<&mandoline::core::profile::PhaseProfile>,
 ) -> anyhow::Result<ExitCode> {
     let (cfg, mut text) = GenerateConfig::load(&args.config)?;
     let cfg = cfg.with_overrides(args.samples, args.seed, &args.config)?;
@@ -878,7 +879,7 @@ fn generate(
         )?
         .progress_chars("=> "),
     );
-    let report = mandoline::dataset::generate(&cfg, &text, &opts, &|p| {
+    let report = mandoline::lab::generate::generate(&cfg, &text, &opts, &|p| {
         bar.set_length(p.total);
         bar.set_position(p.done);
         if p.rejected > 0 {
@@ -932,10 +933,10 @@ fn generate(
         );
         print!(
             "{}",
-            mandoline::profile::table(
+            mandoline::core::profile::table(
                 &profile.totals(),
                 report.accepted,
-                mandoline::profile::process_cpu_time()
+                mandoline::core::profile::process_cpu_time()
             )
         );
     }
@@ -943,7 +944,7 @@ fn generate(
 }
 
 fn negatives(args: &NegativesArgs) -> anyhow::Result<ExitCode> {
-    use mandoline::train::negatives;
+    use mandoline::learn::train::negatives;
     let data = Dataset::open(&args.data)?;
     require(
         !args.shifts_cm.is_empty() && args.shifts_cm.iter().all(|d| d.is_finite() && *d > 0.0 && *d <= 50.0),
@@ -985,9 +986,12 @@ fn negatives(args: &NegativesArgs) -> anyhow::Result<ExitCode> {
         ),
     )?;
     let shifts_m: Vec<f64> = args.shifts_cm.iter().map(|d| d / 100.0).collect();
-    let out = args.out.clone().unwrap_or_else(|| negatives::default_dir(&data, args.split, limit, &shifts_m));
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| mandoline::lab::negatives::default_dir(&data, args.split, limit, &shifts_m));
     let bar = count_bar(args.quiet, "parts")?;
-    let spec = negatives::NegativesSpec {
+    let spec = mandoline::lab::negatives::NegativesSpec {
         split: args.split,
         limit,
         shifts_m: shifts_m.clone(),
@@ -996,7 +1000,7 @@ fn negatives(args: &NegativesArgs) -> anyhow::Result<ExitCode> {
         renderer: args.renderer,
         jobs,
     };
-    let r = negatives::make_negatives(&data, &spec, &out, &mut |done, total| {
+    let r = mandoline::lab::negatives::make_negatives(&data, &spec, &out, &mut |done, total| {
         bar.set_length(total as u64);
         bar.set_position(done as u64);
     })?;
@@ -1018,7 +1022,7 @@ fn negatives(args: &NegativesArgs) -> anyhow::Result<ExitCode> {
 }
 
 /// `--depth-m NEAR,FAR` as a depth range, refused unless 0 <= NEAR < FAR.
-fn negatives_depth(depth_m: &[f64]) -> anyhow::Result<mandoline::model::DepthRange> {
+fn negatives_depth(depth_m: &[f64]) -> anyhow::Result<mandoline::learn::model::DepthRange> {
     let ok = match *depth_m {
         [near, far] if near.is_finite() && far.is_finite() && 0.0 <= near && near < far => Some((near, far)),
         _ => None,
@@ -1027,7 +1031,7 @@ fn negatives_depth(depth_m: &[f64]) -> anyhow::Result<mandoline::model::DepthRan
         ok,
         format!("--depth-m {depth_m:?}: give NEAR,FAR in metres with 0 <= NEAR < FAR, e.g. 0.4,0.7"),
     )?;
-    Ok(mandoline::model::DepthRange::new().with_near_m(near).with_far_m(far))
+    Ok(mandoline::learn::model::DepthRange::new().with_near_m(near).with_far_m(far))
 }
 
 /// A progress bar counting `unit` (hidden when `quiet`); its length is set
@@ -1109,7 +1113,7 @@ fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     let mut last_val = String::new();
     let opts = TrainOptions { fresh: args.fresh };
     let report = with_threads(args.threads, || {
-        mandoline::train::train(&cfg, &text, &opts, &mut |e| match e {
+        mandoline::learn::train::train(&cfg, &text, &opts, &mut |e| match e {
             TrainEvent::Started { step, max_steps, train_samples, validation_samples, parameters } => {
                 bar.set_position(*step);
                 bar.set_length(*max_steps);
@@ -1170,17 +1174,17 @@ fn predict(args: &PredictArgs) -> anyhow::Result<ExitCode> {
     }
     let device = c.device.device()?;
     let model_dir = args.model.clone().unwrap_or_else(default_model);
-    let (model, config, info) = mandoline::train::load_model(&model_dir, &device)?;
+    let (model, config, info) = mandoline::learn::train::load_model(&model_dir, &device)?;
     let data = Dataset::open(c.data()?)?;
-    mandoline::train::check_model_data(&config, &data)?;
+    mandoline::learn::train::check_model_data(&config, &data)?;
     let [height, width] = config.image_size();
-    let mut pairs = mandoline::train::Pairs { height, width, ..Default::default() };
+    let mut pairs = mandoline::learn::train::Pairs { height, width, ..Default::default() };
     for s in data.samples(Some(c.split)).take(args.n) {
         pairs.push(&s?, &config.depth())?;
     }
     require(!pairs.is_empty(), format!("the {:?} split of {} has no samples", c.split, c.data()?.display()))?;
     let idx: Vec<usize> = (0..pairs.len()).collect();
-    let fig = mandoline::eval::prediction_figure(&model, &pairs, &idx, &device);
+    let fig = mandoline::lab::eval::prediction_figure(&model, &pairs, &idx, &device);
     let split = format!("{:?}", c.split).to_lowercase();
     let out = args.out.clone().unwrap_or_else(|| {
         // The model folder's own name (a run folder's, or a checkpoint's).
@@ -1190,7 +1194,7 @@ fn predict(args: &PredictArgs) -> anyhow::Result<ExitCode> {
             .unwrap_or_else(|| "model".into());
         Path::new(OUT_DIR).join(name).join(format!("predictions_{split}.png"))
     });
-    let png = mandoline::capture::encode_png(&fig)?;
+    let png = mandoline::engine::capture::encode_png(&fig)?;
     write_output("--out", &out, &png)?;
     println!(
         "{} sample(s) of the {split} split, model at step {} : wrote {}",
@@ -1200,13 +1204,13 @@ fn predict(args: &PredictArgs) -> anyhow::Result<ExitCode> {
     );
     println!(
         "rows: samples; columns: initial | goal | prediction; RGB above depth ({})",
-        mandoline::eval::depth_note(&config.depth())
+        mandoline::lab::eval::depth_note(&config.depth())
     );
     Ok(ExitCode::SUCCESS)
 }
 
 fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
-    use mandoline::eval::{Discrimination, Tally};
+    use mandoline::lab::eval::{Discrimination, Tally};
     let limit = limit_flag(args.limit)?;
     bounded(
         "--figure-rows",
@@ -1223,7 +1227,7 @@ fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
     let device = args.common.device.device()?;
     let data = Dataset::open(args.common.data()?)?;
     let loaded = match &args.model {
-        Some(path) => Some(mandoline::train::load_model(path, &device)?),
+        Some(path) => Some(mandoline::learn::train::load_model(path, &device)?),
         None => None,
     };
     require(
@@ -1236,15 +1240,15 @@ fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
     )?;
     let config = loaded.as_ref().map_or_else(
         || {
-            mandoline::model::NetworkConfig::Paper(
-                mandoline::model::EmdConfig::new()
+            mandoline::learn::model::NetworkConfig::Paper(
+                mandoline::learn::model::EmdConfig::new()
                     .with_height(data.manifest.height as usize)
                     .with_width(data.manifest.width as usize),
             )
         },
         |(_, c, _)| c.clone(),
     );
-    let opts = mandoline::eval::EvalOptions {
+    let opts = mandoline::lab::eval::EvalOptions {
         split: args.common.split,
         limit,
         renderer: args.renderer,
@@ -1261,7 +1265,7 @@ fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
     )?;
     let bar = count_bar(args.quiet, "samples")?;
     let model = loaded.as_ref().map(|(m, _, _)| m);
-    let r = mandoline::eval::eval_predict(model, &config, &data, &opts, &device, &mut |done, total| {
+    let r = mandoline::lab::eval::eval_predict(model, &config, &data, &opts, &device, &mut |done, total| {
         bar.set_length(total as u64);
         bar.set_position(done as u64);
     })?;
@@ -1408,7 +1412,7 @@ fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
     if let Some(out) = &args.figure {
         match &r.figure {
             Some((fig, ids)) => {
-                let png = mandoline::capture::encode_png(fig)?;
+                let png = mandoline::engine::capture::encode_png(fig)?;
                 write_output("--figure", out, &png)?;
                 println!("wrote {} (sample ids {ids:?})", out.display());
             }
@@ -1422,28 +1426,31 @@ fn eval_predict(args: &EvalArgs) -> anyhow::Result<ExitCode> {
 }
 
 /// A planning error, with a budget's settings named by their flags.
-fn plan_error(e: mandoline::eval::EvalError) -> anyhow::Error {
+fn plan_error(e: mandoline::lab::eval::EvalError) -> anyhow::Error {
     match &e {
-        mandoline::eval::EvalError::Budget(b) => budget_input(b).into(),
+        mandoline::lab::eval::EvalError::Budget(b) => budget_input(b).into(),
         _ => e.into(),
     }
 }
 
 /// The model (if any), its config and the planning options of `a`.
-type Planning =
-    (Option<mandoline::model::Network>, mandoline::model::NetworkConfig, mandoline::eval::PlanOptions);
+type Planning = (
+    Option<mandoline::learn::model::Network>,
+    mandoline::learn::model::NetworkConfig,
+    mandoline::plan::solve::PlanOptions,
+);
 
 fn planning(
     a: &PlannerArgs,
     data: Option<&Dataset>,
     device: &burn::prelude::Device,
 ) -> anyhow::Result<Planning> {
-    use mandoline::eval::PlannerKind;
+    use mandoline::plan::solve::PlannerKind;
     let needs_model =
         !matches!(a.planner, PlannerKind::SimCem | PlannerKind::Random | PlannerKind::TruthShift(_));
     let model_dir = a.model.clone().or_else(|| needs_model.then(default_model));
     let loaded = match &model_dir {
-        Some(path) => Some(mandoline::train::load_model(path, device)?),
+        Some(path) => Some(mandoline::learn::train::load_model(path, device)?),
         None => None,
     };
     require(
@@ -1455,23 +1462,23 @@ fn planning(
     )?;
     let mut fix_true = Vec::new();
     for name in &a.fix {
-        let i = mandoline::manipulation::NAMES.iter().position(|n| n == name);
+        let i = mandoline::core::manipulation::NAMES.iter().position(|n| n == name);
         let i = require_some(
             i,
-            format!("--fix {name}: not a parameter; use {}", mandoline::manipulation::NAMES.join(", ")),
+            format!("--fix {name}: not a parameter; use {}", mandoline::core::manipulation::NAMES.join(", ")),
         )?;
         fix_true.push(i);
     }
     let config = match (&loaded, data) {
         (Some((_, c, _)), _) => c.clone(),
-        (None, Some(data)) => mandoline::model::NetworkConfig::Paper(
-            mandoline::model::EmdConfig::new()
+        (None, Some(data)) => mandoline::learn::model::NetworkConfig::Paper(
+            mandoline::learn::model::EmdConfig::new()
                 .with_height(data.manifest.height as usize)
                 .with_width(data.manifest.width as usize),
         ),
         (None, None) => return Err(BadInput("planning without a model needs --data".into()).into()),
     };
-    let mut opts = mandoline::eval::PlanOptions {
+    let mut opts = mandoline::plan::solve::PlanOptions {
         planner: a.planner,
         fix_true,
         seed: a.seed,
@@ -1483,8 +1490,11 @@ fn planning(
     };
     opts.irprop.restarts = a.restarts;
     opts.irprop.max_iterations = a.iterations;
-    let cem =
-        if a.planner == mandoline::eval::PlannerKind::SimCem { &mut opts.sim_cem } else { &mut opts.cem };
+    let cem = if a.planner == mandoline::plan::solve::PlannerKind::SimCem {
+        &mut opts.sim_cem
+    } else {
+        &mut opts.cem
+    };
     cem.population = a.population.unwrap_or(cem.population);
     cem.elites = a.elites.unwrap_or(cem.elites);
     cem.first_population = a.first_population.or(cem.first_population);
@@ -1498,7 +1508,7 @@ fn planning(
     let (frame, steps_per_simulation) = match data {
         Some(d) => {
             let gen_cfg = d.generate_config().map_err(|e| BadInput(e.to_string()))?;
-            let spp = mandoline::eval::plan::steps_per_simulation(&gen_cfg, 0);
+            let spp = mandoline::plan::solve::steps_per_simulation(&gen_cfg, 0);
             ([d.manifest.height as usize, d.manifest.width as usize], spp)
         }
         None => (config.image_size(), 0.0),
@@ -1509,8 +1519,8 @@ fn planning(
 }
 
 /// The flag of a planning setting a budget names.
-fn plan_flag(s: mandoline::eval::plan::PlanSetting) -> String {
-    use mandoline::eval::plan::PlanSetting as S;
+fn plan_flag(s: mandoline::plan::solve::PlanSetting) -> String {
+    use mandoline::plan::solve::PlanSetting as S;
     match s {
         S::Population => "--population",
         S::FirstPopulation => "--first-population",
@@ -1525,27 +1535,27 @@ fn plan_flag(s: mandoline::eval::plan::PlanSetting) -> String {
 }
 
 /// A budget error with the flags named, as bad input.
-fn budget_input(e: &mandoline::eval::plan::BudgetError) -> BadInput {
+fn budget_input(e: &mandoline::plan::solve::BudgetError) -> BadInput {
     BadInput(e.render(plan_flag))
 }
 
 /// Bounds on the planner's flags, each derived from a budget, and one
 /// plan's whole cost: the populations and backprop's batch of restarts
-/// must fit [`mandoline::eval::plan::MAX_PLAN_BYTES`] at once (memory per
-/// candidate: [`mandoline::eval::plan::candidate_bytes`]); the counts
+/// must fit [`mandoline::plan::solve::MAX_PLAN_BYTES`] at once (memory per
+/// candidate: [`mandoline::plan::solve::candidate_bytes`]); the counts
 /// (iterations, restarts) are bounded by what one plan may cost
-/// ([`mandoline::eval::plan::MAX_PLAN_PHYSICS_STEPS`] for sim-cem's
-/// simulations, [`mandoline::eval::plan::MAX_PLAN_FORWARD_PASSES`] for the
+/// ([`mandoline::plan::solve::MAX_PLAN_PHYSICS_STEPS`] for sim-cem's
+/// simulations, [`mandoline::plan::solve::MAX_PLAN_FORWARD_PASSES`] for the
 /// model's), the others as given.
 fn check_plan_flags(
     a: &PlannerArgs,
-    opts: &mandoline::eval::PlanOptions,
-    config: &mandoline::model::NetworkConfig,
+    opts: &mandoline::plan::solve::PlanOptions,
+    config: &mandoline::learn::model::NetworkConfig,
     frame: [usize; 2],
     steps_per_simulation: f64,
 ) -> anyhow::Result<()> {
-    use mandoline::eval::PlannerKind;
-    use mandoline::eval::plan::{PlanSetting, candidate_bytes, largest_fitting, max_batch};
+    use mandoline::plan::solve::PlannerKind;
+    use mandoline::plan::solve::{PlanSetting, candidate_bytes, largest_fitting, max_batch};
     let [h, w] = config.image_size();
     let sim = opts.planner == PlannerKind::SimCem;
     let per = candidate_bytes(config, frame, sim, false);
@@ -1584,10 +1594,10 @@ fn check_plan_flags(
     let limit = if sim {
         format!(
             "one plan's simulations of up to {steps_per_simulation:.0} physics steps each must fit {:.0e} steps",
-            mandoline::eval::plan::MAX_PLAN_PHYSICS_STEPS
+            mandoline::plan::solve::MAX_PLAN_PHYSICS_STEPS
         )
     } else {
-        format!("one plan's forward passes must fit {:.0e}", mandoline::eval::plan::MAX_PLAN_FORWARD_PASSES)
+        format!("one plan's forward passes must fit {:.0e}", mandoline::plan::solve::MAX_PLAN_FORWARD_PASSES)
     };
     for (setting, flag) in counts {
         let v = setting.get(opts, 1);
@@ -1596,7 +1606,7 @@ fn check_plan_flags(
             bounded(flag, v, 1, most.max(1), &limit)?;
         }
     }
-    mandoline::eval::plan::check_budget(opts, 1, steps_per_simulation, config, frame)
+    mandoline::plan::solve::check_budget(opts, 1, steps_per_simulation, config, frame)
         .map_err(|e| budget_input(&e))?;
     Ok(())
 }
@@ -1614,10 +1624,10 @@ fn plan(args: &PlanArgs) -> anyhow::Result<ExitCode> {
     let data = Dataset::open(a.common.data()?)?;
     let (model, config, mut opts) = planning(a, Some(&data), &device)?;
     opts.only_id = Some(id);
-    let r = mandoline::eval::eval_plan(model.as_ref(), &config, &data, &opts, &device, &mut |_, _| {})
+    let r = mandoline::lab::eval::eval_plan(model.as_ref(), &config, &data, &opts, &device, &mut |_, _| {})
         .map_err(plan_error)?;
     let s = &r.per_sample[0];
-    let names = mandoline::manipulation::NAMES;
+    let names = mandoline::core::manipulation::NAMES;
     println!(
         "sample {} ({} earlier cuts), planner {}: {:.2} s, {} loss evaluations, loss {:.6}",
         s.id, s.earlier_cuts, r.planner, s.seconds, s.evaluations, s.loss
@@ -1637,7 +1647,7 @@ fn plan(args: &PlanArgs) -> anyhow::Result<ExitCode> {
     }
     // The figure: initial | goal | predicted | executed.
     let [h, w] = config.image_size();
-    let mut pairs = mandoline::train::Pairs { height: h, width: w, ..Default::default() };
+    let mut pairs = mandoline::learn::train::Pairs { height: h, width: w, ..Default::default() };
     for sample in data.samples(None) {
         let sample = sample?;
         if sample.meta.id == s.id {
@@ -1647,10 +1657,10 @@ fn plan(args: &PlanArgs) -> anyhow::Result<ExitCode> {
     }
     let ranges = data.generate_config()?.world.manipulation_ranges;
     let planned: [f32; 8] =
-        ranges.normalize(&mandoline::manipulation::Manipulation::from_array(s.plan)).map(|v| v as f32);
+        ranges.normalize(&mandoline::core::manipulation::Manipulation::from_array(s.plan)).map(|v| v as f32);
     let predicted = match model.as_ref() {
         Some(m) => {
-            Some(mandoline::eval::plan::predict_one(m, pairs.pre_state(0), &planned, [h, w], &device)?)
+            Some(mandoline::plan::solve::predict_one(m, pairs.pre_state(0), &planned, [h, w], &device)?)
         }
         None => None,
     };
@@ -1661,9 +1671,14 @@ fn plan(args: &PlanArgs) -> anyhow::Result<ExitCode> {
         predicted.as_deref().unwrap_or(&blank),
         s.executed_state.as_deref().unwrap_or(&blank),
     ];
-    let fig = mandoline::eval::state_row_figure(&states, &["initial", "goal", "predicted", "executed"], h, w);
+    let fig = mandoline::learn::state::state_row_figure(
+        &states,
+        &["initial", "goal", "predicted", "executed"],
+        h,
+        w,
+    );
     let out = args.out.clone().unwrap_or_else(|| Path::new(OUT_DIR).join(format!("plan_{}.png", s.id)));
-    let png = mandoline::capture::encode_png(&fig)?;
+    let png = mandoline::engine::capture::encode_png(&fig)?;
     write_output("--out", &out, &png)?;
     println!("wrote {}", out.display());
     Ok(ExitCode::SUCCESS)
@@ -1678,7 +1693,7 @@ fn plan_from_captures(
     goal: &Path,
     device: &burn::prelude::Device,
 ) -> anyhow::Result<ExitCode> {
-    use mandoline::eval::PlannerKind;
+    use mandoline::plan::solve::PlannerKind;
     let a = &args.planner;
     require(
         matches!(a.planner, PlannerKind::Backprop | PlannerKind::Cem),
@@ -1691,8 +1706,8 @@ fn plan_from_captures(
     let (model, config, opts) = planning(a, None, device)?;
     let model = require_some(model, "give --model")?;
     let ranges = match &config {
-        mandoline::model::NetworkConfig::Compose(c) => c.geometry.as_ref().map(|g| g.ranges),
-        mandoline::model::NetworkConfig::Paper(_) => None,
+        mandoline::learn::model::NetworkConfig::Compose(c) => c.geometry.as_ref().map(|g| g.ranges),
+        mandoline::learn::model::NetworkConfig::Paper(_) => None,
     };
     let ranges = require_some(
         ranges,
@@ -1700,26 +1715,27 @@ fn plan_from_captures(
     )?;
     let [h, w] = config.image_size();
     let read = |p: &Path| -> anyhow::Result<Vec<f32>> {
-        let frame = mandoline::capture::read_capture(p).map_err(|e| BadInput(e.to_string()))?;
-        mandoline::eval::replayed_state(&frame, h, w, &config.depth())
+        let frame = mandoline::engine::capture::read_capture(p).map_err(|e| BadInput(e.to_string()))?;
+        mandoline::lab::eval::replayed_state(&frame, h, w, &config.depth())
             .map_err(|e| BadInput(format!("{}: {e}", p.display())).into())
     };
     let (s0, s1) = (read(initial)?, read(goal)?);
     // A model plans only what its camera sees: each capture's record says
     // which camera took it.
     for capture in [initial, goal] {
-        mandoline::eval::plan::check_capture_camera(&config, capture).map_err(|e| BadInput(e.to_string()))?;
+        mandoline::lab::eval::plan::check_capture_camera(&config, capture)
+            .map_err(|e| BadInput(e.to_string()))?;
     }
     let t = std::time::Instant::now();
-    let problem = mandoline::eval::plan::PlanProblem {
+    let problem = mandoline::plan::solve::PlanProblem {
         current: &s0,
         goal: &s1,
         size: [h, w],
         checker: None,
         fixed_at: &[0.0; 8],
     };
-    let plan = mandoline::eval::plan::plan_cut(Some(&model), &problem, None, &opts, a.seed, device)
-        .map_err(plan_error)?;
+    let plan = mandoline::plan::solve::plan_cut(Some(&model), &problem, None, &opts, a.seed, device)
+        .map_err(|e| plan_error(e.into()))?;
     let seconds = t.elapsed().as_secs_f64();
     let raw: Vec<f64> =
         plan.m.iter().zip(&ranges).map(|(v, [lo, hi])| f64::from(lo + (v + 1.0) * 0.5 * (hi - lo))).collect();
@@ -1729,20 +1745,20 @@ fn plan_from_captures(
         plan.evaluations,
         plan.loss
     );
-    for (name, v) in mandoline::manipulation::NAMES.iter().zip(&raw) {
+    for (name, v) in mandoline::core::manipulation::NAMES.iter().zip(&raw) {
         println!("{name:>6} {v:>10.4}");
     }
     println!("(metres and radians, board coordinates)");
-    let predicted = mandoline::eval::plan::predict_one(&model, &s0, &plan.m, [h, w], device)?;
+    let predicted = mandoline::plan::solve::predict_one(&model, &s0, &plan.m, [h, w], device)?;
     let blank = vec![1.0f32; s0.len()];
-    let fig = mandoline::eval::state_row_figure(
+    let fig = mandoline::learn::state::state_row_figure(
         &[&s0, &s1, &predicted, &blank],
         &["initial", "goal", "predicted", "not executed (captures)"],
         h,
         w,
     );
     let out = args.out.clone().unwrap_or_else(|| Path::new(OUT_DIR).join("plan.png"));
-    let png = mandoline::capture::encode_png(&fig)?;
+    let png = mandoline::engine::capture::encode_png(&fig)?;
     write_output("--out", &out, &png)?;
     println!("wrote {}", out.display());
     Ok(ExitCode::SUCCESS)
@@ -1750,7 +1766,7 @@ fn plan_from_captures(
 
 fn eval_plan(
     args: &EvalPlanArgs,
-    profile: Option<&mandoline::profile::PhaseProfile>,
+    profile: Option<&mandoline::core::profile::PhaseProfile>,
 ) -> anyhow::Result<ExitCode> {
     let a = &args.planner;
     if let Some(p) = &args.json {
@@ -1764,10 +1780,17 @@ fn eval_plan(
     opts.limit = limit;
     opts.steps = args.steps;
     let bar = count_bar(args.quiet, "plans")?;
-    let r = mandoline::eval::eval_plan(model.as_ref(), &config, &data, &opts, &device, &mut |done, total| {
-        bar.set_length(total as u64);
-        bar.set_position(done as u64);
-    })
+    let r = mandoline::lab::eval::eval_plan(
+        model.as_ref(),
+        &config,
+        &data,
+        &opts,
+        &device,
+        &mut |done, total| {
+            bar.set_length(total as u64);
+            bar.set_position(done as u64);
+        },
+    )
     .map_err(plan_error)?;
     bar.finish_and_clear();
     let split = format!("{:?}", a.common.split).to_lowercase();
@@ -1804,8 +1827,9 @@ fn eval_plan(
     ] {
         println!("{n:<28} {:>10.4} {:>10.4} {:>10.4}{unit}", s.min, s.max, s.mean);
     }
-    let pct =
-        |t: &mandoline::eval::Tally| format!("{:.1} % ({}/{})", 100.0 * t.accuracy(), t.correct, t.judged);
+    let pct = |t: &mandoline::lab::eval::Tally| {
+        format!("{:.1} % ({}/{})", 100.0 * t.accuracy(), t.correct, t.judged)
+    };
     println!();
     println!("executed-plan success: {}", pct(&r.executed_success));
     println!("  single cuts: {}", pct(&r.executed_success_single));
@@ -1825,8 +1849,8 @@ fn eval_plan(
     }
     if let Some(profile) = profile {
         println!("\nwhere the time went, ms per planned sample ({} planned):", r.per_sample.len());
-        let cpu = mandoline::profile::process_cpu_time();
-        print!("{}", mandoline::profile::table(&profile.totals(), r.per_sample.len() as u64, cpu));
+        let cpu = mandoline::core::profile::process_cpu_time();
+        print!("{}", mandoline::core::profile::table(&profile.totals(), r.per_sample.len() as u64, cpu));
     }
     Ok(ExitCode::SUCCESS)
 }

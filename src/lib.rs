@@ -2,16 +2,21 @@
 //! times, in one running world: closed meshes are split and capped, the
 //! pieces are [rapier3d](https://rapier.rs) rigid bodies, and the knife
 //! slides them apart. On top of the engine sit RGB-D capture
-//! ([`capture`], [`render`]), data-set generation ([`dataset`]), the
-//! EMD-net that learns a cut's outcome ([`model`], [`train`]), its
-//! evaluation ([`eval`]) and cut planning ([`planner`], [`eval::plan`]).
+//! ([`engine::capture`], [`engine::render`]), data-set generation
+//! ([`lab::generate`]), the networks that learn a cut's outcome
+//! ([`learn::model`], [`learn::train`]), their evaluation ([`lab::eval`]) and
+//! cut planning ([`plan`]).
+//!
+//! The crate is five wings, each importing only those below it: [`core`]
+//! (pure geometry and formats), [`engine`] (the world in a bevy schedule),
+//! [`learn`], [`plan`] and [`lab`] (generation and evaluation).
 //!
 //! The engine is a set of plugins for a headless bevy `App`:
-//! [`MandolinePlugins`](plugin::MandolinePlugins) loads a [`Scene`](scene::Scene),
+//! [`MandolinePlugins`](engine::plugin::MandolinePlugins) loads a [`Scene`](core::scene::Scene),
 //! builds the kitchen, and runs its script one physics step per
 //! `App::update`. The command line (`mandoline`, the crate's binary) and
-//! [`SceneRun`](run::SceneRun) (a scene from start to end, with a
-//! [`RunReport`](run::RunReport)) are built on the same plugins.
+//! [`SceneRun`](engine::run::SceneRun) (a scene from start to end, with a
+//! [`RunReport`](engine::run::RunReport)) are built on the same plugins.
 //!
 //! ```no_run
 //! use bevy_app::App;
@@ -32,54 +37,43 @@
 //! }
 //! ```
 //!
-//! Cut from your own systems by sending [`knife::RequestCut`] messages and
-//! read what happened from [`cut::CutPerformed`], [`cut::CutRefused`]
-//! and [`knife::CutRejected`]. rapier3d is re-exported as [`rapier`], so an
-//! app uses the same version.
+//! Cut from your own systems by sending [`engine::knife::RequestCut`] messages
+//! and read what happened from [`engine::cut::CutPerformed`],
+//! [`engine::cut::CutRefused`] and [`engine::knife::CutRejected`]. rapier3d
+//! is re-exported as [`rapier`], and bevy_app, bevy_ecs, burn and glam
+//! under their own names, so an app uses the same versions.
 //!
-//! Where to start: [`scene`] (the RON format), [`plugin`] and [`schedule`]
-//! (the plugin group and the step's system sets), [`run`], [`fragment`] and
-//! [`mesh`] (the pieces), [`knife`] and [`cut`] (cutting), [`physics`],
-//! [`manipulation`] (the cut's eight parameters), [`dataset`], [`train`],
-//! [`eval`]. The repository's `README.md` and `docs/` hold the user guide;
+//! Where to start: [`core::scene`] (the RON format), [`engine::plugin`] and
+//! [`engine::schedule`] (the plugin group and the step's system sets),
+//! [`engine::run`], [`engine::fragment`] and [`core::mesh`] (the pieces),
+//! [`engine::knife`] and [`engine::cut`] (cutting), [`engine::physics`],
+//! [`core::manipulation`] (the cut's eight parameters),
+//! [`engine::dataset`], [`learn::train`], [`lab::eval`]. The repository's `README.md` and `docs/` hold the user guide;
 //! `examples/` holds runnable programs.
 #![warn(missing_docs)]
 
 pub extern crate rapier3d as rapier;
+/// The bevy app crate the plugins are built for (a host uses the same version).
+pub use bevy_app;
+/// The bevy ECS crate the engine's components and messages are built on.
+pub use bevy_ecs;
+/// The burn crate the networks and the learner are built on.
+pub use burn;
+/// The maths crate of poses and manipulations.
+pub use glam;
 
-pub mod camera;
-pub mod capture;
-pub mod cut;
-pub mod dataset;
-pub mod driver;
-pub mod eval;
-pub mod export;
-pub mod figure;
-pub mod files;
-pub mod fragment;
-pub mod kind;
-pub mod knife;
-pub mod manipulation;
-pub mod mesh;
-pub mod model;
-pub mod physics;
-pub mod planner;
-pub mod plugin;
-pub mod profile;
-pub mod render;
-pub mod run;
-pub mod scene;
-pub mod schedule;
-pub mod script;
-pub mod stage;
-pub mod train;
+pub mod core;
+pub mod engine;
+pub mod lab;
+pub mod learn;
+pub mod plan;
 
 /// The types most users need.
 pub mod prelude {
-    pub use crate::fragment::{Fragment, FragmentId, Material, Pose, Velocity};
-    pub use crate::manipulation::{Manipulation, Ranges};
-    pub use crate::mesh::{Mesh, Plane, Shape};
-    pub use crate::plugin::{MandolinePlugins, MandolineSystems};
-    pub use crate::run::{RunReport, SceneRun};
-    pub use crate::scene::{Scene, Step};
+    pub use crate::core::manipulation::{Manipulation, Ranges};
+    pub use crate::core::mesh::{Mesh, Plane, Shape};
+    pub use crate::core::scene::{Scene, Step};
+    pub use crate::engine::fragment::{Fragment, FragmentId, Material, Pose, Velocity};
+    pub use crate::engine::plugin::{MandolinePlugins, MandolineSystems};
+    pub use crate::engine::run::{RunReport, SceneRun};
 }

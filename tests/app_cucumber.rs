@@ -2,14 +2,14 @@
 
 mod common;
 
-use mandoline::fragment::Fragment;
-use mandoline::mesh::FaceTag;
-use mandoline::run::SceneRun;
+use mandoline::core::mesh::FaceTag;
+use mandoline::engine::fragment::Fragment;
+use mandoline::engine::run::SceneRun;
 
 #[test]
 fn cucumber_scene_slices_into_five_pieces_that_rest_on_the_board() {
     let scene = common::scene("cucumber");
-    let cuts = scene.file.script.iter().filter(|s| matches!(s, mandoline::scene::Step::Cut(_))).count();
+    let cuts = scene.file.script.iter().filter(|s| matches!(s, mandoline::core::scene::Step::Cut(_))).count();
     let dir = tempfile::tempdir().expect("temp dir");
     let mut sim = SceneRun::new(scene, dir.path());
     let report = sim.run(|_, _| {}).expect("the scene runs");
@@ -83,8 +83,8 @@ fn a_host_schedule_runs_one_step_per_run_and_orders_around_it() {
     use bevy_app::App;
     use bevy_ecs::prelude::*;
     use bevy_ecs::schedule::ScheduleLabel;
-    use mandoline::physics::SimClock;
-    use mandoline::plugin::{MandolinePlugins, MandolineSystems};
+    use mandoline::engine::physics::SimClock;
+    use mandoline::engine::plugin::{MandolinePlugins, MandolineSystems};
 
     #[derive(ScheduleLabel, Clone, Debug, PartialEq, Eq, Hash)]
     struct HostStep;

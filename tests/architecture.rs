@@ -1,35 +1,35 @@
-//! The import order of `src/` (docs/architecture.md, "Which way imports
-//! run", draws it). It reads the sources and fails,
-//! naming the file, the line and the path, when
-//! - a module imports one in a higher layer,
-//! - two top-level modules import each other, directly or through others,
-//! - a pure core (`mesh`, `manipulation`, `scene`, `camera`, `model`,
-//!   `planner`, ...) names an ECS, physics or rendering crate,
-//! - a top-level module is in no layer (a new one must be placed).
+//! The import order of `src/` (docs/architecture.md, "The five wings",
+//! draws it). `src/` is five wings, each a folder of modules; it reads the
+//! sources and fails, naming the file, the line and the path, when
+//! - a module imports one in a higher wing
+//!   (`core` < `engine` < `learn` < `plan` < `lab` < the binary's `cli`),
+//! - two modules import each other, directly or through others,
+//! - a pure module (every module of `core`, `learn::model`,
+//!   `plan::planner`) names an ECS, physics or rendering crate,
+//! - a top-level entry of `src/` is not a wing, or a wing has no module doc.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
-/// The layers, lowest first. A module may import its own layer and those
-/// below, never one above; within a layer imports must not loop.
-const LAYERS: &[(&str, &[&str])] = &[
-    ("pure cores", &["kind", "mesh", "manipulation", "scene", "camera", "files", "figure", "profile"]),
-    ("learning cores (burn only)", &["model", "planner"]),
-    ("world vocabulary (ECS)", &["schedule", "fragment", "stage"]),
-    ("engines", &["render", "physics"]),
-    ("systems", &["capture", "cut", "knife", "export", "script"]),
-    ("the world and its runner", &["plugin", "run"]),
-    ("data sets", &["dataset"]),
-    ("training", &["train"]),
-    ("evaluation", &["eval"]),
-    ("drivers over the runner", &["driver"]),
-    ("command line (the binary)", &["cli"]),
+/// The wings, lowest first, with what each holds. A module may import its
+/// own wing and those below, never one above; imports must not loop.
+const WINGS: &[(&str, &str)] = &[
+    ("core", "geometry, manipulation, scene format, camera, files, figures"),
+    (
+        "engine",
+        "the world in a schedule: physics, render, capture, knife, cut, script, runner, data-set format",
+    ),
+    ("learn", "networks, state tensors, model loading, training"),
+    ("plan", "planning algorithms, the PlanCut driver"),
+    ("lab", "generation, evaluation, reports"),
+    ("cli", "the binary: parsing and dispatch"),
 ];
 
-/// Layers whose modules may name no ECS, physics or rendering crate.
-const PURE_LAYERS: usize = 2;
+/// Modules that may name no ECS, physics or rendering crate: a whole wing
+/// (`core`) or one module (`learn::model`).
+const PURE: &[&str] = &["core", "learn::model", "plan::planner"];
 
-/// Crates a pure core may not name.
+/// Crates a pure module may not name.
 const ENGINE_CRATES: &[&str] =
     &["bevy", "bevy_ecs", "bevy_app", "rapier3d", "rapier", "parry3d", "parry", "wgpu"];
 
@@ -133,49 +133,82 @@ fn ident_at(s: &str, at: usize) -> &str {
     &rest[..end]
 }
 
-/// The top-level modules `text` (a file of module `own`) refers to, with
-/// where. `roots` are the path roots that mean the crate: `crate::` in the
-/// library, `mandoline::` in the binary; `depth` is how many `super::`
-/// lead from the file to the crate (so that `super::super::x` resolves).
-fn references(text: &str, roots: &[&str], depth: usize) -> Vec<(String, usize, String)> {
+/// The path after `at` in `line` as up to two segments (`wing::module`),
+/// or the groups of a brace list starting there (`{a::b, c::d}`).
+fn paths_at(text: &str, line: &str, n: usize, at: usize, segments: usize) -> Vec<String> {
+    if line[at..].starts_with('{') {
+        // `use crate::{a::b, c::{d, e}}`, possibly over several lines.
+        let group = group_after(text, &line[..at], n);
+        return leading_paths(&group, segments);
+    }
+    let mut out = Vec::new();
+    let mut rest = &line[at..];
+    for _ in 0..segments {
+        let name = ident_at(rest, 0);
+        if name.is_empty() {
+            break;
+        }
+        out.push(name.to_string());
+        rest = &rest[name.len()..];
+        match rest.strip_prefix("::") {
+            Some(r) if !r.starts_with('{') => rest = r,
+            Some(r) => {
+                // `crate::engine::{physics, knife}`: one path per member.
+                let Some(pos) = line.len().checked_sub(r.len()) else { break };
+                let head = out.join("::");
+                return paths_at(text, line, n, pos, segments - out.len())
+                    .into_iter()
+                    .map(|m| format!("{head}::{m}"))
+                    .collect();
+            }
+            None => break,
+        }
+    }
+    vec![out.join("::")]
+}
+
+/// The modules (`wing::module`) that `text` refers to, with the line and its
+/// text. `roots` are the path roots that mean the crate: `crate::` in the
+/// library, `mandoline::` in the binary. `wing` is the file's own wing and
+/// `depth` how many `super::` lead from the file to the crate, so that
+/// `super::super::x` resolves to the crate's `x` or the wing's `x`.
+fn references(text: &str, roots: &[&str], wing: &str, depth: usize) -> Vec<(String, usize, String)> {
     let text = strip_comments(text);
     let mut found = Vec::new();
     for (n, line) in text.lines().enumerate() {
-        let mut heads: Vec<usize> = Vec::new();
+        // (where the path starts, the prefix it resolves under)
+        let mut heads: Vec<(usize, String)> = Vec::new();
         for root in roots {
             let pat = format!("{root}::");
             let mut from = 0;
             while let Some(k) = line[from..].find(&pat) {
                 let at = from + k;
                 if !ident_char(line[..at].chars().last().as_ref()) {
-                    heads.push(at + pat.len());
+                    heads.push((at + pat.len(), String::new()));
                 }
                 from = at + pat.len();
             }
         }
-        if depth >= 1 {
-            let pat = "super::".repeat(depth);
+        for (ups, prefix) in [(depth, String::new()), (depth.wrapping_sub(1), format!("{wing}::"))] {
+            if ups == 0 || ups == usize::MAX {
+                continue;
+            }
+            let pat = "super::".repeat(ups);
             let mut from = 0;
             while let Some(k) = line[from..].find(&pat) {
                 let at = from + k;
                 if !ident_char(line[..at].chars().last().as_ref())
                     && !line[at + pat.len()..].starts_with("super")
                 {
-                    heads.push(at + pat.len());
+                    heads.push((at + pat.len(), prefix.clone()));
                 }
                 from = at + pat.len();
             }
         }
-        for at in heads {
-            let names: Vec<String> = if line[at..].starts_with('{') {
-                // `use crate::{a, b::c, d::{e, f}}`, possibly over several lines.
-                let group = group_after(&text, &line[..at], n);
-                top_level_names(&group)
-            } else {
-                vec![ident_at(line, at).to_string()]
-            };
-            for name in names {
-                found.push((name, n + 1, line.trim().to_string()));
+        for (at, prefix) in heads {
+            let segments = if prefix.is_empty() { 2 } else { 1 };
+            for path in paths_at(&text, line, n, at, segments) {
+                found.push((format!("{prefix}{path}"), n + 1, line.trim().to_string()));
             }
         }
     }
@@ -209,9 +242,10 @@ fn group_after(text: &str, prefix: &str, n: usize) -> String {
     out
 }
 
-/// The first path segment of each comma-separated item at brace depth 0.
-fn top_level_names(group: &str) -> Vec<String> {
-    let mut names = Vec::new();
+/// The first `segments` path segments of each comma-separated item at
+/// brace depth 0 (an item `a::{b, c}` gives `a::b` and `a::c`).
+fn leading_paths(group: &str, segments: usize) -> Vec<String> {
+    let mut paths = Vec::new();
     let mut depth = 0;
     let mut item = String::new();
     for ch in group.chars().chain(std::iter::once(',')) {
@@ -219,27 +253,71 @@ fn top_level_names(group: &str) -> Vec<String> {
             '{' => depth += 1,
             '}' => depth -= 1,
             ',' if depth == 0 => {
-                let head = item.trim().split("::").next().unwrap_or("").trim().to_string();
-                if !head.is_empty() {
-                    names.push(head);
+                let item_text = std::mem::take(&mut item);
+                let item_text = item_text.trim();
+                if item_text.is_empty() {
+                    continue;
                 }
-                item.clear();
+                let parts: Vec<&str> = item_text.split("::").map(str::trim).collect();
+                let head: Vec<&str> = parts.iter().take(segments).copied().collect();
+                match head.last() {
+                    Some(last) if last.starts_with('{') && head.len() > 1 => {
+                        let inner = item_text[item_text.find('{').unwrap_or(0) + 1..].trim_end_matches('}');
+                        let base = head[..head.len() - 1].join("::");
+                        for m in leading_paths(inner, segments - (head.len() - 1)) {
+                            paths.push(format!("{base}::{m}"));
+                        }
+                    }
+                    _ => {
+                        let name: Vec<&str> = head
+                            .iter()
+                            .map(|p| {
+                                p.split(|c: char| !(c.is_alphanumeric() || c == '_')).next().unwrap_or("")
+                            })
+                            .collect();
+                        paths.push(name.join("::"));
+                    }
+                }
                 continue;
             }
             _ => {}
         }
-        if depth == 0 {
-            item.push(ch);
-        }
+        item.push(ch);
     }
-    names
+    paths
 }
 
-/// A source tree: top-level module name to its files (path, text).
-type Tree = BTreeMap<String, Vec<(String, String)>>;
+/// A source tree: module (`wing::module`, or `cli`) to its files (path,
+/// text), and the top-level entries of `src/` with their wing doc.
+#[derive(Default)]
+struct Tree {
+    modules: BTreeMap<String, Vec<(String, String)>>,
+    /// Top-level entry (`core`, `cli`, a stray `foo`) to its `mod.rs` text.
+    entries: BTreeMap<String, String>,
+}
 
-/// Reads `src/`: every `.rs` file under it, by top-level module (`lib.rs`
-/// and `main.rs` are the roots, not modules).
+impl Tree {
+    fn add(&mut self, rel: &str, text: &str) {
+        let parts: Vec<&str> = rel.split('/').collect();
+        let top = parts[0].trim_end_matches(".rs").to_string();
+        if top == "lib" || top == "main" {
+            return;
+        }
+        if parts.len() == 2 && parts[1] == "mod.rs" {
+            self.entries.insert(top, text.to_string());
+            return;
+        }
+        self.entries.entry(top.clone()).or_default();
+        let module = match parts.get(1) {
+            Some(m) if parts.len() >= 2 => format!("{top}::{}", m.trim_end_matches(".rs")),
+            _ => top,
+        };
+        self.modules.entry(module).or_default().push((format!("src/{rel}"), text.to_string()));
+    }
+}
+
+/// Reads `src/`: every `.rs` file under it, by module (`lib.rs` and
+/// `main.rs` are the roots, not modules).
 fn read_tree(src: &Path) -> Tree {
     fn walk(dir: &Path, files: &mut Vec<PathBuf>) {
         let mut entries: Vec<PathBuf> =
@@ -255,34 +333,40 @@ fn read_tree(src: &Path) -> Tree {
     }
     let mut files = Vec::new();
     walk(src, &mut files);
-    let mut tree = Tree::new();
+    let mut tree = Tree::default();
     for path in files {
-        let rel = path.strip_prefix(src).expect("under src");
-        let first = rel.components().next().expect("a component").as_os_str().to_string_lossy().to_string();
-        let module = first.trim_end_matches(".rs").to_string();
-        if module == "lib" || module == "main" {
-            continue;
-        }
+        let rel = path.strip_prefix(src).expect("under src").display().to_string();
         let text = std::fs::read_to_string(&path).expect("read a source file");
-        tree.entry(module).or_default().push((format!("src/{}", rel.display()), text));
+        tree.add(&rel, &text);
     }
     tree
 }
 
-/// Top-level module to the modules it refers to, with one reference each.
+/// The wing of a module (`engine::physics` is in `engine`).
+fn wing_of(module: &str) -> &str {
+    module.split("::").next().unwrap_or(module)
+}
+
+/// Module to the modules it refers to, with one reference each.
 fn graph(tree: &Tree) -> BTreeMap<String, BTreeMap<String, Use>> {
     let mut g: BTreeMap<String, BTreeMap<String, Use>> = BTreeMap::new();
-    for (module, files) in tree {
+    for (module, files) in &tree.modules {
         let edges = g.entry(module.clone()).or_default();
+        let wing = wing_of(module);
         for (file, text) in files {
             // How many `super::` lead to the crate: one per directory below
             // src/, plus one unless the file is its directory's mod.rs.
             let dirs = file.matches('/').count() - 1;
             let depth = if file.ends_with("/mod.rs") { dirs } else { dirs + 1 };
             let roots: &[&str] = if module == "cli" { &["mandoline", "crate"] } else { &["crate"] };
-            for (name, line, text) in references(text, roots, depth) {
-                if &name != module && tree.contains_key(&name) {
-                    edges.entry(name).or_insert(Use { file: file.clone(), line, text });
+            for (name, line, text) in references(text, roots, wing, depth) {
+                // A module, or a whole wing named bare.
+                if !tree.modules.contains_key(&name) && !tree.entries.contains_key(&name) {
+                    continue;
+                }
+                let target = name;
+                if &target != module {
+                    edges.entry(target).or_insert(Use { file: file.clone(), line, text });
                 }
             }
         }
@@ -290,29 +374,38 @@ fn graph(tree: &Tree) -> BTreeMap<String, BTreeMap<String, Use>> {
     g
 }
 
-fn layer_of(module: &str) -> Option<usize> {
-    LAYERS.iter().position(|(_, mods)| mods.contains(&module))
+fn rank_of(wing: &str) -> Option<usize> {
+    WINGS.iter().position(|(w, _)| *w == wing)
+}
+
+fn is_pure(module: &str) -> bool {
+    PURE.iter().any(|p| module == *p || wing_of(module) == *p)
 }
 
 /// Every problem with `tree`, one line each.
 fn problems(tree: &Tree) -> Vec<String> {
     let g = graph(tree);
     let mut out = Vec::new();
-    for module in g.keys() {
-        if layer_of(module).is_none() {
+    for (entry, doc) in &tree.entries {
+        if rank_of(entry).is_none() {
             out.push(format!(
-                "src/{module}: the top-level module `{module}` is in no layer: add it to LAYERS in tests/architecture.rs (and to the picture in docs/architecture.md)"
+                "src/{entry}: `{entry}` is in no wing: move it into one of {} (see docs/architecture.md)",
+                WINGS.iter().map(|(w, _)| *w).filter(|w| *w != "cli").collect::<Vec<_>>().join(", ")
+            ));
+        } else if entry != "cli" && !doc.trim_start().starts_with("//!") {
+            out.push(format!(
+                "src/{entry}/mod.rs: the wing `{entry}` has no module doc: say what it holds and which wings it may import"
             ));
         }
     }
     for (module, edges) in &g {
-        let Some(from) = layer_of(module) else { continue };
+        let Some(from) = rank_of(wing_of(module)) else { continue };
         for (to, u) in edges {
-            let Some(into) = layer_of(to) else { continue };
+            let Some(into) = rank_of(wing_of(to)) else { continue };
             if into > from {
                 out.push(format!(
-                    "{}:{}: `{}`: {module} ({}) imports {to} ({}), a higher layer",
-                    u.file, u.line, u.text, LAYERS[from].0, LAYERS[into].0
+                    "{}:{}: `{}`: {module} ({}) imports {to} ({}), a higher wing",
+                    u.file, u.line, u.text, WINGS[from].0, WINGS[into].0
                 ));
             }
         }
@@ -325,8 +418,8 @@ fn problems(tree: &Tree) -> Vec<String> {
         }
         out.push(format!("import loop: {}", steps.join(", ")));
     }
-    for (module, files) in tree {
-        if layer_of(module).is_none_or(|l| l >= PURE_LAYERS) {
+    for (module, files) in &tree.modules {
+        if !is_pure(module) {
             continue;
         }
         for (file, text) in files {
@@ -340,7 +433,7 @@ fn problems(tree: &Tree) -> Vec<String> {
                         let in_string = line[..at].matches('"').count() % 2 == 1;
                         if !ident_char(before.as_ref()) && !ident_char(after.as_ref()) && !in_string {
                             out.push(format!(
-                                "{file}:{}: `{}`: {module} is a pure core and may not name `{name}` (ECS, physics or rendering)",
+                                "{file}:{}: `{}`: {module} is pure and may not name `{name}` (ECS, physics or rendering)",
                                 n + 1,
                                 line.trim()
                             ));
@@ -419,16 +512,22 @@ fn cycles(g: &BTreeMap<String, BTreeMap<String, Use>>) -> Vec<Vec<String>> {
 #[test]
 fn src_follows_the_import_order() {
     let tree = read_tree(&Path::new(env!("CARGO_MANIFEST_DIR")).join("src"));
-    assert!(tree.contains_key("run") && tree.contains_key("mesh"), "src/ was not read: {:?}", tree.keys());
+    assert!(
+        tree.modules.contains_key("engine::run") && tree.modules.contains_key("core::mesh"),
+        "src/ was not read: {:?}",
+        tree.modules.keys()
+    );
     let found = problems(&tree);
     assert!(found.is_empty(), "the import order is broken:\n{}", found.join("\n"));
 }
 
 fn tree(files: &[(&str, &str)]) -> Tree {
-    let mut t = Tree::new();
+    let mut t = Tree::default();
+    for w in ["core", "engine", "learn", "plan", "lab"] {
+        t.add(&format!("{w}/mod.rs"), "//! A wing.\n");
+    }
     for (path, text) in files {
-        let module = path.trim_start_matches("src/").split('/').next().unwrap_or("").trim_end_matches(".rs");
-        t.entry(module.to_string()).or_default().push((path.to_string(), text.to_string()));
+        t.add(path.trim_start_matches("src/"), text);
     }
     t
 }
@@ -436,56 +535,84 @@ fn tree(files: &[(&str, &str)]) -> Tree {
 #[test]
 fn an_upward_import_is_named_with_its_file_and_line() {
     let t = tree(&[
-        ("src/mesh/mod.rs", "pub struct Mesh;\n"),
-        ("src/physics.rs", "use crate::mesh::Mesh;\n\nuse crate::{dataset::Dataset, mesh};\n"),
-        ("src/dataset/mod.rs", "use super::mesh;\n"),
+        ("src/core/mesh/mod.rs", "pub struct Mesh;\n"),
+        (
+            "src/engine/physics.rs",
+            "use crate::core::mesh::Mesh;\n\nuse crate::{lab::generate::Sampler, core::mesh};\n",
+        ),
+        ("src/engine/dataset/mod.rs", "use super::super::physics;\n"),
+        ("src/lab/generate.rs", "use crate::core::mesh::Mesh;\n"),
     ]);
     let found = problems(&t);
     assert_eq!(found.len(), 1, "{found:#?}");
     assert!(
-        found[0].starts_with("src/physics.rs:3: `use crate::{dataset::Dataset, mesh};`: physics (engines) imports dataset (data sets), a higher layer"),
+        found[0].starts_with(
+            "src/engine/physics.rs:3: `use crate::{lab::generate::Sampler, core::mesh};`: engine::physics (engine) imports lab::generate (lab), a higher wing"
+        ),
         "{}",
         found[0]
     );
 }
 
 #[test]
-fn a_loop_within_a_layer_is_named_edge_by_edge() {
+fn super_paths_resolve_to_the_crate_or_the_wing() {
     let t = tree(&[
-        ("src/cut.rs", "fn f() { crate::knife::go(); }\n"),
-        ("src/knife.rs", "use crate::{\n    export::Log,\n    physics,\n};\n"),
-        ("src/export.rs", "use crate::cut::CutStats;\n"),
-        ("src/physics.rs", "\n"),
+        (
+            "src/learn/train/data.rs",
+            "use super::super::super::lab::eval::x;\nuse super::super::model::Net;\n",
+        ),
+        ("src/learn/model/mod.rs", "\n"),
+        ("src/lab/eval.rs", "\n"),
+    ]);
+    let g = graph(&t);
+    let edges: Vec<&String> = g["learn::train"].keys().collect();
+    assert_eq!(edges, ["lab::eval", "learn::model"]);
+    assert_eq!(problems(&t).len(), 1, "{:#?}", problems(&t));
+}
+
+#[test]
+fn a_loop_within_a_wing_is_named_edge_by_edge() {
+    let t = tree(&[
+        ("src/engine/cut.rs", "fn f() { crate::engine::knife::go(); }\n"),
+        ("src/engine/knife.rs", "use crate::{\n    engine::export::Log,\n    engine::physics,\n};\n"),
+        ("src/engine/export.rs", "use crate::engine::cut::CutStats;\n"),
+        ("src/engine/physics.rs", "\n"),
     ]);
     let found = problems(&t);
     assert_eq!(found.len(), 1, "{found:#?}");
     assert_eq!(
         found[0],
-        "import loop: cut -> knife (src/cut.rs:1: `fn f() { crate::knife::go(); }`), knife -> export (src/knife.rs:1: `use crate::{`), export -> cut (src/export.rs:1: `use crate::cut::CutStats;`)"
+        "import loop: engine::cut -> engine::knife (src/engine/cut.rs:1: `fn f() { crate::engine::knife::go(); }`), engine::knife -> engine::export (src/engine/knife.rs:1: `use crate::{`), engine::export -> engine::cut (src/engine/export.rs:1: `use crate::engine::cut::CutStats;`)"
     );
 }
 
 #[test]
-fn a_pure_core_naming_an_engine_crate_fails_but_comments_and_strings_do_not() {
+fn a_pure_module_naming_an_engine_crate_fails_but_comments_and_strings_do_not() {
     let t = tree(&[
         (
-            "src/mesh/mod.rs",
+            "src/core/mesh/mod.rs",
             "// bevy_ecs is not used here\n/* nor wgpu */\nconst S: &str = \"rapier // parry\";\n",
         ),
-        ("src/mesh/split.rs", "use bevy_ecs::prelude::Component;\n"),
-        ("src/model/mod.rs", "fn f<'a>(c: char) -> bool { c == '\"' }\nconst R: &str = r#\"wgpu\"#;\n"),
+        ("src/core/mesh/split.rs", "use bevy_ecs::prelude::Component;\n"),
+        ("src/learn/model/mod.rs", "fn f<'a>(c: char) -> bool { c == '\"' }\nconst R: &str = r#\"wgpu\"#;\n"),
+        ("src/learn/train.rs", "use bevy_ecs::prelude::Resource;\n"),
     ]);
     let found = problems(&t);
     assert_eq!(found.len(), 1, "{found:#?}");
     assert!(
-        found[0].starts_with("src/mesh/split.rs:1: `use bevy_ecs::prelude::Component;`: mesh is a pure core")
+        found[0]
+            .starts_with("src/core/mesh/split.rs:1: `use bevy_ecs::prelude::Component;`: core::mesh is pure"),
+        "{}",
+        found[0]
     );
 }
 
 #[test]
-fn a_module_in_no_layer_is_named() {
-    let t = tree(&[("src/active.rs", "use crate::eval::x;\n"), ("src/eval/mod.rs", "\n")]);
+fn an_entry_in_no_wing_and_a_wing_without_a_doc_are_named() {
+    let mut t = tree(&[("src/active.rs", "use crate::lab::eval::x;\n"), ("src/lab/eval/mod.rs", "\n")]);
+    t.add("plan/mod.rs", "pub mod planner;\n");
     let found = problems(&t);
-    assert_eq!(found.len(), 1, "{found:#?}");
-    assert!(found[0].contains("`active` is in no layer"), "{}", found[0]);
+    assert_eq!(found.len(), 2, "{found:#?}");
+    assert!(found[0].contains("`active` is in no wing"), "{}", found[0]);
+    assert!(found[1].contains("the wing `plan` has no module doc"), "{}", found[1]);
 }

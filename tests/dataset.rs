@@ -4,10 +4,10 @@
 
 mod common;
 
-use mandoline::dataset::{
-    Counterfactual, Dataset, GenerateConfig, GenerateOptions, ShardSelection, Split, generate,
-};
-use mandoline::render::RendererChoice;
+use mandoline::engine::dataset::{Dataset, GenerateConfig, Split};
+
+use mandoline::engine::render::RendererChoice;
+use mandoline::lab::generate::{Counterfactual, GenerateOptions, ShardSelection, generate};
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::Command;
@@ -36,7 +36,7 @@ fn opts(dir: &Path, jobs: usize, shard: ShardSelection) -> GenerateOptions {
     }
 }
 
-fn make(dir: &Path, jobs: usize, shard: ShardSelection) -> mandoline::dataset::GenerateReport {
+fn make(dir: &Path, jobs: usize, shard: ShardSelection) -> mandoline::lab::generate::GenerateReport {
     let cfg = GenerateConfig::parse(TINY, "tiny.ron").expect("valid config");
     generate(&cfg, TINY, &opts(dir, jobs, shard), &|_| {}).expect("generates")
 }
@@ -71,12 +71,13 @@ fn the_manifest_records_the_physics_version_and_older_data_is_warned_about() {
     let dir = tempfile::tempdir().expect("tmp");
     make(dir.path(), 1, ShardSelection::default());
     let data = Dataset::open(dir.path()).expect("opens");
-    assert_eq!(data.manifest.physics_version, mandoline::physics::PHYSICS_VERSION);
+    assert_eq!(data.manifest.physics_version, mandoline::engine::physics::PHYSICS_VERSION);
     assert_eq!(data.physics_warning(), None);
     // A manifest written before the field existed reads as version 1.
     let path = dir.path().join("manifest.json");
     let text = std::fs::read_to_string(&path).expect("manifest");
-    let old = text.replace(&format!("\"physics_version\": {},\n", mandoline::physics::PHYSICS_VERSION), "");
+    let old =
+        text.replace(&format!("\"physics_version\": {},\n", mandoline::engine::physics::PHYSICS_VERSION), "");
     assert_ne!(old, text, "the manifest names its physics version");
     std::fs::write(&path, old).expect("write");
     let data = Dataset::open(dir.path()).expect("an old data set still opens");
@@ -266,7 +267,8 @@ fn episodes_config() -> String {
 
 #[test]
 fn episodes_chain_their_states_replay_and_keep_their_bytes_whatever_the_jobs() {
-    use mandoline::dataset::{draw_seed, make_sample, resimulate};
+    use mandoline::engine::dataset::draw_seed;
+    use mandoline::lab::generate::{make_sample, resimulate};
     let text = episodes_config();
     let cfg = GenerateConfig::parse(&text, "episodes.ron").expect("valid");
     assert_eq!((cfg.episode_len(), cfg.episode_first(7)), (3, 6));
@@ -302,9 +304,9 @@ fn episodes_chain_their_states_replay_and_keep_their_bytes_whatever_the_jobs() {
     // A replay from the seed reaches each sample's initial state: its
     // recorded cut gives its post-state again, at every position.
     let mut renderer =
-        Some(mandoline::render::create_renderer(RendererChoice::Cpu, Default::default()).expect("r"));
+        Some(mandoline::engine::render::create_renderer(RendererChoice::Cpu, Default::default()).expect("r"));
     for s in &all {
-        let cut = mandoline::manipulation::Manipulation::from_array(s.meta.cut.expect("the cut"));
+        let cut = mandoline::core::manipulation::Manipulation::from_array(s.meta.cut.expect("the cut"));
         let o = resimulate(&cfg, &s.meta, &[cut], &mut renderer).expect("replays");
         let Counterfactual::Outcome(f, volumes) = &o[0] else { panic!("sample {}: {:?}", s.meta.id, o[0]) };
         assert!(f.rgb == s.post.rgb, "sample {}: the replayed post-state differs", s.meta.id);
@@ -324,14 +326,14 @@ fn episodes_chain_their_states_replay_and_keep_their_bytes_whatever_the_jobs() {
 
 #[test]
 fn branches_from_one_copied_world_equal_replays_from_scratch() {
-    use mandoline::dataset::{replay_branches, replay_sequence};
-    use mandoline::manipulation::{Manipulation, shifted};
+    use mandoline::core::manipulation::{Manipulation, shifted};
+    use mandoline::lab::generate::{replay_branches, replay_sequence};
     let dir = tempfile::tempdir().expect("tmp");
     make(dir.path(), 2, ShardSelection::default());
     let ds = Dataset::open(dir.path()).expect("open");
     let cfg = ds.generate_config().expect("config");
     let mut renderer =
-        Some(mandoline::render::create_renderer(RendererChoice::Cpu, Default::default()).expect("r"));
+        Some(mandoline::engine::render::create_renderer(RendererChoice::Cpu, Default::default()).expect("r"));
     let samples: Vec<_> = ds.samples(None).take(4).collect::<Result<_, _>>().expect("reads");
     let mut compared = 0;
     for s in &samples {
@@ -439,11 +441,11 @@ fn bad_configs_are_named() {
 
 #[test]
 fn a_generate_step_without_the_dataset_plugin_fails_naming_it() {
-    use mandoline::script::{ScriptRunner, ScriptStatus};
+    use mandoline::engine::script::{ScriptRunner, ScriptStatus};
     let text = common::scene_text(common::CUCUMBER, "Generate(\"tiny.ron\"),");
-    let scene = mandoline::scene::Scene::parse(&text, "scene.ron").expect("valid");
+    let scene = mandoline::core::scene::Scene::parse(&text, "scene.ron").expect("valid");
     let mut app = bevy_app::App::new();
-    app.add_plugins(mandoline::plugin::MandolinePlugins::new(scene));
+    app.add_plugins(mandoline::engine::plugin::MandolinePlugins::new(scene));
     app.finish();
     app.cleanup();
     for _ in 0..3 {
@@ -468,18 +470,21 @@ fn a_scene_script_can_generate_a_data_set() {
     let scene_path = dir.path().join("scene.ron");
     std::fs::write(&scene_path, common::scene_text(common::CUCUMBER, "Generate(\"tiny.ron\"),"))
         .expect("scene");
-    let scene = mandoline::scene::Scene::load(&scene_path).expect("valid");
+    let scene = mandoline::core::scene::Scene::load(&scene_path).expect("valid");
     let out = dir.path().join("out");
-    mandoline::driver::scene_run(scene, &out).run(|_, _| {}).expect("runs");
+    mandoline::lab::run_scene::scene_run(scene, &out).run(|_, _| {}).expect("runs");
     let ds = Dataset::open(out.join("tiny")).expect("a data set");
     assert_eq!(ds.manifest.samples, 3);
     assert!(ds.verify().is_empty());
 
     let missing = dir.path().join("missing.ron");
     std::fs::write(&missing, common::scene_text(common::CUCUMBER, "Generate(\"nope.ron\"),")).expect("scene");
-    let err = mandoline::driver::scene_run(mandoline::scene::Scene::load(&missing).expect("valid"), &out)
-        .run(|_, _| {})
-        .expect_err("no config");
+    let err = mandoline::lab::run_scene::scene_run(
+        mandoline::core::scene::Scene::load(&missing).expect("valid"),
+        &out,
+    )
+    .run(|_, _| {})
+    .expect_err("no config");
     let msg = err.to_string();
     assert!(
         msg.starts_with("script[0]: data generation failed: cannot read") && msg.contains("nope.ron"),

@@ -2,7 +2,7 @@
 
 mod common;
 
-use mandoline::run::RunReport;
+use mandoline::engine::run::RunReport;
 
 fn bits(r: &RunReport) -> Vec<(u32, [u32; 7], u64)> {
     r.fragments

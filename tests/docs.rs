@@ -354,12 +354,13 @@ fn each_folder_holds_one_kind_of_config() {
         v
     };
     for scene in ron("scenes") {
-        mandoline::scene::Scene::load(&scene).unwrap_or_else(|e| panic!("scenes/ holds scenes only: {e}"));
+        mandoline::core::scene::Scene::load(&scene)
+            .unwrap_or_else(|e| panic!("scenes/ holds scenes only: {e}"));
     }
     for config in ron("configs/generate") {
-        mandoline::dataset::GenerateConfig::load(&config).unwrap_or_else(|e| panic!("{e}"));
+        mandoline::engine::dataset::GenerateConfig::load(&config).unwrap_or_else(|e| panic!("{e}"));
     }
     for config in ron("configs/train") {
-        mandoline::train::TrainConfig::load(&config).unwrap_or_else(|e| panic!("{e}"));
+        mandoline::learn::train::TrainConfig::load(&config).unwrap_or_else(|e| panic!("{e}"));
     }
 }

@@ -3,9 +3,9 @@
 
 mod common;
 
-use mandoline::physics::BOARD_PENETRATION_TOLERANCE;
-use mandoline::run::SceneRun;
-use mandoline::scene::Scene;
+use mandoline::core::scene::Scene;
+use mandoline::engine::physics::BOARD_PENETRATION_TOLERANCE;
+use mandoline::engine::run::SceneRun;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -195,7 +195,7 @@ fn edit_manifest(dir: &Path, f: impl FnOnce(&mut serde_json::Value)) {
 }
 
 fn sha_hex(bytes: &[u8]) -> String {
-    mandoline::dataset::sha256_hex(bytes)
+    mandoline::engine::dataset::sha256_hex(bytes)
 }
 
 #[test]
@@ -273,7 +273,7 @@ fn a_physics_failure_stops_the_script_with_exit_4_when_it_happens() {
 
 /// Runs `scene` step by step and returns the lowest any piece's lowest
 /// point came to the board's top surface, metres (negative: inside it).
-fn lowest_over_run(scene: Scene) -> (f64, mandoline::run::RunReport) {
+fn lowest_over_run(scene: Scene) -> (f64, mandoline::engine::run::RunReport) {
     let dir = tempfile::tempdir().expect("tmp");
     let mut sim = SceneRun::new(scene, dir.path());
     let mut lowest = f64::INFINITY;
@@ -283,11 +283,11 @@ fn lowest_over_run(scene: Scene) -> (f64, mandoline::run::RunReport) {
         for f in &report.fragments {
             lowest = lowest.min(f.lowest);
         }
-        let status = sim.app().world().resource::<mandoline::script::ScriptRunner>().status.clone();
+        let status = sim.app().world().resource::<mandoline::engine::script::ScriptRunner>().status.clone();
         match status {
-            mandoline::script::ScriptStatus::Running => {}
-            mandoline::script::ScriptStatus::Finished => break report,
-            mandoline::script::ScriptStatus::Failed(e) => panic!("{e}"),
+            mandoline::engine::script::ScriptStatus::Running => {}
+            mandoline::engine::script::ScriptStatus::Finished => break report,
+            mandoline::engine::script::ScriptStatus::Failed(e) => panic!("{e}"),
         }
         assert!(report.clock.steps < 20_000, "the script did not finish");
     };
@@ -324,8 +324,8 @@ fn slices_pushed_toward_their_neighbours_stay_on_the_board() {
 
 mod properties {
     use super::*;
-    use mandoline::mesh::{MIN_EDGE, Mesh, Plane, SplitOptions, SplitResult, split, split_into_pieces};
-    use mandoline::physics::support_penetration;
+    use mandoline::core::mesh::{MIN_EDGE, Mesh, Plane, SplitOptions, SplitResult, split, split_into_pieces};
+    use mandoline::engine::physics::support_penetration;
     use proptest::prelude::*;
     use proptest::test_runner::RngSeed;
 
@@ -371,7 +371,7 @@ mod properties {
             let mut deepest = f64::NEG_INFINITY;
             let mut track = |sim: &mut SceneRun| {
                 let world = sim.app().world_mut();
-                let mut q = world.query::<(&mandoline::fragment::Fragment, &mandoline::fragment::Pose)>();
+                let mut q = world.query::<(&mandoline::engine::fragment::Fragment, &mandoline::engine::fragment::Pose)>();
                 for (f, p) in q.iter(world) {
                     let d = support_penetration(&k, f.mesh.positions.iter().map(|v| p.transform_point(*v) - origin));
                     deepest = deepest.max(d);
@@ -389,7 +389,7 @@ mod properties {
                 let (lo, hi) = mesh.bounds();
                 let target = lo + (hi - lo) * glam::DVec3::new(along, 0.5, 1.0);
                 let reach = 0.5 * 0.13 - 0.03;
-                let m = mandoline::manipulation::Manipulation {
+                let m = mandoline::core::manipulation::Manipulation {
                     x: target.x - yaw.sin() * reach,
                     y: target.y + yaw.cos() * reach,
                     z: hi.z + 0.002,
@@ -477,7 +477,7 @@ mod properties {
             let mut mesh = Mesh::default();
             mesh.positions = v.iter().map(|p| p.as_dvec3()).collect();
             mesh.triangles = t.clone();
-            mesh.tags = vec![mandoline::mesh::FaceTag::Skin; t.len()];
+            mesh.tags = vec![mandoline::core::mesh::FaceTag::Skin; t.len()];
             prop_assume!(mesh.check_closed().is_ok());
             let n = glam::DVec3::new(normal.0, normal.1, normal.2);
             prop_assume!(n.length() > 0.1);

@@ -5,7 +5,7 @@
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
-use mandoline::model::{EmdConfig, LossWeights, MANIPULATION_DIM, STATE_CHANNELS};
+use mandoline::learn::model::{EmdConfig, LossWeights, MANIPULATION_DIM, STATE_CHANNELS};
 
 fn device() -> Device {
     Device::flex().autodiff()
@@ -185,7 +185,7 @@ fn the_untrained_paper_network_passes_its_input_through() {
 
 // ---- The compositing network (the default) and the network family ----
 
-use mandoline::model::{ComposeConfig, Network, NetworkConfig, PlaneGeometry};
+use mandoline::learn::model::{ComposeConfig, Network, NetworkConfig, PlaneGeometry};
 
 fn tiny_compose(d: &Device, seed: u64) -> Network {
     NetworkConfig::Compose(ComposeConfig::tiny()).init_seeded(d, seed).expect("valid")
@@ -212,7 +212,7 @@ fn a_warp_without_compositing_or_with_a_bad_range_is_refused_with_the_field_name
 
 #[test]
 fn the_warp_copies_at_zero_flow_and_moves_by_whole_pixels() {
-    use mandoline::model::compose::warp;
+    use mandoline::learn::model::compose::warp;
     let d = device();
     let (b, c, h, w) = (2usize, 4usize, 6usize, 10usize);
     let v: Vec<f32> = (0..b * c * h * w).map(|k| ((k * 37) % 101) as f32 / 100.0).collect();
@@ -286,7 +286,7 @@ fn overfits_8_samples(net: fn(&Device, u64) -> Network) {
 /// as a state batch of one.
 fn depth_state(d: &Device) -> (Tensor<4>, Vec<f32>) {
     let (h, w) = (16, 32);
-    let depth = mandoline::model::DepthRange::new();
+    let depth = mandoline::learn::model::DepthRange::new();
     let z: Vec<f32> = (0..h * w).map(|k| 1.0 + 0.6 * ((k * 7919 % 97) as f32 / 96.0)).collect();
     let mut s = vec![0.5f32; 4 * h * w];
     for (k, zk) in z.iter().enumerate() {
@@ -297,9 +297,9 @@ fn depth_state(d: &Device) -> (Tensor<4>, Vec<f32>) {
 
 #[test]
 fn the_plane_distance_channel_matches_a_direct_per_pixel_computation() {
-    use mandoline::manipulation::Ranges;
-    use mandoline::render::CameraModel;
-    use mandoline::scene::{CameraSpec, Kitchen};
+    use mandoline::core::manipulation::Ranges;
+    use mandoline::core::scene::{CameraSpec, Kitchen};
+    use mandoline::engine::render::CameraModel;
     let d = Device::flex();
     let (h, w) = (16usize, 32usize);
     let kitchen = Kitchen::default();
@@ -307,7 +307,7 @@ fn the_plane_distance_channel_matches_a_direct_per_pixel_computation() {
     let ranges = Ranges::default();
     let geometry = PlaneGeometry::new(&camera, &kitchen, &ranges);
     let (s0, z) = depth_state(&d);
-    let depth = mandoline::model::DepthRange::new();
+    let depth = mandoline::learn::model::DepthRange::new();
     let points = geometry.board_points(s0, &depth);
     for mv in [[0.1f64, -0.2, 0.3, 0.5, 0.0, -0.7, 0.2, 0.4], [-0.6, 0.4, -1.0, -0.9, 0.3, 0.95, -1.0, 0.0]] {
         let m = Tensor::<2>::from_data(TensorData::new(mv.map(|v| v as f32).to_vec(), [1, 8]), &d);
@@ -333,7 +333,7 @@ fn the_plane_distance_channel_matches_a_direct_per_pixel_computation() {
 fn mirrored_with_signs(t: Tensor<4>, signs: &[f32]) -> Vec<f32> {
     let [_, c, h, w] = t.dims();
     let mut v = t.into_data().try_to_vec::<f32>().expect("f32");
-    mandoline::train::mirror_state(&mut v, w);
+    mandoline::learn::train::mirror_state(&mut v, w);
     for (k, x) in v.iter_mut().enumerate() {
         *x *= signs[(k / (h * w)) % c];
     }
@@ -348,9 +348,9 @@ fn worst_difference(a: Tensor<4>, b: &[f32]) -> f32 {
 
 #[test]
 fn a_mirrored_training_sample_is_the_mirrored_kitchen_s_sample() {
-    use mandoline::manipulation::{MIRROR_NEGATES, Ranges};
-    use mandoline::train::Pairs;
-    use mandoline::train::negatives::NegativeStates;
+    use mandoline::core::manipulation::{MIRROR_NEGATES, Ranges};
+    use mandoline::learn::train::Pairs;
+    use mandoline::learn::train::negatives::NegativeStates;
     let d = Device::flex();
     let (h, w) = (16usize, 32usize);
     let geometry = PlaneGeometry::default();
@@ -411,9 +411,9 @@ fn a_mirrored_training_sample_is_the_mirrored_kitchen_s_sample() {
 
 #[test]
 fn the_mirror_averaged_prediction_of_a_mirrored_sample_is_the_mirror_of_the_sample_s() {
-    use mandoline::eval::{predict_states, predict_states_mirror_averaged};
-    use mandoline::manipulation::MIRROR_NEGATES;
-    use mandoline::train::{Pairs, mirror_state};
+    use mandoline::core::manipulation::MIRROR_NEGATES;
+    use mandoline::lab::eval::{predict_states, predict_states_mirror_averaged};
+    use mandoline::learn::train::{Pairs, mirror_state};
     let d = Device::flex();
     let (h, w) = (16usize, 32usize);
     let (s0, _) = depth_state(&d);
@@ -581,7 +581,7 @@ fn a_paper_checkpoint_from_before_the_network_family_still_loads() {
     // bare paper `model.json` and its weights.
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/paper_tiny_v0");
     let d = Device::flex();
-    let (model, cfg, info) = mandoline::train::load_model(&dir, &d).expect("the old checkpoint loads");
+    let (model, cfg, info) = mandoline::learn::train::load_model(&dir, &d).expect("the old checkpoint loads");
     assert_eq!(cfg, NetworkConfig::Paper(EmdConfig::tiny()));
     assert_eq!((model.kind(), info.step), ("paper", 3));
     let n = 4 * 16 * 32;
@@ -605,7 +605,7 @@ fn a_paper_checkpoint_from_before_the_network_family_still_loads() {
 
 #[test]
 fn the_margin_loss_is_zero_at_the_truth_and_counts_a_copy_of_the_initial_state() {
-    use mandoline::model::margin_loss;
+    use mandoline::learn::model::margin_loss;
     let d = Device::flex();
     let (s0, s1, _) = synthetic(4, &d);
     let at = |pred: Tensor<4>| margin_loss(pred, s0.clone(), s1.clone(), 0.5).into_scalar::<f32>();
@@ -624,7 +624,7 @@ fn the_shipped_default_model_loads_and_predicts() {
     // eval-predict and the planners work on a fresh clone.
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/models/default");
     let d = Device::flex();
-    let (model, cfg, info) = mandoline::train::load_model(&dir, &d).expect("the shipped model loads");
+    let (model, cfg, info) = mandoline::learn::train::load_model(&dir, &d).expect("the shipped model loads");
     assert_eq!((model.kind(), cfg.image_size()), ("compose", [64, 128]));
     assert!(info.step > 0);
     let (s0, _) = {
@@ -643,9 +643,9 @@ fn the_shipped_default_model_loads_and_predicts() {
 
 #[test]
 fn a_geometry_names_what_differs_from_another_camera_or_ranges() {
-    use mandoline::manipulation::Ranges;
-    use mandoline::render::CameraModel;
-    use mandoline::scene::{CameraSpec, FieldOfView, Kitchen};
+    use mandoline::core::manipulation::Ranges;
+    use mandoline::core::scene::{CameraSpec, FieldOfView, Kitchen};
+    use mandoline::engine::render::CameraModel;
     let kitchen = Kitchen::default();
     let of = |spec: &CameraSpec, ranges: &Ranges| {
         PlaneGeometry::new(&CameraModel::from_spec(spec, &kitchen).with_resolution(64, 128), &kitchen, ranges)

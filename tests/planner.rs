@@ -6,7 +6,7 @@
 
 mod common;
 
-use mandoline::planner::{
+use mandoline::plan::planner::{
     Candidate, CemConfig, Fixed, IrpropConfig, LossAndGradient, cem, cem_feasible, irprop_minus,
     irprop_minus_feasible, random_starts,
 };
@@ -100,8 +100,8 @@ fn the_same_seed_gives_the_same_plan_and_cem_finds_the_minimum() {
 #[test]
 fn the_gradient_planner_runs_through_a_tiny_compositing_network() {
     use burn::prelude::*;
-    use mandoline::model::{ComposeConfig, NetworkConfig};
-    use mandoline::planner::model_gradient;
+    use mandoline::learn::model::{ComposeConfig, NetworkConfig};
+    use mandoline::plan::planner::model_gradient;
     let d = Device::flex().autodiff();
     let model = NetworkConfig::Compose(ComposeConfig::tiny()).init_seeded(&d, 1).expect("valid");
     let s0 = Tensor::<4>::ones([1, 4, 16, 32], &d).mul_scalar(0.5);
@@ -155,8 +155,9 @@ fn only_feasible_candidates_become_plans() {
 }
 
 /// A small data set at 64x128 (the shipped resolution), made here.
-fn generated(samples: u64) -> (tempfile::TempDir, mandoline::dataset::Dataset) {
-    use mandoline::dataset::{Dataset, GenerateConfig, GenerateOptions, ShardSelection, generate};
+fn generated(samples: u64) -> (tempfile::TempDir, mandoline::engine::dataset::Dataset) {
+    use mandoline::engine::dataset::{Dataset, GenerateConfig};
+    use mandoline::lab::generate::{GenerateOptions, ShardSelection, generate};
     let base =
         std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/generate/cuts_64x128.ron"))
             .expect("config");
@@ -167,7 +168,7 @@ fn generated(samples: u64) -> (tempfile::TempDir, mandoline::dataset::Dataset) {
         out_dir: dir.path().to_path_buf(),
         jobs: 2,
         shard: ShardSelection::default(),
-        renderer: mandoline::render::RendererChoice::Auto,
+        renderer: mandoline::engine::render::RendererChoice::Auto,
         preview_samples: 0,
     };
     generate(&cfg, &text, &opts, &|_| {}).expect("generates");
@@ -178,9 +179,10 @@ fn generated(samples: u64) -> (tempfile::TempDir, mandoline::dataset::Dataset) {
 #[test]
 fn sim_cem_plans_the_same_whatever_its_thread_count() {
     use burn::prelude::*;
-    use mandoline::dataset::Split;
-    use mandoline::eval::{PlanOptions, PlannerKind, eval_plan};
-    use mandoline::model::{EmdConfig, NetworkConfig};
+    use mandoline::engine::dataset::Split;
+    use mandoline::lab::eval::eval_plan;
+    use mandoline::learn::model::{EmdConfig, NetworkConfig};
+    use mandoline::plan::solve::{PlanOptions, PlannerKind};
     let (_dir, data) = generated(8);
     let net = NetworkConfig::Paper(EmdConfig::new().with_height(64).with_width(128));
     let mut opts = PlanOptions {
@@ -209,9 +211,10 @@ fn sim_cem_plans_the_same_whatever_its_thread_count() {
 #[test]
 fn sim_cem_recovers_a_known_cut_to_within_5_mm() {
     use burn::prelude::*;
-    use mandoline::dataset::Split;
-    use mandoline::eval::{PlanOptions, PlannerKind, eval_plan};
-    use mandoline::model::{EmdConfig, NetworkConfig};
+    use mandoline::engine::dataset::Split;
+    use mandoline::lab::eval::eval_plan;
+    use mandoline::learn::model::{EmdConfig, NetworkConfig};
+    use mandoline::plan::solve::{PlanOptions, PlannerKind};
     let (_dir, data) = generated(8);
     let net = NetworkConfig::Paper(EmdConfig::new().with_height(64).with_width(128));
     // Everything but x, y and yaw held at the truth: the search is over
@@ -253,9 +256,9 @@ fn sim_cem_recovers_a_known_cut_to_within_5_mm() {
 fn a_plan_cut_step_plans_makes_and_reports_its_cut() {
     let dir = tempfile::tempdir().expect("tmp");
     let built = |scene, out: &std::path::Path, jobs| {
-        mandoline::run::SceneRun::builder(scene, out)
-            .plugins(mandoline::dataset::DatasetPlugin)
-            .plan_cuts(mandoline::driver::ModelPlanCuts)
+        mandoline::engine::run::SceneRun::builder(scene, out)
+            .plugins(mandoline::lab::generate::DatasetPlugin)
+            .plan_cuts(mandoline::plan::driver::ModelPlanCuts)
             .jobs(jobs)
             .build()
     };
@@ -295,10 +298,10 @@ fn a_plan_cut_step_plans_makes_and_reports_its_cut() {
 
 #[test]
 fn second_worlds_branched_from_one_replay_equal_one_replay_each() {
-    use mandoline::manipulation::{Manipulation, shifted};
+    use mandoline::core::manipulation::{Manipulation, shifted};
     let dir = tempfile::tempdir().expect("tmp");
     let mut run =
-        mandoline::run::SceneRun::builder(common::scene("plan_cucumber"), dir.path()).jobs(2).build();
+        mandoline::engine::run::SceneRun::builder(common::scene("plan_cucumber"), dir.path()).jobs(2).build();
     let goal = Manipulation { x: 0.04, y: 0.012, z: 0.04, yaw: 0.3, b: 0.012, ..Default::default() };
     // The goal cut, moved either way, once more (a branch after others),
     // and one that misses every piece.
@@ -327,13 +330,13 @@ fn second_worlds_branched_from_one_replay_equal_one_replay_each() {
 #[test]
 fn a_plan_cut_in_an_app_without_a_driver_fails_clearly() {
     use bevy_app::App;
-    use mandoline::plugin::MandolinePlugins;
-    use mandoline::script::{ScriptError, ScriptRunner, ScriptStatus};
+    use mandoline::engine::plugin::MandolinePlugins;
+    use mandoline::engine::script::{ScriptError, ScriptRunner, ScriptStatus};
     let text = common::scene_text(
         common::CUCUMBER,
         "Settle(0.02), PlanCut((name: \"p\", goal_cut: (x: 0.02, z: 0.04))),",
     );
-    let scene = mandoline::scene::Scene::parse(&text, "inline.ron").expect("valid");
+    let scene = mandoline::core::scene::Scene::parse(&text, "inline.ron").expect("valid");
     let mut app = App::new();
     app.add_plugins(MandolinePlugins::new(scene));
     app.finish();

@@ -6,10 +6,12 @@ mod common;
 
 use bevy_ecs::prelude::*;
 use glam::Vec3;
-use mandoline::capture::FrameCaptured;
-use mandoline::render::{CameraModel, Frame, GpuRenderer, Lighting, RayCaster, RenderScene, Renderer};
-use mandoline::run::SceneRun;
-use mandoline::scene::Scene;
+use mandoline::core::scene::Scene;
+use mandoline::engine::capture::FrameCaptured;
+use mandoline::engine::render::{
+    CameraModel, Frame, GpuRenderer, Lighting, RayCaster, RenderScene, Renderer,
+};
+use mandoline::engine::run::SceneRun;
 
 /// The GPU renderer, or `None` (with a notice) where no adapter exists;
 /// under CI=true a missing adapter fails the test.
@@ -30,8 +32,9 @@ fn gpu() -> Option<GpuRenderer> {
 fn world_after_script(name: &str) -> (RenderScene, CameraModel, Scene) {
     let scene = common::scene(name);
     let dir = tempfile::tempdir().expect("tmp");
-    let mut sim = SceneRun::with_renderer(scene.clone(), dir.path(), mandoline::render::RendererChoice::Cpu)
-        .expect("renderer");
+    let mut sim =
+        SceneRun::with_renderer(scene.clone(), dir.path(), mandoline::engine::render::RendererChoice::Cpu)
+            .expect("renderer");
     sim.run(|_, _| {}).expect("runs");
     let (soup, camera) = sim.render_scene();
     (soup, camera, scene)
@@ -132,10 +135,10 @@ fn cut_faces_show_the_flesh_colour() {
     );
     let scene = Scene::parse(&text, "t.ron").expect("valid");
     let dir = tempfile::tempdir().expect("tmp");
-    let mut sim =
-        SceneRun::with_renderer(scene, dir.path(), mandoline::render::RendererChoice::Cpu).expect("renderer");
+    let mut sim = SceneRun::with_renderer(scene, dir.path(), mandoline::engine::render::RendererChoice::Cpu)
+        .expect("renderer");
     sim.run(|_, _| {}).expect("runs");
-    let log = sim.app().world().resource::<mandoline::capture::CaptureLog>();
+    let log = sim.app().world().resource::<mandoline::engine::capture::CaptureLog>();
     let blue = |f: &Frame| f.rgb.chunks(3).filter(|p| p[2] > 120 && p[0] < 90 && p[1] < 130).count();
     let (before, after) = (&log.frames[0].1, &log.frames[1].1);
     assert_eq!(blue(before), 0, "no flesh shows before the cut");
@@ -155,11 +158,11 @@ fn captures_flow_through_the_schedule_into_files() {
         .replace("name: \"t\",", "name: \"t\",\n    camera: (resolution: (height: 64, width: 128)),");
     let scene = Scene::parse(&text, "t.ron").expect("valid");
     let dir = tempfile::tempdir().expect("tmp");
-    let mut sim =
-        SceneRun::with_renderer(scene, dir.path(), mandoline::render::RendererChoice::Cpu).expect("renderer");
+    let mut sim = SceneRun::with_renderer(scene, dir.path(), mandoline::engine::render::RendererChoice::Cpu)
+        .expect("renderer");
     sim.app()
         .init_resource::<Seen>()
-        .add_systems(bevy_app::Update, record.after(mandoline::plugin::MandolineSystems::Capture));
+        .add_systems(bevy_app::Update, record.after(mandoline::engine::plugin::MandolineSystems::Capture));
     let report = sim.run(|_, _| {}).expect("runs");
     let seen = &sim.app().world().resource::<Seen>().0;
     assert_eq!(seen.len(), 2);

@@ -4,11 +4,11 @@
 //! let roll on.
 
 use glam::{DVec3, Quat, Vec3};
-use mandoline::fragment::{Fragment, FragmentId, Lineage, Pose, Velocity};
-use mandoline::mesh::{Shape, Tessellation};
-use mandoline::physics::{Physics, Resistance};
+use mandoline::core::mesh::{Shape, Tessellation};
+use mandoline::core::scene::PhysicsSpec;
+use mandoline::engine::fragment::{Fragment, FragmentId, Lineage, Pose, Velocity};
+use mandoline::engine::physics::{Physics, Resistance};
 use mandoline::rapier::prelude::*;
-use mandoline::scene::PhysicsSpec;
 use std::sync::Arc;
 
 /// A fine tessellation: the facets of a 32-gon hold a cylinder on slopes
@@ -192,12 +192,12 @@ fn fast_steps_are_split_and_a_spinning_cube_stays_out_of_the_ground() {
     ] {
         let split = spinning_cube_deepest(size, w);
         // The same without splitting (the engine before physics version 3).
-        mandoline::physics::probe::set(mandoline::physics::probe::Tweaks {
+        mandoline::engine::physics::probe::set(mandoline::engine::physics::probe::Tweaks {
             split_at: Some(0.0),
             ..Default::default()
         });
         let whole = spinning_cube_deepest(size, w);
-        mandoline::physics::probe::set(Default::default());
+        mandoline::engine::physics::probe::set(Default::default());
         eprintln!("{size:?} {w:?} deepest {:.3} mm split, {:.3} mm unsplit", split * 1e3, whole * 1e3);
         assert!(split < 1e-3, "the cube reached {:.2} mm into the ground", split * 1e3);
     }
@@ -253,7 +253,7 @@ fn spinning_cube_deepest(size: DVec3, spin: Vec3) -> f32 {
         let c = &physics.world.colliders[handle.collider];
         deepest = deepest.max(-c.compute_aabb().mins.z);
     }
-    let splitting = mandoline::physics::probe::with(|t| t.split_at) != Some(0.0);
+    let splitting = mandoline::engine::physics::probe::with(|t| t.split_at) != Some(0.0);
     assert_eq!(splits[0] > 1, splitting, "{splits:?}");
     assert_eq!(*splits.last().expect("steps"), 1, "{splits:?}");
     deepest

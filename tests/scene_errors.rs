@@ -4,8 +4,8 @@
 mod common;
 
 use common::{CUCUMBER, scene_text};
-use mandoline::run::{RunError, SceneRun};
-use mandoline::scene::{Scene, SceneError};
+use mandoline::core::scene::{Scene, SceneError};
+use mandoline::engine::run::{RunError, SceneRun};
 
 fn parse_err(text: &str) -> SceneError {
     Scene::parse(text, "bad.ron").expect_err("should fail")

@@ -6,13 +6,13 @@
 mod common;
 
 use bevy_ecs::prelude::*;
-use mandoline::cut::CutStats;
-use mandoline::fragment::{Fragment, Pose};
-use mandoline::knife::{CutRejected, KnifeMotion, RequestCut};
-use mandoline::manipulation::Manipulation;
-use mandoline::physics::{Physics, PhysicsHealth};
-use mandoline::run::SceneRun;
-use mandoline::scene::Scene;
+use mandoline::core::manipulation::Manipulation;
+use mandoline::core::scene::Scene;
+use mandoline::engine::cut::CutStats;
+use mandoline::engine::fragment::{Fragment, Pose};
+use mandoline::engine::knife::{CutRejected, KnifeMotion, RequestCut};
+use mandoline::engine::physics::{Physics, PhysicsHealth};
+use mandoline::engine::run::SceneRun;
 
 #[derive(Resource, Default)]
 struct Rejections(Vec<String>);
@@ -56,7 +56,7 @@ fn sequential_cuts_at_random_orientations() {
         let mut sim = SceneRun::new(scene, dir.path());
         sim.app().init_resource::<Rejections>().add_systems(
             bevy_app::Update,
-            record_rejections.after(mandoline::plugin::MandolineSystems::Knife),
+            record_rejections.after(mandoline::engine::plugin::MandolineSystems::Knife),
         );
         sim.run(|_, _| {}).expect("settles");
         let start = total_volume(&mut sim);

@@ -11,7 +11,7 @@
 //! the board.
 
 // The shape alone (it depends on rapier only), not the engine.
-#[path = "../src/physics/face_hull.rs"]
+#[path = "../src/engine/physics/face_hull.rs"]
 #[allow(dead_code)]
 mod face_hull;
 

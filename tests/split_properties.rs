@@ -2,7 +2,7 @@
 //! closed meshes and random planes.
 
 use glam::DVec3;
-use mandoline::mesh::{FaceTag, MIN_EDGE, Mesh, Plane, Shape, SplitOptions, SplitResult, split};
+use mandoline::core::mesh::{FaceTag, MIN_EDGE, Mesh, Plane, Shape, SplitOptions, SplitResult, split};
 use mandoline::rapier::parry::transformation::convex_hull;
 use proptest::prelude::*;
 use std::f64::consts::PI;
@@ -265,8 +265,9 @@ fn a_c_shaped_half_ring_cut_near_its_back_falls_into_two_arms() {
     };
     assert_eq!(c_shape.connected_components().len(), 1);
     let near_back = Plane { normal: DVec3::X, offset: -0.03 };
-    let pieces =
-        mandoline::mesh::split_into_pieces(&c_shape, &near_back, &opts).expect("split").expect("crosses");
+    let pieces = mandoline::core::mesh::split_into_pieces(&c_shape, &near_back, &opts)
+        .expect("split")
+        .expect("crosses");
     assert_eq!(pieces.negative.len(), 1, "the back of the C");
     assert_eq!(pieces.positive.len(), 2, "the two arms of the C");
     let total: f64 = pieces.negative.iter().chain(&pieces.positive).map(Mesh::volume).sum();

@@ -4,10 +4,12 @@
 //! evaluation's replay of the simulator reproduces the data exactly, and
 //! bad configs are named.
 
-use mandoline::dataset::{Dataset, GenerateConfig, GenerateOptions, ShardSelection, Split, generate};
-use mandoline::eval::{Baseline, EvalOptions, Spread, eval_predict};
-use mandoline::render::RendererChoice;
-use mandoline::train::{TrainConfig, TrainEvent, TrainOptions, load_model, train};
+use mandoline::engine::dataset::{Dataset, GenerateConfig, Split};
+
+use mandoline::engine::render::RendererChoice;
+use mandoline::lab::eval::{Baseline, EvalOptions, Spread, eval_predict};
+use mandoline::lab::generate::{GenerateOptions, ShardSelection, generate};
+use mandoline::learn::train::{TrainConfig, TrainEvent, TrainOptions, load_model, train};
 use std::path::Path;
 use std::process::Command;
 use std::sync::OnceLock;
@@ -78,7 +80,7 @@ fn config_of(out: &Path, max_steps: u64, network: &str) -> String {
     )
 }
 
-fn run(text: &str, fresh: bool) -> mandoline::train::TrainReport {
+fn run(text: &str, fresh: bool) -> mandoline::learn::train::TrainReport {
     let cfg = TrainConfig::parse(text, "tiny.ron").unwrap_or_else(|e| panic!("{e}"));
     let mut validations = 0;
     let report = train(&cfg, text, &TrainOptions { fresh }, &mut |e| {
@@ -119,9 +121,9 @@ fn predictions(run: &Path, sub: &str) -> Vec<u32> {
     let (model, cfg, _) = load_model(&run.join(sub), &device).expect("loads");
     let data = Dataset::open(data()).expect("opens");
     let [h, w] = cfg.image_size();
-    let pairs = mandoline::train::Pairs::load(&data, Split::Train, h, w, &cfg.depth()).expect("loads");
+    let pairs = mandoline::learn::train::Pairs::load(&data, Split::Train, h, w, &cfg.depth()).expect("loads");
     let idx: Vec<usize> = (0..4).collect();
-    mandoline::eval::predict_states(&model, &pairs, &idx, &device)
+    mandoline::lab::eval::predict_states(&model, &pairs, &idx, &device)
         .into_iter()
         .flatten()
         .map(f32::to_bits)
@@ -197,7 +199,7 @@ fn evaluation_replays_the_simulator_exactly_and_counts_every_distractor() {
     assert_eq!(r.cut_discrimination_1cm.judged + r.samples_without_distractors, 3);
     assert_eq!(r.single_cuts.judged + r.sequential_cuts.judged, r.cut_discrimination_1cm.judged);
     // The |yaw| bands split the judged samples by their cut's yaw.
-    let bands = mandoline::eval::YAW_BANDS_RAD;
+    let bands = mandoline::lab::eval::YAW_BANDS_RAD;
     assert_eq!(r.by_yaw.iter().map(|b| b.0).collect::<Vec<_>>(), bands.to_vec());
     assert_eq!(r.by_yaw.iter().map(|b| b.1.judged).sum::<usize>(), r.cut_discrimination_1cm.judged);
     assert_eq!(r.by_yaw.iter().map(|b| b.1.correct).sum::<usize>(), r.cut_discrimination_1cm.correct);
@@ -206,7 +208,8 @@ fn evaluation_replays_the_simulator_exactly_and_counts_every_distractor() {
         .samples(Some(Split::Train))
         .take(3)
         .map(|s| {
-            mandoline::manipulation::Manipulation::from_array(s.expect("sample").meta.cut.expect("cut")).yaw
+            mandoline::core::manipulation::Manipulation::from_array(s.expect("sample").meta.cut.expect("cut"))
+                .yaw
         })
         .collect();
     for (b, (edge, t)) in r.by_yaw.iter().enumerate() {
@@ -218,7 +221,7 @@ fn evaluation_replays_the_simulator_exactly_and_counts_every_distractor() {
     let mut kinds = std::collections::BTreeMap::<String, usize>::new();
     for s in data.samples(Some(Split::Train)).take(3) {
         *kinds
-            .entry(mandoline::eval::ingredient_kind(&s.expect("sample").meta.ingredient).to_string())
+            .entry(mandoline::lab::eval::ingredient_kind(&s.expect("sample").meta.ingredient).to_string())
             .or_default() += 1;
     }
     let judged: std::collections::BTreeMap<String, usize> =
@@ -334,10 +337,11 @@ fn the_commands_write_a_figure_and_report_the_metrics() {
 
 #[test]
 fn negatives_are_the_distractors_and_a_fine_tune_trains_on_them() {
-    use mandoline::train::negatives::{NegativesSpec, load_negatives, make_negatives};
+    use mandoline::lab::negatives::{NegativesSpec, make_negatives};
+    use mandoline::learn::train::negatives::load_negatives;
     let tmp = tempfile::tempdir().expect("tmp");
     let data_set = Dataset::open(data()).expect("opens");
-    let depth = mandoline::model::DepthRange::new();
+    let depth = mandoline::learn::model::DepthRange::new();
     let make = |out: &Path, jobs: usize, shifts: &[f64]| {
         let spec = NegativesSpec {
             split: Split::Train,
@@ -367,29 +371,32 @@ fn negatives_are_the_distractors_and_a_fine_tune_trains_on_them() {
     assert_eq!((info.samples, neg.per_sample), (6, 2));
     let cfg = data_set.generate_config().expect("config");
     let samples: Vec<_> = data_set.samples(Some(Split::Train)).take(6).map(|s| s.expect("sample")).collect();
-    let mut renderer =
-        Some(mandoline::render::create_renderer(RendererChoice::Cpu, Default::default()).expect("renderer"));
+    let mut renderer = Some(
+        mandoline::engine::render::create_renderer(RendererChoice::Cpu, Default::default())
+            .expect("renderer"),
+    );
     for (k, s) in samples.iter().enumerate() {
         assert_eq!(neg.ids[k], s.meta.id);
-        let m = mandoline::manipulation::Manipulation::from_array(s.meta.cut.expect("the cut"));
-        let cut = mandoline::manipulation::shifted(&m, -0.01);
-        let o = mandoline::dataset::resimulate(&cfg, &s.meta, &[cut], &mut renderer).expect("replays");
+        let m = mandoline::core::manipulation::Manipulation::from_array(s.meta.cut.expect("the cut"));
+        let cut = mandoline::core::manipulation::shifted(&m, -0.01);
+        let o = mandoline::lab::generate::resimulate(&cfg, &s.meta, &[cut], &mut renderer).expect("replays");
         let (state, ok) = neg.state(k, 1);
         match &o[0] {
-            mandoline::dataset::Counterfactual::Outcome(f, _) => {
-                let want = mandoline::train::replayed_state(f, 16, 32, &depth).expect("state");
+            mandoline::lab::generate::Counterfactual::Outcome(f, _) => {
+                let want = mandoline::learn::train::replayed_state(f, 16, 32, &depth).expect("state");
                 assert!(ok);
                 let worst = want.iter().zip(&state).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
                 assert!(worst < 1e-3, "sample {}: negative differs by {worst}", s.meta.id);
             }
-            mandoline::dataset::Counterfactual::Missed => assert!(ok),
-            mandoline::dataset::Counterfactual::Infeasible(..) => assert!(!ok),
+            mandoline::lab::generate::Counterfactual::Missed => assert!(ok),
+            mandoline::lab::generate::Counterfactual::Infeasible(..) => assert!(!ok),
         }
     }
     // Expected-outcome targets: each post-state becomes the mean of itself
     // and those of its outcomes that could be made.
-    let pairs = mandoline::train::Pairs::load_limited(&data_set, Split::Train, 16, 32, &depth, Some(6))
-        .expect("pairs");
+    let pairs =
+        mandoline::learn::train::Pairs::load_limited(&data_set, Split::Train, 16, 32, &depth, Some(6))
+            .expect("pairs");
     let mut expected = pairs.clone();
     let averaged = expected.expect_targets(&neg).expect("covers them");
     assert_eq!(averaged, neg.valid.iter().filter(|v| **v != 0).count());
@@ -410,8 +417,9 @@ fn negatives_are_the_distractors_and_a_fine_tune_trains_on_them() {
         assert!(worst < 1e-6, "sample {k}: target off by {worst}");
         assert_eq!(pairs.pre_state(k), expected.pre_state(k), "the pre-states stay");
     }
-    let mut seven = mandoline::train::Pairs::load_limited(&data_set, Split::Train, 16, 32, &depth, Some(7))
-        .expect("pairs");
+    let mut seven =
+        mandoline::learn::train::Pairs::load_limited(&data_set, Split::Train, 16, 32, &depth, Some(7))
+            .expect("pairs");
     let e = seven.expect_targets(&neg).expect_err("covers only 6");
     assert!(e.contains("cover 6 samples") && e.contains("--limit 7"), "{e}");
     // A fine-tune from a trained model on the samples with negatives.

@@ -1,8 +1,8 @@
 //! Helpers shared by the integration tests.
 #![allow(dead_code)]
 
-use mandoline::run::{RunReport, SceneRun};
-use mandoline::scene::Scene;
+use mandoline::core::scene::Scene;
+use mandoline::engine::run::{RunReport, SceneRun};
 use std::path::{Path, PathBuf};
 
 /// A file under the crate root.

@@ -1,0 +1,7 @@
+//! The lab: evaluation of predictions and plans over data sets, and their
+//! reports. It may import every other wing; only the binary sits above it.
+
+pub mod eval;
+pub mod generate;
+pub mod negatives;
+pub mod run_scene;

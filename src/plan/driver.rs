@@ -1,0 +1,276 @@
+//! The PlanCut driver over [`SceneRun`]: it plans a script's cuts with a
+//! model or the simulator ([`ModelPlanCuts`]). The whole scene run the
+//! `mandoline <scene>` command makes, with Generate steps too, is
+//! `crate::lab::run_scene`.
+
+use crate::core::camera::CameraModel;
+use crate::core::files::write_atomic;
+use crate::core::manipulation::Manipulation;
+use crate::core::scene::{PlanCutSpec, Scene, SceneError, SceneFile, ScenePlanner, Step};
+use crate::engine::capture::{depth_png, encode_png, rgb_png};
+use crate::engine::render::Frame;
+use crate::engine::run::{PlanCutDriver, PlanCutReport, SceneRun};
+use crate::engine::script::ScriptError;
+use crate::learn::model::NetworkConfig;
+use crate::learn::state::mse;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+/// Checks what validating a scene cannot (the scene module knows no
+/// model): every PlanCut's `model` folder exists, its checkpoint loads,
+/// and it was trained with the scene's camera and manipulation ranges. Run
+/// it before the scene, so that a missing or unusable model is bad input
+/// found before anything is simulated, not a failed step.
+pub fn check_scene(scene: &Scene) -> Result<(), SceneError> {
+    for (i, step) in scene.file.script.iter().enumerate() {
+        let Step::PlanCut(spec) = step else { continue };
+        let Some(rel) = &spec.model else { continue };
+        let dir = model_dir(scene, rel);
+        let invalid = |message: String| SceneError::Invalid {
+            path: scene.path.clone(),
+            field: format!("script[{i}].PlanCut.model"),
+            message,
+        };
+        if !dir.is_dir() {
+            return Err(invalid(format!(
+                "{rel:?}: no folder {} (relative to the scene file): give a trained model's folder",
+                dir.display()
+            )));
+        }
+        let device = burn::prelude::Device::flex();
+        let (_, config, _) = crate::learn::train::load_model(&dir, &device)
+            .map_err(|e| invalid(format!("{rel:?}: the model in {} does not load: {e}", dir.display())))?;
+        check_model_matches(&config, &scene.file).map_err(invalid)?;
+    }
+    Ok(())
+}
+
+/// A PlanCut's model folder: `rel` relative to the scene file's folder.
+fn model_dir(scene: &Scene, rel: &str) -> PathBuf {
+    scene.path.parent().unwrap_or(std::path::Path::new(".")).join(rel)
+}
+
+/// The models' view of a frame for PlanCut: 64x128 (the shipped model's
+/// size), depth normalised as in training.
+const PLAN_STATE: [usize; 2] = [64, 128];
+
+/// Plans a PlanCut's cut with the step's planner: backprop or CEM through
+/// the step's model, or CEM over simulated candidates (sim-cem). The goal
+/// is what the step's `goal_cut` leaves in a second world; the plan is made
+/// through the normal cut path, and the figure and report are written
+/// beside the captures (see [`crate::core::scene::Step::PlanCut`]).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct ModelPlanCuts;
+
+impl PlanCutDriver for ModelPlanCuts {
+    fn plan_cut(&mut self, run: &mut SceneRun, step: usize, spec: &PlanCutSpec) -> Result<(), ScriptError> {
+        let err = |message: String| ScriptError::Plan { step, message };
+        let scene = run.scene().clone();
+        let out_dir = run.out_dir();
+        let initial = run.capture(&format!("{}_initial", spec.name))?;
+        let checker = run.cut_checker();
+        let planned = run.second_worlds(step, |worlds| plan(worlds, &scene, spec, &initial, &checker));
+        let Planned {
+            plan,
+            seconds: plan_seconds,
+            cut: planned,
+            goal,
+            goal_volumes,
+            s0,
+            s1,
+            predicted,
+            size,
+            depth,
+        } = planned.map_err(err)?;
+        let [h, w] = size;
+        run.cut(planned, spec.settle_seconds).map_err(|reason| ScriptError::Infeasible { step, reason })?;
+        let result = run.capture(&format!("{}_result", spec.name))?;
+        let executed_volumes: Vec<f64> = run.fragments_on_board().iter().map(|(_, v, _)| *v).collect();
+        let s_result =
+            crate::learn::train::replayed_state(&result, h, w, &depth).map_err(|e| err(e.to_string()))?;
+        let (e, i) = (mse(&s_result, &s1), mse(&s0, &s1));
+        let report = PlanCutReport {
+            name: spec.name.clone(),
+            step,
+            planner: format!("{:?}", spec.planner),
+            goal_cut: spec.goal_cut.to_array(),
+            plan: planned.to_array(),
+            plane_offset_m: planned.plane_error(&spec.goal_cut).0,
+            normal_angle_rad: planned.plane_error(&spec.goal_cut).1,
+            loss: plan.loss,
+            evaluations: plan.evaluations,
+            infeasible_candidates: plan.infeasible,
+            plan_seconds,
+            success: crate::plan::solve::volume_fractions_match(&executed_volumes, &goal_volumes, 0.05)
+                && e < i,
+            goal_volumes_m3: goal_volumes,
+            executed_volumes_m3: executed_volumes,
+            mse_result_to_goal: e,
+            mse_initial_to_goal: i,
+        };
+        // The figure and the report beside the captures.
+        let blank = vec![1.0f32; s0.len()];
+        let states = [&s0[..], &s1[..], predicted.as_deref().unwrap_or(&blank), &s_result[..]];
+        let fig = crate::learn::state::state_row_figure(
+            &states,
+            &[
+                "initial",
+                "goal",
+                if predicted.is_some() { "predicted" } else { "predicted (no model)" },
+                "executed",
+            ],
+            h,
+            w,
+        );
+        let files = [
+            (format!("{}_goal.png", spec.name), rgb_png(&goal).map_err(|e| e.to_string())),
+            (format!("{}_goal_depth.png", spec.name), depth_png(&goal).map_err(|e| e.to_string())),
+            (format!("{}.png", spec.name), encode_png(&fig).map_err(|e| e.to_string())),
+            (format!("{}.json", spec.name), serde_json::to_vec_pretty(&report).map_err(|e| e.to_string())),
+        ];
+        for (file, bytes) in files {
+            let path = out_dir.join(&file);
+            bytes
+                .and_then(|b| write_atomic(&path, &b).map_err(|e| e.to_string()))
+                .map_err(|m| err(format!("writing {}: {m}", path.display())))?;
+            run.record_written(path);
+        }
+        tracing::info!(
+            step,
+            plane_offset_m = report.plane_offset_m,
+            success = report.success,
+            "PlanCut {}: planned in {:.2} s",
+            spec.name,
+            plan_seconds
+        );
+        run.record_plan(planned, report);
+        Ok(())
+    }
+}
+
+/// What a PlanCut planned, before the plan is made.
+struct Planned {
+    plan: crate::plan::planner::Plan,
+    seconds: f64,
+    cut: Manipulation,
+    goal: Arc<Frame>,
+    goal_volumes: Vec<f64>,
+    s0: Vec<f32>,
+    s1: Vec<f32>,
+    predicted: Option<Vec<f32>>,
+    size: [usize; 2],
+    depth: crate::learn::model::DepthRange,
+}
+
+/// Makes the goal in a second world, checks that world started from
+/// `initial`, and plans. Errors are the step's message.
+fn plan(
+    replays: &mut crate::engine::run::SecondWorlds,
+    scene: &Scene,
+    spec: &PlanCutSpec,
+    initial: &Frame,
+    checker: &crate::core::manipulation::CutChecker,
+) -> Result<Planned, String> {
+    // The goal, from the current state in a second world; that world's
+    // initial state must be this one.
+    let (start, goal, goal_volumes) = replays
+        .outcome(spec.goal_cut, spec.settle_seconds)
+        .map_err(|e| e.to_string())?
+        .ok_or_else(|| "the goal cut misses every piece: it would leave the state as it is".to_string())?;
+    if start.rgb != initial.rgb || start.depth != initial.depth {
+        return Err("the second world did not reach the state this one is in (the scene does not replay deterministically)".to_string());
+    }
+    let (model, config, device) = match &spec.model {
+        Some(rel) => {
+            let dir = model_dir(scene, rel);
+            let device = burn::prelude::Device::flex().autodiff();
+            let (m, c, _) = crate::learn::train::load_model(&dir, &device)
+                .map_err(|e| format!("model {}: {e}", dir.display()))?;
+            check_model_matches(&c, &scene.file)?;
+            (Some(m), c, device)
+        }
+        None => {
+            (None, NetworkConfig::Paper(crate::learn::model::EmdConfig::new()), burn::prelude::Device::flex())
+        }
+    };
+    let [h, w] = if model.is_some() { config.image_size() } else { PLAN_STATE };
+    let depth = config.depth();
+    let state = |f: &Frame| crate::learn::train::replayed_state(f, h, w, &depth).map_err(|e| e.to_string());
+    let (s0, s1): (Vec<f32>, Vec<f32>) = (state(initial)?, state(&goal)?);
+    let ranges = scene.file.world.manipulation_ranges;
+    let mut fixed_at = [0.0f32; 8];
+    for (v, n) in fixed_at.iter_mut().zip(ranges.normalize(&spec.goal_cut)) {
+        *v = n as f32;
+    }
+    let opts = crate::plan::solve::PlanOptions {
+        planner: match spec.planner {
+            ScenePlanner::Backprop => crate::plan::solve::PlannerKind::Backprop,
+            ScenePlanner::Cem => crate::plan::solve::PlannerKind::Cem,
+            ScenePlanner::SimCem => crate::plan::solve::PlannerKind::SimCem,
+        },
+        fix_true: spec
+            .fix
+            .iter()
+            .filter_map(|n| crate::core::manipulation::NAMES.iter().position(|m| m == n))
+            .collect(),
+        ..Default::default()
+    };
+    let t = std::time::Instant::now();
+    let mut sim = |c: &[crate::plan::planner::Candidate]| -> Result<Vec<f32>, String> {
+        let cuts: Vec<Manipulation> = c.iter().map(|m| ranges.denormalize(m.map(f64::from))).collect();
+        let outcomes = replays.outcomes(&cuts, spec.settle_seconds).map_err(|e| e.to_string())?;
+        outcomes
+            .iter()
+            .map(|o| {
+                Ok(match o {
+                    Some((_, f, _)) => mse(&state(f)?, &s1) as f32,
+                    None => mse(&s0, &s1) as f32,
+                })
+            })
+            .collect()
+    };
+    let problem = crate::plan::solve::PlanProblem {
+        current: &s0,
+        goal: &s1,
+        size: [h, w],
+        checker: Some(checker),
+        fixed_at: &fixed_at,
+    };
+    let plan =
+        crate::plan::solve::plan_cut(model.as_ref(), &problem, Some(&mut sim), &opts, spec.seed, &device)
+            .map_err(|e| e.to_string())?;
+    let seconds = t.elapsed().as_secs_f64();
+    let cut = ranges.denormalize(plan.m.map(f64::from));
+    let predicted = match &model {
+        Some(m) => Some(
+            crate::plan::solve::predict_one(m, &s0, &plan.m, [h, w], &device).map_err(|e| e.to_string())?,
+        ),
+        None => None,
+    };
+    Ok(Planned { plan, seconds, cut, goal, goal_volumes, s0, s1, predicted, size: [h, w], depth })
+}
+
+/// A model plans in the camera and ranges it was trained with: refuse a
+/// scene whose camera or ranges differ.
+fn check_model_matches(config: &NetworkConfig, file: &SceneFile) -> Result<(), String> {
+    let NetworkConfig::Compose(c) = config else {
+        return Ok(());
+    };
+    let Some(trained) = &c.geometry else {
+        return Ok(());
+    };
+    let [h, w] = config.image_size();
+    let camera =
+        CameraModel::from_spec(&file.world.camera, &file.world.kitchen).with_resolution(h as u32, w as u32);
+    let here = crate::learn::model::PlaneGeometry::new(
+        &camera,
+        &file.world.kitchen,
+        &file.world.manipulation_ranges,
+    );
+    match trained.difference_from(&here) {
+        None => Ok(()),
+        Some(what) => Err(format!(
+            "the model was trained with another camera or other manipulation ranges than the scene's (the model's first: {what}): use the data set's camera, kitchen and manipulation_ranges in the scene, or plan with SimCem"
+        )),
+    }
+}
