@@ -23,6 +23,7 @@ use burn::module::Module;
 use burn::prelude::*;
 use burn::tensor::Distribution;
 use criterion::{Criterion, criterion_group, criterion_main};
+use mandoline::core::planner_kind::PlannerKind;
 use mandoline::engine::dataset::{Dataset, GenerateConfig, Split};
 use mandoline::engine::render::RendererChoice;
 use mandoline::lab::eval::eval_plan;
@@ -31,7 +32,7 @@ use mandoline::learn::model::{ComposeConfig, NetworkConfig, PlaneGeometry};
 use mandoline::plan::planner::{
     CemConfig, IrpropConfig, cem, irprop_minus, model_gradient, model_loss, random_starts,
 };
-use mandoline::plan::solve::{PlanOptions, PlannerKind};
+use mandoline::plan::solve::PlanOptions;
 use std::time::Duration;
 
 #[global_allocator]

@@ -101,7 +101,7 @@ struct PlannerArgs {
     /// backprop (iRprop- through the model), cem (on the model), sim-cem (the
     /// simulator in the loop) or random (a baseline: one random feasible cut).
     #[arg(long, default_value = "backprop")]
-    planner: mandoline::plan::solve::PlannerKind,
+    planner: mandoline::core::planner_kind::PlannerKind,
     /// Restarts of backprop (one batch).
     #[arg(long, default_value_t = 10)]
     restarts: usize,
@@ -406,6 +406,9 @@ struct RunArgs {
     /// Renderer for captures: auto (GPU when an adapter exists, else the CPU ray caster), gpu, or cpu.
     #[arg(long, default_value = "auto")]
     renderer: RendererChoice,
+    /// Device of the PlanCut steps' models: flex (CPU), tch (LibTorch on the CPU), cuda, cuda:N or wgpu.
+    #[arg(long, default_value = "flex")]
+    device: DeviceChoice,
     /// Print less (warnings and errors only).
     #[arg(long, short)]
     quiet: bool,
@@ -789,7 +792,8 @@ fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     tracing::info!(scene = %path.display(), steps, out = %out.display(), "running");
     let started = std::time::Instant::now();
     let mut last = usize::MAX;
-    let mut sim = mandoline::lab::run_scene::scene_run_with_renderer(scene, &out, args.renderer)?;
+    let device = args.device.device()?;
+    let mut sim = mandoline::lab::run_scene::scene_run_on(scene, &out, args.renderer, device)?;
     let report = sim.run(|at, total| {
         if at != last && at < total {
             last = at;
@@ -1445,7 +1449,7 @@ fn planning(
     data: Option<&Dataset>,
     device: &burn::prelude::Device,
 ) -> anyhow::Result<Planning> {
-    use mandoline::plan::solve::PlannerKind;
+    use mandoline::core::planner_kind::PlannerKind;
     let needs_model =
         !matches!(a.planner, PlannerKind::SimCem | PlannerKind::Random | PlannerKind::TruthShift(_));
     let model_dir = a.model.clone().or_else(|| needs_model.then(default_model));
@@ -1490,7 +1494,7 @@ fn planning(
     };
     opts.irprop.restarts = a.restarts;
     opts.irprop.max_iterations = a.iterations;
-    let cem = if a.planner == mandoline::plan::solve::PlannerKind::SimCem {
+    let cem = if a.planner == mandoline::core::planner_kind::PlannerKind::SimCem {
         &mut opts.sim_cem
     } else {
         &mut opts.cem
@@ -1554,7 +1558,7 @@ fn check_plan_flags(
     frame: [usize; 2],
     steps_per_simulation: f64,
 ) -> anyhow::Result<()> {
-    use mandoline::plan::solve::PlannerKind;
+    use mandoline::core::planner_kind::PlannerKind;
     use mandoline::plan::solve::{PlanSetting, candidate_bytes, largest_fitting, max_batch};
     let [h, w] = config.image_size();
     let sim = opts.planner == PlannerKind::SimCem;
@@ -1693,7 +1697,7 @@ fn plan_from_captures(
     goal: &Path,
     device: &burn::prelude::Device,
 ) -> anyhow::Result<ExitCode> {
-    use mandoline::plan::solve::PlannerKind;
+    use mandoline::core::planner_kind::PlannerKind;
     let a = &args.planner;
     require(
         matches!(a.planner, PlannerKind::Backprop | PlannerKind::Cem),
@@ -1734,7 +1738,9 @@ fn plan_from_captures(
         checker: None,
         fixed_at: &[0.0; 8],
     };
-    let plan = mandoline::plan::solve::plan_cut(Some(&model), &problem, None, &opts, a.seed, device)
+    use mandoline::plan::solve::Planner;
+    let plan = mandoline::plan::solve::CutPlanner { opts: &opts, model: Some(&model), sim: None, device }
+        .plan(&problem, a.seed)
         .map_err(|e| plan_error(e.into()))?;
     let seconds = t.elapsed().as_secs_f64();
     let raw: Vec<f64> =

@@ -179,10 +179,11 @@ fn generated(samples: u64) -> (tempfile::TempDir, mandoline::engine::dataset::Da
 #[test]
 fn sim_cem_plans_the_same_whatever_its_thread_count() {
     use burn::prelude::*;
+    use mandoline::core::planner_kind::PlannerKind;
     use mandoline::engine::dataset::Split;
     use mandoline::lab::eval::eval_plan;
     use mandoline::learn::model::{EmdConfig, NetworkConfig};
-    use mandoline::plan::solve::{PlanOptions, PlannerKind};
+    use mandoline::plan::solve::PlanOptions;
     let (_dir, data) = generated(8);
     let net = NetworkConfig::Paper(EmdConfig::new().with_height(64).with_width(128));
     let mut opts = PlanOptions {
@@ -211,10 +212,11 @@ fn sim_cem_plans_the_same_whatever_its_thread_count() {
 #[test]
 fn sim_cem_recovers_a_known_cut_to_within_5_mm() {
     use burn::prelude::*;
+    use mandoline::core::planner_kind::PlannerKind;
     use mandoline::engine::dataset::Split;
     use mandoline::lab::eval::eval_plan;
     use mandoline::learn::model::{EmdConfig, NetworkConfig};
-    use mandoline::plan::solve::{PlanOptions, PlannerKind};
+    use mandoline::plan::solve::PlanOptions;
     let (_dir, data) = generated(8);
     let net = NetworkConfig::Paper(EmdConfig::new().with_height(64).with_width(128));
     // Everything but x, y and yaw held at the truth: the search is over
@@ -258,7 +260,7 @@ fn a_plan_cut_step_plans_makes_and_reports_its_cut() {
     let built = |scene, out: &std::path::Path, jobs| {
         mandoline::engine::run::SceneRun::builder(scene, out)
             .plugins(mandoline::lab::generate::DatasetPlugin)
-            .plan_cuts(mandoline::plan::driver::ModelPlanCuts)
+            .plan_cuts(mandoline::plan::driver::ModelPlanCuts::default())
             .jobs(jobs)
             .build()
     };

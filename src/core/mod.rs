@@ -8,5 +8,6 @@ pub mod files;
 pub mod kind;
 pub mod manipulation;
 pub mod mesh;
+pub mod planner_kind;
 pub mod profile;
 pub mod scene;

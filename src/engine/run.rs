@@ -1,6 +1,8 @@
 //! Running a scene headless from start to end of its script, and the report
 //! of what is left on the board.
 
+pub mod what_if;
+
 use crate::core::files::write_atomic;
 use crate::core::manipulation::{CutChecker, Infeasible, Manipulation};
 use crate::core::mesh::Mesh;
@@ -28,6 +30,7 @@ use bevy_ecs::query::With;
 use glam::DVec3;
 use std::path::PathBuf;
 use std::sync::Arc;
+use what_if::WhatIf;
 
 /// The longest a stroke of this scene's knife may take, seconds.
 fn stroke_seconds(f: &SceneFile) -> f64 {
@@ -237,6 +240,9 @@ pub enum SnapshotError {
     /// The knife is in the middle of a stroke.
     #[error("the knife is in the middle of a stroke; copy or restore the world between cuts")]
     KnifeBusy,
+    /// A second branch was asked of a what-if world that was never copied.
+    #[error("no copy of the world to put back: copy its start before branching more than once")]
+    NoCopy,
 }
 
 /// What [`SceneRun::cut`] did.
@@ -878,7 +884,9 @@ impl SecondWorlds {
     /// The replayed start, what `cut` leaves (after settling) and the piece
     /// volumes; `None` if the cut misses every piece.
     pub fn outcome(&mut self, cut: Manipulation, settle: f64) -> Result<ReplayOutcome, SecondWorldError> {
-        replay_outcome(&self.scene, self.step, &self.plans, cut, settle, &mut self.renderer)
+        let mut one =
+            replay_branched(&self.scene, self.step, &self.plans, &[cut], settle, &mut self.renderer)?;
+        one.pop().unwrap_or(Err(SecondWorldError::Thread))
     }
 
     /// [`SecondWorlds::outcome`] of each of `cuts`, on up to the run's
@@ -915,9 +923,10 @@ impl SecondWorlds {
     }
 }
 
-/// Second worlds for each of `cuts` ([`replay_outcome`]'s outcome of each,
-/// with the same bytes): the scene is replayed once, copied, and put back
-/// before each cut. `Err` when the replay itself fails.
+/// Second worlds for each of `cuts` (what [`SecondWorlds::outcome`] gives
+/// for each, with the same bytes): the scene is replayed once, copied, and
+/// put back before each cut ([`WhatIf`]). `Err` when the replay itself
+/// fails.
 fn replay_branched(
     scene: &Scene,
     step: usize,
@@ -926,41 +935,27 @@ fn replay_branched(
     settle: f64,
     renderer: &mut Option<Box<dyn Renderer>>,
 ) -> Result<Vec<Result<ReplayOutcome, SecondWorldError>>, SecondWorldError> {
-    let mut run = replay_up_to(scene, step, plans, renderer);
-    let result = (|| {
-        run.run(|_, _| {}).map_err(SecondWorldError::Run)?;
-        let start = run.capture("start")?;
-        let copy = run.snapshot().map_err(SecondWorldError::Snapshot)?;
-        let mut out = Vec::with_capacity(cuts.len());
-        for (k, cut) in cuts.iter().enumerate() {
-            if k > 0 {
-                run.restore(&copy).map_err(SecondWorldError::Snapshot)?;
-            }
-            out.push(branch_outcome(&mut run, start.clone(), *cut, settle));
+    WhatIf::with(replay_up_to(scene, step, plans), renderer, |w| {
+        w.world().run(|_, _| {}).map_err(SecondWorldError::Run)?;
+        let start = w.world().capture("start")?;
+        if cuts.len() > 1 {
+            w.copy_start().map_err(SecondWorldError::Snapshot)?;
         }
-        Ok(out)
-    })();
-    *renderer = run.app.world_mut().remove_resource::<ActiveRenderer>().map(|r| r.0);
-    result
+        w.branches(cuts, |run, cut| branch_outcome(run, start.clone(), *cut, settle))
+            .map_err(SecondWorldError::Snapshot)
+    })
 }
 
 /// The scene's second world before its replay: the script up to `step`
 /// (captures and exports left out), earlier PlanCuts making `plans`.
-fn replay_up_to(
-    scene: &Scene,
-    step: usize,
-    plans: &[Manipulation],
-    renderer: &mut Option<Box<dyn Renderer>>,
-) -> SceneRun {
+fn replay_up_to(scene: &Scene, step: usize, plans: &[Manipulation]) -> SceneRun {
     let mut replayed = scene.clone();
     replayed.file.script = scene.file.script[..step]
         .iter()
         .filter(|s| !matches!(s, Step::Capture(_) | Step::Export(_)))
         .cloned()
         .collect();
-    let mut parts = SceneRun::builder(replayed, std::env::temp_dir());
-    parts.renderer = renderer.take();
-    let mut run = parts.build();
+    let mut run = SceneRun::builder(replayed, std::env::temp_dir()).build();
     run.replay = true;
     run.app.insert_resource(PlanDriver);
     run.plans = plans.to_vec();
@@ -980,28 +975,6 @@ fn branch_outcome(
         Err(Infeasible::Misses { .. }) => return Ok(None),
         Err(e) => return Err(SecondWorldError::Cut(e)),
     }
-    let end = run.capture("end")?;
-    let volumes = run.fragments_on_board().iter().map(|(_, v, _)| *v).collect();
-    Ok(Some((start, end, volumes)))
-}
-
-/// One second world: `scene` replayed up to script step `step` (earlier
-/// PlanCuts making `plans`), then `cut`, settled for `settle` seconds;
-/// `renderer` is lent to it.
-fn replay_outcome(
-    scene: &Scene,
-    step: usize,
-    plans: &[Manipulation],
-    cut: Manipulation,
-    settle: f64,
-    renderer: &mut Option<Box<dyn Renderer>>,
-) -> Result<ReplayOutcome, SecondWorldError> {
-    let mut run = replay_up_to(scene, step, plans, renderer);
-    let result = (|| {
-        run.run(|_, _| {}).map_err(SecondWorldError::Run)?;
-        let start = run.capture("start")?;
-        branch_outcome(&mut run, start, cut, settle)
-    })();
-    *renderer = run.app.world_mut().remove_resource::<ActiveRenderer>().map(|r| r.0);
-    result
+    let end = WhatIf::capture(run, "end")?;
+    Ok(Some((start, end.frame, end.volumes)))
 }

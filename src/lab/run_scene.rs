@@ -14,7 +14,7 @@ use std::path::PathBuf;
 /// go to `out_dir`. Captures use the GPU when an adapter exists, else the
 /// ray caster.
 pub fn scene_run(scene: Scene, out_dir: impl Into<PathBuf>) -> SceneRun {
-    SceneRun::builder(scene, out_dir).plugins(DatasetPlugin).plan_cuts(ModelPlanCuts).build()
+    SceneRun::builder(scene, out_dir).plugins(DatasetPlugin).plan_cuts(ModelPlanCuts::default()).build()
 }
 
 /// Like [`scene_run`], with the renderer chosen by `choice`
@@ -24,9 +24,20 @@ pub fn scene_run_with_renderer(
     out_dir: impl Into<PathBuf>,
     choice: RendererChoice,
 ) -> Result<SceneRun, RenderError> {
+    scene_run_on(scene, out_dir, choice, burn::prelude::Device::flex())
+}
+
+/// Like [`scene_run_with_renderer`], with the PlanCut steps' models run on
+/// `device` ([`ModelPlanCuts::on`]).
+pub fn scene_run_on(
+    scene: Scene,
+    out_dir: impl Into<PathBuf>,
+    choice: RendererChoice,
+    device: burn::prelude::Device,
+) -> Result<SceneRun, RenderError> {
     Ok(SceneRun::builder(scene, out_dir)
         .renderer(choice)?
         .plugins(DatasetPlugin)
-        .plan_cuts(ModelPlanCuts)
+        .plan_cuts(ModelPlanCuts::on(device))
         .build())
 }

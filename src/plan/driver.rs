@@ -6,13 +6,14 @@
 use crate::core::camera::CameraModel;
 use crate::core::files::write_atomic;
 use crate::core::manipulation::Manipulation;
-use crate::core::scene::{PlanCutSpec, Scene, SceneError, SceneFile, ScenePlanner, Step};
+use crate::core::scene::{PlanCutSpec, Scene, SceneError, SceneFile, Step};
 use crate::engine::capture::{depth_png, encode_png, rgb_png};
 use crate::engine::render::Frame;
 use crate::engine::run::{PlanCutDriver, PlanCutReport, SceneRun};
 use crate::engine::script::ScriptError;
 use crate::learn::model::NetworkConfig;
 use crate::learn::state::mse;
+use crate::plan::solve::{CutPlanner, Planner};
 use std::path::PathBuf;
 use std::sync::Arc;
 
@@ -59,8 +60,46 @@ const PLAN_STATE: [usize; 2] = [64, 128];
 /// is what the step's `goal_cut` leaves in a second world; the plan is made
 /// through the normal cut path, and the figure and report are written
 /// beside the captures (see [`crate::core::scene::Step::PlanCut`]).
-#[derive(Clone, Copy, Debug, Default)]
-pub struct ModelPlanCuts;
+///
+/// Each PlanCut's model is loaded once, at its first step, on the driver's
+/// device ([`ModelPlanCuts::on`]; the CPU's `flex` by default), and kept for
+/// the later steps.
+pub struct ModelPlanCuts {
+    device: burn::prelude::Device,
+    /// Loaded models by folder: the network and its config.
+    models: std::collections::BTreeMap<PathBuf, (crate::learn::model::Network, NetworkConfig)>,
+}
+
+impl Default for ModelPlanCuts {
+    fn default() -> Self {
+        Self::on(burn::prelude::Device::flex())
+    }
+}
+
+impl ModelPlanCuts {
+    /// A driver whose models run on `device` (backprop plans on its
+    /// autodiff form).
+    pub fn on(device: burn::prelude::Device) -> Self {
+        Self { device, models: std::collections::BTreeMap::new() }
+    }
+
+    /// The model in `dir`, loaded at its first use and checked against the
+    /// scene's camera and ranges.
+    fn model(
+        &mut self,
+        dir: PathBuf,
+        file: &SceneFile,
+    ) -> Result<&(crate::learn::model::Network, NetworkConfig), String> {
+        if !self.models.contains_key(&dir) {
+            let device = self.device.clone().autodiff();
+            let (m, c, _) = crate::learn::train::load_model(&dir, &device)
+                .map_err(|e| format!("model {}: {e}", dir.display()))?;
+            check_model_matches(&c, file)?;
+            self.models.insert(dir.clone(), (m, c));
+        }
+        self.models.get(&dir).ok_or_else(|| format!("model {}: not loaded", dir.display()))
+    }
+}
 
 impl PlanCutDriver for ModelPlanCuts {
     fn plan_cut(&mut self, run: &mut SceneRun, step: usize, spec: &PlanCutSpec) -> Result<(), ScriptError> {
@@ -69,7 +108,7 @@ impl PlanCutDriver for ModelPlanCuts {
         let out_dir = run.out_dir();
         let initial = run.capture(&format!("{}_initial", spec.name))?;
         let checker = run.cut_checker();
-        let planned = run.second_worlds(step, |worlds| plan(worlds, &scene, spec, &initial, &checker));
+        let planned = run.second_worlds(step, |worlds| self.plan(worlds, &scene, spec, &initial, &checker));
         let Planned {
             plan,
             seconds: plan_seconds,
@@ -162,92 +201,89 @@ struct Planned {
     depth: crate::learn::model::DepthRange,
 }
 
-/// Makes the goal in a second world, checks that world started from
-/// `initial`, and plans. Errors are the step's message.
-fn plan(
-    replays: &mut crate::engine::run::SecondWorlds,
-    scene: &Scene,
-    spec: &PlanCutSpec,
-    initial: &Frame,
-    checker: &crate::core::manipulation::CutChecker,
-) -> Result<Planned, String> {
-    // The goal, from the current state in a second world; that world's
-    // initial state must be this one.
-    let (start, goal, goal_volumes) = replays
-        .outcome(spec.goal_cut, spec.settle_seconds)
-        .map_err(|e| e.to_string())?
-        .ok_or_else(|| "the goal cut misses every piece: it would leave the state as it is".to_string())?;
-    if start.rgb != initial.rgb || start.depth != initial.depth {
-        return Err("the second world did not reach the state this one is in (the scene does not replay deterministically)".to_string());
-    }
-    let (model, config, device) = match &spec.model {
-        Some(rel) => {
-            let dir = model_dir(scene, rel);
-            let device = burn::prelude::Device::flex().autodiff();
-            let (m, c, _) = crate::learn::train::load_model(&dir, &device)
-                .map_err(|e| format!("model {}: {e}", dir.display()))?;
-            check_model_matches(&c, &scene.file)?;
-            (Some(m), c, device)
+impl ModelPlanCuts {
+    /// Makes the goal in a second world, checks that world started from
+    /// `initial`, and plans. Errors are the step's message.
+    fn plan(
+        &mut self,
+        replays: &mut crate::engine::run::SecondWorlds,
+        scene: &Scene,
+        spec: &PlanCutSpec,
+        initial: &Frame,
+        checker: &crate::core::manipulation::CutChecker,
+    ) -> Result<Planned, String> {
+        // The goal, from the current state in a second world; that world's
+        // initial state must be this one.
+        let (start, goal, goal_volumes) =
+            replays.outcome(spec.goal_cut, spec.settle_seconds).map_err(|e| e.to_string())?.ok_or_else(
+                || "the goal cut misses every piece: it would leave the state as it is".to_string(),
+            )?;
+        if start.rgb != initial.rgb || start.depth != initial.depth {
+            return Err("the second world did not reach the state this one is in (the scene does not replay deterministically)".to_string());
         }
-        None => {
-            (None, NetworkConfig::Paper(crate::learn::model::EmdConfig::new()), burn::prelude::Device::flex())
+        let device = self.device.clone().autodiff();
+        let no_model = NetworkConfig::Paper(crate::learn::model::EmdConfig::new());
+        let (model, config) = match &spec.model {
+            Some(rel) => {
+                let (m, c) = self.model(model_dir(scene, rel), &scene.file)?;
+                (Some(m), c)
+            }
+            None => (None, &no_model),
+        };
+        let [h, w] = if model.is_some() { config.image_size() } else { PLAN_STATE };
+        let depth = config.depth();
+        let state =
+            |f: &Frame| crate::learn::train::replayed_state(f, h, w, &depth).map_err(|e| e.to_string());
+        let (s0, s1): (Vec<f32>, Vec<f32>) = (state(initial)?, state(&goal)?);
+        let ranges = scene.file.world.manipulation_ranges;
+        let mut fixed_at = [0.0f32; 8];
+        for (v, n) in fixed_at.iter_mut().zip(ranges.normalize(&spec.goal_cut)) {
+            *v = n as f32;
         }
-    };
-    let [h, w] = if model.is_some() { config.image_size() } else { PLAN_STATE };
-    let depth = config.depth();
-    let state = |f: &Frame| crate::learn::train::replayed_state(f, h, w, &depth).map_err(|e| e.to_string());
-    let (s0, s1): (Vec<f32>, Vec<f32>) = (state(initial)?, state(&goal)?);
-    let ranges = scene.file.world.manipulation_ranges;
-    let mut fixed_at = [0.0f32; 8];
-    for (v, n) in fixed_at.iter_mut().zip(ranges.normalize(&spec.goal_cut)) {
-        *v = n as f32;
-    }
-    let opts = crate::plan::solve::PlanOptions {
-        planner: match spec.planner {
-            ScenePlanner::Backprop => crate::plan::solve::PlannerKind::Backprop,
-            ScenePlanner::Cem => crate::plan::solve::PlannerKind::Cem,
-            ScenePlanner::SimCem => crate::plan::solve::PlannerKind::SimCem,
-        },
-        fix_true: spec
-            .fix
-            .iter()
-            .filter_map(|n| crate::core::manipulation::NAMES.iter().position(|m| m == n))
-            .collect(),
-        ..Default::default()
-    };
-    let t = std::time::Instant::now();
-    let mut sim = |c: &[crate::plan::planner::Candidate]| -> Result<Vec<f32>, String> {
-        let cuts: Vec<Manipulation> = c.iter().map(|m| ranges.denormalize(m.map(f64::from))).collect();
-        let outcomes = replays.outcomes(&cuts, spec.settle_seconds).map_err(|e| e.to_string())?;
-        outcomes
-            .iter()
-            .map(|o| {
-                Ok(match o {
-                    Some((_, f, _)) => mse(&state(f)?, &s1) as f32,
-                    None => mse(&s0, &s1) as f32,
+        let opts = crate::plan::solve::PlanOptions {
+            planner: spec.planner,
+            fix_true: spec
+                .fix
+                .iter()
+                .filter_map(|n| crate::core::manipulation::NAMES.iter().position(|m| m == n))
+                .collect(),
+            ..Default::default()
+        };
+        let t = std::time::Instant::now();
+        let mut sim = |c: &[crate::plan::planner::Candidate]| -> Result<Vec<f32>, String> {
+            let cuts: Vec<Manipulation> = c.iter().map(|m| ranges.denormalize(m.map(f64::from))).collect();
+            let outcomes = replays.outcomes(&cuts, spec.settle_seconds).map_err(|e| e.to_string())?;
+            outcomes
+                .iter()
+                .map(|o| {
+                    Ok(match o {
+                        Some((_, f, _)) => mse(&state(f)?, &s1) as f32,
+                        None => mse(&s0, &s1) as f32,
+                    })
                 })
-            })
-            .collect()
-    };
-    let problem = crate::plan::solve::PlanProblem {
-        current: &s0,
-        goal: &s1,
-        size: [h, w],
-        checker: Some(checker),
-        fixed_at: &fixed_at,
-    };
-    let plan =
-        crate::plan::solve::plan_cut(model.as_ref(), &problem, Some(&mut sim), &opts, spec.seed, &device)
+                .collect()
+        };
+        let problem = crate::plan::solve::PlanProblem {
+            current: &s0,
+            goal: &s1,
+            size: [h, w],
+            checker: Some(checker),
+            fixed_at: &fixed_at,
+        };
+        let plan = CutPlanner { opts: &opts, model, sim: Some(&mut sim), device: &device }
+            .plan(&problem, spec.seed)
             .map_err(|e| e.to_string())?;
-    let seconds = t.elapsed().as_secs_f64();
-    let cut = ranges.denormalize(plan.m.map(f64::from));
-    let predicted = match &model {
-        Some(m) => Some(
-            crate::plan::solve::predict_one(m, &s0, &plan.m, [h, w], &device).map_err(|e| e.to_string())?,
-        ),
-        None => None,
-    };
-    Ok(Planned { plan, seconds, cut, goal, goal_volumes, s0, s1, predicted, size: [h, w], depth })
+        let seconds = t.elapsed().as_secs_f64();
+        let cut = ranges.denormalize(plan.m.map(f64::from));
+        let predicted = match &model {
+            Some(m) => Some(
+                crate::plan::solve::predict_one(m, &s0, &plan.m, [h, w], &device)
+                    .map_err(|e| e.to_string())?,
+            ),
+            None => None,
+        };
+        Ok(Planned { plan, seconds, cut, goal, goal_volumes, s0, s1, predicted, size: [h, w], depth })
+    }
 }
 
 /// A model plans in the camera and ranges it was trained with: refuse a

@@ -5,6 +5,7 @@
 
 use super::planner::{self, Candidate, CemConfig, Fixed, IrpropConfig, Plan, PlanError};
 use crate::core::manipulation::{CutChecker, Manipulation, Ranges};
+use crate::core::planner_kind::PlannerKind;
 use crate::engine::dataset::{GenerateConfig, Split};
 use crate::engine::render::RendererChoice;
 use crate::learn::model::{MANIPULATION_DIM, ModelError, Network, NetworkConfig};
@@ -22,61 +23,6 @@ pub enum SolveError {
     /// The model failed.
     #[error(transparent)]
     Model(#[from] ModelError),
-}
-
-/// Which planner.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
-pub enum PlannerKind {
-    /// Gradient descent through the model with iRprop-, batched restarts.
-    #[default]
-    Backprop,
-    /// The cross-entropy method on the model, the same number of forward passes.
-    Cem,
-    /// The cross-entropy method with the simulator in the loop: each
-    /// candidate is simulated and rendered, no model.
-    SimCem,
-    /// A baseline: one uniformly random cut (a feasible one when the
-    /// feasibility check is on), no model and no search.
-    Random,
-    /// A ceiling, not a planner: the true cut with its contact point moved
-    /// this many micrometres along the cut's normal in the board plane
-    /// (`+` for even seeds, `-` for odd ones), to measure how executed
-    /// success falls with the plane's error (`truth-shift:<mm>`).
-    TruthShift(u32),
-}
-
-impl std::str::FromStr for PlannerKind {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "backprop" => Ok(Self::Backprop),
-            "cem" => Ok(Self::Cem),
-            "sim-cem" => Ok(Self::SimCem),
-            "random" => Ok(Self::Random),
-            _ => match s.strip_prefix("truth-shift:").map(str::parse::<f64>) {
-                Some(Ok(mm)) if mm.is_finite() && (0.0..=100.0).contains(&mm) => {
-                    Ok(Self::TruthShift((mm * 1000.0).round() as u32))
-                }
-                Some(_) => Err(format!("{s:?}: give truth-shift:<mm> with 0 <= mm <= 100")),
-                None => Err(format!(
-                    "unknown planner {s:?}: use backprop, cem, sim-cem, random or truth-shift:<mm>"
-                )),
-            },
-        }
-    }
-}
-
-impl PlannerKind {
-    /// Its name as the command line writes it.
-    pub fn name(&self) -> &'static str {
-        match self {
-            Self::Backprop => "backprop",
-            Self::Cem => "cem",
-            Self::SimCem => "sim-cem",
-            Self::Random => "random",
-            Self::TruthShift(_) => "truth-shift",
-        }
-    }
 }
 
 /// How sim-cem compares a simulated outcome with the goal (flat
@@ -703,10 +649,41 @@ pub struct PlanProblem<'a> {
     pub fixed_at: &'a Candidate,
 }
 
+/// A planner: one cut from a state toward a goal. The command line's
+/// `plan` and `eval-plan` and a scene's `PlanCut` all plan through it, and
+/// a host's systems can hold one (issue: the planner in the schedule).
+pub trait Planner {
+    /// Plans one cut for `problem` (from `problem.current` toward
+    /// `problem.goal`, candidates judged by `problem.checker`), drawing its
+    /// randomness from `seed`. The plan is normalised
+    /// ([`Plan::feasible`] says whether a feasible one was found).
+    fn plan(&mut self, problem: &PlanProblem<'_>, seed: u64) -> Result<Plan, SolveError>;
+}
+
+/// Every [`PlannerKind`] as a [`Planner`], with `opts`' settings and
+/// budget: through `model` (backprop, cem), through `sim` (sim-cem, each
+/// candidate simulated), or neither (random, truth-shift).
+pub struct CutPlanner<'a, 's> {
+    /// The kind and its search settings.
+    pub opts: &'a PlanOptions,
+    /// The network the model planners plan through.
+    pub model: Option<&'a Network>,
+    /// The simulator as a batch loss, for sim-cem.
+    pub sim: Option<&'a mut SimLossFn<'s>>,
+    /// Where the network runs (an autodiff device for backprop).
+    pub device: &'a Device,
+}
+
+impl Planner for CutPlanner<'_, '_> {
+    fn plan(&mut self, problem: &PlanProblem<'_>, seed: u64) -> Result<Plan, SolveError> {
+        plan_cut(self.model, problem, self.sim.as_deref_mut(), self.opts, seed, self.device)
+    }
+}
+
 /// Plans one cut for `problem` with `opts.planner` (through `model`, or
 /// `sim` for sim-cem): the plan, normalised ([`Plan::feasible`] says
-/// whether a feasible one was found).
-pub fn plan_cut(
+/// whether a feasible one was found). [`CutPlanner`] is its [`Planner`].
+fn plan_cut(
     model: Option<&Network>,
     problem: &PlanProblem<'_>,
     sim: Option<&mut SimLossFn<'_>>,

@@ -3,6 +3,7 @@
 
 use crate::core::manipulation::{KnifeSpec, Manipulation, Ranges};
 use crate::core::mesh::{Shape, Tessellation};
+use crate::core::planner_kind::PlannerKind;
 use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
@@ -438,19 +439,6 @@ pub enum Step {
     PlanCut(PlanCutSpec),
 }
 
-/// Which planner a [`Step::PlanCut`] uses.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-pub enum ScenePlanner {
-    /// Gradient descent through `model` (iRprop-, 10 restarts in a batch).
-    Backprop,
-    /// The cross-entropy method on `model`.
-    Cem,
-    /// The cross-entropy method with the simulator in the loop: every
-    /// candidate is simulated in a world made the same way (no model).
-    #[default]
-    SimCem,
-}
-
 /// A [`Step::PlanCut`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -459,9 +447,11 @@ pub struct PlanCutSpec {
     pub name: String,
     /// The cut whose outcome is the goal, board coordinates.
     pub goal_cut: Manipulation,
-    /// The planner.
-    #[serde(default)]
-    pub planner: ScenePlanner,
+    /// The planner (default: `SimCem`, the simulator in the loop, which
+    /// needs no model). `Backprop` and `Cem` plan through `model`;
+    /// `Random` and `TruthShift(<um>)` are the baseline and the ceiling.
+    #[serde(default = "sim_cem")]
+    pub planner: PlannerKind,
     /// A trained model's folder (relative to this scene file), for
     /// `Backprop` and `Cem`. The scene's camera and manipulation ranges
     /// must be those it was trained with.
@@ -481,4 +471,9 @@ pub struct PlanCutSpec {
 
 fn default_plan_settle() -> f64 {
     2.0
+}
+
+/// A PlanCut's default planner.
+fn sim_cem() -> PlannerKind {
+    PlannerKind::SimCem
 }

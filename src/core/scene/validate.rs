@@ -1,9 +1,10 @@
 //! Validation of a scene file, one function per section, each naming the
 //! field at fault and how to fix it.
 
-use super::schema::{MinPiece, Rgb, SceneFile, ScenePlanner, Step};
+use super::schema::{MinPiece, Rgb, SceneFile, Step};
 use crate::core::manipulation::{KnifeSpec, Ranges};
 use crate::core::mesh::Mesh;
+use crate::core::planner_kind::PlannerKind;
 use glam::{DQuat, DVec3};
 
 type Invalid = (String, String);
@@ -445,7 +446,7 @@ fn validate_script(f: &SceneFile) -> Result<(), Invalid> {
                     bad(name, e.to_string())
                 })?;
                 match (p.planner, &p.model) {
-                    (ScenePlanner::Backprop | ScenePlanner::Cem, None) => {
+                    (PlannerKind::Backprop | PlannerKind::Cem, None) => {
                         return Err(bad(
                             field("model"),
                             format!(

@@ -12,6 +12,7 @@
 use super::pieces::{PieceCounter, fraction_distance};
 use super::{EvalError, Tally, mse, replayed_state};
 use crate::core::manipulation::Manipulation;
+use crate::core::planner_kind::PlannerKind;
 use crate::engine::dataset::{Dataset, GenerateConfig, SampleMeta};
 use crate::engine::render::{Lighting, create_renderer, on_renderers, on_renderers_batched};
 use crate::lab::generate::{Counterfactual, goal_cuts, replay_branches, replay_checker, replay_sequence};
@@ -517,7 +518,8 @@ pub fn eval_plan(
                 checker: checker.as_ref(),
                 fixed_at: &fixed_at,
             };
-            let plan = plan_cut(model, &problem, Some(&mut sim_loss), opts, seed ^ step as u64, device);
+            let plan = CutPlanner { opts, model, sim: Some(&mut sim_loss), device }
+                .plan(&problem, seed ^ step as u64);
             let plan = plan?;
             report.infeasible_candidates += plan.infeasible;
             report.no_feasible_plan += usize::from(!plan.feasible);

@@ -12,7 +12,7 @@ use crate::core::manipulation::{
 };
 use crate::core::mesh::Shape;
 use crate::core::scene::{BoardPose, IngredientSpec, Rgb, Scene, SceneFile};
-use crate::engine::capture::{ActiveRenderer, CaptureSettings, preview};
+use crate::engine::capture::{CaptureSettings, preview};
 use crate::engine::dataset::{
     ColourRange, DatasetError, FORMAT, GenerateConfig, Kind, Manifest, Sample, SampleMeta, ShardInfo,
     ShardReader, Split, draw_seed, encode_shard, plan_shards, read_info, sha256_hex,
@@ -20,6 +20,7 @@ use crate::engine::dataset::{
 use crate::engine::physics::PhysicsHealth;
 use crate::engine::render::{Frame, Lighting, Renderer, RendererChoice, create_renderer};
 use crate::engine::run::SceneRun;
+use crate::engine::run::what_if::WhatIf;
 use crate::engine::script::ScriptError;
 use glam::DVec3;
 use image::RgbImage;
@@ -421,12 +422,9 @@ pub fn make_sample(cfg: &GenerateConfig, id: u64, renderer: &mut Option<Box<dyn 
 }
 
 /// Builds the world of draw `seed`: its ingredient placed on the board, the
-/// draw's random stream positioned after the ingredient, `renderer` lent.
-fn build_world(
-    cfg: &GenerateConfig,
-    seed: u64,
-    renderer: &mut Option<Box<dyn Renderer>>,
-) -> Result<(SceneRun, ChaCha8Rng, String), DrawError> {
+/// draw's random stream positioned after the ingredient. [`WhatIf::with`]
+/// lends it a renderer.
+fn build_world(cfg: &GenerateConfig, seed: u64) -> Result<(SceneRun, ChaCha8Rng, String), DrawError> {
     let _phase = crate::phase!("world build");
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let ingredient = draw_ingredient(cfg, &mut rng);
@@ -441,15 +439,7 @@ fn build_world(
     let scene = Scene::from_file(file).map_err(DrawError::DoesNotFit)?;
     let mut sim = SceneRun::new(scene, std::env::temp_dir());
     sim.app().insert_resource(CaptureSettings { write_files: false, keep_frames: true });
-    if let Some(r) = renderer.take() {
-        sim.app().insert_resource(ActiveRenderer(r));
-    }
     Ok((sim, rng, description))
-}
-
-/// Hands the renderer lent to `sim` back.
-fn take_renderer(sim: &mut SceneRun, renderer: &mut Option<Box<dyn Renderer>>) {
-    *renderer = sim.app().world_mut().remove_resource::<ActiveRenderer>().map(|r| r.0);
 }
 
 fn draw_sample(
@@ -459,12 +449,8 @@ fn draw_sample(
     seed: u64,
     renderer: &mut Option<Box<dyn Renderer>>,
 ) -> Result<(Sample, u32), DrawError> {
-    let (mut sim, mut rng, description) = build_world(cfg, seed, renderer)?;
-    let result = run_draw(cfg, id, attempt, seed, &mut rng, &mut sim, description);
-    take_renderer(&mut sim, renderer);
-    let _phase = crate::phase!("world drop");
-    drop(sim);
-    result
+    let (sim, mut rng, description) = build_world(cfg, seed)?;
+    WhatIf::with(sim, renderer, |w| run_draw(cfg, id, attempt, seed, &mut rng, w.world(), description))
 }
 
 /// Settles the world and makes the draw's earlier cuts: the state the
@@ -559,25 +545,21 @@ pub fn replay_sequence(
     cuts: &[Manipulation],
     renderer: &mut Option<Box<dyn Renderer>>,
 ) -> Result<Counterfactual, DrawError> {
-    let (mut sim, mut rng, _) = build_world(cfg, meta.seed, renderer)?;
-    let result = (|| {
-        replay_initial_state(cfg, meta, &mut rng, &mut sim)?;
-        let cut_any = match make_cuts(&mut sim, cfg, cuts, false) {
+    replay_world(cfg, meta, renderer, |w| {
+        let cut_any = match make_cuts(w.world(), cfg, cuts, false) {
             Ok(cut_any) => cut_any,
             Err(ended) => return Ok(ended),
         };
-        finish_sequence(&mut sim, cut_any)
-    })();
-    take_renderer(&mut sim, renderer);
-    result
+        finish_sequence(w.world(), cut_any)
+    })
 }
 
 /// What each of `branches` leaves when made after `prefix` from sample
 /// `meta`'s initial state: for every branch `b`, the outcome
 /// [`replay_sequence`] gives for `prefix` then `b`, with the same bytes.
-/// The initial state and the prefix are replayed once, copied
-/// ([`SceneRun::snapshot`]), and put back before each branch, so a branch
-/// costs its own cut alone.
+/// The initial state and the prefix are replayed once, copied, and put
+/// back before each branch ([`WhatIf`]), so a branch costs its own cut
+/// alone.
 pub fn replay_branches(
     cfg: &GenerateConfig,
     meta: &SampleMeta,
@@ -588,34 +570,36 @@ pub fn replay_branches(
     if branches.is_empty() {
         return Ok(Vec::new());
     }
-    let (mut sim, mut rng, _) = build_world(cfg, meta.seed, renderer)?;
-    let result = (|| {
-        replay_initial_state(cfg, meta, &mut rng, &mut sim)?;
-        let cut_any = match make_cuts(&mut sim, cfg, prefix, false) {
+    replay_world(cfg, meta, renderer, |w| {
+        let cut_any = match make_cuts(w.world(), cfg, prefix, false) {
             Ok(cut_any) => cut_any,
             // The prefix cannot be made: no branch can.
             Err(ended) => return Ok(vec![ended; branches.len()]),
         };
-        let copy = {
-            let _phase = crate::phase!("snapshot");
-            sim.snapshot().map_err(DrawError::Snapshot)?
-        };
-        let mut out = Vec::with_capacity(branches.len());
-        for (k, b) in branches.iter().enumerate() {
-            if k > 0 {
-                let _phase = crate::phase!("snapshot");
-                sim.restore(&copy).map_err(DrawError::Snapshot)?;
-            }
-            let outcome = match make_cuts(&mut sim, cfg, std::slice::from_ref(b), cut_any) {
-                Ok(cut_any) => finish_sequence(&mut sim, cut_any)?,
-                Err(ended) => ended,
-            };
-            out.push(outcome);
-        }
-        Ok(out)
-    })();
-    take_renderer(&mut sim, renderer);
-    result
+        w.copy_start().map_err(DrawError::Snapshot)?;
+        w.branches(branches, |world, b| match make_cuts(world, cfg, std::slice::from_ref(b), cut_any) {
+            Ok(cut_any) => finish_sequence(world, cut_any),
+            Err(ended) => Ok(ended),
+        })
+        .map_err(DrawError::Snapshot)?
+        .into_iter()
+        .collect()
+    })
+}
+
+/// Runs `f` on the what-if world of sample `meta`: built from its seed and
+/// replayed to the state its recorded cut starts from, `renderer` lent.
+fn replay_world<R>(
+    cfg: &GenerateConfig,
+    meta: &SampleMeta,
+    renderer: &mut Option<Box<dyn Renderer>>,
+    f: impl FnOnce(&mut WhatIf) -> Result<R, DrawError>,
+) -> Result<R, DrawError> {
+    let (sim, mut rng, _) = build_world(cfg, meta.seed)?;
+    WhatIf::with(sim, renderer, |w| {
+        replay_initial_state(cfg, meta, &mut rng, w.world())?;
+        f(w)
+    })
 }
 
 /// Makes `cuts` one after the other, each settled. Returns whether any
@@ -655,9 +639,8 @@ fn finish_sequence(sim: &mut SceneRun, cut_any: bool) -> Result<Counterfactual, 
     if h.non_finite > 0 || h.too_fast > 0 || h.no_collider > 0 || h.below_board > 0 {
         return Ok(Counterfactual::Infeasible(LeftOut::SimulationFailed, format!("{:?}", h.notes)));
     }
-    let frame = (*sim.capture("post").map_err(DrawError::Capture)?).clone();
-    let volumes = sim.fragments_on_board().iter().map(|(_, v, _)| *v).collect();
-    Ok(Counterfactual::Outcome(frame, volumes))
+    let c = WhatIf::capture(sim, "post").map_err(DrawError::Capture)?;
+    Ok(Counterfactual::Outcome((*c.frame).clone(), c.volumes))
 }
 
 /// A [`CutChecker`] for the pieces sample `meta` leaves after `cuts` (made
@@ -669,9 +652,8 @@ pub fn replay_checker(
     cuts: &[Manipulation],
     renderer: &mut Option<Box<dyn Renderer>>,
 ) -> Result<CutChecker, DrawError> {
-    let (mut sim, mut rng, _) = build_world(cfg, meta.seed, renderer)?;
-    let result = (|| {
-        replay_initial_state(cfg, meta, &mut rng, &mut sim)?;
+    replay_world(cfg, meta, renderer, |w| {
+        let sim = w.world();
         for m in cuts {
             match sim.cut(*m, cfg.settle_seconds) {
                 Ok(_) | Err(Infeasible::Misses { .. }) => {}
@@ -679,9 +661,7 @@ pub fn replay_checker(
             }
         }
         Ok(sim.cut_checker())
-    })();
-    take_renderer(&mut sim, renderer);
-    result
+    })
 }
 
 /// The world of sample `meta` replayed to the state its recorded cut
@@ -777,7 +757,7 @@ fn episode_draw(
     renderer: &mut Option<Box<dyn Renderer>>,
     outcomes: &mut [SampleOutcome],
 ) -> usize {
-    let (mut sim, mut rng, description) = match build_world(cfg, seed, renderer) {
+    let (sim, mut rng, description) = match build_world(cfg, seed) {
         Ok(w) => w,
         Err(e) => {
             outcomes[from].rejected.push(e);
@@ -785,8 +765,9 @@ fn episode_draw(
         }
     };
     let mut at = from;
-    let result = (|| -> Result<(), DrawError> {
-        let mut pre = episode_state(cfg, &mut rng, &mut sim, cfg.earlier_cuts.0 + from as u32)?;
+    let result = WhatIf::with(sim, renderer, |w| -> Result<(), DrawError> {
+        let sim = w.world();
+        let mut pre = episode_state(cfg, &mut rng, sim, cfg.earlier_cuts.0 + from as u32)?;
         // The health counts are the world's: a sample's share is the rise.
         let mut depenetrated = sim.report().health.depenetrations;
         while at < outcomes.len() {
@@ -797,7 +778,7 @@ fn episode_draw(
                 earlier: cfg.earlier_cuts.0 + at as u32,
                 split: Split::of(first),
             };
-            let (sample, post, total) = record_cut(cfg, &draw, &mut rng, &mut sim, &description, &pre)?;
+            let (sample, post, total) = record_cut(cfg, &draw, &mut rng, sim, &description, &pre)?;
             outcomes[at].sample = Some(sample);
             outcomes[at].depenetrations = total.saturating_sub(depenetrated);
             depenetrated = total;
@@ -805,13 +786,10 @@ fn episode_draw(
             at += 1;
         }
         Ok(())
-    })();
+    });
     if let Err(e) = result {
         outcomes[at].rejected.push(e);
     }
-    take_renderer(&mut sim, renderer);
-    let _phase = crate::phase!("world drop");
-    drop(sim);
     at
 }
 
@@ -827,14 +805,13 @@ pub fn goal_cuts(
     seed: u64,
     renderer: &mut Option<Box<dyn Renderer>>,
 ) -> Result<Vec<Manipulation>, DrawError> {
-    let (mut sim, mut rng, _) = build_world(cfg, meta.seed, renderer)?;
-    let result = (|| {
-        replay_initial_state(cfg, meta, &mut rng, &mut sim)?;
+    replay_world(cfg, meta, renderer, |w| {
+        let sim = w.world();
         let mut cuts = vec![recorded];
         sim.cut(recorded, cfg.settle_seconds).map_err(DrawError::RecordedCut)?;
         let mut draw = ChaCha8Rng::seed_from_u64(seed);
         while cuts.len() < k {
-            let m = draw_cut(cfg, &mut draw, &mut sim).ok_or(DrawError::NoGoalCut)?;
+            let m = draw_cut(cfg, &mut draw, sim).ok_or(DrawError::NoGoalCut)?;
             let o = sim.cut(m, cfg.settle_seconds).map_err(DrawError::GoalCut)?;
             if o.splits == 0 || o.refused > 0 {
                 return Err(DrawError::GoalCutRefused);
@@ -842,9 +819,7 @@ pub fn goal_cuts(
             cuts.push(m);
         }
         Ok(cuts)
-    })();
-    take_renderer(&mut sim, renderer);
-    result
+    })
 }
 
 fn run_draw(
