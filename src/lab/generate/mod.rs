@@ -396,6 +396,48 @@ pub struct SampleOutcome {
     pub depenetrations: u32,
 }
 
+/// Draws the samples of a config with one renderer of its own: what one
+/// of [`generate`]'s workers runs, and what a host that wants samples
+/// without shards (an online learner, say) can drive itself. Sample `id`
+/// has the same bytes whichever sampler makes it.
+pub struct Sampler<'a> {
+    cfg: &'a GenerateConfig,
+    renderer: Option<Box<dyn Renderer>>,
+}
+
+impl<'a> Sampler<'a> {
+    /// A sampler of `cfg`'s samples; `renderer` is lent to each draw's
+    /// world (one is made at the first capture when `None`).
+    pub fn new(cfg: &'a GenerateConfig, renderer: Option<Box<dyn Renderer>>) -> Self {
+        Self { cfg, renderer }
+    }
+
+    /// The ids one [`Sampler::draw`] makes: an episode's length, or 1.
+    pub fn ids_per_draw(&self) -> u64 {
+        self.cfg.episode_len()
+    }
+
+    /// The samples from `id` on: with episodes, the episode starting at
+    /// `id` (cut short at `end`); without, sample `id` alone.
+    pub fn draw(&mut self, id: u64, end: u64) -> Vec<SampleOutcome> {
+        if self.cfg.episodes {
+            make_episode(
+                self.cfg,
+                id,
+                self.ids_per_draw().min(end.saturating_sub(id)) as usize,
+                &mut self.renderer,
+            )
+        } else {
+            vec![make_sample(self.cfg, id, &mut self.renderer)]
+        }
+    }
+
+    /// The renderer back, for the next sampler.
+    pub fn into_renderer(self) -> Option<Box<dyn Renderer>> {
+        self.renderer
+    }
+}
+
 /// Makes sample `id`: draws an ingredient and cuts until one draw passes
 /// every check (up to `max_attempts`). `renderer` is lent to each draw's
 /// world and handed back.
@@ -1028,20 +1070,17 @@ pub fn generate(
             std::thread::scope(|s| {
                 for _ in 0..jobs {
                     s.spawn(|| {
-                        let mut renderer = pool.lock().ok().and_then(|mut p| p.pop()).flatten();
+                        let renderer = pool.lock().ok().and_then(|mut p| p.pop()).flatten();
+                        let mut sampler = Sampler::new(cfg, renderer);
                         // A worker takes a whole episode (one id without
                         // episodes); shard sizes are multiples of its length.
-                        let step = cfg.episode_len();
+                        let step = sampler.ids_per_draw();
                         loop {
                             let id = next.fetch_add(step, Ordering::Relaxed);
                             if id >= end {
                                 break;
                             }
-                            let outcomes = if cfg.episodes {
-                                make_episode(cfg, id, step.min(end - id) as usize, &mut renderer)
-                            } else {
-                                vec![make_sample(cfg, id, &mut renderer)]
-                            };
+                            let outcomes = sampler.draw(id, end);
                             let n = outcomes.len() as u64;
                             let r: u64 = outcomes.iter().map(|o| o.rejected.len() as u64).sum();
                             let rej = rejected_count.fetch_add(r, Ordering::Relaxed) + r;
@@ -1054,7 +1093,7 @@ pub fn generate(
                             progress(Progress { done: d, total, rejected: rej });
                         }
                         if let Ok(mut p) = pool.lock() {
-                            p.push(renderer);
+                            p.push(sampler.into_renderer());
                         }
                     });
                 }
