@@ -105,7 +105,6 @@ impl PlanCutDriver for ModelPlanCuts {
     fn plan_cut(&mut self, run: &mut SceneRun, step: usize, spec: &PlanCutSpec) -> Result<(), ScriptError> {
         let err = |message: String| ScriptError::Plan { step, message };
         let scene = run.scene().clone();
-        let out_dir = run.out_dir();
         let initial = run.capture(&format!("{}_initial", spec.name))?;
         let checker = run.cut_checker();
         let planned = run.second_worlds(step, |worlds| self.plan(worlds, &scene, spec, &initial, &checker));
@@ -147,33 +146,9 @@ impl PlanCutDriver for ModelPlanCuts {
             mse_result_to_goal: e,
             mse_initial_to_goal: i,
         };
-        // The figure and the report beside the captures.
-        let blank = vec![1.0f32; s0.len()];
-        let states = [&s0[..], &s1[..], predicted.as_deref().unwrap_or(&blank), &s_result[..]];
-        let fig = crate::learn::state::state_row_figure(
-            &states,
-            &[
-                "initial",
-                "goal",
-                if predicted.is_some() { "predicted" } else { "predicted (no model)" },
-                "executed",
-            ],
-            h,
-            w,
-        );
-        let files = [
-            (format!("{}_goal.png", spec.name), rgb_png(&goal).map_err(|e| e.to_string())),
-            (format!("{}_goal_depth.png", spec.name), depth_png(&goal).map_err(|e| e.to_string())),
-            (format!("{}.png", spec.name), encode_png(&fig).map_err(|e| e.to_string())),
-            (format!("{}.json", spec.name), serde_json::to_vec_pretty(&report).map_err(|e| e.to_string())),
-        ];
-        for (file, bytes) in files {
-            let path = out_dir.join(&file);
-            bytes
-                .and_then(|b| write_atomic(&path, &b).map_err(|e| e.to_string()))
-                .map_err(|m| err(format!("writing {}: {m}", path.display())))?;
-            run.record_written(path);
-        }
+        let states =
+            PlanStates { s0: &s0, goal: &s1, predicted: predicted.as_deref(), result: &s_result, size };
+        write_plan_files(run, spec, step, &report, &states, &goal)?;
         tracing::info!(
             step,
             plane_offset_m = report.plane_offset_m,
@@ -185,6 +160,50 @@ impl PlanCutDriver for ModelPlanCuts {
         run.record_plan(planned, report);
         Ok(())
     }
+}
+
+/// The states a PlanCut's figure shows, at the network's `size`.
+struct PlanStates<'a> {
+    s0: &'a [f32],
+    goal: &'a [f32],
+    predicted: Option<&'a [f32]>,
+    result: &'a [f32],
+    size: [usize; 2],
+}
+
+/// Writes a PlanCut's goal images, its figure (initial | goal | predicted
+/// | executed) and its report beside the captures, each recorded as
+/// written by `run`.
+fn write_plan_files(
+    run: &mut SceneRun,
+    spec: &PlanCutSpec,
+    step: usize,
+    report: &PlanCutReport,
+    states: &PlanStates<'_>,
+    goal: &Frame,
+) -> Result<(), ScriptError> {
+    let err = |message: String| ScriptError::Plan { step, message };
+    let [h, w] = states.size;
+    let blank = vec![1.0f32; states.s0.len()];
+    let shown = [states.s0, states.goal, states.predicted.unwrap_or(&blank), states.result];
+    let predicted = if states.predicted.is_some() { "predicted" } else { "predicted (no model)" };
+    let fig =
+        crate::learn::state::state_row_figure(&shown, &["initial", "goal", predicted, "executed"], h, w);
+    let files = [
+        (format!("{}_goal.png", spec.name), rgb_png(goal).map_err(|e| e.to_string())),
+        (format!("{}_goal_depth.png", spec.name), depth_png(goal).map_err(|e| e.to_string())),
+        (format!("{}.png", spec.name), encode_png(&fig).map_err(|e| e.to_string())),
+        (format!("{}.json", spec.name), serde_json::to_vec_pretty(report).map_err(|e| e.to_string())),
+    ];
+    let out_dir = run.out_dir();
+    for (file, bytes) in files {
+        let path = out_dir.join(&file);
+        bytes
+            .and_then(|b| write_atomic(&path, &b).map_err(|e| e.to_string()))
+            .map_err(|m| err(format!("writing {}: {m}", path.display())))?;
+        run.record_written(path);
+    }
+    Ok(())
 }
 
 /// What a PlanCut planned, before the plan is made.
