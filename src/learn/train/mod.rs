@@ -7,10 +7,14 @@
 //! step k by (seed, epoch of k), the augmentation of step k by (seed, k). So
 //! a run resumed from its checkpoint at step k takes the steps the
 //! uninterrupted run would have taken.
+//!
+//! [`train`] is a loop over a [`Learner`], which takes one step at a time
+//! and can be owned by a host that trains as it goes.
 
 mod checkpoint;
 mod config;
 mod data;
+mod learner;
 pub mod negatives;
 mod plot;
 
@@ -19,14 +23,12 @@ pub use config::{DeviceChoice, LrSchedule, ModelSpec, NetworkSpec, TrainConfig};
 pub use data::{
     Batch, Pairs, epoch_order, frame_to_state, mirror_state, random_contrast, replayed_state, step_batch,
 };
+pub use learner::{Learner, StepBatch, StepReport, StepRng};
 pub use plot::loss_curve_png;
 
 use crate::engine::dataset::{Dataset, DatasetError, Split};
 use crate::learn::model::{LossWeights, ModelError, Network, NetworkConfig, PlaneGeometry};
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
-use rand_chacha::ChaCha8Rng;
-use rand_chacha::rand_core::SeedableRng;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -158,6 +160,18 @@ pub enum TrainError {
         /// Why.
         message: String,
     },
+    /// A step's batch ([`StepBatch`]) is empty or names a sample its pairs
+    /// do not hold.
+    #[error(
+        "a training step's batch must name 1 or more of the {samples} samples it is drawn from; it names {}",
+        index.map_or_else(|| "none".to_string(), |i| format!("sample {i}"))
+    )]
+    BadBatch {
+        /// The first index past the end (`None`: the batch is empty).
+        index: Option<usize>,
+        /// Samples it is drawn from.
+        samples: usize,
+    },
 }
 
 /// Maps an I/O error at `path` to a [`TrainError`] that names it.
@@ -288,7 +302,9 @@ pub struct TrainOptions {
 const CSV_HEADER: &str = "step,epoch,split,loss_s,loss_c,loss_r,total,seconds";
 
 /// Trains as `cfg` says, resuming from `cfg.out/last` if it holds a
-/// checkpoint of the same network (unless `opts.fresh`).
+/// checkpoint of the same network (unless `opts.fresh`): a loop over a
+/// [`Learner`] on the batches [`Learner::next_batch`] draws, validating,
+/// checkpointing and drawing the loss curve every `validate_every` steps.
 pub fn train(
     cfg: &TrainConfig,
     config_text: &str,
@@ -298,82 +314,115 @@ pub fn train(
     let t0 = Instant::now();
     let device = cfg.device.device()?.autodiff();
     let data = Dataset::open(&cfg.data)?;
-    let emd_cfg = cfg.network_config(&data)?;
-    emd_cfg.validate()?;
+    let network = cfg.network_config(&data)?;
+    network.validate()?;
     if cfg.mirror {
         check_mirror(&data)?;
     }
-    let (train_set, val_set) = load_splits(cfg, &data, &emd_cfg)?;
+    let (train_set, val_set) = load_splits(cfg, &data, &network)?;
     let out = cfg.out.clone();
     std::fs::create_dir_all(&out).map_err(io_err(&out))?;
-    let (mut model, mut optim, start, mut best) = start_or_resume(cfg, &out, &emd_cfg, &device, opts.fresh)?;
-    let mut log = LossLog::open(out.join("losses.csv"), start)?;
+    let (learner, best) = start_or_resume(cfg, &out, &network, &device, opts.fresh)?;
+    let start = learner.steps();
+    let log = LossLog::open(out.join("losses.csv"), start)?;
     std::fs::write(out.join("train.ron"), config_text).map_err(io_err(&out.join("train.ron")))?;
-
     on_event(&TrainEvent::Started {
         step: start,
         max_steps: cfg.max_steps,
         train_samples: train_set.len(),
         validation_samples: val_set.len(),
-        parameters: model.num_params(),
+        parameters: learner.model().num_params(),
     });
+    let mut run = Run { cfg, text: config_text, out, learner, best, log, times: Vec::new() };
     let deadline = cfg.max_minutes.map(|m| t0 + std::time::Duration::from_secs_f64(m * 60.0));
-    let mut step = start;
-    let mut times = Vec::new();
     let mut stopped = format!("reached max_steps = {}", cfg.max_steps);
-    let save = |dir: &str, model: &Network, optim: Option<&ModuleOptimizer>, step, best| {
-        let info = CheckpointInfo::new(cfg, config_text, step, best);
-        Checkpoint::save(&out.join(dir), model, optim, &emd_cfg, &info)
-    };
-    while step < cfg.max_steps {
+    while run.learner.steps() < cfg.max_steps {
         if deadline.is_some_and(|d| Instant::now() >= d) {
             stopped = format!("reached max_minutes = {}", cfg.max_minutes.unwrap_or_default());
             break;
         }
-        let ts = Instant::now();
-        let (next, epoch, v) = optimise_step(cfg, &train_set, model, &mut optim, step, &device);
-        model = next;
-        step += 1;
-        if !v.total.is_finite() {
-            return Err(TrainError::NonFinite { step, value: v.total });
-        }
-        let secs = ts.elapsed().as_secs_f64();
-        times.push(secs);
-        log.row(step, epoch, "train", &v, Some(secs))?;
-        on_event(&TrainEvent::Step { step, losses: v, seconds: secs });
-        if step.is_multiple_of(cfg.validate_every) || step == cfg.max_steps {
-            let vl = evaluate_losses(&model, &val_set, cfg.batch_size, &cfg.loss_weights, &device);
-            let is_best = best.is_none_or(|(_, b): (u64, LossValues)| vl.loss_s < b.loss_s);
-            log.row(step, epoch, "validation", &vl, None)?;
-            log.flush()?;
-            if is_best {
-                best = Some((step, vl));
-                save("best", &model, None, step, best)?;
-            }
-            on_event(&TrainEvent::Validated { step, losses: vl, best: is_best });
-            save("last", &model, Some(&optim), step, best)?;
-            loss_curve_png(&log.path, &out.join("loss_curve.png"), &cfg.name)?;
-        }
+        run.step(&train_set, &val_set, on_event)?;
     }
-    log.flush()?;
-    if step > start && !step.is_multiple_of(cfg.validate_every) && step != cfg.max_steps {
-        // Stopped by the time budget between validations: keep the progress.
-        save("last", &model, Some(&optim), step, best)?;
-    }
-    if step > start {
-        loss_curve_png(&log.path, &out.join("loss_curve.png"), &cfg.name)?;
-    }
+    run.finish(start)?;
+    let mut times = run.times;
     times.sort_by(f64::total_cmp);
     Ok(TrainReport {
-        steps: step,
-        steps_this_run: step - start,
+        steps: run.learner.steps(),
+        steps_this_run: run.learner.steps() - start,
         resumed_from: start,
-        best,
+        best: run.best,
         seconds: t0.elapsed().as_secs_f64(),
         median_step_ms: times.get(times.len() / 2).map_or(0.0, |t| t * 1e3),
-        out_dir: out,
+        out_dir: run.out,
         stopped,
     })
+}
+
+/// A training run under way: its learner and what `train` writes beside
+/// it (the run folder, the loss log, the best validation so far).
+struct Run<'a> {
+    cfg: &'a TrainConfig,
+    /// The config as written, recorded in each checkpoint.
+    text: &'a str,
+    out: PathBuf,
+    learner: Learner,
+    best: Option<(u64, LossValues)>,
+    log: LossLog,
+    /// Wall time of each step, seconds.
+    times: Vec<f64>,
+}
+
+impl Run<'_> {
+    /// One step on the batch the learner draws from `train_set`, logged;
+    /// every `validate_every` steps (and at the last), a validation on
+    /// `val_set`, the checkpoints and the loss curve.
+    fn step(
+        &mut self,
+        train_set: &Pairs,
+        val_set: &Pairs,
+        on_event: &mut dyn FnMut(&TrainEvent),
+    ) -> Result<(), TrainError> {
+        let (epoch, idx) = self.learner.next_batch(train_set.len());
+        let r = self.learner.step(StepBatch::new(train_set, &idx))?;
+        self.times.push(r.seconds);
+        self.log.row(r.step, epoch, "train", &r.losses, Some(r.seconds))?;
+        on_event(&TrainEvent::Step { step: r.step, losses: r.losses, seconds: r.seconds });
+        if r.step.is_multiple_of(self.cfg.validate_every) || r.step == self.cfg.max_steps {
+            let vl = self.learner.evaluate(val_set);
+            let is_best = self.best.is_none_or(|(_, b)| vl.loss_s < b.loss_s);
+            self.log.row(r.step, epoch, "validation", &vl, None)?;
+            self.log.flush()?;
+            if is_best {
+                self.best = Some((r.step, vl));
+                self.learner
+                    .save_weights(&self.out.join("best"), &self.learner.info(self.text, self.best))?;
+            }
+            on_event(&TrainEvent::Validated { step: r.step, losses: vl, best: is_best });
+            self.save_last()?;
+            loss_curve_png(&self.log.path, &self.out.join("loss_curve.png"), &self.cfg.name)?;
+        }
+        Ok(())
+    }
+
+    /// The learner, with its optimiser, as `last/`.
+    fn save_last(&self) -> Result<(), TrainError> {
+        self.learner.save(&self.out.join("last"), &self.learner.info(self.text, self.best))
+    }
+
+    /// After the last step of a run that started at `start`: the log
+    /// flushed, the progress kept when the time budget stopped it between
+    /// validations, the loss curve drawn.
+    fn finish(&mut self, start: u64) -> Result<(), TrainError> {
+        self.log.flush()?;
+        let step = self.learner.steps();
+        if step > start && !step.is_multiple_of(self.cfg.validate_every) && step != self.cfg.max_steps {
+            self.save_last()?;
+        }
+        if step > start {
+            loss_curve_png(&self.log.path, &self.out.join("loss_curve.png"), &self.cfg.name)?;
+        }
+        Ok(())
+    }
 }
 
 /// A folder made by `mandoline negatives` for the training split (its
@@ -454,7 +503,7 @@ pub fn check_depth_range(
 /// The train and validation pairs at the network's size, refused when
 /// there are too few to train on, or when the network's depth range does
 /// not cover the data's.
-fn load_splits(
+pub fn load_splits(
     cfg: &TrainConfig,
     data: &Dataset,
     emd_cfg: &NetworkConfig,
@@ -504,25 +553,19 @@ fn load_splits(
     Ok((train_set, val_set))
 }
 
-/// Where a run starts: the network, its optimiser, the step and the best
-/// validation so far (its step and losses).
-type Start = (Network, ModuleOptimizer, u64, Option<(u64, LossValues)>);
-
-/// The network, its optimiser, the step to start from and the best
-/// validation so far: from `out/last` when it holds a checkpoint (unless
-/// `fresh`), else seeded weights, the earlier run's checkpoints removed.
+/// The learner a run starts from and the best validation so far (its
+/// step and losses): `out/last`'s when it holds a checkpoint (unless
+/// `fresh`), else a fresh one ([`Learner::new`]), the earlier run's
+/// checkpoints removed.
 fn start_or_resume(
     cfg: &TrainConfig,
     out: &Path,
-    emd_cfg: &NetworkConfig,
+    network: &NetworkConfig,
     device: &Device,
     fresh: bool,
-) -> Result<Start, TrainError> {
-    if let Some(ck) = if fresh { None } else { Checkpoint::find_last(out)? } {
-        let (model, optim, info) = ck.load_for_training(emd_cfg, device)?;
-        tracing::info!(step = info.step, dir = %ck.dir.display(), "resuming");
-        let best = info.best_step.zip(info.best_validation);
-        return Ok((model, optim, info.step, best));
+) -> Result<(Learner, Option<(u64, LossValues)>), TrainError> {
+    if !fresh && let Some((learner, info)) = Learner::resume(out, cfg, network, device)? {
+        return Ok((learner, info.best_step.zip(info.best_validation)));
     }
     // A fresh start must not leave an older run's checkpoints looking like
     // this run's.
@@ -533,64 +576,7 @@ fn start_or_resume(
             std::fs::remove_dir_all(&dir).map_err(io_err(&dir))?;
         }
     }
-    let model = match &cfg.init_from {
-        None => emd_cfg.init_seeded(device, cfg.seed)?,
-        Some(dir) => {
-            let (model, config, _) = load_model(dir, device)?;
-            if &config != emd_cfg {
-                return Err(TrainError::Checkpoint {
-                    path: dir.clone(),
-                    message: "init_from holds a different network than the config asks for: give the same `network` as the model's model.json".into(),
-                });
-            }
-            tracing::info!(dir = %dir.display(), "starting from the weights of init_from");
-            model
-        }
-    };
-    Ok((model, AdamConfig::new().init(), 0, None))
-}
-
-/// One optimisation step from `step`: its seeded batch and augmentation,
-/// the losses, one Adam update at the scheduled rate. Returns the updated
-/// network, the batch's epoch and the losses before the update.
-fn optimise_step(
-    cfg: &TrainConfig,
-    train_set: &Pairs,
-    model: Network,
-    optim: &mut ModuleOptimizer,
-    step: u64,
-    device: &Device,
-) -> (Network, u64, LossValues) {
-    let (epoch, idx) = step_batch(train_set.len(), cfg.batch_size, cfg.seed, step);
-    let mut rng = ChaCha8Rng::seed_from_u64(crate::engine::dataset::splitmix(cfg.seed ^ 0xa06 ^ (step << 8)));
-    let contrast = ((cfg.contrast.0 as f32, cfg.contrast.1 as f32), &mut rng);
-    let mirrored = mirror_flags(cfg, step, idx.len());
-    // Negatives cost a step time only where their loss is on.
-    let with_negatives = cfg.loss_weights.margin_negatives > 0.0;
-    let b = train_set.augmented_batch(&idx, Some(contrast), &mirrored, device, with_negatives);
-    let l = model.losses_with_negatives(b.s0, b.s1, b.m, &b.negatives, &cfg.loss_weights);
-    let grads = GradientsParams::from_grads(l.total.backward(), &model);
-    let model = optim.step(cfg.lr_schedule.rate(cfg.learning_rate, step, cfg.max_steps), model, grads);
-    let v = LossValues {
-        loss_s: scalar(l.loss_s),
-        loss_c: scalar(l.loss_c),
-        loss_r: scalar(l.loss_r),
-        total: scalar(l.total),
-    };
-    (model, epoch, v)
-}
-
-/// Which samples of step `step`'s batch of `n` are mirrored: none without
-/// `cfg.mirror`, else each with probability 1/2, from a stream of its own
-/// (seed, step), so that the contrast factors stay those of a run without
-/// mirroring.
-fn mirror_flags(cfg: &TrainConfig, step: u64, n: usize) -> Vec<bool> {
-    if !cfg.mirror {
-        return vec![false; n];
-    }
-    let mut rng =
-        ChaCha8Rng::seed_from_u64(crate::engine::dataset::splitmix(cfg.seed ^ 0x3177_0000 ^ (step << 8)));
-    (0..n).map(|_| rand::Rng::random_bool(&mut rng, 0.5)).collect()
+    Ok((Learner::new(cfg, network, device)?, None))
 }
 
 /// Refuses mirroring (`mirror: true`, `eval-predict --mirror-average`) on
