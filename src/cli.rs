@@ -1078,7 +1078,9 @@ fn with_threads<T: Send>(threads: Option<usize>, f: impl FnOnce() -> T + Send) -
 fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     let (mut cfg, mut text) = TrainConfig::load(&args.config)?;
     let mut note = |s: String| text.push_str(&format!("\n// {s}\n"));
+    // The flags' paths are the command line's, from the working directory.
     if let Some(d) = &args.data {
+        require(d.is_dir(), format!("--data {}: no such folder", d.display()))?;
         cfg.data = d.clone();
         note(format!("--data {}", d.display()));
     }

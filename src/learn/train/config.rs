@@ -1,4 +1,8 @@
 //! The training config (RON `Train(...)`).
+//!
+//! Its paths (`data`, `out`, `negatives`, `expected_targets`,
+//! `init_from`) follow the rule of scene files: a relative path is taken
+//! from the folder of the config file, an absolute one as it is.
 
 use super::TrainError;
 use crate::learn::model::{ComposeConfig, DepthRange, EmdConfig, LossWeights, NetworkConfig};
@@ -188,9 +192,11 @@ impl DeviceChoice {
 pub struct TrainConfig {
     /// Name of the run (figure titles).
     pub name: String,
-    /// The data set folder (relative paths are from the working directory).
+    /// The data set folder (a relative path is from the config file's
+    /// folder).
     pub data: PathBuf,
-    /// The run folder: checkpoints, losses, figures.
+    /// The run folder: checkpoints, losses, figures (a relative path is
+    /// from the config file's folder).
     pub out: PathBuf,
     /// Seed of the weights, batches and augmentation.
     #[serde(default)]
@@ -247,8 +253,8 @@ pub struct TrainConfig {
     #[serde(default = "default_validate_every")]
     pub validate_every: u64,
     /// A folder of simulated negatives made by `mandoline negatives` for
-    /// the first samples of the training split (relative paths are from
-    /// the working directory): training then uses only those samples, and
+    /// the first samples of the training split (a relative path is from
+    /// the config file's folder): training then uses only those samples, and
     /// `loss_weights.margin_negatives` weighs the margin loss against them.
     #[serde(default, deserialize_with = "present")]
     pub negatives: Option<PathBuf>,
@@ -266,8 +272,13 @@ pub struct TrainConfig {
     /// a checkpoint folder, as `--model` takes) instead of seeded ones,
     /// with a fresh optimiser: fine-tuning. It must hold the network this
     /// config asks for. A run that resumes from its own `last/` ignores it.
+    /// A relative path is from the config file's folder.
     #[serde(default, deserialize_with = "present")]
     pub init_from: Option<PathBuf>,
+    /// The file it was read from (named by errors about its fields; `None`
+    /// for a config made in code). Not a field of the file.
+    #[serde(skip)]
+    pub file: Option<PathBuf>,
 }
 
 /// An optional field written without `Some(...)`.
@@ -296,10 +307,14 @@ impl TrainConfig {
         Ok((Self::parse(&text, path)?, text))
     }
 
-    /// Parses and validates config text; `path` is only used in messages.
+    /// Parses and validates the text of config file `path`: its relative
+    /// paths are taken from `path`'s folder ([`TrainConfig::resolve_paths`])
+    /// and `path` is named in messages.
     pub fn parse(text: &str, path: impl AsRef<Path>) -> Result<Self, TrainError> {
         let path = path.as_ref().to_path_buf();
-        let cfg: TrainConfig = crate::core::scene::parse_ron(text, &path)?;
+        let mut cfg: TrainConfig = crate::core::scene::parse_ron(text, &path)?;
+        cfg.resolve_paths(path.parent().unwrap_or(Path::new("")));
+        cfg.file = Some(path.clone());
         let invalid = |field: &str, message: String| {
             TrainError::Config(crate::core::scene::SceneError::Invalid {
                 path: path.clone(),
@@ -380,6 +395,57 @@ impl TrainConfig {
             ));
         }
         Ok(cfg)
+    }
+
+    /// Takes each relative path from `dir` (the config file's folder), as
+    /// scene files do; absolute paths stay as they are.
+    pub fn resolve_paths(&mut self, dir: &Path) {
+        let at = |p: &mut PathBuf| {
+            if p.is_relative() {
+                *p = dir.join(&*p);
+            }
+        };
+        at(&mut self.data);
+        at(&mut self.out);
+        for p in [&mut self.negatives, &mut self.expected_targets, &mut self.init_from].into_iter().flatten()
+        {
+            at(p);
+        }
+    }
+
+    /// The paths training reads, each with its field: `data`, and where
+    /// given `negatives`, `expected_targets` and `init_from`.
+    pub fn input_paths(&self) -> Vec<(&'static str, &Path)> {
+        let mut v = vec![("data", self.data.as_path())];
+        for (field, p) in [
+            ("negatives", &self.negatives),
+            ("expected_targets", &self.expected_targets),
+            ("init_from", &self.init_from),
+        ] {
+            if let Some(p) = p {
+                v.push((field, p.as_path()));
+            }
+        }
+        v
+    }
+
+    /// Refuses a config whose input paths ([`TrainConfig::input_paths`])
+    /// do not exist, naming the config file, the field and the path as
+    /// resolved.
+    pub fn check_paths(&self) -> Result<(), TrainError> {
+        for (field, p) in self.input_paths() {
+            if !p.exists() {
+                return Err(TrainError::Config(crate::core::scene::SceneError::Invalid {
+                    path: self.file.clone().unwrap_or_else(|| PathBuf::from("<training config>")),
+                    field: field.into(),
+                    message: format!(
+                        "{} does not exist (a relative path in a training config is taken from the config file's folder)",
+                        p.display()
+                    ),
+                }));
+            }
+        }
+        Ok(())
     }
 
     /// The network this config asks for (`model` means the paper network).

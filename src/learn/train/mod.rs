@@ -312,6 +312,7 @@ pub fn train(
     on_event: &mut dyn FnMut(&TrainEvent),
 ) -> Result<TrainReport, TrainError> {
     let t0 = Instant::now();
+    cfg.check_paths()?;
     let device = cfg.device.device()?.autodiff();
     let data = Dataset::open(&cfg.data)?;
     let network = cfg.network_config(&data)?;
