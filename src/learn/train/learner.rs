@@ -5,7 +5,8 @@
 //! it goes (a system in a schedule, a background task) owns a [`Learner`]
 //! and hands it batches. The learner owns everything it needs (no borrowed
 //! data, no data set: each step borrows its batch for the step alone), and
-//! it is `Send`, so it can move onto a worker thread.
+//! it is `Send` and `Sync`, so it can move onto a worker thread or sit in
+//! a bevy resource.
 //!
 //! A step's randomness is a function of the seed and the step index alone
 //! ([`StepRng`]): the batch a run draws at step k, the contrast factors and
@@ -322,12 +323,12 @@ fn check_batch(batch: &StepBatch<'_>, network: &NetworkConfig) -> Result<(), Tra
 mod tests {
     use super::*;
 
-    fn assert_send<T: Send + 'static>() {}
+    fn assert_send_sync<T: Send + Sync + 'static>() {}
 
     #[test]
-    fn a_learner_can_move_to_another_thread() {
-        assert_send::<Learner>();
-        assert_send::<StepReport>();
+    fn a_learner_can_move_to_another_thread_and_be_a_resource() {
+        assert_send_sync::<Learner>();
+        assert_send_sync::<StepReport>();
     }
 
     #[test]
