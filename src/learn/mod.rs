@@ -3,5 +3,6 @@
 //! and [`crate::engine`] only.
 
 pub mod model;
+pub mod plugin;
 pub mod state;
 pub mod train;
