@@ -144,7 +144,7 @@ fn train_is_a_loop_over_learner_steps_bit_for_bit() {
 
         // Saved and loaded, it is the same learner.
         let saved = tmp.path().join(format!("saved{k}"));
-        hand.save(&saved, &hand.info(&text, None)).expect("saves");
+        hand.save(&saved, &hand.checkpoint_info(&text, None)).expect("saves");
         let (loaded, info) = Learner::load(&saved, &cfg, &net, &device).expect("loads");
         assert_eq!((loaded.steps(), info.step), (8, 8));
         assert_eq!(weights(loaded.model()), weights(hand.model()));

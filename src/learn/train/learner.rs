@@ -211,7 +211,7 @@ impl Learner {
 
     /// The record of a checkpoint at this step: `text` is the training
     /// config as written, `best` the best validation so far.
-    pub fn info(&self, text: &str, best: Option<(u64, LossValues)>) -> CheckpointInfo {
+    pub fn checkpoint_info(&self, text: &str, best: Option<(u64, LossValues)>) -> CheckpointInfo {
         CheckpointInfo::new(&self.config, text, self.step, best)
     }
 

@@ -395,8 +395,10 @@ impl Run<'_> {
             self.log.flush()?;
             if is_best {
                 self.best = Some((r.step, vl));
-                self.learner
-                    .save_weights(&self.out.join("best"), &self.learner.info(self.text, self.best))?;
+                self.learner.save_weights(
+                    &self.out.join("best"),
+                    &self.learner.checkpoint_info(self.text, self.best),
+                )?;
             }
             on_event(&TrainEvent::Validated { step: r.step, losses: vl, best: is_best });
             self.save_last()?;
@@ -407,7 +409,7 @@ impl Run<'_> {
 
     /// The learner, with its optimiser, as `last/`.
     fn save_last(&self) -> Result<(), TrainError> {
-        self.learner.save(&self.out.join("last"), &self.learner.info(self.text, self.best))
+        self.learner.save(&self.out.join("last"), &self.learner.checkpoint_info(self.text, self.best))
     }
 
     /// After the last step of a run that started at `start`: the log
