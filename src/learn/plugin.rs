@@ -293,7 +293,7 @@ fn work(
             && *every > 0
             && r.step % every == 0
         {
-            let info: CheckpointInfo = learner.info(&settings.config_text, None);
+            let info: CheckpointInfo = learner.checkpoint_info(&settings.config_text, None);
             if let Err(e) = learner.save(&dir.join("last"), &info) {
                 report = Err(e);
             }
