@@ -1,7 +1,8 @@
-//! Planning one cut: the planner kinds and their options, the memory and
-//! time budgets that bound them, and [`plan_cut`], which the command line's
-//! `plan` and `eval-plan` and a scene's `PlanCut` step all call. The search
-//! algorithms themselves are in [`super::planner`].
+//! Planning one cut: the planners' options, the memory and time budgets
+//! that bound them, and the [`Planner`] trait with [`CutPlanner`], which the
+//! command line's `plan` and `eval-plan` and a scene's `PlanCut` step all
+//! call. The search algorithms themselves are in [`super::planner`]; the
+//! planner kinds in [`crate::core::planner_kind`].
 
 use super::planner::{self, Candidate, CemConfig, Fixed, IrpropConfig, Plan, PlanError};
 use crate::core::manipulation::{CutChecker, Manipulation, Ranges};
