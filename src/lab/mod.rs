@@ -4,4 +4,5 @@
 pub mod eval;
 pub mod generate;
 pub mod negatives;
+pub mod report;
 pub mod run_scene;
