@@ -529,23 +529,7 @@ pub fn plan_cut(
         if lo_d >= 0.0 || hi_d <= 0.0 {
             continue;
         }
-        // Section points: crossings of mesh edges with the plane, in the
-        // blade's (along, edge) coordinates relative to the contact point.
-        let mut s_range = (f64::INFINITY, f64::NEG_INFINITY);
-        let mut t_range = (f64::INFINITY, f64::NEG_INFINITY);
-        for tri in &f.mesh.triangles {
-            for k in 0..3 {
-                let (a, b) = (f.mesh.positions[tri[k] as usize], f.mesh.positions[tri[(k + 1) % 3] as usize]);
-                let (da, db) = (plane.distance(a), plane.distance(b));
-                if (da > 0.0) == (db > 0.0) {
-                    continue;
-                }
-                let p = a + (b - a) * (da / (da - db)) - contact;
-                let (s, t) = (p.dot(along), p.dot(edge));
-                s_range = (s_range.0.min(s), s_range.1.max(s));
-                t_range = (t_range.0.min(t), t_range.1.max(t));
-            }
-        }
+        let (s_range, t_range) = section_extent(f.mesh, &plane, contact, along, edge);
         let touches = s_range.1 >= heel && s_range.0 <= tip && t_range.0 <= t_bottom;
         if !touches {
             continue;
@@ -571,15 +555,7 @@ pub fn plan_cut(
         severs.push(f.id);
     }
     if severs.is_empty() {
-        let detail = if grazes.is_empty() {
-            String::new()
-        } else {
-            format!(
-                " (it only grazes fragment(s) {:?}, leaving pieces thinner than min_piece.thickness = {min_thickness} m)",
-                grazes
-            )
-        };
-        return Err(Infeasible::Misses { detail });
+        return Err(misses(&grazes, min_thickness));
     }
     let t_start = t_top - knife.clearance;
     Ok(CutPlan {
@@ -592,6 +568,47 @@ pub fn plan_cut(
         severs,
         grazes,
     })
+}
+
+/// The extent of `mesh`'s section by `plane` in the blade's (along, edge)
+/// coordinates relative to `contact`: the (min, max) of each over the
+/// points where mesh edges cross the plane.
+fn section_extent(
+    mesh: &Mesh,
+    plane: &Plane,
+    contact: DVec3,
+    along: DVec3,
+    edge: DVec3,
+) -> ((f64, f64), (f64, f64)) {
+    let mut s_range = (f64::INFINITY, f64::NEG_INFINITY);
+    let mut t_range = (f64::INFINITY, f64::NEG_INFINITY);
+    for tri in &mesh.triangles {
+        for k in 0..3 {
+            let (a, b) = (mesh.positions[tri[k] as usize], mesh.positions[tri[(k + 1) % 3] as usize]);
+            let (da, db) = (plane.distance(a), plane.distance(b));
+            if (da > 0.0) == (db > 0.0) {
+                continue;
+            }
+            let p = a + (b - a) * (da / (da - db)) - contact;
+            let (s, t) = (p.dot(along), p.dot(edge));
+            s_range = (s_range.0.min(s), s_range.1.max(s));
+            t_range = (t_range.0.min(t), t_range.1.max(t));
+        }
+    }
+    (s_range, t_range)
+}
+
+/// A cut that severs nothing, naming the fragments it only grazes.
+fn misses(grazes: &[u64], min_thickness: f64) -> Infeasible {
+    let detail = if grazes.is_empty() {
+        String::new()
+    } else {
+        format!(
+            " (it only grazes fragment(s) {:?}, leaving pieces thinner than min_piece.thickness = {min_thickness} m)",
+            grazes
+        )
+    };
+    Infeasible::Misses { detail }
 }
 
 /// Everything [`plan_cut`] needs to judge cuts on one state: the pieces

@@ -5,7 +5,7 @@
 //! sliver or a crumb are refused for that fragment, with the reason, and
 //! counted.
 
-use crate::core::mesh::{Mesh, Plane, SplitError, SplitKind, SplitOptions, split_into_pieces};
+use crate::core::mesh::{Mesh, Pieces, Plane, SplitError, SplitKind, SplitOptions, split_into_pieces};
 use crate::engine::fragment::{Fragment, FragmentId, FragmentIds, Lineage, Material, Pose, Velocity};
 use crate::engine::knife::KnifeCrossed;
 use crate::engine::schedule::{MandolineStep, MandolineSystems};
@@ -158,59 +158,92 @@ fn cut_fragments(
                 continue;
             }
         };
-        let children: Vec<Child> = pieces
-            .negative
-            .into_iter()
-            .map(|m| (m, -1.0))
-            .chain(pieces.positive.into_iter().map(|m| (m, 1.0)))
-            .map(|(m, side)| {
-                let centroid = m.centroid();
-                Child { mesh: m.map_positions(|p| p - centroid), centroid, side }
-            })
-            .collect();
+        let children = children_of(pieces);
 
         // Despawning it takes its body out of the physics world
         // (`BodyHandle`'s on-remove hook).
         commands.entity(msg.fragment).despawn();
         stats.splits += 1;
 
-        let mut child_ids = Vec::with_capacity(children.len());
-        for child in children {
-            let id = ids.allocate();
-            child_ids.push(id);
-            // Part the pieces by the blade's thickness, never into the board:
-            // a piece whose lowest point would start inside it is raised to
-            // its surface (a resting parent sits a fraction of a millimetre in).
-            let mut shift = msg.plane.normal * (0.5 * kerf * child.side);
-            shift.z = shift.z.max(0.0);
-            let offset = rot * child.centroid;
-            let mut translation = t + offset + shift;
-            let lowest = child.mesh.positions.iter().map(|p| (rot * *p).z).fold(f64::INFINITY, f64::min)
-                + translation.z
-                - board_top;
-            if lowest < -SPAWN_DEPTH {
-                translation.z -= lowest;
-                stats.raised += 1;
-            }
-            let linear = velocity.linear.as_dvec3() + velocity.angular.as_dvec3().cross(offset);
-            commands.spawn((
-                Fragment {
-                    id,
-                    volume: child.mesh.volume(),
-                    mesh: Arc::new(child.mesh),
-                    lineage: Lineage {
-                        parent: Some(fragment.id),
-                        cut: Some(msg.cut),
-                        ingredient: fragment.lineage.ingredient,
-                    },
-                },
-                *material,
-                Pose { translation: translation.as_vec3(), rotation: pose.rotation },
-                Velocity { linear: linear.as_vec3(), angular: velocity.angular },
-            ));
-            stats.pieces += 1;
-        }
+        let parent = Parent { fragment, pose, velocity, material };
+        let child_ids =
+            spawn_pieces(&mut commands, &mut ids, &mut stats, &parent, msg, children, [kerf, board_top]);
         tracing::debug!(parent = %fragment.id, children = ?child_ids, cut = msg.cut, "fragment cut");
         outcomes.performed.write(CutPerformed { parent: fragment.id, children: child_ids, cut: msg.cut });
     }
+}
+
+/// The fragment a cut parts, as it was when cut.
+struct Parent<'a> {
+    fragment: &'a Fragment,
+    pose: &'a Pose,
+    velocity: &'a Velocity,
+    material: &'a Material,
+}
+
+/// The pieces of a split, each centred on its centroid, negative side first.
+fn children_of(pieces: Pieces) -> Vec<Child> {
+    pieces
+        .negative
+        .into_iter()
+        .map(|m| (m, -1.0))
+        .chain(pieces.positive.into_iter().map(|m| (m, 1.0)))
+        .map(|(m, side)| {
+            let centroid = m.centroid();
+            Child { mesh: m.map_positions(|p| p - centroid), centroid, side }
+        })
+        .collect()
+}
+
+/// Spawns `children`, the pieces of `parent` cut by `msg`, where they lay
+/// in it, moving with it; `[kerf, board_top]`: the blade's parting and the
+/// board's surface. Counts them in `stats`; their ids.
+fn spawn_pieces(
+    commands: &mut Commands,
+    ids: &mut FragmentIds,
+    stats: &mut CutStats,
+    parent: &Parent<'_>,
+    msg: &KnifeCrossed,
+    children: Vec<Child>,
+    [kerf, board_top]: [f64; 2],
+) -> Vec<FragmentId> {
+    let rot = parent.pose.rotation_f64();
+    let t = parent.pose.translation.as_dvec3();
+    let mut child_ids = Vec::with_capacity(children.len());
+    for child in children {
+        let id = ids.allocate();
+        child_ids.push(id);
+        // Part the pieces by the blade's thickness, never into the board:
+        // a piece whose lowest point would start inside it is raised to
+        // its surface (a resting parent sits a fraction of a millimetre in).
+        let mut shift = msg.plane.normal * (0.5 * kerf * child.side);
+        shift.z = shift.z.max(0.0);
+        let offset = rot * child.centroid;
+        let mut translation = t + offset + shift;
+        let lowest = child.mesh.positions.iter().map(|p| (rot * *p).z).fold(f64::INFINITY, f64::min)
+            + translation.z
+            - board_top;
+        if lowest < -SPAWN_DEPTH {
+            translation.z -= lowest;
+            stats.raised += 1;
+        }
+        let linear = parent.velocity.linear.as_dvec3() + parent.velocity.angular.as_dvec3().cross(offset);
+        commands.spawn((
+            Fragment {
+                id,
+                volume: child.mesh.volume(),
+                mesh: Arc::new(child.mesh),
+                lineage: Lineage {
+                    parent: Some(parent.fragment.id),
+                    cut: Some(msg.cut),
+                    ingredient: parent.fragment.lineage.ingredient,
+                },
+            },
+            *parent.material,
+            Pose { translation: translation.as_vec3(), rotation: parent.pose.rotation },
+            Velocity { linear: linear.as_vec3(), angular: parent.velocity.angular },
+        ));
+        stats.pieces += 1;
+    }
+    child_ids
 }

@@ -247,29 +247,51 @@ fn advance_script(
     if runner.is_done() {
         return;
     }
+    if let Some(e) = script_failure(&runner, clock, health, spawn_errors.as_deref(), &mut replies) {
+        runner.status = ScriptStatus::Failed(e);
+        return;
+    }
+    if !wait_is_over(&mut runner, &mut replies, clock, physics) {
+        return;
+    }
+    runner.waiting = Waiting::Nothing;
+    start_steps(&mut runner, &mut requests, clock, [driver.is_some(), generator.is_some()]);
+}
+
+/// Why the script fails now, if it does: the physics failed, a piece could
+/// not be spawned, an export or a capture failed.
+fn script_failure(
+    runner: &ScriptRunner,
+    clock: &SimClock,
+    health: &PhysicsHealth,
+    spawn_errors: Option<&SpawnErrors>,
+    replies: &mut Replies<'_, '_>,
+) -> Option<ScriptError> {
     if !health.is_ok() {
         let step = runner.next.min(runner.steps.len().saturating_sub(1));
-        runner.status = ScriptStatus::Failed(ScriptError::Physics {
-            step,
-            time: clock.time,
-            notes: health.notes.clone(),
-        });
-        return;
+        return Some(ScriptError::Physics { step, time: clock.time, notes: health.notes.clone() });
     }
     if let Some(e) = spawn_errors {
-        runner.status = ScriptStatus::Failed(ScriptError::Spawn(e.0.join("; ")));
-        return;
+        return Some(ScriptError::Spawn(e.0.join("; ")));
     }
     if let Some(f) = replies.export_failed.read().next() {
-        runner.status =
-            ScriptStatus::Failed(ScriptError::Export { step: f.step, message: f.message.clone() });
-        return;
+        return Some(ScriptError::Export { step: f.step, message: f.message.clone() });
     }
     if let Some(f) = replies.capture_failed.read().next() {
-        runner.status =
-            ScriptStatus::Failed(ScriptError::Capture { step: f.step, message: f.message.clone() });
-        return;
+        return Some(ScriptError::Capture { step: f.step, message: f.message.clone() });
     }
+    None
+}
+
+/// Whether the step the script waits on is done (a cut's stroke, a
+/// settle, a generation; a plan is resumed by its driver). A step that
+/// failed fails the script, and is not done.
+fn wait_is_over(
+    runner: &mut ScriptRunner,
+    replies: &mut Replies<'_, '_>,
+    clock: &SimClock,
+    physics: &Physics,
+) -> bool {
     let rejections: Vec<CutRejected> = replies.rejected.read().cloned().collect();
     let strokes: Vec<u32> = replies.finished.read().map(|f| f.cut).collect();
     match runner.waiting {
@@ -277,37 +299,46 @@ fn advance_script(
             if let Some(r) = rejections.into_iter().find(|r| r.cut == cut) {
                 let step = runner.next;
                 runner.status = ScriptStatus::Failed(ScriptError::Infeasible { step, reason: r.reason });
-                return;
+                return false;
             }
             if !strokes.contains(&cut) {
-                return;
+                return false;
             }
             runner.next += 1;
         }
         Waiting::Settle { until } => {
             if clock.time + 1e-12 < until && !physics.all_asleep() {
-                return;
+                return false;
             }
             runner.next += 1;
         }
         Waiting::Generate => {
             let step = runner.next;
             match replies.generated.read().find(|g| g.step == Some(step)).map(|g| g.result.clone()) {
-                None => return,
+                None => return false,
                 Some(Err(cause)) => {
                     let message = cause.to_string();
                     runner.status = ScriptStatus::Failed(ScriptError::Generate { step, message });
-                    return;
+                    return false;
                 }
                 Some(Ok(_)) => runner.next += 1,
             }
         }
         // The driver resumes the script (ScriptRunner::plan_done).
-        Waiting::Plan => return,
+        Waiting::Plan => return false,
         Waiting::Nothing => {}
     }
-    runner.waiting = Waiting::Nothing;
-    // Start steps until one has to wait.
+    true
+}
+
+/// Starts the script's steps until one has to wait; `[driver, generator]`:
+/// whether a PlanCut driver and a generator are there to run those steps.
+fn start_steps(
+    runner: &mut ScriptRunner,
+    requests: &mut Requests<'_>,
+    clock: &SimClock,
+    [driver, generator]: [bool; 2],
+) {
     while runner.next < runner.steps.len() {
         let step = runner.next;
         match runner.steps[step].clone() {
@@ -331,7 +362,7 @@ fn advance_script(
                 runner.next += 1;
             }
             Step::Generate(config) => {
-                if generator.is_none() {
+                if !generator {
                     runner.status = ScriptStatus::Failed(ScriptError::Generate {
                         step,
                         message: "Generate steps are run by mandoline::lab::generate::DatasetPlugin (mandoline::lab::run_scene::scene_run adds it, as the `mandoline <scene>` command does); add it to this app".into(),
@@ -343,7 +374,7 @@ fn advance_script(
                 return;
             }
             Step::PlanCut(_) => {
-                if driver.is_none() {
+                if !driver {
                     runner.status =
                         ScriptStatus::Failed(ScriptError::Plan { step, message: NO_PLAN_DRIVER.into() });
                     return;

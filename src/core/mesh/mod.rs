@@ -11,7 +11,7 @@ mod split;
 
 pub use shapes::{Shape, ShapeError, Tessellation};
 pub use split::{
-    MIN_EDGE, Plane, Side, SplitError, SplitKind, SplitOptions, SplitResult, split, split_into_pieces,
+    MIN_EDGE, Pieces, Plane, Side, SplitError, SplitKind, SplitOptions, SplitResult, split, split_into_pieces,
 };
 
 use glam::DVec3;

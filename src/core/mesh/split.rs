@@ -212,10 +212,33 @@ pub fn split(mesh: &Mesh, plane: &Plane, opts: &SplitOptions) -> Result<SplitRes
         return Ok(SplitResult::Negative);
     }
 
-    // Shared vertex buffer: originals, then intersection points.
+    let (positions, sides) = clip_triangles(mesh, plane, &class, &dist);
+
+    let mut on_plane: Vec<bool> = class.iter().map(|c| *c == Class::On).collect();
+    on_plane.resize(positions.len(), true);
+    let mut negative = close_side(&positions, &on_plane, &sides[0], plane, Side::Negative)?;
+    let mut positive = close_side(&positions, &on_plane, &sides[1], plane, Side::Positive)?;
+    // A plane passing a hair from a vertex leaves nanometre edges that
+    // would open the pieces under any tolerance weld downstream.
+    for (side, half) in [(Side::Negative, &mut negative), (Side::Positive, &mut positive)] {
+        if half.collapse_short_edges(MIN_EDGE) > 0 {
+            half.check_closed()
+                .map_err(|e| SplitError::Capping(format!("{side} half after edge collapse: {e}")))?;
+        }
+    }
+    Ok(SplitResult::Pair { negative, positive })
+}
+
+/// The triangles of each side of a cut, with their tags: [negative, positive].
+type Sides = [Vec<([u32; 3], FaceTag)>; 2];
+
+/// Each side's triangles of `mesh` ([negative, positive]) with those
+/// crossing `plane` clipped, and the vertex buffer they share: the
+/// originals, then the points where edges cross the plane.
+fn clip_triangles(mesh: &Mesh, plane: &Plane, class: &[Class], dist: &[f64]) -> (Vec<DVec3>, Sides) {
     let mut positions = mesh.positions.clone();
     let mut edge_point: HashMap<(u32, u32), u32> = HashMap::new();
-    let mut sides: [Vec<([u32; 3], FaceTag)>; 2] = [Vec::new(), Vec::new()]; // [neg, pos]
+    let mut sides: Sides = [Vec::new(), Vec::new()];
     let mut poly: Vec<u32> = Vec::with_capacity(4);
 
     for (ti, tri) in mesh.triangles.iter().enumerate() {
@@ -261,20 +284,7 @@ pub fn split(mesh: &Mesh, plane: &Plane, opts: &SplitOptions) -> Result<SplitRes
             }
         }
     }
-
-    let mut on_plane: Vec<bool> = class.iter().map(|c| *c == Class::On).collect();
-    on_plane.resize(positions.len(), true);
-    let mut negative = close_side(&positions, &on_plane, &sides[0], plane, Side::Negative)?;
-    let mut positive = close_side(&positions, &on_plane, &sides[1], plane, Side::Positive)?;
-    // A plane passing a hair from a vertex leaves nanometre edges that
-    // would open the pieces under any tolerance weld downstream.
-    for (side, half) in [(Side::Negative, &mut negative), (Side::Positive, &mut positive)] {
-        if half.collapse_short_edges(MIN_EDGE) > 0 {
-            half.check_closed()
-                .map_err(|e| SplitError::Capping(format!("{side} half after edge collapse: {e}")))?;
-        }
-    }
-    Ok(SplitResult::Pair { negative, positive })
+    (positions, sides)
 }
 
 /// The pieces of a split, each closed, each above the minimum sizes.
@@ -468,10 +478,25 @@ fn cap(positions: &[DVec3], boundary: &[(u32, u32)], outward: DVec3) -> Result<V
         return Err(SplitError::Capping(format!("{conflicts} section edges cross each other")));
     }
 
-    // Inside = odd number of constraint edges crossed from the outer face.
-    // A flood fill over the triangulation's adjacency is exact where a
-    // point-in-polygon test of each triangle's centroid is not (sliver
-    // triangles beside a nearly straight section edge).
+    let inside = inside_faces(&cdt);
+    // spade's faces list their vertices counter-clockwise in (u, v), and
+    // u x v = outward, so that order already winds the cap outward.
+    let mut out = Vec::new();
+    for face in cdt.inner_faces() {
+        if inside[face.fix().index()] == Some(true) {
+            let [a, b, c] = face.vertices().map(|h| h.fix().index());
+            out.push([verts[a], verts[b], verts[c]]);
+        }
+    }
+    Ok(out)
+}
+
+/// Which faces of `cdt` are inside the section, by face index: inside =
+/// odd number of constraint edges crossed from the outer face. A flood
+/// fill over the triangulation's adjacency is exact where a
+/// point-in-polygon test of each triangle's centroid is not (sliver
+/// triangles beside a nearly straight section edge).
+fn inside_faces(cdt: &ConstrainedDelaunayTriangulation<Point2<f64>>) -> Vec<Option<bool>> {
     let mut inside: Vec<Option<bool>> = vec![None; cdt.num_all_faces()];
     let mut queue = std::collections::VecDeque::new();
     for face in cdt.inner_faces() {
@@ -499,16 +524,7 @@ fn cap(positions: &[DVec3], boundary: &[(u32, u32)], outward: DVec3) -> Result<V
             }
         }
     }
-    // spade's faces list their vertices counter-clockwise in (u, v), and
-    // u x v = outward, so that order already winds the cap outward.
-    let mut out = Vec::new();
-    for face in cdt.inner_faces() {
-        if inside[face.fix().index()] == Some(true) {
-            let [a, b, c] = face.vertices().map(|h| h.fix().index());
-            out.push([verts[a], verts[b], verts[c]]);
-        }
-    }
-    Ok(out)
+    inside
 }
 
 #[cfg(test)]

@@ -1,7 +1,7 @@
 //! Validation of a scene file, one function per section, each naming the
 //! field at fault and how to fix it.
 
-use super::schema::{MinPiece, Rgb, SceneFile, ScenePlanner, Step};
+use super::schema::{MinPiece, PlanCutSpec, Rgb, SceneFile, ScenePlanner, Step};
 use crate::core::manipulation::{KnifeSpec, Ranges};
 use crate::core::mesh::Mesh;
 use glam::{DQuat, DVec3};
@@ -430,61 +430,7 @@ fn validate_script(f: &SceneFile) -> Result<(), Invalid> {
                     ));
                 }
             }
-            Step::PlanCut(p) => {
-                let field = |f: &str| format!("script[{i}].PlanCut.{f}");
-                if !plain_name(&p.name) {
-                    return Err(bad(field("name"), format!("{:?} must be a plain file name", p.name)));
-                }
-                f.world.manipulation_ranges.check(&p.goal_cut).map_err(|e| {
-                    let name = match &e {
-                        crate::core::manipulation::RangeError::OutOfRange { name, .. } => {
-                            field(&format!("goal_cut.{name}"))
-                        }
-                        _ => field("goal_cut"),
-                    };
-                    bad(name, e.to_string())
-                })?;
-                match (p.planner, &p.model) {
-                    (ScenePlanner::Backprop | ScenePlanner::Cem, None) => {
-                        return Err(bad(
-                            field("model"),
-                            format!(
-                                "planner {:?} plans through a model: give model: Some(\"<trained model folder>\"), or use SimCem",
-                                p.planner
-                            ),
-                        ));
-                    }
-                    (_, Some(m)) if m.trim().is_empty() => {
-                        return Err(bad(field("model"), "give the path of a trained model's folder"));
-                    }
-                    _ => {}
-                }
-                for name in &p.fix {
-                    if !crate::core::manipulation::NAMES.contains(&name.as_str()) {
-                        return Err(bad(
-                            field("fix"),
-                            format!(
-                                "{name:?} is not a parameter; use {}",
-                                crate::core::manipulation::NAMES.join(", ")
-                            ),
-                        ));
-                    }
-                }
-                if !(p.settle_seconds.is_finite() && (0.0..=600.0).contains(&p.settle_seconds)) {
-                    return Err(bad(
-                        field("settle_seconds"),
-                        format!("{} s must be in [0, 600]", p.settle_seconds),
-                    ));
-                }
-                if let Some(g) = f.script[..i].iter().position(|s| matches!(s, Step::Generate(_))) {
-                    return Err(bad(
-                        field("name"),
-                        format!(
-                            "a PlanCut cannot follow a Generate step (script[{g}]): its second world replays the steps before it; move the Generate after it"
-                        ),
-                    ));
-                }
-            }
+            Step::PlanCut(p) => validate_plan_cut(f, i, p)?,
             Step::Export(name) | Step::Capture(name) => {
                 let kind = if matches!(step, Step::Export(_)) { "Export" } else { "Capture" };
                 if !plain_name(name) {
@@ -498,6 +444,59 @@ fn validate_script(f: &SceneFile) -> Result<(), Invalid> {
             }
         }
     }
+    Ok(())
+}
+
+/// A PlanCut step's fields (`script[i]`).
+fn validate_plan_cut(f: &SceneFile, i: usize, p: &PlanCutSpec) -> Result<(), Invalid> {
+    let field = |f: &str| format!("script[{i}].PlanCut.{f}");
+    if !plain_name(&p.name) {
+        return Err(bad(field("name"), format!("{:?} must be a plain file name", p.name)));
+    }
+    f.world.manipulation_ranges.check(&p.goal_cut).map_err(|e| {
+        let name = match &e {
+            crate::core::manipulation::RangeError::OutOfRange { name, .. } => {
+                field(&format!("goal_cut.{name}"))
+            }
+            _ => field("goal_cut"),
+        };
+        bad(name, e.to_string())
+    })?;
+    match (p.planner, &p.model) {
+        (ScenePlanner::Backprop | ScenePlanner::Cem, None) => {
+            return Err(bad(
+                field("model"),
+                format!(
+                    "planner {:?} plans through a model: give model: Some(\"<trained model folder>\"), or use SimCem",
+                    p.planner
+                ),
+            ));
+        }
+        (_, Some(m)) if m.trim().is_empty() => {
+            return Err(bad(field("model"), "give the path of a trained model's folder"));
+        }
+        _ => {}
+    }
+    for name in &p.fix {
+        if !crate::core::manipulation::NAMES.contains(&name.as_str()) {
+            return Err(bad(
+                field("fix"),
+                format!("{name:?} is not a parameter; use {}", crate::core::manipulation::NAMES.join(", ")),
+            ));
+        }
+    }
+    if !(p.settle_seconds.is_finite() && (0.0..=600.0).contains(&p.settle_seconds)) {
+        return Err(bad(field("settle_seconds"), format!("{} s must be in [0, 600]", p.settle_seconds)));
+    }
+    if let Some(g) = f.script[..i].iter().position(|s| matches!(s, Step::Generate(_))) {
+        return Err(bad(
+            field("name"),
+            format!(
+                "a PlanCut cannot follow a Generate step (script[{g}]): its second world replays the steps before it; move the Generate after it"
+            ),
+        ));
+    }
+
     Ok(())
 }
 

@@ -326,6 +326,15 @@ impl GenerateConfig {
     }
 
     fn validate(&self) -> Result<(), (String, String)> {
+        self.validate_shards()?;
+        self.validate_ingredients()?;
+        self.validate_draws()?;
+        self.validate_world()?;
+        Ok(())
+    }
+
+    /// The samples and their shards: counts, and memory while a shard is made.
+    fn validate_shards(&self) -> Result<(), (String, String)> {
         let bad = |f: &str, m: String| Err((f.to_string(), m));
         if self.samples == 0 || self.samples > MAX_SAMPLES {
             return bad(
@@ -367,6 +376,12 @@ impl GenerateConfig {
                 ),
             );
         }
+        Ok(())
+    }
+
+    /// The ingredients: kinds, and ranges that are not empty and within bounds.
+    fn validate_ingredients(&self) -> Result<(), (String, String)> {
+        let bad = |f: &str, m: String| Err((f.to_string(), m));
         if self.ingredients.kinds.is_empty() {
             return bad("ingredients.kinds", "no ingredient kind to draw from; list at least one of Cuboid, Cylinder, Cucumber, Carrot, Potato".into());
         }
@@ -413,6 +428,12 @@ impl GenerateConfig {
                 );
             }
         }
+        Ok(())
+    }
+
+    /// The draws: earlier cuts, episodes, settles and attempts.
+    fn validate_draws(&self) -> Result<(), (String, String)> {
+        let bad = |f: &str, m: String| Err((f.to_string(), m));
         if self.earlier_cuts.1 > MAX_EARLIER_CUTS {
             return bad(
                 "earlier_cuts",
@@ -449,6 +470,12 @@ impl GenerateConfig {
         if self.max_cut_attempts == 0 || self.max_cut_attempts > 10_000 {
             return bad("max_cut_attempts", format!("{} must be in 1..=10000", self.max_cut_attempts));
         }
+        Ok(())
+    }
+
+    /// The world, checked as a scene, and the physics steps of one draw.
+    fn validate_world(&self) -> Result<(), (String, String)> {
+        let bad = |f: &str, m: String| Err((f.to_string(), m));
         self.world
             .manipulation_ranges
             .validate()
