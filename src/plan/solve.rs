@@ -532,7 +532,31 @@ fn check_budget_once(
     if budget.fits() {
         return Ok(());
     }
-    let mut lower: Vec<(PlanSetting, usize)> = match opts.planner {
+    let mut lower = planner_settings(opts);
+    lower.push((PlanSetting::Samples, samples));
+    lower.push((PlanSetting::Steps, opts.steps));
+    lower.retain(|(_, n)| *n > 1);
+    let what = if budget.forward_passes > MAX_PLAN_FORWARD_PASSES {
+        format!(
+            "{plans} plan(s) of {} candidates each would take {:.3e} forward passes of the model, over the limit \
+             of {MAX_PLAN_FORWARD_PASSES:.0e}",
+            opts.candidates_per_plan(),
+            budget.forward_passes
+        )
+    } else {
+        format!(
+            "{plans} plan(s) would take {:.3e} simulations of up to {steps_per_simulation:.0} physics steps each, \
+             {:.3e} steps, over the limit of {MAX_PLAN_PHYSICS_STEPS:.0e}",
+            budget.simulations, budget.physics_steps
+        )
+    };
+    Err(BudgetError { what, lower, at_most: 0 })
+}
+
+/// The planner's settings that a budget may ask to lower, with their
+/// values, in the order to lower them.
+fn planner_settings(opts: &PlanOptions) -> Vec<(PlanSetting, usize)> {
+    match opts.planner {
         PlannerKind::Backprop => {
             vec![
                 (PlanSetting::Iterations, opts.irprop.max_iterations),
@@ -559,25 +583,7 @@ fn check_budget_once(
             v
         }
         PlannerKind::Random | PlannerKind::TruthShift(_) => Vec::new(),
-    };
-    lower.push((PlanSetting::Samples, samples));
-    lower.push((PlanSetting::Steps, opts.steps));
-    lower.retain(|(_, n)| *n > 1);
-    let what = if budget.forward_passes > MAX_PLAN_FORWARD_PASSES {
-        format!(
-            "{plans} plan(s) of {} candidates each would take {:.3e} forward passes of the model, over the limit \
-             of {MAX_PLAN_FORWARD_PASSES:.0e}",
-            opts.candidates_per_plan(),
-            budget.forward_passes
-        )
-    } else {
-        format!(
-            "{plans} plan(s) would take {:.3e} simulations of up to {steps_per_simulation:.0} physics steps each, \
-             {:.3e} steps, over the limit of {MAX_PLAN_PHYSICS_STEPS:.0e}",
-            budget.simulations, budget.physics_steps
-        )
-    };
-    Err(BudgetError { what, lower, at_most: 0 })
+    }
 }
 
 /// The most candidates of `bytes` each that fit [`MAX_PLAN_BYTES`] at once.
@@ -703,6 +709,42 @@ pub struct PlanProblem<'a> {
     pub fixed_at: &'a Candidate,
 }
 
+/// `random`: up to 1,000 draws for a feasible one; the last is kept
+/// otherwise.
+fn random_plan(fixed: &Fixed, seed: u64, feasible: &mut impl FnMut(&Candidate) -> bool) -> Plan {
+    let draws = planner::random_starts(1000, fixed, seed);
+    let found = draws.iter().position(feasible);
+    let m = draws[found.unwrap_or(draws.len() - 1)];
+    Plan {
+        m,
+        loss: f32::NAN,
+        feasible: found.is_some(),
+        infeasible: found.unwrap_or(draws.len()),
+        evaluations: 0,
+        traces: Vec::new(),
+    }
+}
+
+/// `truth-shift:<um>`: the true cut moved along its normal by `um`
+/// micrometres, away or towards by the seed's parity. `fixed_at` holds
+/// the true cut's values whatever `fix_true` says.
+fn truth_shift_plan(
+    um: u32,
+    fixed_at: &Candidate,
+    checker: Option<&CutChecker>,
+    seed: u64,
+    feasible: &mut impl FnMut(&Candidate) -> bool,
+) -> Result<Plan, SolveError> {
+    let ranges = checker
+        .map(|k| k.ranges)
+        .ok_or_else(|| SolveError::Config("truth-shift needs the feasibility check on".into()))?;
+    let d = f64::from(um) * 1e-6 * if seed.is_multiple_of(2) { 1.0 } else { -1.0 };
+    let m = ranges
+        .normalize(&crate::core::manipulation::shifted(&to_raw(&ranges, fixed_at), d))
+        .map(|v| v as f32);
+    Ok(Plan { m, loss: f32::NAN, feasible: feasible(&m), infeasible: 0, evaluations: 0, traces: Vec::new() })
+}
+
 /// Plans one cut for `problem` with `opts.planner` (through `model`, or
 /// `sim` for sim-cem): the plan, normalised ([`Plan::feasible`] says
 /// whether a feasible one was found).
@@ -741,36 +783,10 @@ pub fn plan_cut(
         None => true,
     };
     if opts.planner == PlannerKind::Random {
-        // Up to 1,000 draws for a feasible one; the last is kept otherwise.
-        let draws = planner::random_starts(1000, &fixed, seed);
-        let found = draws.iter().position(&mut feasible);
-        let m = draws[found.unwrap_or(draws.len() - 1)];
-        return Ok(Plan {
-            m,
-            loss: f32::NAN,
-            feasible: found.is_some(),
-            infeasible: found.unwrap_or(draws.len()),
-            evaluations: 0,
-            traces: Vec::new(),
-        });
+        return Ok(random_plan(&fixed, seed, &mut feasible));
     }
     if let PlannerKind::TruthShift(um) = opts.planner {
-        // `fixed_at` holds the true cut's values whatever `fix_true` says.
-        let ranges = checker
-            .map(|k| k.ranges)
-            .ok_or_else(|| SolveError::Config("truth-shift needs the feasibility check on".into()))?;
-        let d = f64::from(um) * 1e-6 * if seed.is_multiple_of(2) { 1.0 } else { -1.0 };
-        let m = ranges
-            .normalize(&crate::core::manipulation::shifted(&to_raw(&ranges, fixed_at), d))
-            .map(|v| v as f32);
-        return Ok(Plan {
-            m,
-            loss: f32::NAN,
-            feasible: feasible(&m),
-            infeasible: 0,
-            evaluations: 0,
-            traces: Vec::new(),
-        });
+        return truth_shift_plan(um, fixed_at, checker, seed, &mut feasible);
     }
     if opts.planner == PlannerKind::SimCem {
         let sim = sim.ok_or_else(|| SolveError::Config("sim-cem needs a simulator".into()))?;

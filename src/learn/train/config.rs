@@ -332,36 +332,44 @@ impl TrainConfig {
         if let Err(crate::learn::model::ModelError::Config { field, message }) = check {
             return Err(invalid(&format!("{prefix}.{field}"), message));
         }
-        if cfg.batch_size == 0 {
+        cfg.check_training(invalid)?;
+        Ok(cfg)
+    }
+
+    /// The training fields' ranges (batch, learning rate and schedule,
+    /// contrast, validation, stopping, loss weights); `invalid` makes the
+    /// error naming a field.
+    fn check_training(&self, invalid: impl Fn(&str, String) -> TrainError) -> Result<(), TrainError> {
+        if self.batch_size == 0 {
             return Err(invalid("batch_size", "must be at least 1".into()));
         }
-        if !(cfg.learning_rate.is_finite() && cfg.learning_rate > 0.0) {
+        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
             return Err(invalid(
                 "learning_rate",
-                format!("{} must be positive and finite", cfg.learning_rate),
+                format!("{} must be positive and finite", self.learning_rate),
             ));
         }
-        let (lo, hi) = cfg.contrast;
+        let (lo, hi) = self.contrast;
         if !(lo > 0.0 && lo <= hi && hi.is_finite()) {
             return Err(invalid("contrast", format!("({lo}, {hi}): give (min, max) with 0 < min <= max")));
         }
-        if cfg.validation_samples == Some(0) {
+        if self.validation_samples == Some(0) {
             return Err(invalid(
                 "validation_samples",
                 "must be at least 1 (or None: the whole split)".into(),
             ));
         }
-        if cfg.validate_every == 0 {
+        if self.validate_every == 0 {
             return Err(invalid("validate_every", "must be at least 1".into()));
         }
-        if cfg.max_steps == 0 {
+        if self.max_steps == 0 {
             return Err(invalid("max_steps", "must be at least 1".into()));
         }
-        if cfg.max_minutes.is_some_and(|m| !(m > 0.0 && m.is_finite())) {
+        if self.max_minutes.is_some_and(|m| !(m > 0.0 && m.is_finite())) {
             return Err(invalid("max_minutes", "must be positive (or None)".into()));
         }
-        if let LrSchedule::Cosine { warmup_steps, final_fraction } = cfg.lr_schedule
-            && (!(0.0..=1.0).contains(&final_fraction) || warmup_steps >= cfg.max_steps)
+        if let LrSchedule::Cosine { warmup_steps, final_fraction } = self.lr_schedule
+            && (!(0.0..=1.0).contains(&final_fraction) || warmup_steps >= self.max_steps)
         {
             return Err(invalid(
                 "lr_schedule",
@@ -370,16 +378,16 @@ impl TrainConfig {
                 ),
             ));
         }
-        if let Err(message) = cfg.loss_weights.validate() {
+        if let Err(message) = self.loss_weights.validate() {
             return Err(invalid("loss_weights", message));
         }
-        if cfg.loss_weights.margin_negatives > 0.0 && cfg.negatives.is_none() {
+        if self.loss_weights.margin_negatives > 0.0 && self.negatives.is_none() {
             return Err(invalid(
                 "loss_weights.margin_negatives",
                 "needs simulated negatives: make them with `mandoline negatives --data <data> --split train --limit N` and give their folder as `negatives`".into(),
             ));
         }
-        Ok(cfg)
+        Ok(())
     }
 
     /// The network this config asks for (`model` means the paper network).

@@ -311,21 +311,7 @@ pub fn irprop_minus_feasible(
                 active[r] = false;
                 continue;
             }
-            for i in 0..MANIPULATION_DIM {
-                let mut g = if fixed[i].is_some() || !grad[r][i].is_finite() { 0.0 } else { grad[r][i] };
-                let s = g * prev[r][i];
-                if s > 0.0 {
-                    step[r][i] = (step[r][i] * cfg.eta_plus).min(cfg.step_max);
-                } else if s < 0.0 {
-                    step[r][i] = (step[r][i] * cfg.eta_minus).max(cfg.step_min);
-                    g = 0.0;
-                }
-                if g != 0.0 {
-                    m[r][i] -= g.signum() * step[r][i];
-                }
-                prev[r][i] = g;
-            }
-            apply(&mut m[r], fixed);
+            irprop_step(&mut m[r], &mut step[r], &mut prev[r], &grad[r], fixed, cfg);
         }
     }
     let (loss, m) =
@@ -335,6 +321,34 @@ pub fn irprop_minus_feasible(
     } else {
         Ok(Plan { m: best_any.1, loss: best_any.0, feasible: false, infeasible, evaluations, traces })
     }
+}
+
+/// One iRprop- step of candidate `m` along the sign of `grad`: each
+/// parameter's step grows while its gradient keeps its sign and shrinks
+/// (skipping the move) when it flips; fixed parameters do not move.
+fn irprop_step(
+    m: &mut Candidate,
+    step: &mut [f32; MANIPULATION_DIM],
+    prev: &mut [f32; MANIPULATION_DIM],
+    grad: &[f32; MANIPULATION_DIM],
+    fixed: &Fixed,
+    cfg: &IrpropConfig,
+) {
+    for i in 0..MANIPULATION_DIM {
+        let mut g = if fixed[i].is_some() || !grad[i].is_finite() { 0.0 } else { grad[i] };
+        let s = g * prev[i];
+        if s > 0.0 {
+            step[i] = (step[i] * cfg.eta_plus).min(cfg.step_max);
+        } else if s < 0.0 {
+            step[i] = (step[i] * cfg.eta_minus).max(cfg.step_min);
+            g = 0.0;
+        }
+        if g != 0.0 {
+            m[i] -= g.signum() * step[i];
+        }
+        prev[i] = g;
+    }
+    apply(m, fixed);
 }
 
 /// Minimises `f` (each candidate's loss) with the cross-entropy method,
@@ -401,25 +415,8 @@ fn cem_once(
             Some(n) if iteration == 0 => n,
             _ => cfg.population,
         };
-        // A draw that `feasible` refuses is drawn again, up to
-        // `max_redraws` times, so that the budget goes to cuts that can be made.
-        let mut ok = Vec::with_capacity(population);
-        let pop: Vec<Candidate> = (0..population)
-            .map(|_| {
-                let mut c = [0.0; MANIPULATION_DIM];
-                for _ in 0..=cfg.max_redraws {
-                    c = std::array::from_fn(|i| mean[i] + std[i] * gaussian(&mut rng));
-                    apply(&mut c, fixed);
-                    if feasible(&c) {
-                        ok.push(true);
-                        return c;
-                    }
-                    infeasible += 1;
-                }
-                ok.push(false);
-                c
-            })
-            .collect();
+        let (pop, ok) =
+            draw_population(&mut rng, (&mean, &std), population, fixed, cfg, feasible, &mut infeasible);
         let scored: Vec<Candidate> = pop.iter().zip(&ok).filter(|(_, o)| **o).map(|(c, _)| *c).collect();
         let got = if scored.is_empty() { Vec::new() } else { f(&scored)? };
         if got.len() != scored.len() {
@@ -445,12 +442,7 @@ fn cem_once(
         }
         trace.push(best.0);
         let elites = &pool[..cfg.elites.min(pool.len())];
-        for i in 0..MANIPULATION_DIM {
-            let mu = elites.iter().map(|(_, c)| c[i]).sum::<f32>() / elites.len() as f32;
-            let var = elites.iter().map(|(_, c)| (c[i] - mu).powi(2)).sum::<f32>() / elites.len() as f32;
-            mean[i] = mu;
-            std[i] = var.sqrt().max(cfg.std_min);
-        }
+        refit(elites, &mut mean, &mut std, cfg.std_min);
         kept = elites.iter().filter(|(l, _)| l.is_finite()).copied().collect();
         apply(&mut mean, fixed);
     }
@@ -462,6 +454,49 @@ fn cem_once(
         evaluations,
         traces: vec![trace],
     })
+}
+
+/// A CEM population of `population` draws around `mean` with `std`
+/// (mean, std), and whether each is feasible. A draw that `feasible`
+/// refuses is drawn again, up to `max_redraws` times, so that the budget
+/// goes to cuts that can be made; each refusal counts in `infeasible`.
+fn draw_population(
+    rng: &mut ChaCha8Rng,
+    (mean, std): (&Candidate, &[f32; MANIPULATION_DIM]),
+    population: usize,
+    fixed: &Fixed,
+    cfg: &CemConfig,
+    feasible: &mut dyn FnMut(&Candidate) -> bool,
+    infeasible: &mut usize,
+) -> (Vec<Candidate>, Vec<bool>) {
+    let mut ok = Vec::with_capacity(population);
+    let pop: Vec<Candidate> = (0..population)
+        .map(|_| {
+            let mut c = [0.0; MANIPULATION_DIM];
+            for _ in 0..=cfg.max_redraws {
+                c = std::array::from_fn(|i| mean[i] + std[i] * gaussian(rng));
+                apply(&mut c, fixed);
+                if feasible(&c) {
+                    ok.push(true);
+                    return c;
+                }
+                *infeasible += 1;
+            }
+            ok.push(false);
+            c
+        })
+        .collect();
+    (pop, ok)
+}
+
+/// Refits CEM's `mean` and `std` to the `elites` (`std` at least `std_min`).
+fn refit(elites: &[(f32, Candidate)], mean: &mut Candidate, std: &mut [f32; MANIPULATION_DIM], std_min: f32) {
+    for i in 0..MANIPULATION_DIM {
+        let mu = elites.iter().map(|(_, c)| c[i]).sum::<f32>() / elites.len() as f32;
+        let var = elites.iter().map(|(_, c)| (c[i] - mu).powi(2)).sum::<f32>() / elites.len() as f32;
+        mean[i] = mu;
+        std[i] = var.sqrt().max(std_min);
+    }
 }
 
 /// A standard normal draw (Box-Muller).
