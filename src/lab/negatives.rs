@@ -6,9 +6,9 @@
 //! limit and shifts give the same bytes whatever the thread count.
 
 use crate::core::manipulation::{Manipulation, distractor_cuts};
-use crate::engine::dataset::{Dataset, Split};
+use crate::engine::dataset::{Dataset, Sample, Split};
 use crate::engine::render::{Lighting, RendererChoice, create_renderer, on_renderers};
-use crate::lab::generate::{Counterfactual, resimulate};
+use crate::lab::generate::{Counterfactual, DrawError, resimulate};
 use crate::learn::model::{DepthRange, STATE_CHANNELS};
 use crate::learn::train::negatives::{
     FORMAT, NegativesInfo, PART_SIZE, bad, part_name, read_info, read_part,
@@ -91,21 +91,7 @@ pub fn make_negatives(
         depth_near_m: depth.near_m,
         depth_far_m: depth.far_m,
     };
-    let info_path = out.join("negatives.json");
-    if info_path.exists() {
-        let old = read_info(out)?;
-        if old != info {
-            return Err(bad(
-                &info_path,
-                format!(
-                    "was made with other settings ({old:?}); give another --out or delete the folder to start over"
-                ),
-            ));
-        }
-    }
-    let text = serde_json::to_string_pretty(&info).map_err(|e| bad(&info_path, e.to_string()))?;
-    crate::core::files::write_atomic(&info_path, text.as_bytes())
-        .map_err(|e| bad(&info_path, e.to_string()))?;
+    claim_folder(out, &info)?;
     let mut report = NegativesReport { samples: samples.len(), ..Default::default() };
     let parts = samples.len().div_ceil(PART_SIZE);
     let mut renderers = (0..jobs.max(1))
@@ -137,39 +123,75 @@ pub fn make_negatives(
         if crate::core::files::interrupted() {
             return Err(stopped());
         }
-        let mut states: Vec<f32> =
-            Vec::with_capacity(chunk.len() * info.per_sample() * STATE_CHANNELS * h * w);
-        let mut valid = Vec::with_capacity(chunk.len() * info.per_sample());
-        for (s, o) in chunk.iter().zip(outcomes) {
-            let o = o
-                .ok_or_else(|| bad(out, format!("sample {}: a simulation thread panicked", s.meta.id)))?
-                .map_err(|e| bad(out, format!("sample {}: {e}", s.meta.id)))?
-                .ok_or_else(stopped)?;
-            for c in o {
-                let (state, ok) = match c {
-                    Counterfactual::Outcome(f, _) => {
-                        report.simulated += 1;
-                        (replayed_state(&f, h, w, depth)?, 1u8)
-                    }
-                    Counterfactual::Missed => {
-                        report.missed += 1;
-                        (crate::learn::train::frame_to_state(&s.pre, h, w, depth)?, 1)
-                    }
-                    Counterfactual::Infeasible(..) => {
-                        report.left_out += 1;
-                        (vec![0.0; STATE_CHANNELS * h * w], 0)
-                    }
-                };
-                states.extend(state);
-                valid.push(ok);
-            }
-        }
+        let (states, valid) = part_states(chunk, outcomes, &info, depth, out, &mut report)?;
         let bytes = encode_part(&ids, &states, &valid, &info).map_err(|e| bad(&path, e))?;
         crate::core::files::write_atomic(&path, &bytes).map_err(|e| bad(&path, e.to_string()))?;
         report.parts_written += 1;
         on_part(p + 1, parts);
     }
     Ok(report)
+}
+
+/// One part's negatives as states, with whether each could be made (a
+/// missed cut leaves the initial state; one that could not be made is
+/// blank and not valid), counted in `report`.
+fn part_states(
+    chunk: &[Sample],
+    outcomes: Vec<Option<Result<Option<Vec<Counterfactual>>, DrawError>>>,
+    info: &NegativesInfo,
+    depth: &DepthRange,
+    out: &Path,
+    report: &mut NegativesReport,
+) -> Result<(Vec<f32>, Vec<u8>), TrainError> {
+    let (h, w) = (info.height, info.width);
+    let stopped =
+        || bad(out, "interrupted: the finished parts are kept; the same command continues after them");
+    let mut states: Vec<f32> = Vec::with_capacity(chunk.len() * info.per_sample() * STATE_CHANNELS * h * w);
+    let mut valid = Vec::with_capacity(chunk.len() * info.per_sample());
+    for (s, o) in chunk.iter().zip(outcomes) {
+        let o = o
+            .ok_or_else(|| bad(out, format!("sample {}: a simulation thread panicked", s.meta.id)))?
+            .map_err(|e| bad(out, format!("sample {}: {e}", s.meta.id)))?
+            .ok_or_else(stopped)?;
+        for c in o {
+            let (state, ok) = match c {
+                Counterfactual::Outcome(f, _) => {
+                    report.simulated += 1;
+                    (replayed_state(&f, h, w, depth)?, 1u8)
+                }
+                Counterfactual::Missed => {
+                    report.missed += 1;
+                    (crate::learn::train::frame_to_state(&s.pre, h, w, depth)?, 1)
+                }
+                Counterfactual::Infeasible(..) => {
+                    report.left_out += 1;
+                    (vec![0.0; STATE_CHANNELS * h * w], 0)
+                }
+            };
+            states.extend(state);
+            valid.push(ok);
+        }
+    }
+    Ok((states, valid))
+}
+
+/// Records `info` in `out/negatives.json`, unless the folder holds
+/// negatives made with other settings (refused).
+fn claim_folder(out: &Path, info: &NegativesInfo) -> Result<(), TrainError> {
+    let info_path = out.join("negatives.json");
+    if info_path.exists() {
+        let old = read_info(out)?;
+        if old != *info {
+            return Err(bad(
+                &info_path,
+                format!(
+                    "was made with other settings ({old:?}); give another --out or delete the folder to start over"
+                ),
+            ));
+        }
+    }
+    let text = serde_json::to_string_pretty(info).map_err(|e| bad(&info_path, e.to_string()))?;
+    crate::core::files::write_atomic(&info_path, text.as_bytes()).map_err(|e| bad(&info_path, e.to_string()))
 }
 
 fn encode_part(ids: &[u64], states: &[f32], valid: &[u8], info: &NegativesInfo) -> Result<Vec<u8>, String> {

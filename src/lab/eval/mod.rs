@@ -690,10 +690,58 @@ pub fn eval_predict(
     if pairs.is_empty() {
         return Err(EvalError::Empty(format!("{:?}", opts.split).to_lowercase()));
     }
+    let mut report = empty_report(model, &pairs, opts, device);
+    let mut model_whole = Discrimination::new(&opts.shifts_m);
+    let mut figure_rows: Vec<(u64, Vec<Vec<f32>>)> = Vec::new();
+    let predictions = model_predictions(model, &pairs, data, opts, device, &mut report)?;
+    let mut renderer = Some(create_renderer(opts.renderer, Lighting::default())?);
+    for (k, meta) in metas.iter().enumerate() {
+        if crate::core::files::interrupted() {
+            return Err(EvalError::Interrupted);
+        }
+        let m = Manipulation::from_array(meta.cut.unwrap_or(raw[k].map(f64::from)));
+        let cuts = SampleCuts::new(&m, opts);
+        let outcomes = resimulate(&gen_cfg, meta, &cuts.cuts, &mut renderer)
+            .map_err(|source| EvalError::Draw { id: meta.id, source })?;
+        let (pre, truth) = (pairs.pre_state(k), pairs.post_state(k));
+        check_replay(&mut report, &outcomes[0], truth, meta.id, [h, w], &depth)?;
+        let (distractors, nearest) =
+            made_distractors(&mut report, &outcomes[1..=cuts.n_distractors], pre, [h, w], &depth)?;
+        if distractors.is_empty() {
+            report.samples_without_distractors += 1;
+        } else {
+            let key = SampleKey {
+                id: meta.id,
+                sequential: meta.earlier_cuts > 0,
+                yaw_rad: m.yaw,
+                ingredient: &meta.ingredient,
+            };
+            let judging = SampleJudging {
+                opts,
+                size: [h, w],
+                depth: &depth,
+                pre,
+                truth,
+                outcomes: &outcomes,
+                cuts: &cuts,
+                key,
+                distractors: &distractors,
+            };
+            let prediction = predictions.as_ref().map(|p| &p[k]);
+            judging.judge(prediction, nearest, &mut model_whole, &mut report, &mut figure_rows)?;
+        }
+        on_sample(k + 1, metas.len());
+    }
+    Ok(finish_report(report, model_whole, &figure_rows, model.is_some(), opts, [h, w]))
+}
+
+/// `eval-predict`'s report before any sample is judged: the model's
+/// losses, and empty tallies for the model and each baseline.
+fn empty_report(model: Option<&Network>, pairs: &Pairs, opts: &EvalOptions, device: &Device) -> PredictEval {
     let shifts = &opts.shifts_m;
-    let mut report = PredictEval {
+    PredictEval {
         samples: pairs.len(),
-        losses: model.map(|m| evaluate_losses(m, &pairs, opts.batch, &LossWeights::new(), device)),
+        losses: model.map(|m| evaluate_losses(m, pairs, opts.batch, &LossWeights::new(), device)),
         by_shift: shifts.iter().map(|s| (*s, Tally::default())).collect(),
         blurred: Discrimination::new(shifts),
         blur_px: opts.blur_px,
@@ -713,28 +761,53 @@ pub fn eval_predict(
             })
             .collect(),
         ..Default::default()
-    };
-    let mut model_whole = Discrimination::new(shifts);
-    let mut figure_rows: Vec<(u64, Vec<Vec<f32>>)> = Vec::new();
+    }
+}
+
+/// The model's prediction of every sample (none without a model); with
+/// [`EvalOptions::mirror_average`] the mirror-averaged one, its `loss_s`
+/// recorded in `report`.
+fn model_predictions(
+    model: Option<&Network>,
+    pairs: &Pairs,
+    data: &Dataset,
+    opts: &EvalOptions,
+    device: &Device,
+    report: &mut PredictEval,
+) -> Result<Option<Vec<Vec<f32>>>, EvalError> {
     let idx: Vec<usize> = (0..pairs.len()).collect();
-    let predictions = match model {
+    Ok(match model {
         None => None,
         Some(m) if opts.mirror_average => {
             crate::learn::train::check_mirror(data)?;
-            let p = predict_states_mirror_averaged(m, &pairs, &idx, device);
+            let p = predict_states_mirror_averaged(m, pairs, &idx, device);
             let loss =
                 p.iter().enumerate().map(|(k, s)| mse(s, pairs.post_state(k))).sum::<f64>() / p.len() as f64;
             report.mirror_averaged_loss_s = Some(loss);
             Some(p)
         }
-        Some(m) => Some(predict_states(m, &pairs, &idx, device)),
-    };
-    let mut renderer = Some(create_renderer(opts.renderer, Lighting::default())?);
-    for (k, meta) in metas.iter().enumerate() {
-        if crate::core::files::interrupted() {
-            return Err(EvalError::Interrupted);
-        }
-        let m = Manipulation::from_array(meta.cut.unwrap_or(raw[k].map(f64::from)));
+        Some(m) => Some(predict_states(m, pairs, &idx, device)),
+    })
+}
+
+/// The cuts one sample re-simulates: the true cut, its distractors, each
+/// simulated baseline's shifted cuts, then the spread of the true cut and
+/// of every distractor.
+struct SampleCuts {
+    cuts: Vec<Manipulation>,
+    /// Distractors, after the true cut.
+    n_distractors: usize,
+    /// Each baseline's cuts (empty for a baseline that simulates none).
+    baseline_cuts: Vec<std::ops::Range<usize>>,
+    /// The spread's shifts, metres (empty: no expected outcomes).
+    spread: Vec<f64>,
+    /// Where the spreads start.
+    spread_from: usize,
+}
+
+impl SampleCuts {
+    fn new(m: &Manipulation, opts: &EvalOptions) -> Self {
+        let m = *m;
         let mut cuts = vec![m];
         cuts.extend(crate::core::manipulation::distractor_cuts(&m, &opts.shifts_m));
         let n_distractors = cuts.len() - 1;
@@ -751,150 +824,225 @@ pub fn eval_predict(
         let spread_cuts: Vec<Manipulation> =
             cuts[..=n_distractors].iter().flat_map(|c| spread.iter().map(move |d| shifted(c, *d))).collect();
         cuts.extend(spread_cuts);
-        let outcomes = resimulate(&gen_cfg, meta, &cuts, &mut renderer)
-            .map_err(|source| EvalError::Draw { id: meta.id, source })?;
-        let truth = pairs.post_state(k);
-        if let Counterfactual::Outcome(f, _) = &outcomes[0] {
-            let replay = replayed_state(f, h, w, &depth)?;
-            let diff = replay.iter().zip(truth).map(|(a, b)| f64::from((a - b).abs())).sum::<f64>()
-                / truth.len() as f64;
-            report.replay_max_mean_abs_diff = report.replay_max_mean_abs_diff.max(diff);
-            if diff > 0.0 {
-                report.replay_mismatches += 1;
-                if report.replay_mismatch_ids.len() < 8 {
-                    report.replay_mismatch_ids.push(meta.id);
-                }
-            }
-        }
-        let mut distractors: Vec<(usize, Vec<f32>)> = Vec::new();
-        // The first shift's two distractors (+d, -d) for the figure.
-        let mut nearest: [Option<usize>; 2] = [None, None];
-        for (j, o) in outcomes[1..=n_distractors].iter().enumerate() {
-            let state = match o {
-                Counterfactual::Outcome(f, _) => {
-                    report.distractors_simulated += 1;
-                    replayed_state(f, h, w, &depth)?
-                }
-                Counterfactual::Missed => {
-                    report.distractors_missed += 1;
-                    pairs.pre_state(k).to_vec()
-                }
-                Counterfactual::Infeasible(kind, _) => {
-                    *report.distractors_left_out.entry(*kind).or_default() += 1;
-                    continue;
-                }
-            };
-            if j < 2 {
-                nearest[j] = Some(distractors.len());
-            }
-            distractors.push((j / 2, state));
-        }
-        if distractors.is_empty() {
-            report.samples_without_distractors += 1;
-        } else {
-            let pre = pairs.pre_state(k);
-            let blur = |x: &[f32]| gaussian_blur(x, h, w, opts.blur_px);
-            let truth_b = blur(truth);
-            let distractors_b: Vec<(usize, Vec<f32>)> =
-                distractors.iter().map(|(s, d)| (*s, blur(d))).collect();
-            let key = SampleKey {
-                id: meta.id,
-                sequential: meta.earlier_cuts > 0,
-                yaw_rad: m.yaw,
-                ingredient: &meta.ingredient,
-            };
-            let score = |pred: &[f32], whole: &mut Discrimination, blurred: &mut Discrimination| {
-                whole.record(key, &judge(pred, truth, &distractors, &mse));
-                blurred.record(key, &judge(&blur(pred), &truth_b, &distractors_b, &mse));
-            };
-            if let Some(p) = &predictions {
-                score(&p[k], &mut model_whole, &mut report.blurred);
-            }
-            // The outcomes that could be made (a miss leaves the initial state).
-            let made = |range: std::ops::Range<usize>| -> Result<Vec<Vec<f32>>, EvalError> {
-                let mut made = Vec::new();
-                for o in &outcomes[range] {
-                    match o {
-                        Counterfactual::Outcome(f, _) => made.push(replayed_state(f, h, w, &depth)?),
-                        Counterfactual::Missed => made.push(pre.to_vec()),
-                        Counterfactual::Infeasible(..) => {}
-                    }
-                }
-                Ok(made)
-            };
-            // Expected outcomes: the truth's, then each distractor's that
-            // was judged above (its shift index kept).
-            let mut expected: Option<Judged> = None;
-            if !spread.is_empty() {
-                let mean_of = |i: usize| -> Result<Option<Vec<f32>>, EvalError> {
-                    let from = spread_from + i * spread.len();
-                    Ok(mean_state(&made(from..from + spread.len())?))
-                };
-                let mut ds = Vec::new();
-                for (j, o) in outcomes[1..=n_distractors].iter().enumerate() {
-                    if matches!(o, Counterfactual::Infeasible(..)) {
-                        continue;
-                    }
-                    if let Some(d) = mean_of(j + 1)? {
-                        ds.push((j / 2, d));
-                    }
-                }
-                match mean_of(0)? {
-                    Some(t) if !ds.is_empty() => expected = Some((t, ds)),
-                    _ => report.expected_not_judged += 1,
-                }
-            }
-            let judge_expected = |pred: &[f32], e: &mut Discrimination| {
-                if let Some((t, ds)) = &expected {
-                    e.record(key, &judge(pred, t, ds, &mse));
-                }
-            };
-            if let Some(p) = &predictions {
-                judge_expected(&p[k], &mut report.expected);
-            }
-            // The figure's row, kept only while the figure wants rows.
-            let want_row = figure_rows.len() < opts.figure_rows;
-            let mut row: Vec<Vec<f32>> = Vec::new();
-            if want_row {
-                row.extend([pre.to_vec(), truth.to_vec()]);
-                row.extend(predictions.as_ref().map(|p| p[k].clone()));
-            }
-            let mut lost = model_whole.failed_ids.last() == Some(&meta.id);
-            for ((b, scores), range) in
-                opts.baselines.iter().zip(report.baselines.iter_mut()).zip(&baseline_cuts)
-            {
-                match b.predict(pre, truth, &made(range.clone())?, h, w) {
-                    Some(p) => {
-                        if matches!(b, Baseline::TruthShift { .. }) {
-                            let initial = mse(pre, truth);
-                            if initial > 0.0 {
-                                scores.settle_fractions.push(mse(&p, truth) / initial);
-                            }
-                        }
-                        score(&p, &mut scores.whole_image, &mut scores.blurred);
-                        judge_expected(&p, &mut scores.expected);
-                        lost |= scores.whole_image.failed_ids.last() == Some(&meta.id);
-                        if want_row {
-                            row.push(p);
-                        }
-                    }
-                    None => {
-                        scores.not_judged += 1;
-                        if want_row {
-                            row.push(vec![0.0; truth.len()]);
-                        }
-                    }
-                }
-            }
-            if lost && want_row {
-                for d in nearest {
-                    row.push(d.map_or_else(|| vec![0.0; truth.len()], |i| distractors[i].1.clone()));
-                }
-                figure_rows.push((meta.id, row));
-            }
-        }
-        on_sample(k + 1, metas.len());
+        Self { cuts, n_distractors, baseline_cuts, spread, spread_from }
     }
+}
+
+/// Records in `report` how far the replayed true cut (`outcome`) lies
+/// from the stored post-state `truth`.
+fn check_replay(
+    report: &mut PredictEval,
+    outcome: &Counterfactual,
+    truth: &[f32],
+    id: u64,
+    [h, w]: [usize; 2],
+    depth: &DepthRange,
+) -> Result<(), EvalError> {
+    if let Counterfactual::Outcome(f, _) = outcome {
+        let replay = replayed_state(f, h, w, depth)?;
+        let diff =
+            replay.iter().zip(truth).map(|(a, b)| f64::from((a - b).abs())).sum::<f64>() / truth.len() as f64;
+        report.replay_max_mean_abs_diff = report.replay_max_mean_abs_diff.max(diff);
+        if diff > 0.0 {
+            report.replay_mismatches += 1;
+            if report.replay_mismatch_ids.len() < 8 {
+                report.replay_mismatch_ids.push(id);
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Distractor states, each with its shift index.
+type Distractors = Vec<(usize, Vec<f32>)>;
+
+/// The distractors that could be made from `outcomes`, each with its
+/// shift index (a miss leaves the initial state `pre`), counted in
+/// `report`; and where the first shift's two (+d, -d) are among them, for
+/// the figure.
+fn made_distractors(
+    report: &mut PredictEval,
+    outcomes: &[Counterfactual],
+    pre: &[f32],
+    [h, w]: [usize; 2],
+    depth: &DepthRange,
+) -> Result<(Distractors, [Option<usize>; 2]), EvalError> {
+    let mut distractors: Distractors = Vec::new();
+    let mut nearest: [Option<usize>; 2] = [None, None];
+    for (j, o) in outcomes.iter().enumerate() {
+        let state = match o {
+            Counterfactual::Outcome(f, _) => {
+                report.distractors_simulated += 1;
+                replayed_state(f, h, w, depth)?
+            }
+            Counterfactual::Missed => {
+                report.distractors_missed += 1;
+                pre.to_vec()
+            }
+            Counterfactual::Infeasible(kind, _) => {
+                *report.distractors_left_out.entry(*kind).or_default() += 1;
+                continue;
+            }
+        };
+        if j < 2 {
+            nearest[j] = Some(distractors.len());
+        }
+        distractors.push((j / 2, state));
+    }
+    Ok((distractors, nearest))
+}
+
+/// One sample with distractors, to judge every predictor on.
+struct SampleJudging<'a> {
+    opts: &'a EvalOptions,
+    size: [usize; 2],
+    depth: &'a DepthRange,
+    /// The initial state.
+    pre: &'a [f32],
+    /// The stored post-state.
+    truth: &'a [f32],
+    /// The outcomes of [`SampleCuts::cuts`].
+    outcomes: &'a [Counterfactual],
+    cuts: &'a SampleCuts,
+    key: SampleKey<'a>,
+    /// The distractors made, each with its shift index.
+    distractors: &'a [(usize, Vec<f32>)],
+}
+
+impl SampleJudging<'_> {
+    /// Judges the model's `prediction` (if any) and each baseline's against
+    /// the truth and the distractors, as they are, blurred and against
+    /// expected outcomes; keeps the figure's row (while the figure wants
+    /// rows) where a predictor lost, with the `nearest` distractors.
+    fn judge(
+        &self,
+        prediction: Option<&Vec<f32>>,
+        nearest: [Option<usize>; 2],
+        model_whole: &mut Discrimination,
+        report: &mut PredictEval,
+        figure_rows: &mut Vec<(u64, Vec<Vec<f32>>)>,
+    ) -> Result<(), EvalError> {
+        let [h, w] = self.size;
+        let (pre, truth, distractors, key) = (self.pre, self.truth, self.distractors, self.key);
+        let blur = |x: &[f32]| gaussian_blur(x, h, w, self.opts.blur_px);
+        let truth_b = blur(truth);
+        let distractors_b: Vec<(usize, Vec<f32>)> = distractors.iter().map(|(s, d)| (*s, blur(d))).collect();
+        let score = |pred: &[f32], whole: &mut Discrimination, blurred: &mut Discrimination| {
+            whole.record(key, &judge(pred, truth, distractors, &mse));
+            blurred.record(key, &judge(&blur(pred), &truth_b, &distractors_b, &mse));
+        };
+        if let Some(p) = prediction {
+            score(p, model_whole, &mut report.blurred);
+        }
+        let expected = self.expected(report)?;
+        let judge_expected = |pred: &[f32], e: &mut Discrimination| {
+            if let Some((t, ds)) = &expected {
+                e.record(key, &judge(pred, t, ds, &mse));
+            }
+        };
+        if let Some(p) = prediction {
+            judge_expected(p, &mut report.expected);
+        }
+        // The figure's row, kept only while the figure wants rows.
+        let want_row = figure_rows.len() < self.opts.figure_rows;
+        let mut row: Vec<Vec<f32>> = Vec::new();
+        if want_row {
+            row.extend([pre.to_vec(), truth.to_vec()]);
+            row.extend(prediction.cloned());
+        }
+        let mut lost = model_whole.failed_ids.last() == Some(&key.id);
+        for ((b, scores), range) in
+            self.opts.baselines.iter().zip(report.baselines.iter_mut()).zip(&self.cuts.baseline_cuts)
+        {
+            match b.predict(pre, truth, &self.made(range.clone())?, h, w) {
+                Some(p) => {
+                    if matches!(b, Baseline::TruthShift { .. }) {
+                        let initial = mse(pre, truth);
+                        if initial > 0.0 {
+                            scores.settle_fractions.push(mse(&p, truth) / initial);
+                        }
+                    }
+                    score(&p, &mut scores.whole_image, &mut scores.blurred);
+                    judge_expected(&p, &mut scores.expected);
+                    lost |= scores.whole_image.failed_ids.last() == Some(&key.id);
+                    if want_row {
+                        row.push(p);
+                    }
+                }
+                None => {
+                    scores.not_judged += 1;
+                    if want_row {
+                        row.push(vec![0.0; truth.len()]);
+                    }
+                }
+            }
+        }
+        if lost && want_row {
+            for d in nearest {
+                row.push(d.map_or_else(|| vec![0.0; truth.len()], |i| distractors[i].1.clone()));
+            }
+            figure_rows.push((key.id, row));
+        }
+        Ok(())
+    }
+
+    /// The outcomes of `range` of the cuts that could be made (a miss
+    /// leaves the initial state).
+    fn made(&self, range: std::ops::Range<usize>) -> Result<Vec<Vec<f32>>, EvalError> {
+        let [h, w] = self.size;
+        let mut made = Vec::new();
+        for o in &self.outcomes[range] {
+            match o {
+                Counterfactual::Outcome(f, _) => made.push(replayed_state(f, h, w, self.depth)?),
+                Counterfactual::Missed => made.push(self.pre.to_vec()),
+                Counterfactual::Infeasible(..) => {}
+            }
+        }
+        Ok(made)
+    }
+
+    /// Expected outcomes: the truth's, then each distractor's that was
+    /// judged (its shift index kept). `None` when not asked for, or when
+    /// the truth's or every distractor's could not be made (counted in
+    /// `report`).
+    fn expected(&self, report: &mut PredictEval) -> Result<Option<Judged>, EvalError> {
+        let spread = &self.cuts.spread;
+        if spread.is_empty() {
+            return Ok(None);
+        }
+        let mean_of = |i: usize| -> Result<Option<Vec<f32>>, EvalError> {
+            let from = self.cuts.spread_from + i * spread.len();
+            Ok(mean_state(&self.made(from..from + spread.len())?))
+        };
+        let mut ds = Vec::new();
+        for (j, o) in self.outcomes[1..=self.cuts.n_distractors].iter().enumerate() {
+            if matches!(o, Counterfactual::Infeasible(..)) {
+                continue;
+            }
+            if let Some(d) = mean_of(j + 1)? {
+                ds.push((j / 2, d));
+            }
+        }
+        match mean_of(0)? {
+            Some(t) if !ds.is_empty() => Ok(Some((t, ds))),
+            _ => {
+                report.expected_not_judged += 1;
+                Ok(None)
+            }
+        }
+    }
+}
+
+/// The report with the model's tallies (`model_whole`), each baseline's
+/// settle sensitivity and the figure of `figure_rows`.
+fn finish_report(
+    mut report: PredictEval,
+    model_whole: Discrimination,
+    figure_rows: &[(u64, Vec<Vec<f32>>)],
+    with_model: bool,
+    opts: &EvalOptions,
+    [h, w]: [usize; 2],
+) -> PredictEval {
     for b in &mut report.baselines {
         b.settle_sensitivity = median(&b.settle_fractions);
     }
@@ -908,11 +1056,11 @@ pub fn eval_predict(
     report.failed_ids = model_whole.failed_ids;
     if !figure_rows.is_empty() {
         let mut names: Vec<String> = vec!["initial".into(), "truth".into()];
-        if model.is_some() {
+        if with_model {
             names.push("model".into());
         }
         names.extend(opts.baselines.iter().map(Baseline::name));
-        let d_cm = shifts.first().map_or(0.0, |d| d * 100.0);
+        let d_cm = opts.shifts_m.first().map_or(0.0, |d| d * 100.0);
         names.extend([format!("+{d_cm} cm"), format!("-{d_cm} cm")]);
         let names: Vec<&str> = names.iter().map(String::as_str).collect();
         let rows: Vec<Vec<&[f32]>> =
@@ -920,7 +1068,7 @@ pub fn eval_predict(
         let ids = figure_rows.iter().map(|(id, _)| *id).collect();
         report.figure = Some((state_grid_figure(&rows, &names, h, w), ids));
     }
-    Ok(report)
+    report
 }
 
 /// The prediction figure: one row per sample of `idx`, columns initial |

@@ -402,6 +402,78 @@ impl Replayed<'_> {
 /// 2 threads) replay once or twice a population, as before.
 const BRANCH_BATCH: usize = 64;
 
+/// One planned sample's row: its first plan against the `truth`, the
+/// planning's (loss, seconds, evaluations), and the executed outcome
+/// (state, piece volumes; `None`: a plan could not be executed) judged
+/// against (the initial state, the goal, its volumes): a success when the
+/// pieces' volumes match and it is closer to the goal than the initial
+/// state. Counted in `report`'s tallies.
+fn judged_plan(
+    meta: &SampleMeta,
+    truth: Manipulation,
+    planned: Manipulation,
+    (loss, seconds, evaluations): (f32, f64, usize),
+    executed: Option<(Vec<f32>, Vec<f64>)>,
+    (initial, goal, goal_volumes): (&[f32], &[f32], &[f64]),
+    report: &mut PlanEval,
+) -> PlannedSample {
+    let mut row = PlannedSample {
+        id: meta.id,
+        earlier_cuts: meta.earlier_cuts,
+        truth: truth.to_array(),
+        plan: planned.to_array(),
+        plane_offset_m: planned.plane_error(&truth).0,
+        normal_angle_rad: planned.plane_error(&truth).1,
+        loss,
+        seconds,
+        evaluations,
+        success: Some(false),
+        mse_executed_initial: None,
+        executed_note: String::new(),
+        executed_state: None,
+    };
+    if let Some((current, volumes)) = executed {
+        let (e, i) = (mse(&current, goal), mse(initial, goal));
+        let volumes_ok = volume_fractions_match(&volumes, goal_volumes, 0.05);
+        row.success = Some(volumes_ok && e < i);
+        row.mse_executed_initial = Some((e, i));
+        row.executed_note =
+            format!("{} pieces{}", volumes.len(), if volumes_ok { "" } else { ", volumes differ" });
+        row.executed_state = Some(current);
+    } else {
+        report.not_executable += 1;
+        row.executed_note = "a plan could not be executed".into();
+    }
+    let ok = row.success == Some(true);
+    for t in [
+        Some(&mut report.executed_success),
+        (meta.earlier_cuts == 0).then_some(&mut report.executed_success_single),
+        (meta.earlier_cuts > 0).then_some(&mut report.executed_success_sequential),
+    ]
+    .into_iter()
+    .flatten()
+    {
+        t.judged += 1;
+        t.correct += usize::from(ok);
+    }
+    row
+}
+
+/// Table I and the time per plan over `report`'s samples.
+fn summarise(report: &mut PlanEval) {
+    let err = |i: usize| report.per_sample.iter().map(|r| (r.plan[i] - r.truth[i]).abs()).collect::<Vec<_>>();
+    report.position_error_m =
+        PositionError { x: Stats::of(&err(0)), y: Stats::of(&err(1)), z: Stats::of(&err(2)) };
+    report.yaw_error_rad = Stats::of(&err(5));
+    let of = |f: fn(&PlannedSample) -> f64| Stats::of(&report.per_sample.iter().map(f).collect::<Vec<_>>());
+    report.plane_offset_m = of(|r| r.plane_offset_m);
+    report.normal_angle_rad = of(|r| r.normal_angle_rad);
+    let mut secs: Vec<f64> = report.per_sample.iter().map(|r| r.seconds).collect();
+    secs.sort_by(f64::total_cmp);
+    let pick = |q: f64| secs.get(((secs.len() as f64 - 1.0) * q).round() as usize).copied().unwrap_or(0.0);
+    report.plan_seconds = Seconds { median: pick(0.5), p95: pick(0.95) };
+}
+
 /// Plans every sample of the split (up to `opts.limit`), executes each plan
 /// in the simulator and scores it. With `opts.steps = k > 1` the goal is
 /// the sample's recorded cut followed by `k - 1` more drawn cuts: plan one
@@ -541,58 +613,19 @@ pub fn eval_plan(
         renderer = sim.renderer.take();
         helpers = std::mem::take(&mut sim.helpers);
         let planned = first.unwrap_or_default();
-        let mut row = PlannedSample {
-            id: s.meta.id,
-            earlier_cuts: s.meta.earlier_cuts,
-            truth: truth.to_array(),
-            plan: planned.to_array(),
-            plane_offset_m: planned.plane_error(&truth).0,
-            normal_angle_rad: planned.plane_error(&truth).1,
-            loss,
-            seconds,
-            evaluations,
-            success: Some(false),
-            mse_executed_initial: None,
-            executed_note: String::new(),
-            executed_state: None,
-        };
-        if executable {
-            let (e, i) = (mse(&current, &goal), mse(pairs.pre_state(k), &goal));
-            let volumes_ok = volume_fractions_match(&volumes, &goal_volumes, 0.05);
-            row.success = Some(volumes_ok && e < i);
-            row.mse_executed_initial = Some((e, i));
-            row.executed_note =
-                format!("{} pieces{}", volumes.len(), if volumes_ok { "" } else { ", volumes differ" });
-            row.executed_state = Some(current);
-        } else {
-            report.not_executable += 1;
-            row.executed_note = "a plan could not be executed".into();
-        }
-        let ok = row.success == Some(true);
-        for t in [
-            Some(&mut report.executed_success),
-            (s.meta.earlier_cuts == 0).then_some(&mut report.executed_success_single),
-            (s.meta.earlier_cuts > 0).then_some(&mut report.executed_success_sequential),
-        ]
-        .into_iter()
-        .flatten()
-        {
-            t.judged += 1;
-            t.correct += usize::from(ok);
-        }
+        let executed = executable.then_some((current, volumes));
+        let row = judged_plan(
+            &s.meta,
+            truth,
+            planned,
+            (loss, seconds, evaluations),
+            executed,
+            (pairs.pre_state(k), &goal, &goal_volumes),
+            &mut report,
+        );
         report.per_sample.push(row);
         on_sample(k + 1, samples.len());
     }
-    let err = |i: usize| report.per_sample.iter().map(|r| (r.plan[i] - r.truth[i]).abs()).collect::<Vec<_>>();
-    report.position_error_m =
-        PositionError { x: Stats::of(&err(0)), y: Stats::of(&err(1)), z: Stats::of(&err(2)) };
-    report.yaw_error_rad = Stats::of(&err(5));
-    let of = |f: fn(&PlannedSample) -> f64| Stats::of(&report.per_sample.iter().map(f).collect::<Vec<_>>());
-    report.plane_offset_m = of(|r| r.plane_offset_m);
-    report.normal_angle_rad = of(|r| r.normal_angle_rad);
-    let mut secs: Vec<f64> = report.per_sample.iter().map(|r| r.seconds).collect();
-    secs.sort_by(f64::total_cmp);
-    let pick = |q: f64| secs.get(((secs.len() as f64 - 1.0) * q).round() as usize).copied().unwrap_or(0.0);
-    report.plan_seconds = Seconds { median: pick(0.5), p95: pick(0.95) };
+    summarise(&mut report);
     Ok(report)
 }

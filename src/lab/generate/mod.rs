@@ -974,6 +974,140 @@ fn check_health(h: &PhysicsHealth) -> Result<(), DrawError> {
     }
 }
 
+/// Makes the output folder (refusing a file in its place).
+fn make_out_dir(dir: &PathBuf) -> Result<(), DatasetError> {
+    if dir.exists() && !dir.is_dir() {
+        return Err(DatasetError::BadOutput {
+            path: dir.clone(),
+            message: "is a file, not a folder; name a folder (it is made if missing)".into(),
+        });
+    }
+    std::fs::create_dir_all(dir).map_err(|e| DatasetError::BadOutput {
+        path: dir.clone(),
+        message: format!("cannot make the folder: {e}"),
+    })
+}
+
+/// The preview's file name: `preview.png`, or one per shard job.
+fn preview_name(sel: ShardSelection) -> String {
+    if sel.count == 1 {
+        "preview.png".to_string()
+    } else {
+        format!("preview-{}-of-{}.png", sel.index, sel.count)
+    }
+}
+
+/// `n` renderers of `choice`, one for each worker.
+fn renderer_pool(choice: RendererChoice, n: usize) -> Result<Vec<Option<Box<dyn Renderer>>>, DatasetError> {
+    let mut pool: Vec<Option<Box<dyn Renderer>>> = Vec::with_capacity(n);
+    for _ in 0..n {
+        pool.push(Some(create_renderer(choice, Lighting::default())?));
+    }
+    Ok(pool)
+}
+
+/// The workers of a generation: `jobs` threads sharing a pool of
+/// renderers, counting finished and rejected draws for `progress`.
+struct Workers<'a> {
+    cfg: &'a GenerateConfig,
+    jobs: usize,
+    pool: Mutex<Vec<Option<Box<dyn Renderer>>>>,
+    /// Sample ids this run makes.
+    total: u64,
+    done: AtomicU64,
+    rejected: AtomicU64,
+    progress: &'a (dyn Fn(Progress) + Sync),
+}
+
+impl Workers<'_> {
+    /// Makes sample ids `first..first + range` (one shard's), each id's
+    /// outcome in its slot.
+    fn make(&self, first: u64, range: u64) -> Vec<Option<SampleOutcome>> {
+        let next = AtomicU64::new(first);
+        let end = first + range;
+        let slots: Mutex<Vec<Option<SampleOutcome>>> = Mutex::new((0..range).map(|_| None).collect());
+        std::thread::scope(|s| {
+            for _ in 0..self.jobs {
+                s.spawn(|| {
+                    let mut renderer = self.pool.lock().ok().and_then(|mut p| p.pop()).flatten();
+                    // A worker takes a whole episode (one id without
+                    // episodes); shard sizes are multiples of its length.
+                    let step = self.cfg.episode_len();
+                    loop {
+                        let id = next.fetch_add(step, Ordering::Relaxed);
+                        if id >= end {
+                            break;
+                        }
+                        let outcomes = if self.cfg.episodes {
+                            make_episode(self.cfg, id, step.min(end - id) as usize, &mut renderer)
+                        } else {
+                            vec![make_sample(self.cfg, id, &mut renderer)]
+                        };
+                        let n = outcomes.len() as u64;
+                        let r: u64 = outcomes.iter().map(|o| o.rejected.len() as u64).sum();
+                        let rej = self.rejected.fetch_add(r, Ordering::Relaxed) + r;
+                        if let Ok(mut slots) = slots.lock() {
+                            for (k, outcome) in outcomes.into_iter().enumerate() {
+                                slots[(id - first) as usize + k] = Some(outcome);
+                            }
+                        }
+                        let d = self.done.fetch_add(n, Ordering::Relaxed) + n;
+                        (self.progress)(Progress { done: d, total: self.total, rejected: rej });
+                    }
+                    if let Ok(mut p) = self.pool.lock() {
+                        p.push(renderer);
+                    }
+                });
+            }
+        });
+        slots.into_inner().unwrap_or_default()
+    }
+}
+
+/// One shard's samples and its record from the outcomes of its ids
+/// (`first..first + range`), its rejections and lift-outs counted in
+/// `report` too.
+fn collect_shard(
+    report: &mut GenerateReport,
+    slots: Vec<Option<SampleOutcome>>,
+    file: &str,
+    first: u64,
+    range: u64,
+) -> (Vec<Sample>, ShardInfo) {
+    let mut samples = Vec::new();
+    let mut info = ShardInfo {
+        format: FORMAT.into(),
+        file: file.to_string(),
+        first_id: first,
+        range,
+        stored: 0,
+        missing: Vec::new(),
+        rejected: BTreeMap::new(),
+        sha256: String::new(),
+        renderer: report.renderer.clone(),
+    };
+    for (k, slot) in slots.into_iter().enumerate() {
+        let Some(outcome) = slot else { continue };
+        for r in &outcome.rejected {
+            *info.rejected.entry(r.kind().to_string()).or_default() += 1;
+            *report.rejected.entry(r.kind()).or_default() += 1;
+        }
+        if outcome.depenetrations > 0 {
+            report.depenetrated.0 += 1;
+            report.depenetrated.1 += u64::from(outcome.depenetrations);
+        }
+        match outcome.sample {
+            Some(s) => samples.push(s),
+            None => {
+                let last = outcome.rejected.last().map(|r| r.to_string()).unwrap_or_default();
+                tracing::warn!(id = first + k as u64, "sample failed every draw: {last}");
+                info.missing.push((first + k as u64, last));
+            }
+        }
+    }
+    (samples, info)
+}
+
 /// Generates this run's shards of the data set `cfg` into `opts.out_dir`,
 /// keeping shards already complete; `progress` is called after each sample.
 pub fn generate(
@@ -984,16 +1118,7 @@ pub fn generate(
 ) -> Result<GenerateReport, DatasetError> {
     let started = std::time::Instant::now();
     let dir = &opts.out_dir;
-    if dir.exists() && !dir.is_dir() {
-        return Err(DatasetError::BadOutput {
-            path: dir.clone(),
-            message: "is a file, not a folder; name a folder (it is made if missing)".into(),
-        });
-    }
-    std::fs::create_dir_all(dir).map_err(|e| DatasetError::BadOutput {
-        path: dir.clone(),
-        message: format!("cannot make the folder: {e}"),
-    })?;
+    make_out_dir(dir)?;
     // The config's validation bounds the shard count (MAX_SHARDS).
     let shards = plan_shards(cfg.samples, cfg.shard_size);
     let files = shards.len() as u64;
@@ -1001,11 +1126,7 @@ pub fn generate(
     claim_folder(dir, cfg, &manifest)?;
     remove_stale_temporaries(dir);
     let sel = opts.shard;
-    let preview_name = if sel.count == 1 {
-        "preview.png".to_string()
-    } else {
-        format!("preview-{}-of-{}.png", sel.index, sel.count)
-    };
+    let preview_name = preview_name(sel);
 
     let mine =
         &shards[(sel.index * files / sel.count) as usize..((sel.index + 1) * files / sel.count) as usize];
@@ -1015,10 +1136,7 @@ pub fn generate(
         tracing::info!(resumed, "kept shards already complete");
     }
     let jobs = opts.jobs.max(1);
-    let mut pool: Vec<Option<Box<dyn Renderer>>> = Vec::with_capacity(jobs);
-    for _ in 0..if todo.is_empty() { 0 } else { jobs } {
-        pool.push(Some(create_renderer(opts.renderer, Lighting::default())?));
-    }
+    let pool = renderer_pool(opts.renderer, if todo.is_empty() { 0 } else { jobs })?;
     let renderer_name = pool
         .first()
         .and_then(|r| r.as_ref())
@@ -1026,10 +1144,15 @@ pub fn generate(
     // Only a run that renders can mix renderers.
     kept_renderers.remove(&renderer_name);
     let kept_other_renderer = if todo.is_empty() { BTreeMap::new() } else { kept_renderers };
-    let pool = Mutex::new(pool);
-    let total: u64 = todo.iter().map(|s| s.2).sum();
-    let done = AtomicU64::new(0);
-    let rejected_count = AtomicU64::new(0);
+    let workers = Workers {
+        cfg,
+        jobs,
+        pool: Mutex::new(pool),
+        total: todo.iter().map(|s| s.2).sum(),
+        done: AtomicU64::new(0),
+        rejected: AtomicU64::new(0),
+        progress,
+    };
     let mut report = GenerateReport {
         accepted: 0,
         missing: 0,
@@ -1047,75 +1170,8 @@ pub fn generate(
     std::thread::scope(|writers| -> Result<(), DatasetError> {
         let mut writing: Option<std::thread::ScopedJoinHandle<'_, Result<ShardInfo, DatasetError>>> = None;
         for (file, first, range) in &todo {
-            let next = AtomicU64::new(*first);
-            let end = first + range;
-            let slots: Mutex<Vec<Option<SampleOutcome>>> = Mutex::new((0..*range).map(|_| None).collect());
-            std::thread::scope(|s| {
-                for _ in 0..jobs {
-                    s.spawn(|| {
-                        let mut renderer = pool.lock().ok().and_then(|mut p| p.pop()).flatten();
-                        // A worker takes a whole episode (one id without
-                        // episodes); shard sizes are multiples of its length.
-                        let step = cfg.episode_len();
-                        loop {
-                            let id = next.fetch_add(step, Ordering::Relaxed);
-                            if id >= end {
-                                break;
-                            }
-                            let outcomes = if cfg.episodes {
-                                make_episode(cfg, id, step.min(end - id) as usize, &mut renderer)
-                            } else {
-                                vec![make_sample(cfg, id, &mut renderer)]
-                            };
-                            let n = outcomes.len() as u64;
-                            let r: u64 = outcomes.iter().map(|o| o.rejected.len() as u64).sum();
-                            let rej = rejected_count.fetch_add(r, Ordering::Relaxed) + r;
-                            if let Ok(mut slots) = slots.lock() {
-                                for (k, outcome) in outcomes.into_iter().enumerate() {
-                                    slots[(id - first) as usize + k] = Some(outcome);
-                                }
-                            }
-                            let d = done.fetch_add(n, Ordering::Relaxed) + n;
-                            progress(Progress { done: d, total, rejected: rej });
-                        }
-                        if let Ok(mut p) = pool.lock() {
-                            p.push(renderer);
-                        }
-                    });
-                }
-            });
-            let slots = slots.into_inner().unwrap_or_default();
-            let mut samples = Vec::new();
-            let mut info = ShardInfo {
-                format: FORMAT.into(),
-                file: file.clone(),
-                first_id: *first,
-                range: *range,
-                stored: 0,
-                missing: Vec::new(),
-                rejected: BTreeMap::new(),
-                sha256: String::new(),
-                renderer: report.renderer.clone(),
-            };
-            for (k, slot) in slots.into_iter().enumerate() {
-                let Some(outcome) = slot else { continue };
-                for r in &outcome.rejected {
-                    *info.rejected.entry(r.kind().to_string()).or_default() += 1;
-                    *report.rejected.entry(r.kind()).or_default() += 1;
-                }
-                if outcome.depenetrations > 0 {
-                    report.depenetrated.0 += 1;
-                    report.depenetrated.1 += u64::from(outcome.depenetrations);
-                }
-                match outcome.sample {
-                    Some(s) => samples.push(s),
-                    None => {
-                        let last = outcome.rejected.last().map(|r| r.to_string()).unwrap_or_default();
-                        tracing::warn!(id = first + k as u64, "sample failed every draw: {last}");
-                        info.missing.push((first + k as u64, last));
-                    }
-                }
-            }
+            let slots = workers.make(*first, *range);
+            let (samples, info) = collect_shard(&mut report, slots, file, *first, *range);
             if let Some(previous) = writing.take() {
                 report.add_written(join_writer(previous, dir)?);
             }
