@@ -6,7 +6,8 @@
 //! - two modules import each other, directly or through others,
 //! - a pure module (every module of `core`, `learn::model`,
 //!   `plan::planner`) names an ECS, physics or rendering crate,
-//! - a top-level entry of `src/` is not a wing, or a wing has no module doc.
+//! - a top-level entry of `src/` is not a wing, or a wing has no module doc,
+//! - a function is longer than [`MAX_FN_LINES`] lines.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
@@ -319,6 +320,15 @@ impl Tree {
 /// Reads `src/`: every `.rs` file under it, by module (`lib.rs` and
 /// `main.rs` are the roots, not modules).
 fn read_tree(src: &Path) -> Tree {
+    let mut tree = Tree::default();
+    for (rel, text) in read_sources(src) {
+        tree.add(&rel, &text);
+    }
+    tree
+}
+
+/// Every `.rs` file under `src`: its path relative to `src`, and its text.
+fn read_sources(src: &Path) -> Vec<(String, String)> {
     fn walk(dir: &Path, files: &mut Vec<PathBuf>) {
         let mut entries: Vec<PathBuf> =
             std::fs::read_dir(dir).expect("read src").map(|e| e.expect("entry").path()).collect();
@@ -333,13 +343,13 @@ fn read_tree(src: &Path) -> Tree {
     }
     let mut files = Vec::new();
     walk(src, &mut files);
-    let mut tree = Tree::default();
-    for path in files {
-        let rel = path.strip_prefix(src).expect("under src").display().to_string();
-        let text = std::fs::read_to_string(&path).expect("read a source file");
-        tree.add(&rel, &text);
-    }
-    tree
+    files
+        .iter()
+        .map(|path| {
+            let rel = path.strip_prefix(src).expect("under src").display().to_string();
+            (rel, std::fs::read_to_string(path).expect("read a source file"))
+        })
+        .collect()
 }
 
 /// The wing of a module (`engine::physics` is in `engine`).
@@ -358,7 +368,7 @@ fn graph(tree: &Tree) -> BTreeMap<String, BTreeMap<String, Use>> {
             // src/, plus one unless the file is its directory's mod.rs.
             let dirs = file.matches('/').count() - 1;
             let depth = if file.ends_with("/mod.rs") { dirs } else { dirs + 1 };
-            let roots: &[&str] = if module == "cli" { &["mandoline", "crate"] } else { &["crate"] };
+            let roots: &[&str] = if wing == "cli" { &["mandoline", "crate"] } else { &["crate"] };
             for (name, line, text) in references(text, roots, wing, depth) {
                 // A module, or a whole wing named bare.
                 if !tree.modules.contains_key(&name) && !tree.entries.contains_key(&name) {
@@ -615,4 +625,195 @@ fn an_entry_in_no_wing_and_a_wing_without_a_doc_are_named() {
     assert_eq!(found.len(), 2, "{found:#?}");
     assert!(found[0].contains("`active` is in no wing"), "{}", found[0]);
     assert!(found[1].contains("the wing `plan` has no module doc"), "{}", found[1]);
+}
+
+/// The longest a function may be: lines from its `fn` to its closing
+/// brace. A longer one is split into well-named pieces.
+const MAX_FN_LINES: usize = 80;
+
+/// Functions still longer than [`MAX_FN_LINES`], by file and name, each
+/// with why it is left for now. An entry that is no longer too long fails
+/// [`no_function_in_src_is_too_long`] until it is removed.
+const LONG_FNS_LEFT: &[(&str, &str, &str)] = &[
+    ("src/learn/train/mod.rs", "train", "being reworked into a steppable Learner (issue 29, part 2)"),
+    (
+        "src/plan/driver.rs",
+        "plan",
+        "the PlanCut driver is being reworked onto one what-if service (issue 29, part 3)",
+    ),
+    ("src/plan/driver.rs", "plan_cut", "as `plan`"),
+    (
+        "src/lab/eval/plan.rs",
+        "eval_plan",
+        "what is left is its loop over SimLoss, being moved onto the what-if service (issue 29, part 3)",
+    ),
+];
+
+/// `code` (comments already blanked) with the insides of its string and
+/// char literals blanked, line breaks kept: braces in them are not code.
+fn blank_literals(code: &str) -> String {
+    let c: Vec<char> = code.chars().collect();
+    let mut out = String::with_capacity(code.len());
+    let blank = |out: &mut String, inside: &[char]| {
+        out.extend(inside.iter().map(|ch| if *ch == '\n' { '\n' } else { ' ' }));
+    };
+    let mut i = 0;
+    while i < c.len() {
+        let raw =
+            c[i] == 'r' && matches!(c.get(i + 1), Some('"' | '#')) && !ident_char(c.get(i.wrapping_sub(1)));
+        let hashes = if raw { c[i + 1..].iter().take_while(|ch| **ch == '#').count() } else { 0 };
+        if raw && c.get(i + 1 + hashes) == Some(&'"') {
+            let start = i + 2 + hashes;
+            let mut j = start;
+            while j < c.len() && !(c[j] == '"' && (0..hashes).all(|h| c.get(j + 1 + h) == Some(&'#'))) {
+                j += 1;
+            }
+            let end = (j + 1 + hashes).min(c.len());
+            out.extend(&c[i..start]);
+            blank(&mut out, &c[start..j.min(c.len())]);
+            out.extend(&c[j.min(c.len())..end]);
+            i = end;
+        } else if c[i] == '"' {
+            let mut j = i + 1;
+            while j < c.len() && c[j] != '"' {
+                j += if c[j] == '\\' { 2 } else { 1 };
+            }
+            out.push('"');
+            blank(&mut out, &c[i + 1..j.min(c.len())]);
+            i = j.min(c.len());
+            if i < c.len() {
+                out.push('"');
+                i += 1;
+            }
+        } else if c[i] == '\'' && (c.get(i + 2) == Some(&'\'') || c.get(i + 1) == Some(&'\\')) {
+            let mut j = i + 2;
+            while j < c.len() && c[j] != '\'' {
+                j += 1;
+            }
+            out.push_str("' '");
+            i = (j + 1).min(c.len());
+        } else {
+            out.push(c[i]);
+            i += 1;
+        }
+    }
+    out
+}
+
+/// Each function of `text` that has a body: its name, the line of its
+/// `fn` and its length in lines (from that line to its closing brace's).
+/// Bodies are found by matching braces on the text with comments and
+/// literals blanked; `fn(..)` types and bodiless declarations are skipped.
+fn functions(text: &str) -> Vec<(String, usize, usize)> {
+    let c: Vec<char> = blank_literals(&strip_comments(text)).chars().collect();
+    let mut line_at = Vec::with_capacity(c.len());
+    let mut line = 1;
+    for ch in &c {
+        line_at.push(line);
+        line += usize::from(*ch == '\n');
+    }
+    let mut out = Vec::new();
+    let mut i = 0;
+    while i + 2 < c.len() {
+        if !(c[i] == 'f'
+            && c[i + 1] == 'n'
+            && c[i + 2].is_whitespace()
+            && !ident_char(c.get(i.wrapping_sub(1))))
+        {
+            i += 1;
+            continue;
+        }
+        let mut j = i + 2;
+        while j < c.len() && c[j].is_whitespace() {
+            j += 1;
+        }
+        let name: String = c[j..].iter().take_while(|ch| ch.is_alphanumeric() || **ch == '_').collect();
+        if let Some(open) = body_start(&c, j).filter(|_| !name.is_empty()) {
+            let mut depth = 0;
+            let close = (open..c.len()).find(|&k| {
+                depth += i32::from(c[k] == '{') - i32::from(c[k] == '}');
+                depth == 0
+            });
+            let last = line_at[close.unwrap_or(c.len() - 1)];
+            out.push((name.clone(), line_at[i], last - line_at[i] + 1));
+        }
+        i = j + name.len();
+    }
+    out
+}
+
+/// Where the body of the function whose signature starts at `from`
+/// opens: the first `{` outside parentheses and brackets, unless a `;`
+/// (a declaration without a body) comes first.
+fn body_start(c: &[char], from: usize) -> Option<usize> {
+    let mut depth = 0;
+    for (k, ch) in c.iter().enumerate().skip(from) {
+        match ch {
+            '(' | '[' => depth += 1,
+            ')' | ']' => depth -= 1,
+            ';' if depth == 0 => return None,
+            '{' if depth == 0 => return Some(k),
+            _ => {}
+        }
+    }
+    None
+}
+
+/// Each function of `files` (path, text) over [`MAX_FN_LINES`] and not in
+/// [`LONG_FNS_LEFT`], one line each naming its file, line and length.
+fn long_functions(files: &[(String, String)]) -> Vec<String> {
+    let mut out = Vec::new();
+    for (file, text) in files {
+        for (name, line, len) in functions(text) {
+            let left = LONG_FNS_LEFT.iter().any(|(f, n, _)| f == file && *n == name);
+            if len > MAX_FN_LINES && !left {
+                out.push(format!(
+                    "{file}:{line}: `{name}` is {len} lines, more than {MAX_FN_LINES}: split it into well-named pieces"
+                ));
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn no_function_in_src_is_too_long() {
+    let files: Vec<(String, String)> = read_sources(&Path::new(env!("CARGO_MANIFEST_DIR")).join("src"))
+        .into_iter()
+        .map(|(rel, text)| (format!("src/{rel}"), text))
+        .collect();
+    assert!(files.len() > 50, "src/ was not read: {} files", files.len());
+    let found = long_functions(&files);
+    assert!(found.is_empty(), "functions too long:\n{}", found.join("\n"));
+    let stale: Vec<String> = LONG_FNS_LEFT
+        .iter()
+        .filter(|(file, name, _)| {
+            !files.iter().any(|(f, text)| {
+                f == file && functions(text).iter().any(|(n, _, len)| n == name && *len > MAX_FN_LINES)
+            })
+        })
+        .map(|(file, name, _)| format!("{file}: `{name}`"))
+        .collect();
+    assert!(stale.is_empty(), "no longer too long, remove from LONG_FNS_LEFT: {}", stale.join(", "));
+}
+
+#[test]
+fn the_function_counter_matches_bodies_not_braces_in_literals_or_comments() {
+    let mut text = String::from(
+        "fn short() {\n    let s = \"}\";\n}\n\n/// fn not_me() {\ntrait T {\n    fn declared(&self);\n    \
+         fn with_body(&self) -> [u8; 2] {\n        // }\n        [b'{', b'}']\n    }\n}\n\
+         type F = fn(u8) -> u8;\nconst R: &str = r#\"fn fake() {\"#;\nfn long<'a>(x: &'a str) {\n",
+    );
+    for _ in 0..80 {
+        text.push_str("    g(x);\n");
+    }
+    text.push_str("}\n");
+    let found: Vec<(String, usize, usize)> = functions(&text);
+    let expected = [("short", 1, 3), ("with_body", 8, 4), ("long", 15, 82)];
+    assert_eq!(found, expected.map(|(n, l, len)| (n.to_string(), l, len)));
+    let files = [("src/core/x.rs".to_string(), text)];
+    assert_eq!(
+        long_functions(&files),
+        ["src/core/x.rs:15: `long` is 82 lines, more than 80: split it into well-named pieces"]
+    );
 }
