@@ -11,7 +11,7 @@
 
 use super::pieces::{PieceCounter, fraction_distance};
 use super::{EvalError, Tally, mse, replayed_state};
-use crate::core::manipulation::Manipulation;
+use crate::core::manipulation::{Manipulation, Ranges};
 use crate::core::planner_kind::PlannerKind;
 use crate::engine::dataset::{Dataset, GenerateConfig, SampleMeta};
 use crate::engine::render::{Lighting, create_renderer, on_renderers, on_renderers_batched};
@@ -403,26 +403,171 @@ impl Replayed<'_> {
 /// 2 threads) replay once or twice a population, as before.
 const BRANCH_BATCH: usize = 64;
 
-/// Plans every sample of the split (up to `opts.limit`), executes each plan
-/// in the simulator and scores it. With `opts.steps = k > 1` the goal is
-/// the sample's recorded cut followed by `k - 1` more drawn cuts: plan one
-/// cut, execute it, plan again from the new state toward the same goal, `k`
-/// times, and judge the final state. `device` must be an autodiff device
-/// for the gradient planner. `on_sample(done, total)` reports progress.
-pub fn eval_plan(
-    model: Option<&Network>,
+/// One planned sample's row: its first plan against the `truth`, the
+/// planning's (loss, seconds, evaluations), and the executed outcome
+/// (state, piece volumes; `None`: a plan could not be executed) judged
+/// against (the initial state, the goal, its volumes): a success when the
+/// pieces' volumes match and it is closer to the goal than the initial
+/// state. Counted in `report`'s tallies.
+fn judged_plan(
+    meta: &SampleMeta,
+    truth: Manipulation,
+    planned: Manipulation,
+    (loss, seconds, evaluations): (f32, f64, usize),
+    executed: Option<(Vec<f32>, Vec<f64>)>,
+    (initial, goal, goal_volumes): (&[f32], &[f32], &[f64]),
+    report: &mut PlanEval,
+) -> PlannedSample {
+    let mut row = PlannedSample {
+        id: meta.id,
+        earlier_cuts: meta.earlier_cuts,
+        truth: truth.to_array(),
+        plan: planned.to_array(),
+        plane_offset_m: planned.plane_error(&truth).0,
+        normal_angle_rad: planned.plane_error(&truth).1,
+        loss,
+        seconds,
+        evaluations,
+        success: Some(false),
+        mse_executed_initial: None,
+        executed_note: String::new(),
+        executed_state: None,
+    };
+    if let Some((current, volumes)) = executed {
+        let (e, i) = (mse(&current, goal), mse(initial, goal));
+        let volumes_ok = volume_fractions_match(&volumes, goal_volumes, 0.05);
+        row.success = Some(volumes_ok && e < i);
+        row.mse_executed_initial = Some((e, i));
+        row.executed_note =
+            format!("{} pieces{}", volumes.len(), if volumes_ok { "" } else { ", volumes differ" });
+        row.executed_state = Some(current);
+    } else {
+        report.not_executable += 1;
+        row.executed_note = "a plan could not be executed".into();
+    }
+    let ok = row.success == Some(true);
+    for t in [
+        Some(&mut report.executed_success),
+        (meta.earlier_cuts == 0).then_some(&mut report.executed_success_single),
+        (meta.earlier_cuts > 0).then_some(&mut report.executed_success_sequential),
+    ]
+    .into_iter()
+    .flatten()
+    {
+        t.judged += 1;
+        t.correct += usize::from(ok);
+    }
+    row
+}
+
+/// Table I and the time per plan over `report`'s samples.
+fn summarise(report: &mut PlanEval) {
+    let err = |i: usize| report.per_sample.iter().map(|r| (r.plan[i] - r.truth[i]).abs()).collect::<Vec<_>>();
+    report.position_error_m =
+        PositionError { x: Stats::of(&err(0)), y: Stats::of(&err(1)), z: Stats::of(&err(2)) };
+    report.yaw_error_rad = Stats::of(&err(5));
+    let of = |f: fn(&PlannedSample) -> f64| Stats::of(&report.per_sample.iter().map(f).collect::<Vec<_>>());
+    report.plane_offset_m = of(|r| r.plane_offset_m);
+    report.normal_angle_rad = of(|r| r.normal_angle_rad);
+    let mut secs: Vec<f64> = report.per_sample.iter().map(|r| r.seconds).collect();
+    secs.sort_by(f64::total_cmp);
+    let pick = |q: f64| secs.get(((secs.len() as f64 - 1.0) * q).round() as usize).copied().unwrap_or(0.0);
+    report.plan_seconds = Seconds { median: pick(0.5), p95: pick(0.95) };
+}
+
+/// What planning a goal's cuts one after the other left: the first plan,
+/// the last plan's loss, the evaluations of all, and the state and piece
+/// volumes the executed plans left (`None` when one could not be made).
+struct PlannedSequence {
+    first: Option<Manipulation>,
+    loss: f32,
+    evaluations: usize,
+    executed: Option<(Vec<f32>, Vec<f64>)>,
+}
+
+/// What every plan of one sample is made with.
+struct PlanRun<'a> {
+    model: Option<&'a Network>,
+    opts: &'a PlanOptions,
+    device: &'a Device,
+    ranges: Ranges,
+    gen_cfg: &'a GenerateConfig,
+    size: [usize; 2],
+    seed: u64,
+}
+
+impl PlanRun<'_> {
+    /// Plans one cut per goal cut from `start`, each from the state the
+    /// plans before it left (executed in `sim`, whose prefix grows), toward
+    /// `goal`.
+    fn plan_each_cut(
+        &self,
+        sim: &mut SimLoss<'_>,
+        goal_cuts: &[Manipulation],
+        start: (Vec<f32>, Vec<f64>),
+        goal: &[f32],
+        report: &mut PlanEval,
+    ) -> Result<PlannedSequence, EvalError> {
+        let (mut current, mut volumes) = start;
+        let mut done = PlannedSequence { first: None, loss: 0.0, evaluations: 0, executed: None };
+        let replay_err = |message| EvalError::Replay { id: sim.meta.id, message };
+        for (step, goal_cut) in goal_cuts.iter().enumerate() {
+            let fixed_at: Candidate = self.ranges.normalize(goal_cut).map(|v| v as f32);
+            let checker = if self.opts.check_feasibility {
+                Some(
+                    replay_checker(self.gen_cfg, sim.meta, &sim.prefix, &mut sim.renderer)
+                        .map_err(|source| EvalError::Draw { id: sim.meta.id, source })?,
+                )
+            } else {
+                None
+            };
+            let mut sim_loss = |c: &[Candidate]| sim.losses(c);
+            let problem = PlanProblem {
+                current: &current,
+                goal,
+                size: self.size,
+                checker: checker.as_ref(),
+                fixed_at: &fixed_at,
+            };
+            let plan = CutPlanner {
+                opts: self.opts,
+                model: self.model,
+                sim: Some(&mut sim_loss),
+                device: self.device,
+            }
+            .plan(&problem, self.seed ^ step as u64)?;
+            report.infeasible_candidates += plan.infeasible;
+            report.no_feasible_plan += usize::from(!plan.feasible);
+            let planned = to_raw(&self.ranges, &plan.m);
+            done.first.get_or_insert(planned);
+            (done.loss, done.evaluations) = (plan.loss, done.evaluations + plan.evaluations);
+            let mut executed = sim.prefix.clone();
+            executed.push(planned);
+            match sim.sequence(&executed) {
+                Ok(Some((state, v))) => (current, volumes) = (state, v),
+                Ok(None) => return Ok(done),
+                Err(_) if crate::core::files::interrupted() => return Err(EvalError::Interrupted),
+                Err(e) => return Err(replay_err(e)),
+            }
+            sim.prefix = executed;
+        }
+        done.executed = Some((current, volumes));
+        Ok(done)
+    }
+}
+
+/// The samples `eval_plan` plans (the split, or the one id), checked: a
+/// model plans only data seen through its camera, there are samples, at
+/// least one step, and the run fits its budget.
+fn plan_set(
+    with_model: bool,
     config: &NetworkConfig,
     data: &Dataset,
     opts: &PlanOptions,
-    device: &Device,
-    on_sample: &mut dyn FnMut(usize, usize),
-) -> Result<PlanEval, EvalError> {
-    if model.is_some() {
-        // A model plans only data seen through its camera, drawn with its ranges.
+) -> Result<(GenerateConfig, crate::learn::train::Pairs, Vec<crate::engine::dataset::Sample>), EvalError> {
+    if with_model {
         crate::learn::train::check_model_data(config, data)?;
     }
-    let [h, w] = config.image_size();
-    let depth = config.depth();
     let split = if opts.only_id.is_some() { None } else { Some(opts.split) };
     let (gen_cfg, pairs, samples) = super::replay_set(data, config, split, opts.limit, opts.only_id)?;
     if pairs.is_empty() {
@@ -437,12 +582,67 @@ pub fn eval_plan(
     let frame =
         [gen_cfg.world.camera.resolution.height as usize, gen_cfg.world.camera.resolution.width as usize];
     check_budget(opts, pairs.len(), steps_per_simulation(&gen_cfg, opts.steps - 1), config, frame)?;
-    let mut renderer = Some(create_renderer(opts.renderer, Lighting::default())?);
+    Ok((gen_cfg, pairs, samples))
+}
+
+/// The main renderer and, for sim-cem's further threads, one each.
+#[allow(clippy::type_complexity)]
+fn plan_renderers(
+    opts: &PlanOptions,
+) -> Result<
+    (Option<Box<dyn crate::engine::render::Renderer>>, Vec<Option<Box<dyn crate::engine::render::Renderer>>>),
+    EvalError,
+> {
+    let renderer = Some(create_renderer(opts.renderer, Lighting::default())?);
     // Further threads' renderers: only sim-cem simulates candidates at once.
     let threads = if opts.planner == PlannerKind::SimCem { opts.jobs.max(1) } else { 1 };
-    let mut helpers = (1..threads)
+    let helpers = (1..threads)
         .map(|_| create_renderer(opts.renderer, Lighting::default()).map(Some))
         .collect::<Result<Vec<_>, _>>()?;
+    Ok((renderer, helpers))
+}
+
+/// The cuts whose outcome is the goal: the recorded cut alone, or it and
+/// `steps - 1` more drawn ([`goal_cuts`]); `None` when no such goal can be
+/// made from this sample.
+fn goal_of(
+    gen_cfg: &GenerateConfig,
+    meta: &SampleMeta,
+    truth: Manipulation,
+    steps: usize,
+    seed: u64,
+    renderer: &mut Option<Box<dyn crate::engine::render::Renderer>>,
+) -> Option<Vec<Manipulation>> {
+    if steps == 1 {
+        return Some(vec![truth]);
+    }
+    match goal_cuts(gen_cfg, meta, truth, steps, seed, renderer) {
+        Ok(c) => Some(c),
+        Err(why) => {
+            tracing::debug!(id = meta.id, %why, "no goal of {steps} cuts");
+            None
+        }
+    }
+}
+
+/// Plans every sample of the split (up to `opts.limit`), executes each plan
+/// in the simulator and scores it. With `opts.steps = k > 1` the goal is
+/// the sample's recorded cut followed by `k - 1` more drawn cuts: plan one
+/// cut, execute it, plan again from the new state toward the same goal, `k`
+/// times, and judge the final state. `device` must be an autodiff device
+/// for the gradient planner. `on_sample(done, total)` reports progress.
+pub fn eval_plan(
+    model: Option<&Network>,
+    config: &NetworkConfig,
+    data: &Dataset,
+    opts: &PlanOptions,
+    device: &Device,
+    on_sample: &mut dyn FnMut(usize, usize),
+) -> Result<PlanEval, EvalError> {
+    let [h, w] = config.image_size();
+    let depth = config.depth();
+    let (gen_cfg, pairs, samples) = plan_set(model.is_some(), config, data, opts)?;
+    let (mut renderer, mut helpers) = plan_renderers(opts)?;
     let mut report = PlanEval {
         planner: opts.planner.name().into(),
         steps: opts.steps,
@@ -457,16 +657,11 @@ pub fn eval_plan(
         let truth = Manipulation::from_array(s.meta.cut.unwrap_or(s.manipulation.map(f64::from)));
         let seed = crate::engine::dataset::splitmix(opts.seed ^ s.meta.id);
         let replay_err = |message| EvalError::Replay { id: s.meta.id, message };
-        let goal_cuts = if opts.steps == 1 {
-            vec![truth]
-        } else {
-            match goal_cuts(&gen_cfg, &s.meta, truth, opts.steps, seed, &mut renderer) {
-                Ok(c) => c,
-                Err(why) => {
-                    report.goals_not_made += 1;
-                    tracing::debug!(id = s.meta.id, %why, "no goal of {} cuts", opts.steps);
-                    continue;
-                }
+        let goal_cuts = match goal_of(&gen_cfg, &s.meta, truth, opts.steps, seed, &mut renderer) {
+            Some(c) => c,
+            None => {
+                report.goals_not_made += 1;
+                continue;
             }
         };
         let mut sim = SimLoss {
@@ -498,103 +693,18 @@ pub fn eval_plan(
         };
         sim.goal = goal.clone();
         let t = Instant::now();
-        let (mut current, mut volumes) = (pairs.pre_state(k).to_vec(), s.meta.volumes_before.clone());
-        let (mut first, mut loss, mut evaluations, mut executable) = (None, 0.0, 0, true);
-        for (step, goal_cut) in goal_cuts.iter().enumerate() {
-            let fixed_at: Candidate = ranges.normalize(goal_cut).map(|v| v as f32);
-            let checker = if opts.check_feasibility {
-                Some(
-                    replay_checker(&gen_cfg, &s.meta, &sim.prefix, &mut sim.renderer)
-                        .map_err(|source| EvalError::Draw { id: s.meta.id, source })?,
-                )
-            } else {
-                None
-            };
-            let mut sim_loss = |c: &[Candidate]| sim.losses(c);
-            let problem = PlanProblem {
-                current: &current,
-                goal: &goal,
-                size: [h, w],
-                checker: checker.as_ref(),
-                fixed_at: &fixed_at,
-            };
-            let plan = CutPlanner { opts, model, sim: Some(&mut sim_loss), device }
-                .plan(&problem, seed ^ step as u64);
-            let plan = plan?;
-            report.infeasible_candidates += plan.infeasible;
-            report.no_feasible_plan += usize::from(!plan.feasible);
-            let planned = to_raw(&ranges, &plan.m);
-            first.get_or_insert(planned);
-            (loss, evaluations) = (plan.loss, evaluations + plan.evaluations);
-            let mut executed = sim.prefix.clone();
-            executed.push(planned);
-            match sim.sequence(&executed) {
-                Ok(Some((state, v))) => (current, volumes) = (state, v),
-                Ok(None) => {
-                    executable = false;
-                    break;
-                }
-                Err(_) if crate::core::files::interrupted() => return Err(EvalError::Interrupted),
-                Err(e) => return Err(replay_err(e)),
-            }
-            sim.prefix = executed;
-        }
+        let start = (pairs.pre_state(k).to_vec(), s.meta.volumes_before.clone());
+        let plans = PlanRun { model, opts, device, ranges, gen_cfg: &gen_cfg, size: [h, w], seed };
+        let done = plans.plan_each_cut(&mut sim, &goal_cuts, start, &goal, &mut report)?;
         let seconds = t.elapsed().as_secs_f64();
         renderer = sim.renderer.take();
         helpers = std::mem::take(&mut sim.helpers);
-        let planned = first.unwrap_or_default();
-        let mut row = PlannedSample {
-            id: s.meta.id,
-            earlier_cuts: s.meta.earlier_cuts,
-            truth: truth.to_array(),
-            plan: planned.to_array(),
-            plane_offset_m: planned.plane_error(&truth).0,
-            normal_angle_rad: planned.plane_error(&truth).1,
-            loss,
-            seconds,
-            evaluations,
-            success: Some(false),
-            mse_executed_initial: None,
-            executed_note: String::new(),
-            executed_state: None,
-        };
-        if executable {
-            let (e, i) = (mse(&current, &goal), mse(pairs.pre_state(k), &goal));
-            let volumes_ok = volume_fractions_match(&volumes, &goal_volumes, 0.05);
-            row.success = Some(volumes_ok && e < i);
-            row.mse_executed_initial = Some((e, i));
-            row.executed_note =
-                format!("{} pieces{}", volumes.len(), if volumes_ok { "" } else { ", volumes differ" });
-            row.executed_state = Some(current);
-        } else {
-            report.not_executable += 1;
-            row.executed_note = "a plan could not be executed".into();
-        }
-        let ok = row.success == Some(true);
-        for t in [
-            Some(&mut report.executed_success),
-            (s.meta.earlier_cuts == 0).then_some(&mut report.executed_success_single),
-            (s.meta.earlier_cuts > 0).then_some(&mut report.executed_success_sequential),
-        ]
-        .into_iter()
-        .flatten()
-        {
-            t.judged += 1;
-            t.correct += usize::from(ok);
-        }
+        let (planned, cost) = (done.first.unwrap_or_default(), (done.loss, seconds, done.evaluations));
+        let goal_of_sample = (pairs.pre_state(k), &goal[..], &goal_volumes[..]);
+        let row = judged_plan(&s.meta, truth, planned, cost, done.executed, goal_of_sample, &mut report);
         report.per_sample.push(row);
         on_sample(k + 1, samples.len());
     }
-    let err = |i: usize| report.per_sample.iter().map(|r| (r.plan[i] - r.truth[i]).abs()).collect::<Vec<_>>();
-    report.position_error_m =
-        PositionError { x: Stats::of(&err(0)), y: Stats::of(&err(1)), z: Stats::of(&err(2)) };
-    report.yaw_error_rad = Stats::of(&err(5));
-    let of = |f: fn(&PlannedSample) -> f64| Stats::of(&report.per_sample.iter().map(f).collect::<Vec<_>>());
-    report.plane_offset_m = of(|r| r.plane_offset_m);
-    report.normal_angle_rad = of(|r| r.normal_angle_rad);
-    let mut secs: Vec<f64> = report.per_sample.iter().map(|r| r.seconds).collect();
-    secs.sort_by(f64::total_cmp);
-    let pick = |q: f64| secs.get(((secs.len() as f64 - 1.0) * q).round() as usize).copied().unwrap_or(0.0);
-    report.plan_seconds = Seconds { median: pick(0.5), p95: pick(0.95) };
+    summarise(&mut report);
     Ok(report)
 }
