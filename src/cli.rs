@@ -3,13 +3,12 @@
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 use mandoline::core::files::write_atomic;
-use mandoline::core::scene::{Scene, SceneError};
+use mandoline::core::scene::Scene;
 use mandoline::engine::dataset::{Dataset, GenerateConfig, Split};
-use mandoline::engine::export::ExportError;
-use mandoline::engine::render::{RenderError, RendererChoice};
-use mandoline::engine::run::{RunError, RunReport};
+use mandoline::engine::render::RendererChoice;
+use mandoline::engine::run::RunReport;
 use mandoline::lab::generate::{GenerateOptions, ShardSelection};
-use mandoline::learn::train::{DeviceChoice, TrainConfig, TrainError, TrainEvent, TrainOptions};
+use mandoline::learn::train::{DeviceChoice, TrainConfig, TrainEvent, TrainOptions};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -411,12 +410,12 @@ struct RunArgs {
     quiet: bool,
 }
 
-/// Exit codes.
-const EXIT_BAD_INPUT: u8 = 2;
-const EXIT_SCRIPT: u8 = 3;
-const EXIT_PHYSICS: u8 = 4;
+/// Exit codes of the commands that end on a report rather than an error
+/// (an error's own comes from its `exit_kind`).
+const EXIT_SCRIPT: u8 = mandoline::lab::exit::ExitKind::Script.code();
+const EXIT_PHYSICS: u8 = mandoline::lab::exit::ExitKind::Physics.code();
 /// Stopped by SIGINT or SIGTERM (128 + SIGINT, as shells report it).
-const EXIT_INTERRUPTED: u8 = 130;
+const EXIT_INTERRUPTED: u8 = mandoline::lab::exit::ExitKind::Interrupted.code();
 
 /// Most threads of a command (`--jobs`, `--threads`): each simulation job
 /// holds a world and a renderer, as `generate`'s do.
@@ -643,66 +642,16 @@ fn require_some<T>(v: Option<T>, message: impl Into<String>) -> anyhow::Result<T
     v.ok_or_else(|| BadInput(message.into()).into())
 }
 
-/// The exit code of a failure: 2 bad input (a file, a flag, a folder),
-/// 4 physics failed, 3 a script step or a data set failed, 1 anything else
-/// (an I/O error while writing, a bug).
+/// The exit code of a failure: the first of mandoline's errors in its
+/// chain says which it is (2 bad input: a file, a flag, a folder, a config;
+/// 4 physics failed; 3 a script step or a data set failed; 130
+/// interrupted), 1 when none is (an I/O error while writing, a bug).
 fn exit_code(e: &anyhow::Error) -> u8 {
-    use mandoline::engine::dataset::DatasetError;
-    use mandoline::engine::script::ScriptError;
-    for cause in e.chain() {
-        let bad_input = cause.is::<BadInput>()
-            || cause.is::<SceneError>()
-            || cause.is::<RenderError>()
-            || cause.downcast_ref::<DatasetError>().is_some_and(|d| {
-                matches!(
-                    d,
-                    DatasetError::Config(_)
-                        | DatasetError::BadOutput { .. }
-                        | DatasetError::OtherDataset { .. }
-                        | DatasetError::NoDataset { .. }
-                        | DatasetError::BadManifest { .. }
-                )
-            })
-            || cause.downcast_ref::<TrainError>().is_some_and(train_bad_input)
-            || cause.downcast_ref::<mandoline::lab::eval::EvalError>().is_some_and(|e| match e {
-                mandoline::lab::eval::EvalError::Config(_)
-                | mandoline::lab::eval::EvalError::Empty(_)
-                | mandoline::lab::eval::EvalError::Capture { .. }
-                | mandoline::lab::eval::EvalError::Budget(_) => true,
-                // Transparent: the training error is not in the chain itself.
-                mandoline::lab::eval::EvalError::Train(t) => train_bad_input(t),
-                _ => false,
-            });
-        if bad_input {
-            return EXIT_BAD_INPUT;
-        }
-        if let Some(RunError::Script(ScriptError::Physics { .. })) = cause.downcast_ref::<RunError>() {
-            return EXIT_PHYSICS;
-        }
-        if cause.is::<RunError>() || cause.is::<ExportError>() {
-            return EXIT_SCRIPT;
-        }
-    }
-    1
-}
-
-/// Whether a training error is bad input (a config, a flag, a data set or
-/// a checkpoint that does not fit) rather than a failure while running.
-fn train_bad_input(t: &TrainError) -> bool {
-    matches!(
-        t,
-        TrainError::Config(_)
-            | TrainError::Model(_)
-            | TrainError::Resolution { .. }
-            | TrainError::TooFewSamples { .. }
-            | TrainError::Device(_)
-            | TrainError::Checkpoint { .. }
-            | TrainError::Negatives { .. }
-            | TrainError::Mirror { .. }
-            | TrainError::DepthRange { .. }
-            | TrainError::OtherCamera { .. }
-            | TrainError::Data(_)
-    )
+    use mandoline::lab::exit::{ExitKind, exit_kind};
+    e.chain()
+        .find_map(|cause| if cause.is::<BadInput>() { Some(ExitKind::BadInput) } else { exit_kind(cause) })
+        .unwrap_or(ExitKind::Failed)
+        .code()
 }
 
 /// With a worker per core, each worker's renders are best rasterised on

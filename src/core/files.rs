@@ -2,6 +2,7 @@
 //! engine writes (exports, captures, shards, checkpoints, figures) goes
 //! through [`write_atomic`], and [`FileError`] names the path.
 
+use crate::core::exit::ExitKind;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -14,6 +15,13 @@ pub struct FileError {
     /// Why.
     #[source]
     pub source: std::io::Error,
+}
+
+impl FileError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        ExitKind::Failed
+    }
 }
 
 /// Writes `bytes` to `path` atomically: a temporary file in the same folder,

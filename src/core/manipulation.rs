@@ -13,6 +13,7 @@
 //! axis (an oblique cut: the plane tilts), `pitch` turns it about the plane
 //! normal (tip down or up: the plane stays, the edge tilts).
 
+use crate::core::exit::ExitKind;
 use crate::core::mesh::{Mesh, Plane};
 use glam::{DQuat, DVec3};
 use serde::{Deserialize, Serialize};
@@ -214,6 +215,15 @@ pub enum RangeError {
         /// Upper bound.
         max: f64,
     },
+}
+
+impl RangeError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::BadRange { .. } | Self::TooWide { .. } | Self::OutOfRange { .. } => ExitKind::BadInput,
+        }
+    }
 }
 
 /// The largest magnitude a range of parameter `name` may reach: metres for
@@ -423,6 +433,22 @@ pub enum Infeasible {
     /// A parameter is outside its declared range.
     #[error(transparent)]
     Range(#[from] RangeError),
+}
+
+impl Infeasible {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            // The cut cannot be made: the step that asked for it fails.
+            Self::EntersBoard { .. }
+            | Self::EdgeNotDown { .. }
+            | Self::Misses { .. }
+            | Self::NotSevered { .. }
+            | Self::TooShallow { .. }
+            | Self::KnifeBusy { .. }
+            | Self::Range(_) => ExitKind::Script,
+        }
+    }
 }
 
 crate::core::kind::kinds! {

@@ -3,6 +3,7 @@
 //! names no ECS, physics or rendering crate.
 
 pub mod camera;
+pub mod exit;
 pub mod figure;
 pub mod files;
 pub mod kind;

@@ -4,6 +4,7 @@
 //! table are included for context. World z-up is turned into glTF's y-up.
 //! Files are written atomically (temporary file, then rename).
 
+use crate::core::exit::ExitKind;
 use crate::core::files::{FileError, write_atomic};
 use crate::core::mesh::{FaceTag, Mesh};
 use crate::core::scene::Rgb;
@@ -82,6 +83,15 @@ pub enum ExportError {
     /// The glTF JSON could not be serialised.
     #[error("cannot encode glTF: {0}")]
     Json(#[from] serde_json::Error),
+}
+
+impl ExportError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::File(_) | Self::Json(_) => ExitKind::Script,
+        }
+    }
 }
 
 /// One object to export: a mesh in its body frame placed by a pose.

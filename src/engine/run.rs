@@ -1,6 +1,7 @@
 //! Running a scene headless from start to end of its script, and the report
 //! of what is left on the board.
 
+use crate::core::exit::ExitKind;
 use crate::core::files::write_atomic;
 use crate::core::manipulation::{CutChecker, Infeasible, Manipulation};
 use crate::core::mesh::Mesh;
@@ -193,6 +194,16 @@ pub enum RunError {
     },
 }
 
+impl RunError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::Script(e) => e.exit_kind(),
+            Self::Stalled { .. } => ExitKind::Script,
+        }
+    }
+}
+
 /// A scriptless world's simulated state, copied by [`SceneRun::snapshot`]
 /// and put back by [`SceneRun::restore`].
 #[derive(Clone)]
@@ -237,6 +248,16 @@ pub enum SnapshotError {
     /// The knife is in the middle of a stroke.
     #[error("the knife is in the middle of a stroke; copy or restore the world between cuts")]
     KnifeBusy,
+}
+
+impl SnapshotError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            // A caller's mistake, not the user's.
+            Self::Scripted | Self::NotStarted | Self::KnifeBusy => ExitKind::Failed,
+        }
+    }
 }
 
 /// What [`SceneRun::cut`] did.
@@ -859,6 +880,19 @@ pub enum SecondWorldError {
     /// of its cuts holds the error itself).
     #[error("the shared second world failed: {0}")]
     Branch(String),
+}
+
+impl SecondWorldError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::Run(e) => e.exit_kind(),
+            Self::Capture(e) => e.exit_kind(),
+            Self::Cut(e) => e.exit_kind(),
+            Self::Render(e) => e.exit_kind(),
+            Self::Thread | Self::Snapshot(_) | Self::Branch(_) => ExitKind::Failed,
+        }
+    }
 }
 
 /// Second worlds ([`SceneRun::second_worlds`]): the scene replayed up to a

@@ -2,6 +2,7 @@
 //! plugins (a cut to the knife, an export to the writer) or a settle of the
 //! physics, advancing when the step's work is done.
 
+use crate::core::exit::ExitKind;
 use crate::core::manipulation::Infeasible;
 use crate::core::scene::Step;
 use crate::engine::capture::{CaptureFailed, RequestCapture};
@@ -86,6 +87,21 @@ pub enum ScriptError {
         /// One note per failure seen.
         notes: Vec<String>,
     },
+}
+
+impl ScriptError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::Physics { .. } => ExitKind::Physics,
+            Self::Infeasible { .. }
+            | Self::Export { .. }
+            | Self::Capture { .. }
+            | Self::Plan { .. }
+            | Self::Generate { .. }
+            | Self::Spawn(_) => ExitKind::Script,
+        }
+    }
 }
 
 /// Where the script is.

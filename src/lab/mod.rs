@@ -2,6 +2,7 @@
 //! reports. It may import every other wing; only the binary sits above it.
 
 pub mod eval;
+pub mod exit;
 pub mod generate;
 pub mod negatives;
 pub mod run_scene;

@@ -4,6 +4,7 @@
 //! algorithms themselves are in [`super::planner`].
 
 use super::planner::{self, Candidate, CemConfig, Fixed, IrpropConfig, Plan, PlanError};
+use crate::core::exit::ExitKind;
 use crate::core::manipulation::{CutChecker, Manipulation, Ranges};
 use crate::engine::dataset::{GenerateConfig, Split};
 use crate::engine::render::RendererChoice;
@@ -22,6 +23,17 @@ pub enum SolveError {
     /// The model failed.
     #[error(transparent)]
     Model(#[from] ModelError),
+}
+
+impl SolveError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::Interrupted => ExitKind::Interrupted,
+            Self::Config(_) => ExitKind::BadInput,
+            Self::Model(e) => e.exit_kind(),
+        }
+    }
 }
 
 /// Which planner.
@@ -415,6 +427,14 @@ pub struct BudgetError {
     /// The largest value of the first of `lower` that fits, the others as
     /// they are (0: none does).
     pub at_most: usize,
+}
+
+impl BudgetError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        // Settings that ask for more than the budget.
+        ExitKind::BadInput
+    }
 }
 
 impl std::fmt::Display for BudgetError {

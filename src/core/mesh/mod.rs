@@ -14,6 +14,7 @@ pub use split::{
     MIN_EDGE, Plane, Side, SplitError, SplitKind, SplitOptions, SplitResult, split, split_into_pieces,
 };
 
+use crate::core::exit::ExitKind;
 use glam::DVec3;
 use std::collections::HashMap;
 
@@ -64,6 +65,19 @@ pub enum TopologyError {
     /// The mesh encloses no positive volume (it is inside-out or flat).
     #[error("the mesh encloses a volume of {0:e} m^3; it must be positive (outward winding)")]
     NonPositiveVolume(f64),
+}
+
+impl TopologyError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::OpenEdge(..)
+            | Self::RepeatedEdge(..)
+            | Self::BadTriangle(_)
+            | Self::TagCount { .. }
+            | Self::NonPositiveVolume(_) => ExitKind::BadInput,
+        }
+    }
 }
 
 impl Mesh {

@@ -3,6 +3,7 @@
 //! along the body-frame x axis, centred on the origin, all faces [`FaceTag::Skin`].
 
 use super::{FaceTag, Mesh};
+use crate::core::exit::ExitKind;
 use glam::DVec3;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
@@ -71,6 +72,15 @@ pub enum ShapeError {
         /// The smallest usable value.
         min: u32,
     },
+}
+
+impl ShapeError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::NonPositive { .. } | Self::Inconsistent(_) | Self::TooCoarse { .. } => ExitKind::BadInput,
+        }
+    }
 }
 
 /// How finely round shapes are tessellated.

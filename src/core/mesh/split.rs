@@ -19,6 +19,7 @@
 //!    makes is; the property tests check every output whole.)
 
 use super::{FaceTag, Mesh, TopologyError};
+use crate::core::exit::ExitKind;
 use glam::DVec3;
 use spade::{ConstrainedDelaunayTriangulation, Point2, Triangulation};
 use std::collections::HashMap;
@@ -146,6 +147,19 @@ pub enum SplitError {
     /// The plane is not finite or its normal is not unit length.
     #[error("the cut plane is invalid (normal {0:?}); its normal must be finite and non-zero")]
     BadPlane(DVec3),
+}
+
+impl SplitError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            // The cut cannot be made: the step that asked for it fails.
+            Self::OpenInput(_) | Self::TooThin { .. } | Self::TooSmall { .. } | Self::Capping(_) => {
+                ExitKind::Script
+            }
+            Self::BadPlane(_) => ExitKind::Failed,
+        }
+    }
 }
 
 crate::core::kind::kinds! {

@@ -6,6 +6,7 @@
 //! [0, 1]. Positions on the board are board coordinates (see
 //! [`crate::core::manipulation`]).
 
+use crate::core::exit::ExitKind;
 use crate::core::mesh::Mesh;
 use glam::{DQuat, DVec3};
 use std::path::{Path, PathBuf};
@@ -55,6 +56,15 @@ pub enum SceneError {
         /// What is wrong and how to fix it.
         message: String,
     },
+}
+
+impl SceneError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::Read { .. } | Self::Parse { .. } | Self::Invalid { .. } => ExitKind::BadInput,
+        }
+    }
 }
 
 /// A validated scene.

@@ -20,6 +20,7 @@ pub use shard::{
     plan_shards, sha256_hex, shard_name, splitmix,
 };
 
+use crate::core::exit::ExitKind;
 use crate::core::files::FileError;
 use crate::engine::render::RenderError;
 use std::path::{Path, PathBuf};
@@ -325,6 +326,25 @@ pub enum ShardProblem {
     },
 }
 
+impl ShardProblem {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            // A damaged or foreign data set.
+            Self::Read(_)
+            | Self::Sidecar(_)
+            | Self::Checksum { .. }
+            | Self::Unreadable(_)
+            | Self::FirstId { .. }
+            | Self::Range { .. }
+            | Self::Stored { .. }
+            | Self::Resolution { .. }
+            | Self::Ids
+            | Self::Seed { .. } => ExitKind::Script,
+        }
+    }
+}
+
 /// Why a shard's sidecar (`<shard>.json`) cannot be used.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
@@ -335,6 +355,15 @@ pub enum SidecarError {
     /// It is not a sidecar.
     #[error("bad sidecar: {0}")]
     Bad(#[source] serde_json::Error),
+}
+
+impl SidecarError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::Missing(_) | Self::Bad(_) => ExitKind::Script,
+        }
+    }
 }
 
 /// Reads a shard's sidecar.
@@ -400,4 +429,22 @@ pub enum DatasetError {
     /// The renderer could not be made.
     #[error(transparent)]
     Render(#[from] RenderError),
+}
+
+impl DatasetError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::Config(_)
+            | Self::BadOutput { .. }
+            | Self::OtherDataset { .. }
+            | Self::NoDataset { .. }
+            | Self::BadManifest { .. } => ExitKind::BadInput,
+            // A file that cannot be written, a data set that does not read.
+            Self::File(_) | Self::Invalid { .. } | Self::Shard(_) => ExitKind::Failed,
+            // The renderer's own kind would be bad input; a generation that
+            // cannot make one has always exited 1.
+            Self::Render(_) => ExitKind::Failed,
+        }
+    }
 }

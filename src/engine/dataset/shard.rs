@@ -2,6 +2,7 @@
 //! f16 metric depth, f32 manipulations), a JSON sidecar per shard with its
 //! SHA-256, and a manifest for the whole data set.
 
+use crate::core::exit::ExitKind;
 use crate::engine::render::Frame;
 use half::f16;
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
@@ -221,6 +222,19 @@ pub enum ShardError {
     /// The per-sample metadata could not be written.
     #[error("{0}")]
     Metadata(#[source] serde_json::Error),
+}
+
+impl ShardError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::Io { .. }
+            | Self::Format { .. }
+            | Self::FrameSize { .. }
+            | Self::Encode(_)
+            | Self::Metadata(_) => ExitKind::Failed,
+        }
+    }
 }
 
 /// Appends `values` as little-endian f16, rounded to nearest (ties to

@@ -4,6 +4,7 @@
 //! and the planner's figures alike.
 
 use super::Frame;
+use crate::core::exit::ExitKind;
 use image::{ImageBuffer, ImageEncoder, Luma, Rgb, RgbImage};
 use std::path::PathBuf;
 
@@ -17,6 +18,15 @@ pub enum PictureError {
     /// The PNG encoder failed.
     #[error(transparent)]
     Png(#[from] image::ImageError),
+}
+
+impl PictureError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::FrameSize | Self::Png(_) => ExitKind::Failed,
+        }
+    }
 }
 
 /// The frame's colour as an RGB PNG.
@@ -118,6 +128,15 @@ pub enum ReadCaptureError {
         /// What is wrong and how to fix it.
         message: String,
     },
+}
+
+impl ReadCaptureError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::File { .. } => ExitKind::BadInput,
+        }
+    }
 }
 
 /// Reads a capture back as a [`Frame`]: `<stem>.png` (RGB) and

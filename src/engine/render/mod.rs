@@ -16,6 +16,7 @@ pub use crate::core::camera::CameraModel;
 pub use gpu::GpuRenderer;
 pub use raycast::RayCaster;
 
+use crate::core::exit::ExitKind;
 use glam::Vec3;
 
 /// Lighting shared by both renderers: direction towards the light (world),
@@ -165,6 +166,20 @@ pub enum RenderError {
     /// An unknown `--renderer` value.
     #[error("unknown renderer {0:?}; use auto, gpu or cpu")]
     BadChoice(String),
+}
+
+impl RenderError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::NoAdapter(_)
+            | Self::Device { .. }
+            | Self::Gpu(_)
+            | Self::Resolution { .. }
+            | Self::Scene(_)
+            | Self::BadChoice(_) => ExitKind::BadInput,
+        }
+    }
 }
 
 /// Runs `job` on each of `items` on one thread per renderer, the items

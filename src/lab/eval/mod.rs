@@ -16,6 +16,7 @@ pub mod plan;
 
 pub use plan::{PlanEval, eval_plan};
 
+use crate::core::exit::ExitKind;
 use crate::core::manipulation::Manipulation;
 use crate::engine::dataset::{Dataset, GenerateConfig, Split};
 use crate::engine::render::{Lighting, RendererChoice, create_renderer};
@@ -77,6 +78,22 @@ pub enum EvalError {
     /// was written.
     #[error("interrupted (SIGINT or SIGTERM): stopped before writing anything")]
     Interrupted,
+}
+
+impl EvalError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::Train(e) => e.exit_kind(),
+            Self::Draw { source, .. } => source.exit_kind(),
+            Self::Config(_) | Self::Empty(_) | Self::Capture { .. } | Self::Budget(_) => ExitKind::BadInput,
+            // The renderer's own kind would be bad input; an evaluation that
+            // cannot make one has always exited 1.
+            Self::Render(_) | Self::Replay { .. } => ExitKind::Failed,
+            Self::Model(_) => ExitKind::Failed,
+            Self::Interrupted => ExitKind::Interrupted,
+        }
+    }
 }
 
 impl From<crate::plan::solve::SolveError> for EvalError {

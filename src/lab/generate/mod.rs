@@ -6,6 +6,7 @@ mod plugin;
 
 pub use plugin::{DatasetPlugin, GenerateFailure, GenerateFinished, GenerateStepError, RequestGenerate};
 
+use crate::core::exit::ExitKind;
 use crate::core::files::{is_temporary_name, write_atomic};
 use crate::core::manipulation::{
     CutChecker, FragmentView, Infeasible, InfeasibleKind, Manipulation, Range, plan_cut,
@@ -219,6 +220,38 @@ pub enum DrawError {
     /// A replayed world could not be copied or put back.
     #[error("cannot branch the replayed world: {0}")]
     Snapshot(#[source] crate::engine::run::SnapshotError),
+}
+
+impl DrawError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::DoesNotFit(e) => e.exit_kind(),
+            // A draw that fails is a sample left out; replayed for an
+            // evaluation, a world that does not replay is a failure.
+            Self::Describe(_)
+            | Self::NoEarlierCut
+            | Self::EarlierCutRejected(_)
+            | Self::EarlierCutRefused
+            | Self::NoCut
+            | Self::CutRejected(_)
+            | Self::CutRefused
+            | Self::Capture(_)
+            | Self::NonFinite
+            | Self::TooFast
+            | Self::LeftBoard
+            | Self::InsideBoard
+            | Self::Degenerate
+            | Self::VolumeNotConserved
+            | Self::ReplayMismatch { .. }
+            | Self::SequenceCut { .. }
+            | Self::RecordedCut(_)
+            | Self::NoGoalCut
+            | Self::GoalCut(_)
+            | Self::GoalCutRefused
+            | Self::Snapshot(_) => ExitKind::Failed,
+        }
+    }
 }
 
 crate::core::kind::kinds! {

@@ -1,6 +1,7 @@
 //! Data generation as a scene script step: `Generate("config.ron")`.
 
 use super::{GenerateOptions, ShardSelection, generate};
+use crate::core::exit::ExitKind;
 use crate::engine::dataset::{ConfigError, DatasetError, GenerateConfig};
 use crate::engine::export::ExportSettings;
 use crate::engine::render::RendererChoice;
@@ -35,6 +36,16 @@ pub enum GenerateStepError {
     /// The generation itself failed.
     #[error(transparent)]
     Generate(#[from] DatasetError),
+}
+
+impl GenerateStepError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::Config(e) => e.exit_kind(),
+            Self::Generate(e) => e.exit_kind(),
+        }
+    }
 }
 
 fn run_generations(

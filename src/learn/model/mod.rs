@@ -13,6 +13,7 @@
 //! latents a training step decodes are decoded as one batch, and planning
 //! encodes its initial state once ([`Emd::predict_from_latent`]).
 
+use crate::core::exit::ExitKind;
 use burn::module::{ModuleVisitor, Param};
 use burn::nn::conv::{Conv2d, Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfig};
 use burn::nn::{Initializer, Linear, LinearConfig, PaddingConfig2d};
@@ -70,6 +71,16 @@ pub enum ModelError {
         /// What went wrong.
         message: String,
     },
+}
+
+impl ModelError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::Config { .. } => ExitKind::BadInput,
+            Self::Shape { .. } | Self::PreparedMismatch { .. } | Self::Tensor { .. } => ExitKind::Failed,
+        }
+    }
 }
 
 /// How metric depth maps to the depth channel: `near_m` to 0, `far_m` to

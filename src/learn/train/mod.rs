@@ -21,6 +21,7 @@ pub use data::{
 };
 pub use plot::loss_curve_png;
 
+use crate::core::exit::ExitKind;
 use crate::engine::dataset::{Dataset, DatasetError, Split};
 use crate::learn::model::{LossWeights, ModelError, Network, NetworkConfig, PlaneGeometry};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
@@ -158,6 +159,28 @@ pub enum TrainError {
         /// Why.
         message: String,
     },
+}
+
+impl TrainError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            // A config, a flag, a data set or a checkpoint that does not fit.
+            Self::Config(_)
+            | Self::Model(_)
+            | Self::Data(_)
+            | Self::Resolution { .. }
+            | Self::TooFewSamples { .. }
+            | Self::Checkpoint { .. }
+            | Self::Negatives { .. }
+            | Self::Device(_)
+            | Self::Mirror { .. }
+            | Self::OtherCamera { .. }
+            | Self::DepthRange { .. } => ExitKind::BadInput,
+            // A failure while running.
+            Self::Io { .. } | Self::NonFinite { .. } | Self::Plot { .. } => ExitKind::Failed,
+        }
+    }
 }
 
 /// Maps an I/O error at `path` to a [`TrainError`] that names it.

@@ -18,6 +18,7 @@
 //! command line). Plans are clamped to `[-1, 1]` and any parameter can be
 //! held fixed. The module knows the model only; no ECS or physics type.
 
+use crate::core::exit::ExitKind;
 use crate::learn::model::{MANIPULATION_DIM, ModelError, Network, Prepared};
 use burn::prelude::*;
 use rand::Rng;
@@ -57,6 +58,17 @@ pub enum PlanError {
     /// The model could not predict or give a gradient.
     #[error("the model: {0}")]
     Model(#[from] ModelError),
+}
+
+impl PlanError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::Config { .. } => ExitKind::BadInput,
+            Self::LossShape { .. } => ExitKind::Failed,
+            Self::Model(e) => e.exit_kind(),
+        }
+    }
 }
 
 /// Settings of the gradient planner.
