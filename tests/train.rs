@@ -420,7 +420,7 @@ fn negatives_are_the_distractors_and_a_fine_tune_trains_on_them() {
     let mut seven =
         mandoline::learn::train::Pairs::load_limited(&data_set, Split::Train, 16, 32, &depth, Some(7))
             .expect("pairs");
-    let e = seven.expect_targets(&neg).expect_err("covers only 6");
+    let e = seven.expect_targets(&neg).expect_err("covers only 6").to_string();
     assert!(e.contains("cover 6 samples") && e.contains("--limit 7"), "{e}");
     // A fine-tune from a trained model on the samples with negatives.
     let base = tmp.path().join("base");

@@ -164,7 +164,7 @@ pub fn make_negatives(
                 valid.push(ok);
             }
         }
-        let bytes = encode_part(&ids, &states, &valid, &info).map_err(|e| bad(&path, e))?;
+        let bytes = encode_part(&ids, &states, &valid, &info).map_err(|e| bad(&path, e.to_string()))?;
         crate::core::files::write_atomic(&path, &bytes).map_err(|e| bad(&path, e.to_string()))?;
         report.parts_written += 1;
         on_part(p + 1, parts);
@@ -172,7 +172,12 @@ pub fn make_negatives(
     Ok(report)
 }
 
-fn encode_part(ids: &[u64], states: &[f32], valid: &[u8], info: &NegativesInfo) -> Result<Vec<u8>, String> {
+fn encode_part(
+    ids: &[u64],
+    states: &[f32],
+    valid: &[u8],
+    info: &NegativesInfo,
+) -> Result<Vec<u8>, safetensors::SafeTensorError> {
     use half::slice::HalfFloatSliceExt;
     let n = ids.len();
     let k = info.per_sample();
@@ -181,13 +186,12 @@ fn encode_part(ids: &[u64], states: &[f32], valid: &[u8], info: &NegativesInfo) 
     halves.convert_from_f32_slice(states);
     let state_bytes: Vec<u8> = halves.iter().flat_map(|v| v.to_le_bytes()).collect();
     let shape = vec![n, k, STATE_CHANNELS, info.height, info.width];
-    let e = |e: safetensors::SafeTensorError| e.to_string();
     let tensors = vec![
-        ("id", TensorView::new(Dtype::U64, vec![n], &id_bytes).map_err(e)?),
-        ("states", TensorView::new(Dtype::F16, shape, &state_bytes).map_err(e)?),
-        ("valid", TensorView::new(Dtype::U8, vec![n, k], valid).map_err(e)?),
+        ("id", TensorView::new(Dtype::U64, vec![n], &id_bytes)?),
+        ("states", TensorView::new(Dtype::F16, shape, &state_bytes)?),
+        ("valid", TensorView::new(Dtype::U8, vec![n, k], valid)?),
     ];
-    safetensors::serialize(tensors, None).map_err(e)
+    safetensors::serialize(tensors, None)
 }
 
 /// The folder `mandoline negatives` writes by default: beside the data

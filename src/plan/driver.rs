@@ -4,6 +4,7 @@
 //! `crate::lab::run_scene`.
 
 use crate::core::camera::CameraModel;
+use crate::core::exit::ExitKind;
 use crate::core::files::write_atomic;
 use crate::core::manipulation::Manipulation;
 use crate::core::scene::{PlanCutSpec, Scene, SceneError, SceneFile, ScenePlanner, Step};
@@ -13,6 +14,7 @@ use crate::engine::run::{PlanCutDriver, PlanCutReport, SceneRun};
 use crate::engine::script::ScriptError;
 use crate::learn::model::NetworkConfig;
 use crate::learn::state::mse;
+use crate::plan::planner::SimError;
 use std::path::PathBuf;
 use std::sync::Arc;
 
@@ -40,9 +42,98 @@ pub fn check_scene(scene: &Scene) -> Result<(), SceneError> {
         let device = burn::prelude::Device::flex();
         let (_, config, _) = crate::learn::train::load_model(&dir, &device)
             .map_err(|e| invalid(format!("{rel:?}: the model in {} does not load: {e}", dir.display())))?;
-        check_model_matches(&config, &scene.file).map_err(invalid)?;
+        check_model_matches(&config, &scene.file).map_err(|e| invalid(e.to_string()))?;
     }
     Ok(())
+}
+
+/// Why a PlanCut step could not plan or report its cut (the step's
+/// [`ScriptError::Plan`] shows it).
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum PlanCutError {
+    /// The second world could not replay or branch.
+    #[error("{0}")]
+    SecondWorld(crate::engine::run::SecondWorldError),
+    /// The goal cut leaves the state as it is.
+    #[error("the goal cut misses every piece: it would leave the state as it is")]
+    GoalMisses,
+    /// The second world did not start from this world's state.
+    #[error(
+        "the second world did not reach the state this one is in (the scene does not replay deterministically)"
+    )]
+    NotReplayed,
+    /// The step's model does not load.
+    #[error("model {}: {cause}", dir.display())]
+    Model {
+        /// Its folder.
+        dir: PathBuf,
+        /// Why.
+        cause: crate::learn::train::TrainError,
+    },
+    /// The model was trained with another camera or other ranges.
+    #[error(
+        "the model was trained with another camera or other manipulation ranges than the scene's (the model's first: {what}): use the data set's camera, kitchen and manipulation_ranges in the scene, or plan with SimCem"
+    )]
+    OtherCamera {
+        /// The first difference.
+        what: String,
+    },
+    /// A frame could not be made a state.
+    #[error("{0}")]
+    State(crate::learn::train::TrainError),
+    /// The planner failed.
+    #[error("{0}")]
+    Solve(crate::plan::solve::SolveError),
+    /// A figure or the report could not be written.
+    #[error("writing {}: {cause}", path.display())]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        cause: WriteError,
+    },
+}
+
+impl PlanCutError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            // The step failed, whatever the reason: exit 3 as every PlanCut failure.
+            Self::SecondWorld(_)
+            | Self::GoalMisses
+            | Self::NotReplayed
+            | Self::Model { .. }
+            | Self::OtherCamera { .. }
+            | Self::State(_)
+            | Self::Solve(_)
+            | Self::Write { .. } => ExitKind::Script,
+        }
+    }
+}
+
+/// A file of a PlanCut step that could not be made or written.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum WriteError {
+    /// A picture could not be encoded.
+    #[error("{0}")]
+    Picture(crate::engine::render::images::PictureError),
+    /// The report could not be encoded.
+    #[error("{0}")]
+    Json(serde_json::Error),
+    /// The file could not be written.
+    #[error("{0}")]
+    File(crate::core::files::FileError),
+}
+
+impl WriteError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::Picture(_) | Self::Json(_) | Self::File(_) => ExitKind::Script,
+        }
+    }
 }
 
 /// A PlanCut's model folder: `rel` relative to the scene file's folder.
@@ -64,7 +155,7 @@ pub struct ModelPlanCuts;
 
 impl PlanCutDriver for ModelPlanCuts {
     fn plan_cut(&mut self, run: &mut SceneRun, step: usize, spec: &PlanCutSpec) -> Result<(), ScriptError> {
-        let err = |message: String| ScriptError::Plan { step, message };
+        let err = |e: PlanCutError| ScriptError::Plan { step, message: e.to_string() };
         let scene = run.scene().clone();
         let out_dir = run.out_dir();
         let initial = run.capture(&format!("{}_initial", spec.name))?;
@@ -86,8 +177,8 @@ impl PlanCutDriver for ModelPlanCuts {
         run.cut(planned, spec.settle_seconds).map_err(|reason| ScriptError::Infeasible { step, reason })?;
         let result = run.capture(&format!("{}_result", spec.name))?;
         let executed_volumes: Vec<f64> = run.fragments_on_board().iter().map(|(_, v, _)| *v).collect();
-        let s_result =
-            crate::learn::train::replayed_state(&result, h, w, &depth).map_err(|e| err(e.to_string()))?;
+        let s_result = crate::learn::train::replayed_state(&result, h, w, &depth)
+            .map_err(|e| err(PlanCutError::State(e)))?;
         let (e, i) = (mse(&s_result, &s1), mse(&s0, &s1));
         let report = PlanCutReport {
             name: spec.name.clone(),
@@ -123,16 +214,16 @@ impl PlanCutDriver for ModelPlanCuts {
             w,
         );
         let files = [
-            (format!("{}_goal.png", spec.name), rgb_png(&goal).map_err(|e| e.to_string())),
-            (format!("{}_goal_depth.png", spec.name), depth_png(&goal).map_err(|e| e.to_string())),
-            (format!("{}.png", spec.name), encode_png(&fig).map_err(|e| e.to_string())),
-            (format!("{}.json", spec.name), serde_json::to_vec_pretty(&report).map_err(|e| e.to_string())),
+            (format!("{}_goal.png", spec.name), rgb_png(&goal).map_err(WriteError::Picture)),
+            (format!("{}_goal_depth.png", spec.name), depth_png(&goal).map_err(WriteError::Picture)),
+            (format!("{}.png", spec.name), encode_png(&fig).map_err(WriteError::Picture)),
+            (format!("{}.json", spec.name), serde_json::to_vec_pretty(&report).map_err(WriteError::Json)),
         ];
         for (file, bytes) in files {
             let path = out_dir.join(&file);
             bytes
-                .and_then(|b| write_atomic(&path, &b).map_err(|e| e.to_string()))
-                .map_err(|m| err(format!("writing {}: {m}", path.display())))?;
+                .and_then(|b| write_atomic(&path, &b).map_err(WriteError::File))
+                .map_err(|cause| err(PlanCutError::Write { path: path.clone(), cause }))?;
             run.record_written(path);
         }
         tracing::info!(
@@ -170,22 +261,22 @@ fn plan(
     spec: &PlanCutSpec,
     initial: &Frame,
     checker: &crate::core::manipulation::CutChecker,
-) -> Result<Planned, String> {
+) -> Result<Planned, PlanCutError> {
     // The goal, from the current state in a second world; that world's
     // initial state must be this one.
     let (start, goal, goal_volumes) = replays
         .outcome(spec.goal_cut, spec.settle_seconds)
-        .map_err(|e| e.to_string())?
-        .ok_or_else(|| "the goal cut misses every piece: it would leave the state as it is".to_string())?;
+        .map_err(PlanCutError::SecondWorld)?
+        .ok_or(PlanCutError::GoalMisses)?;
     if start.rgb != initial.rgb || start.depth != initial.depth {
-        return Err("the second world did not reach the state this one is in (the scene does not replay deterministically)".to_string());
+        return Err(PlanCutError::NotReplayed);
     }
     let (model, config, device) = match &spec.model {
         Some(rel) => {
             let dir = model_dir(scene, rel);
             let device = burn::prelude::Device::flex().autodiff();
             let (m, c, _) = crate::learn::train::load_model(&dir, &device)
-                .map_err(|e| format!("model {}: {e}", dir.display()))?;
+                .map_err(|cause| PlanCutError::Model { dir: dir.clone(), cause })?;
             check_model_matches(&c, &scene.file)?;
             (Some(m), c, device)
         }
@@ -195,8 +286,9 @@ fn plan(
     };
     let [h, w] = if model.is_some() { config.image_size() } else { PLAN_STATE };
     let depth = config.depth();
-    let state = |f: &Frame| crate::learn::train::replayed_state(f, h, w, &depth).map_err(|e| e.to_string());
-    let (s0, s1): (Vec<f32>, Vec<f32>) = (state(initial)?, state(&goal)?);
+    let state = |f: &Frame| crate::learn::train::replayed_state(f, h, w, &depth);
+    let (s0, s1): (Vec<f32>, Vec<f32>) =
+        (state(initial).map_err(PlanCutError::State)?, state(&goal).map_err(PlanCutError::State)?);
     let ranges = scene.file.world.manipulation_ranges;
     let mut fixed_at = [0.0f32; 8];
     for (v, n) in fixed_at.iter_mut().zip(ranges.normalize(&spec.goal_cut)) {
@@ -216,14 +308,14 @@ fn plan(
         ..Default::default()
     };
     let t = std::time::Instant::now();
-    let mut sim = |c: &[crate::plan::planner::Candidate]| -> Result<Vec<f32>, String> {
+    let mut sim = |c: &[crate::plan::planner::Candidate]| -> Result<Vec<f32>, SimError> {
         let cuts: Vec<Manipulation> = c.iter().map(|m| ranges.denormalize(m.map(f64::from))).collect();
-        let outcomes = replays.outcomes(&cuts, spec.settle_seconds).map_err(|e| e.to_string())?;
+        let outcomes = replays.outcomes(&cuts, spec.settle_seconds).map_err(SimError::failed)?;
         outcomes
             .iter()
             .map(|o| {
                 Ok(match o {
-                    Some((_, f, _)) => mse(&state(f)?, &s1) as f32,
+                    Some((_, f, _)) => mse(&state(f).map_err(SimError::failed)?, &s1) as f32,
                     None => mse(&s0, &s1) as f32,
                 })
             })
@@ -238,12 +330,12 @@ fn plan(
     };
     let plan =
         crate::plan::solve::plan_cut(model.as_ref(), &problem, Some(&mut sim), &opts, spec.seed, &device)
-            .map_err(|e| e.to_string())?;
+            .map_err(PlanCutError::Solve)?;
     let seconds = t.elapsed().as_secs_f64();
     let cut = ranges.denormalize(plan.m.map(f64::from));
     let predicted = match &model {
         Some(m) => Some(
-            crate::plan::solve::predict_one(m, &s0, &plan.m, [h, w], &device).map_err(|e| e.to_string())?,
+            crate::plan::solve::predict_one(m, &s0, &plan.m, [h, w], &device).map_err(PlanCutError::Solve)?,
         ),
         None => None,
     };
@@ -252,7 +344,7 @@ fn plan(
 
 /// A model plans in the camera and ranges it was trained with: refuse a
 /// scene whose camera or ranges differ.
-fn check_model_matches(config: &NetworkConfig, file: &SceneFile) -> Result<(), String> {
+fn check_model_matches(config: &NetworkConfig, file: &SceneFile) -> Result<(), PlanCutError> {
     let NetworkConfig::Compose(c) = config else {
         return Ok(());
     };
@@ -269,8 +361,6 @@ fn check_model_matches(config: &NetworkConfig, file: &SceneFile) -> Result<(), S
     );
     match trained.difference_from(&here) {
         None => Ok(()),
-        Some(what) => Err(format!(
-            "the model was trained with another camera or other manipulation ranges than the scene's (the model's first: {what}): use the data set's camera, kitchen and manipulation_ranges in the scene, or plan with SimCem"
-        )),
+        Some(what) => Err(PlanCutError::OtherCamera { what }),
     }
 }

@@ -3,7 +3,7 @@
 //! `plan` and `eval-plan` and a scene's `PlanCut` step all call. The search
 //! algorithms themselves are in [`super::planner`].
 
-use super::planner::{self, Candidate, CemConfig, Fixed, IrpropConfig, Plan, PlanError};
+use super::planner::{self, Candidate, CemConfig, Fixed, IrpropConfig, Plan, PlanError, SimError};
 use crate::core::exit::ExitKind;
 use crate::core::manipulation::{CutChecker, Manipulation, Ranges};
 use crate::engine::dataset::{GenerateConfig, Split};
@@ -20,6 +20,9 @@ pub enum SolveError {
     /// The planner's settings or inputs do not fit together.
     #[error("{0}")]
     Config(String),
+    /// The planner failed (its settings, its loss).
+    #[error("{0}")]
+    Plan(PlanError),
     /// The model failed.
     #[error(transparent)]
     Model(#[from] ModelError),
@@ -31,6 +34,7 @@ impl SolveError {
         match self {
             Self::Interrupted => ExitKind::Interrupted,
             Self::Config(_) => ExitKind::BadInput,
+            Self::Plan(e) => e.exit_kind(),
             Self::Model(e) => e.exit_kind(),
         }
     }
@@ -677,7 +681,7 @@ pub(crate) const INTERRUPTED: &str = "interrupted";
 
 /// A simulator as a planning loss: each normalised candidate's loss, or why
 /// the simulation failed.
-pub type SimLossFn<'a> = dyn FnMut(&[Candidate]) -> Result<Vec<f32>, String> + 'a;
+pub type SimLossFn<'a> = dyn FnMut(&[Candidate]) -> Result<Vec<f32>, SimError> + 'a;
 
 /// A normalised candidate in raw units.
 pub fn to_raw(ranges: &Ranges, c: &Candidate) -> Manipulation {
@@ -742,11 +746,7 @@ pub fn plan_cut(
         }
     }
     let plan_err = |e: PlanError| {
-        if crate::core::files::interrupted() {
-            SolveError::Interrupted
-        } else {
-            SolveError::Config(e.to_string())
-        }
+        if crate::core::files::interrupted() { SolveError::Interrupted } else { SolveError::Plan(e) }
     };
     // A model's loss stops between batches when the process is asked to stop.
     let stop = || {
@@ -794,7 +794,7 @@ pub fn plan_cut(
     }
     if opts.planner == PlannerKind::SimCem {
         let sim = sim.ok_or_else(|| SolveError::Config("sim-cem needs a simulator".into()))?;
-        let mut f = |c: &[Candidate]| sim(c).map_err(|message| PlanError::Config { field: "sim", message });
+        let mut f = |c: &[Candidate]| sim(c).map_err(PlanError::Sim);
         return planner::cem_feasible(&mut f, &mut feasible, &fixed, &opts.sim_cem, seed).map_err(plan_err);
     }
     let model = model

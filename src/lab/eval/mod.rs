@@ -41,13 +41,16 @@ pub enum EvalError {
     #[error(transparent)]
     Render(#[from] crate::engine::render::RenderError),
     /// A sample could not be re-simulated.
-    #[error("re-simulating sample {id}: {message}")]
+    #[error("re-simulating sample {id}: {cause}")]
     Replay {
         /// Sample id.
         id: u64,
         /// Why.
-        message: String,
+        cause: crate::plan::planner::SimError,
     },
+    /// The planner failed (its settings, its loss).
+    #[error("the data set's manifest config cannot be replayed: {0}")]
+    Plan(crate::plan::planner::PlanError),
     /// A sample's world could not be replayed.
     #[error("re-simulating sample {id}: {source}")]
     Draw {
@@ -86,7 +89,10 @@ impl EvalError {
         match self {
             Self::Train(e) => e.exit_kind(),
             Self::Draw { source, .. } => source.exit_kind(),
-            Self::Config(_) | Self::Empty(_) | Self::Capture { .. } | Self::Budget(_) => ExitKind::BadInput,
+            // A planner's failure has always been reported as a config's.
+            Self::Config(_) | Self::Plan(_) | Self::Empty(_) | Self::Capture { .. } | Self::Budget(_) => {
+                ExitKind::BadInput
+            }
             // The renderer's own kind would be bad input; an evaluation that
             // cannot make one has always exited 1.
             Self::Render(_) | Self::Replay { .. } => ExitKind::Failed,
@@ -102,6 +108,7 @@ impl From<crate::plan::solve::SolveError> for EvalError {
         match e {
             SolveError::Interrupted => Self::Interrupted,
             SolveError::Config(message) => Self::Config(message),
+            SolveError::Plan(e) => Self::Plan(e),
             SolveError::Model(source) => Self::Model(source),
         }
     }

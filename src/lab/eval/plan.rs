@@ -16,7 +16,7 @@ use crate::engine::dataset::{Dataset, GenerateConfig, SampleMeta};
 use crate::engine::render::{Lighting, create_renderer, on_renderers, on_renderers_batched};
 use crate::lab::generate::{Counterfactual, goal_cuts, replay_branches, replay_checker, replay_sequence};
 use crate::learn::model::{MANIPULATION_DIM, Network, NetworkConfig};
-use crate::plan::planner::Candidate;
+use crate::plan::planner::{Candidate, SimError};
 use crate::plan::solve::*;
 use burn::prelude::*;
 use std::time::Instant;
@@ -233,7 +233,7 @@ pub struct SimLoss<'a> {
 
 impl SimLoss<'_> {
     /// What `cuts` made one after the other from the initial state leave.
-    pub fn sequence(&mut self, cuts: &[Manipulation]) -> Result<Outcome, String> {
+    pub fn sequence(&mut self, cuts: &[Manipulation]) -> Result<Outcome, SimError> {
         let (replayed, _, renderer, _) = self.parts();
         replayed.sequence(cuts, renderer)
     }
@@ -262,7 +262,7 @@ impl SimLoss<'_> {
     /// The outcome of each cut made after `prefix`, simulated on as many
     /// threads as there are renderers (the candidates dealt out in turn;
     /// each outcome is the same whichever thread made it).
-    pub fn outcomes(&mut self, cuts: &[Manipulation]) -> Result<Vec<Outcome>, String> {
+    pub fn outcomes(&mut self, cuts: &[Manipulation]) -> Result<Vec<Outcome>, SimError> {
         let replay_each = self.replay_each;
         let (replayed, prefix, renderer, helpers) = self.parts();
         let renderers = std::iter::once(renderer).chain(helpers.iter_mut()).collect();
@@ -272,7 +272,7 @@ impl SimLoss<'_> {
                 cuts.iter().map(|m| prefix.iter().chain(std::iter::once(m)).copied().collect()).collect();
             on_renderers(&sequences, renderers, |all, renderer| {
                 if crate::core::files::interrupted() {
-                    return Err(INTERRUPTED.to_string());
+                    return Err(SimError::Interrupted);
                 }
                 replayed.sequence(all, renderer)
             })
@@ -284,7 +284,7 @@ impl SimLoss<'_> {
                 let mut out = Vec::with_capacity(mine.len());
                 for batch in mine.chunks(BRANCH_BATCH) {
                     if crate::core::files::interrupted() {
-                        out.extend(batch.iter().map(|_| Err(INTERRUPTED.to_string())));
+                        out.extend(batch.iter().map(|_| Err(SimError::Interrupted)));
                         continue;
                     }
                     match replayed.branches(prefix, batch, renderer) {
@@ -295,16 +295,13 @@ impl SimLoss<'_> {
                 out
             })
         };
-        slots
-            .into_iter()
-            .map(|s| s.unwrap_or_else(|| Err("a simulation thread panicked".to_string())))
-            .collect()
+        slots.into_iter().map(|s| s.unwrap_or(Err(SimError::Panicked))).collect()
     }
 
     /// Each candidate's loss.
-    pub fn losses(&mut self, c: &[Candidate]) -> Result<Vec<f32>, String> {
+    pub fn losses(&mut self, c: &[Candidate]) -> Result<Vec<f32>, SimError> {
         if crate::core::files::interrupted() {
-            return Err(INTERRUPTED.into());
+            return Err(SimError::Interrupted);
         }
         let ranges = self.cfg.world.manipulation_ranges;
         let cuts: Vec<Manipulation> = c.iter().map(|m| to_raw(&ranges, m)).collect();
@@ -361,8 +358,8 @@ impl Replayed<'_> {
         &self,
         cuts: &[Manipulation],
         renderer: &mut Option<Box<dyn crate::engine::render::Renderer>>,
-    ) -> Result<Outcome, String> {
-        let c = replay_sequence(self.cfg, self.meta, cuts, renderer).map_err(|e| e.to_string())?;
+    ) -> Result<Outcome, SimError> {
+        let c = replay_sequence(self.cfg, self.meta, cuts, renderer).map_err(SimError::failed)?;
         self.outcome(c)
     }
 
@@ -374,20 +371,20 @@ impl Replayed<'_> {
         prefix: &[Manipulation],
         cuts: &[Manipulation],
         renderer: &mut Option<Box<dyn crate::engine::render::Renderer>>,
-    ) -> Result<Vec<Outcome>, String> {
+    ) -> Result<Vec<Outcome>, SimError> {
         replay_branches(self.cfg, self.meta, prefix, cuts, renderer)
-            .map_err(|e| e.to_string())?
+            .map_err(SimError::failed)?
             .into_iter()
             .map(|c| self.outcome(c))
             .collect()
     }
 
     /// A counterfactual as a planning outcome: a state at `size`.
-    fn outcome(&self, c: Counterfactual) -> Result<Outcome, String> {
+    fn outcome(&self, c: Counterfactual) -> Result<Outcome, SimError> {
         let [h, w] = self.size;
         Ok(match c {
             Counterfactual::Outcome(f, v) => {
-                Some((replayed_state(&f, h, w, self.depth).map_err(|e| e.to_string())?, v))
+                Some((replayed_state(&f, h, w, self.depth).map_err(SimError::failed)?, v))
             }
             Counterfactual::Missed => Some((self.initial.to_vec(), self.meta.volumes_before.clone())),
             Counterfactual::Infeasible(..) => None,
@@ -455,7 +452,7 @@ pub fn eval_plan(
         }
         let truth = Manipulation::from_array(s.meta.cut.unwrap_or(s.manipulation.map(f64::from)));
         let seed = crate::engine::dataset::splitmix(opts.seed ^ s.meta.id);
-        let replay_err = |message| EvalError::Replay { id: s.meta.id, message };
+        let replay_err = |cause| EvalError::Replay { id: s.meta.id, cause };
         let goal_cuts = if opts.steps == 1 {
             vec![truth]
         } else {

@@ -71,13 +71,42 @@ pub enum ModelError {
         /// What went wrong.
         message: String,
     },
+    /// The loss weights are unusable (what is wrong, for the user).
+    #[error("{0}")]
+    LossWeights(String),
+}
+
+/// A network's file (`model.json`, its weights) that cannot be read or
+/// written. The message shows the cause, which is kept typed (and not as
+/// `source()`, which the binary would print a second time).
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum NetworkFileError {
+    /// `model.json` cannot be read.
+    #[error("{0}")]
+    Read(std::io::Error),
+    /// It is neither this format nor an old paper config.
+    #[error("neither a network config nor an old paper config: {0}")]
+    Format(serde_json::Error),
+    /// The weights cannot be written or read.
+    #[error("{0}")]
+    Weights(burn::store::RecordError),
+}
+
+impl NetworkFileError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::Read(_) | Self::Format(_) | Self::Weights(_) => ExitKind::BadInput,
+        }
+    }
 }
 
 impl ModelError {
     /// The exit code of a command that this error stops ([`ExitKind`]).
     pub fn exit_kind(&self) -> ExitKind {
         match self {
-            Self::Config { .. } => ExitKind::BadInput,
+            Self::Config { .. } | Self::LossWeights(_) => ExitKind::BadInput,
             Self::Shape { .. } | Self::PreparedMismatch { .. } | Self::Tensor { .. } => ExitKind::Failed,
         }
     }
@@ -405,7 +434,7 @@ impl LossWeights {
     }
 
     /// Checks every weight is finite and non-negative.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ModelError> {
         let all = [
             self.s,
             self.c,
@@ -417,10 +446,15 @@ impl LossWeights {
             self.margin_negatives,
         ];
         if all.iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
-            return Err(format!("{self:?}: weights and threshold must be finite and non-negative"));
+            return Err(ModelError::LossWeights(format!(
+                "{self:?}: weights and threshold must be finite and non-negative"
+            )));
         }
         if self.change_dilate_px > 16 {
-            return Err(format!("change_dilate_px = {} is more than 16", self.change_dilate_px));
+            return Err(ModelError::LossWeights(format!(
+                "change_dilate_px = {} is more than 16",
+                self.change_dilate_px
+            )));
         }
         Ok(())
     }

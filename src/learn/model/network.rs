@@ -5,8 +5,8 @@
 
 use super::compose::{self, ComposeConfig, ComposeNet};
 use super::{
-    DepthRange, Emd, EmdConfig, LossWeights, Losses, ModelError, margin_loss, negatives_margin_loss,
-    prediction_loss,
+    DepthRange, Emd, EmdConfig, LossWeights, Losses, ModelError, NetworkFileError, margin_loss,
+    negatives_margin_loss, prediction_loss,
 };
 use burn::module::Module;
 use burn::prelude::*;
@@ -77,13 +77,13 @@ impl NetworkConfig {
 
     /// Reads `model.json`: this format, or a bare paper config (the format
     /// before the network family, which old checkpoints hold).
-    pub fn load(path: &Path) -> Result<Self, String> {
-        let text = std::fs::read_to_string(path).map_err(|e| e.to_string())?;
+    pub fn load(path: &Path) -> Result<Self, NetworkFileError> {
+        let text = std::fs::read_to_string(path).map_err(NetworkFileError::Read)?;
         match serde_json::from_str::<Self>(&text) {
             Ok(c) => Ok(c),
             Err(e) => serde_json::from_str::<EmdConfig>(&text)
                 .map(Self::Paper)
-                .map_err(|_| format!("neither a network config nor an old paper config: {e}")),
+                .map_err(|_| NetworkFileError::Format(e)),
         }
     }
 }
@@ -285,18 +285,18 @@ impl Network {
 
     /// Writes the weights (burnpack) of the network it holds: a paper
     /// network's file is the same as before the network family existed.
-    pub fn save_weights(&self, path: &Path) -> Result<(), String> {
+    pub fn save_weights(&self, path: &Path) -> Result<(), NetworkFileError> {
         match self {
-            Self::Paper(n) => n.clone().save_file(path).map_err(|e| e.to_string()),
-            Self::Compose(n) => n.clone().save_file(path).map_err(|e| e.to_string()),
+            Self::Paper(n) => n.clone().save_file(path).map_err(NetworkFileError::Weights),
+            Self::Compose(n) => n.clone().save_file(path).map_err(NetworkFileError::Weights),
         }
     }
 
     /// Loads weights written by [`Network::save_weights`] into this network.
-    pub fn load_weights(self, path: &Path) -> Result<Self, String> {
+    pub fn load_weights(self, path: &Path) -> Result<Self, NetworkFileError> {
         Ok(match self {
-            Self::Paper(n) => Self::Paper(n.try_load_file(path).map_err(|e| e.to_string())?),
-            Self::Compose(n) => Self::Compose(n.try_load_file(path).map_err(|e| e.to_string())?),
+            Self::Paper(n) => Self::Paper(n.try_load_file(path).map_err(NetworkFileError::Weights)?),
+            Self::Compose(n) => Self::Compose(n.try_load_file(path).map_err(NetworkFileError::Weights)?),
         })
     }
 }

@@ -370,8 +370,8 @@ impl TrainConfig {
                 ),
             ));
         }
-        if let Err(message) = cfg.loss_weights.validate() {
-            return Err(invalid("loss_weights", message));
+        if let Err(e) = cfg.loss_weights.validate() {
+            return Err(invalid("loss_weights", e.to_string()));
         }
         if cfg.loss_weights.margin_negatives > 0.0 && cfg.negatives.is_none() {
             return Err(invalid(

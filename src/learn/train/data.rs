@@ -3,6 +3,7 @@
 
 use super::TrainError;
 use super::negatives::NegativeStates;
+use crate::core::exit::ExitKind;
 use crate::core::manipulation::MIRROR_NEGATES;
 use crate::engine::dataset::{Dataset, Sample, Split};
 use crate::engine::render::Frame;
@@ -260,16 +261,13 @@ impl Pairs {
     /// in `spread` that could be made (see `TrainConfig::expected_targets`).
     /// `spread` must cover every sample of the pairs, first to last; the
     /// number of outcomes averaged in is returned.
-    pub fn expect_targets(&mut self, spread: &NegativeStates) -> Result<usize, String> {
+    pub fn expect_targets(&mut self, spread: &NegativeStates) -> Result<usize, OutcomesMismatch> {
         let n = self.len();
         if spread.ids.len() < n || spread.ids[..n] != self.ids[..] {
-            return Err(format!(
-                "the expected-outcome targets cover {} samples, not the {n} trained on (first to last): make them with `mandoline negatives --limit {n}` or more",
-                spread.ids.len()
-            ));
+            return Err(OutcomesMismatch::TargetsCover { covered: spread.ids.len(), trained: n });
         }
         if spread.state_len != self.state_len() {
-            return Err(format!("states hold {} values, the pairs' {}", spread.state_len, self.state_len()));
+            return Err(OutcomesMismatch::TargetsStateLen { got: spread.state_len, pairs: self.state_len() });
         }
         let s = self.state_len();
         let mut averaged = 0;
@@ -298,19 +296,16 @@ impl Pairs {
     /// Attaches `negatives` (made for the first samples of the same split):
     /// the pairs are cut to the samples that have them, which must be the
     /// pairs' first samples, in order.
-    pub fn attach_negatives(&mut self, negatives: NegativeStates) -> Result<(), String> {
+    pub fn attach_negatives(&mut self, negatives: NegativeStates) -> Result<(), OutcomesMismatch> {
         let n = negatives.ids.len();
         if n > self.len() || self.ids[..n] != negatives.ids[..] {
-            return Err(format!(
-                "the negatives are for {n} samples that are not the first {n} of the split: make them from this data set's split"
-            ));
+            return Err(OutcomesMismatch::NegativesNotFirst { n });
         }
         if negatives.state_len != self.state_len() {
-            return Err(format!(
-                "negative states hold {} values, the pairs' {}",
-                negatives.state_len,
-                self.state_len()
-            ));
+            return Err(OutcomesMismatch::NegativesStateLen {
+                got: negatives.state_len,
+                pairs: self.state_len(),
+            });
         }
         let s = self.state_len();
         self.pre.truncate(n * s);
@@ -320,6 +315,59 @@ impl Pairs {
         self.earlier_cuts.truncate(n);
         self.negatives = Some(negatives);
         Ok(())
+    }
+}
+
+/// Simulated outcomes (negatives, expected-outcome targets) that do not fit
+/// the pairs they are given to.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum OutcomesMismatch {
+    /// The expected-outcome targets do not cover the samples trained on.
+    #[error(
+        "the expected-outcome targets cover {covered} samples, not the {trained} trained on (first to last): make them with `mandoline negatives --limit {trained}` or more"
+    )]
+    TargetsCover {
+        /// Samples the targets cover.
+        covered: usize,
+        /// Samples trained on.
+        trained: usize,
+    },
+    /// The targets' states are of another size than the pairs'.
+    #[error("states hold {got} values, the pairs' {pairs}")]
+    TargetsStateLen {
+        /// Values in a target state.
+        got: usize,
+        /// Values in a pair's state.
+        pairs: usize,
+    },
+    /// The negatives are not for the split's first samples.
+    #[error(
+        "the negatives are for {n} samples that are not the first {n} of the split: make them from this data set's split"
+    )]
+    NegativesNotFirst {
+        /// Samples the negatives are for.
+        n: usize,
+    },
+    /// The negatives' states are of another size than the pairs'.
+    #[error("negative states hold {got} values, the pairs' {pairs}")]
+    NegativesStateLen {
+        /// Values in a negative state.
+        got: usize,
+        /// Values in a pair's state.
+        pairs: usize,
+    },
+}
+
+impl OutcomesMismatch {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::TargetsCover { .. }
+            | Self::TargetsStateLen { .. }
+            | Self::NegativesNotFirst { .. }
+            | Self::NegativesStateLen { .. } => ExitKind::BadInput,
+        }
     }
 }
 

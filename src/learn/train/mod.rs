@@ -17,7 +17,8 @@ mod plot;
 pub use checkpoint::{Checkpoint, CheckpointInfo, load_model};
 pub use config::{DeviceChoice, LrSchedule, ModelSpec, NetworkSpec, TrainConfig};
 pub use data::{
-    Batch, Pairs, epoch_order, frame_to_state, mirror_state, random_contrast, replayed_state, step_batch,
+    Batch, OutcomesMismatch, Pairs, epoch_order, frame_to_state, mirror_state, random_contrast,
+    replayed_state, step_batch,
 };
 pub use plot::loss_curve_png;
 
@@ -90,6 +91,14 @@ pub enum TrainError {
         path: PathBuf,
         /// What is wrong and how to fix it.
         message: String,
+    },
+    /// Simulated negatives or outcomes that do not fit the pairs.
+    #[error("negatives {}: {cause}", path.display())]
+    NegativesFit {
+        /// The folder.
+        path: PathBuf,
+        /// How they do not fit.
+        cause: OutcomesMismatch,
     },
     /// The requested device is not built in or not present.
     #[error("device {0}")]
@@ -173,6 +182,7 @@ impl TrainError {
             | Self::TooFewSamples { .. }
             | Self::Checkpoint { .. }
             | Self::Negatives { .. }
+            | Self::NegativesFit { .. }
             | Self::Device(_)
             | Self::Mirror { .. }
             | Self::OtherCamera { .. }
@@ -497,7 +507,7 @@ fn load_splits(
             );
             pairs
                 .attach_negatives(negatives)
-                .map_err(|message| TrainError::Negatives { path: dir.clone(), message })?;
+                .map_err(|cause| TrainError::NegativesFit { path: dir.clone(), cause })?;
             pairs
         }
     };
@@ -505,7 +515,7 @@ fn load_splits(
         let (info, spread) = train_split_outcomes(dir, data, [h, w], &depth)?;
         let averaged = train_set
             .expect_targets(&spread)
-            .map_err(|message| TrainError::Negatives { path: dir.clone(), message })?;
+            .map_err(|cause| TrainError::NegativesFit { path: dir.clone(), cause })?;
         tracing::info!(
             samples = train_set.len(),
             shifts_m = ?info.shifts_m,

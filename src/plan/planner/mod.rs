@@ -58,6 +58,40 @@ pub enum PlanError {
     /// The model could not predict or give a gradient.
     #[error("the model: {0}")]
     Model(#[from] ModelError),
+    /// The simulator, as a loss, failed.
+    #[error("planner setting `sim`: {0}")]
+    Sim(SimError),
+}
+
+/// Why a simulated loss (sim-cem's) failed.
+#[derive(Clone, Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum SimError {
+    /// The process was asked to stop (SIGINT or SIGTERM).
+    #[error("interrupted")]
+    Interrupted,
+    /// A thread simulating candidates panicked.
+    #[error("a simulation thread panicked")]
+    Panicked,
+    /// A simulation failed: the simulator's own error (a replay's, a
+    /// state's), shown as its message.
+    #[error("{0}")]
+    Failed(std::sync::Arc<dyn std::error::Error + Send + Sync>),
+}
+
+impl SimError {
+    /// A simulator's error.
+    pub fn failed(e: impl std::error::Error + Send + Sync + 'static) -> Self {
+        Self::Failed(std::sync::Arc::new(e))
+    }
+
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::Interrupted => ExitKind::Interrupted,
+            Self::Panicked | Self::Failed(_) => ExitKind::Failed,
+        }
+    }
 }
 
 impl PlanError {
@@ -67,6 +101,7 @@ impl PlanError {
             Self::Config { .. } => ExitKind::BadInput,
             Self::LossShape { .. } => ExitKind::Failed,
             Self::Model(e) => e.exit_kind(),
+            Self::Sim(e) => e.exit_kind(),
         }
     }
 }
