@@ -32,6 +32,7 @@ pub fn exit_kind(cause: &(dyn Error + 'static)) -> Option<ExitKind> {
         render::images::PictureError,
         render::images::ReadCaptureError,
         render::RenderError,
+        render::WgpuError,
         export::ExportError,
         script::ScriptError,
         run::RunError,
@@ -41,6 +42,7 @@ pub fn exit_kind(cause: &(dyn Error + 'static)) -> Option<ExitKind> {
         dataset::SidecarError,
         dataset::DatasetError,
         dataset::ShardError,
+        dataset::EncodeError,
         crate::learn::model::ModelError,
         crate::learn::model::NetworkFileError,
         crate::learn::train::TrainError,
@@ -69,4 +71,311 @@ pub fn exit_kind_of_chain(error: &(dyn Error + 'static)) -> ExitKind {
         cause = c.source();
     }
     ExitKind::Failed
+}
+
+#[cfg(test)]
+mod tests {
+    //! Every variant of every error type, with the exit code it gives.
+
+    use super::{ExitKind, exit_kind, exit_kind_of_chain};
+    use crate::core::files::FileError;
+    use crate::core::manipulation::{Infeasible, Manipulation, RangeError};
+    use crate::core::mesh::{ShapeError, Side, SplitError, TopologyError};
+    use crate::core::scene::SceneError;
+    use crate::engine::dataset::{DatasetError, EncodeError, ShardError, ShardProblem, SidecarError};
+    use crate::engine::export::ExportError;
+    use crate::engine::render::RenderError;
+    use crate::engine::render::images::{PictureError, ReadCaptureError};
+    use crate::engine::run::{RunError, SecondWorldError, SnapshotError};
+    use crate::engine::script::ScriptError;
+    use crate::lab::eval::EvalError;
+    use crate::lab::generate::{DrawError, GenerateStepError};
+    use crate::learn::model::{ModelError, NetworkFileError};
+    use crate::learn::train::{OutcomesMismatch, TrainError};
+    use crate::plan::driver::{PlanCutError, WriteError};
+    use crate::plan::planner::{PlanError, SimError};
+    use crate::plan::solve::{BudgetError, SolveError};
+    use std::error::Error;
+    use std::path::PathBuf;
+
+    fn io() -> std::io::Error {
+        std::io::Error::other("x")
+    }
+    fn json() -> serde_json::Error {
+        serde_json::from_str::<u8>("x").expect_err("not a number")
+    }
+    fn p() -> PathBuf {
+        PathBuf::from("x")
+    }
+    fn s() -> String {
+        "x".into()
+    }
+    fn scene() -> SceneError {
+        SceneError::Invalid { path: p(), field: s(), message: s() }
+    }
+    fn file() -> FileError {
+        FileError { path: p(), source: io() }
+    }
+    fn infeasible() -> Infeasible {
+        Infeasible::KnifeBusy { busy_with: 0 }
+    }
+    fn script() -> ScriptError {
+        ScriptError::Spawn(s())
+    }
+    fn render() -> RenderError {
+        RenderError::BadChoice(s())
+    }
+    fn shard() -> ShardError {
+        ShardError::Format { path: p(), message: s() }
+    }
+    fn dataset() -> DatasetError {
+        DatasetError::Invalid { path: p(), message: s() }
+    }
+    fn model() -> ModelError {
+        ModelError::Tensor { what: "x", message: s() }
+    }
+    fn train() -> TrainError {
+        TrainError::Device(s())
+    }
+    fn safetensors() -> safetensors::SafeTensorError {
+        safetensors::SafeTensorError::HeaderTooLarge
+    }
+    fn range() -> RangeError {
+        RangeError::BadRange { name: "x", min: 0.0, max: 0.0 }
+    }
+
+    /// Each error, as the binary would meet it, and the code it must give.
+    fn cases() -> Vec<(Box<dyn Error + Send + Sync>, u8)> {
+        let (failed, bad, script_failed, physics, interrupted) = (1, 2, 3, 4, 130);
+        let b = |e: Box<dyn Error + Send + Sync>, code: u8| (e, code);
+        vec![
+            b(Box::new(file()), failed),
+            b(Box::new(SceneError::Read { path: p(), source: io() }), bad),
+            b(Box::new(SceneError::Parse { path: p(), line: 1, col: 1, message: s() }), bad),
+            b(Box::new(scene()), bad),
+            b(Box::new(TopologyError::OpenEdge(0, 1)), bad),
+            b(Box::new(TopologyError::RepeatedEdge(0, 1)), bad),
+            b(Box::new(TopologyError::BadTriangle(0)), bad),
+            b(Box::new(TopologyError::TagCount { tags: 0, triangles: 1 }), bad),
+            b(Box::new(TopologyError::NonPositiveVolume(0.0)), bad),
+            b(Box::new(SplitError::OpenInput(TopologyError::BadTriangle(0))), script_failed),
+            b(
+                Box::new(SplitError::TooThin { side: Side::Positive, thickness: 0.0, min: 0.0 }),
+                script_failed,
+            ),
+            b(Box::new(SplitError::TooSmall { side: Side::Negative, volume: 0.0, min: 0.0 }), script_failed),
+            b(Box::new(SplitError::Capping(s())), script_failed),
+            b(Box::new(SplitError::BadPlane(glam::DVec3::ZERO)), failed),
+            b(Box::new(ShapeError::NonPositive { field: "x", value: 0.0 }), bad),
+            b(Box::new(ShapeError::Inconsistent(s())), bad),
+            b(Box::new(ShapeError::TooCoarse { field: "x", value: 0, min: 1 }), bad),
+            b(Box::new(range()), bad),
+            b(Box::new(RangeError::TooWide { name: "x", min: 0.0, max: 3.0, limit: 2.0 }), bad),
+            b(Box::new(RangeError::OutOfRange { name: "x", value: 3.0, min: 0.0, max: 1.0 }), bad),
+            b(Box::new(Infeasible::EntersBoard { z: 0.0, pitch: 0.0, depth: 0.0 }), script_failed),
+            b(Box::new(Infeasible::EdgeNotDown { edge_z: 0.0, roll: 0.0, pitch: 0.0 }), script_failed),
+            b(Box::new(Infeasible::Misses { detail: s() }), script_failed),
+            b(
+                Box::new(Infeasible::NotSevered { id: 0, lo: 0.0, hi: 0.0, blade_lo: 0.0, blade_hi: 0.0 }),
+                script_failed,
+            ),
+            b(Box::new(Infeasible::TooShallow { id: 0, gap: 0.0, pitch: 0.0 }), script_failed),
+            b(Box::new(infeasible()), script_failed),
+            b(Box::new(Infeasible::Range(range())), script_failed),
+            b(Box::new(PictureError::FrameSize), failed),
+            b(Box::new(PictureError::Png(image::ImageError::IoError(io()))), failed),
+            b(Box::new(ReadCaptureError::File { path: p(), message: s() }), bad),
+            // NoAdapter, Device and Wgpu hold wgpu's errors, which only wgpu makes.
+            b(Box::new(RenderError::Gpu(s())), bad),
+            b(Box::new(RenderError::Resolution { height: 0, width: 0, why: s() }), bad),
+            b(Box::new(RenderError::Scene(s())), bad),
+            b(Box::new(render()), bad),
+            b(Box::new(ExportError::File(file())), script_failed),
+            b(Box::new(ExportError::Json(json())), script_failed),
+            b(Box::new(ScriptError::Infeasible { step: 0, reason: infeasible() }), script_failed),
+            b(Box::new(ScriptError::Export { step: 0, message: s() }), script_failed),
+            b(Box::new(ScriptError::Capture { step: None, message: s() }), script_failed),
+            b(Box::new(ScriptError::Plan { step: 0, message: s() }), script_failed),
+            b(Box::new(ScriptError::Generate { step: 0, message: s() }), script_failed),
+            b(Box::new(script()), script_failed),
+            b(Box::new(ScriptError::Physics { step: 0, time: 0.0, notes: vec![] }), physics),
+            b(Box::new(RunError::Script(script())), script_failed),
+            b(
+                Box::new(RunError::Script(ScriptError::Physics { step: 0, time: 0.0, notes: vec![] })),
+                physics,
+            ),
+            b(Box::new(RunError::Stalled { steps: 0, seconds: 0.0 }), script_failed),
+            b(Box::new(SnapshotError::Scripted), failed),
+            b(Box::new(SnapshotError::NotStarted), failed),
+            b(Box::new(SnapshotError::KnifeBusy), failed),
+            b(Box::new(SecondWorldError::Run(RunError::Stalled { steps: 0, seconds: 0.0 })), script_failed),
+            b(Box::new(SecondWorldError::Capture(script())), script_failed),
+            b(Box::new(SecondWorldError::Cut(infeasible())), script_failed),
+            b(Box::new(SecondWorldError::Render(render())), bad),
+            b(Box::new(SecondWorldError::Thread), failed),
+            b(Box::new(SecondWorldError::Snapshot(SnapshotError::NotStarted)), failed),
+            b(Box::new(SecondWorldError::Branch(s())), failed),
+            b(Box::new(ShardProblem::Read(io())), script_failed),
+            b(Box::new(ShardProblem::Sidecar(SidecarError::Missing(io()))), script_failed),
+            b(Box::new(ShardProblem::Checksum { file: s(), sidecar: s() }), script_failed),
+            b(Box::new(ShardProblem::Unreadable(shard())), script_failed),
+            b(Box::new(ShardProblem::FirstId { sidecar: 0, manifest: 1 }), script_failed),
+            b(Box::new(ShardProblem::Range { sidecar: 0, manifest: 1 }), script_failed),
+            b(Box::new(ShardProblem::Stored { held: 0, sidecar: 1 }), script_failed),
+            b(Box::new(ShardProblem::Resolution { frames: [1, 1], manifest: [2, 2] }), script_failed),
+            b(Box::new(ShardProblem::Ids), script_failed),
+            b(Box::new(ShardProblem::Seed { id: 0, drawn: 0, manifest_seed: 0, expected: 1 }), script_failed),
+            b(Box::new(SidecarError::Missing(io())), script_failed),
+            b(Box::new(SidecarError::Bad(json())), script_failed),
+            b(Box::new(DatasetError::File(file())), failed),
+            b(Box::new(dataset()), failed),
+            b(Box::new(DatasetError::Encode { path: p(), cause: EncodeError::Json(json()) }), failed),
+            b(Box::new(EncodeError::Json(json())), failed),
+            b(Box::new(EncodeError::Shard(shard())), failed),
+            b(Box::new(EncodeError::Picture(PictureError::FrameSize)), failed),
+            b(Box::new(DatasetError::BadOutput { path: p(), message: s() }), bad),
+            b(Box::new(DatasetError::OtherDataset { path: p(), message: s() }), bad),
+            b(Box::new(DatasetError::NoDataset { path: p(), source: io() }), bad),
+            b(Box::new(DatasetError::BadManifest { path: p(), message: s() }), bad),
+            b(Box::new(DatasetError::Config(scene())), bad),
+            b(Box::new(DatasetError::Shard(shard())), failed),
+            b(Box::new(DatasetError::Render(render())), failed),
+            b(Box::new(ShardError::Io { path: p(), source: io() }), failed),
+            b(Box::new(shard()), failed),
+            b(Box::new(ShardError::Decode { path: p(), context: "", cause: safetensors() }), failed),
+            b(Box::new(ShardError::FrameSize { id: 0, got: (1, 1), want: (2, 2) }), failed),
+            b(Box::new(ShardError::Encode(safetensors())), failed),
+            b(Box::new(ShardError::Metadata(json())), failed),
+            b(Box::new(ModelError::Config { field: "x", message: s() }), bad),
+            b(Box::new(ModelError::Shape { what: "x", expected: vec![], got: vec![1] }), failed),
+            b(Box::new(ModelError::PreparedMismatch { network: "x", prepared: "y" }), failed),
+            b(Box::new(model()), failed),
+            b(Box::new(ModelError::LossWeights(s())), bad),
+            b(Box::new(NetworkFileError::Read(io())), bad),
+            b(Box::new(NetworkFileError::Format(json())), bad),
+            b(Box::new(NetworkFileError::Weights(burn::store::RecordError::Io(s()))), bad),
+            b(Box::new(TrainError::Config(scene())), bad),
+            b(Box::new(TrainError::Model(model())), bad),
+            b(Box::new(TrainError::Data(dataset())), bad),
+            b(Box::new(TrainError::Resolution { data: (1, 1), model: (2, 2) }), bad),
+            b(Box::new(TrainError::TooFewSamples { split: "train", found: 0, needed: 1 }), bad),
+            b(Box::new(TrainError::Io { path: p(), source: io() }), failed),
+            b(Box::new(TrainError::Checkpoint { path: p(), message: s() }), bad),
+            b(Box::new(TrainError::Negatives { path: p(), message: s() }), bad),
+            b(
+                Box::new(TrainError::NegativesFit {
+                    path: p(),
+                    cause: OutcomesMismatch::NegativesNotFirst { n: 1 },
+                }),
+                bad,
+            ),
+            b(Box::new(train()), bad),
+            b(Box::new(TrainError::NonFinite { step: 0, value: f64::NAN }), failed),
+            b(Box::new(TrainError::Mirror { data: p(), why: s() }), bad),
+            b(Box::new(TrainError::OtherCamera { data: p(), what: s() }), bad),
+            b(
+                Box::new(TrainError::DepthRange {
+                    data: p(),
+                    near_m: 0.0,
+                    far_m: 1.0,
+                    near_fraction: 0.5,
+                    far_fraction: 0.0,
+                    seen_m: (0.0, 1.0),
+                    suggest_m: (0.0, 1.0),
+                    samples: 1,
+                }),
+                bad,
+            ),
+            b(Box::new(TrainError::Plot { path: p(), message: s() }), failed),
+            b(Box::new(OutcomesMismatch::TargetsCover { covered: 0, trained: 1 }), bad),
+            b(Box::new(OutcomesMismatch::TargetsStateLen { got: 0, pairs: 1 }), bad),
+            b(Box::new(OutcomesMismatch::NegativesNotFirst { n: 1 }), bad),
+            b(Box::new(OutcomesMismatch::NegativesStateLen { got: 0, pairs: 1 }), bad),
+            b(Box::new(PlanError::Config { field: "x", message: s() }), bad),
+            b(Box::new(PlanError::LossShape { expected: 1, got: 0 }), failed),
+            b(Box::new(PlanError::Model(model())), failed),
+            b(Box::new(PlanError::Sim(SimError::Panicked)), failed),
+            b(Box::new(SimError::Interrupted), interrupted),
+            b(Box::new(SimError::Panicked), failed),
+            b(Box::new(SimError::failed(io())), failed),
+            b(Box::new(SolveError::Interrupted), interrupted),
+            b(Box::new(SolveError::Config(s())), bad),
+            b(Box::new(SolveError::Plan(PlanError::LossShape { expected: 1, got: 0 })), failed),
+            b(Box::new(SolveError::Model(ModelError::Config { field: "x", message: s() })), bad),
+            b(Box::new(BudgetError { what: s(), lower: vec![], at_most: 0 }), bad),
+            b(Box::new(PlanCutError::SecondWorld(SecondWorldError::Thread)), script_failed),
+            b(Box::new(PlanCutError::GoalMisses), script_failed),
+            b(Box::new(PlanCutError::NotReplayed), script_failed),
+            b(Box::new(PlanCutError::Model { dir: p(), cause: train() }), script_failed),
+            b(Box::new(PlanCutError::OtherCamera { what: s() }), script_failed),
+            b(Box::new(PlanCutError::State(train())), script_failed),
+            b(Box::new(PlanCutError::Solve(SolveError::Interrupted)), script_failed),
+            b(Box::new(PlanCutError::Write { path: p(), cause: WriteError::File(file()) }), script_failed),
+            b(Box::new(WriteError::Picture(PictureError::FrameSize)), script_failed),
+            b(Box::new(WriteError::Json(json())), script_failed),
+            b(Box::new(WriteError::File(file())), script_failed),
+            b(Box::new(EvalError::Train(train())), bad),
+            b(Box::new(EvalError::Train(TrainError::Io { path: p(), source: io() })), failed),
+            b(Box::new(EvalError::Config(s())), bad),
+            b(Box::new(EvalError::Manifest(scene())), bad),
+            b(Box::new(EvalError::Render(render())), failed),
+            b(Box::new(EvalError::Replay { id: 0, cause: SimError::Panicked }), failed),
+            b(Box::new(EvalError::Plan(PlanError::LossShape { expected: 1, got: 0 })), bad),
+            b(Box::new(EvalError::Draw { id: 0, source: DrawError::NoCut }), failed),
+            b(Box::new(EvalError::Draw { id: 0, source: DrawError::DoesNotFit(scene()) }), bad),
+            b(Box::new(EvalError::Empty(s())), bad),
+            b(Box::new(EvalError::Model(ModelError::Config { field: "x", message: s() })), failed),
+            b(Box::new(EvalError::Capture { path: p(), message: s() }), bad),
+            b(Box::new(EvalError::Budget(BudgetError { what: s(), lower: vec![], at_most: 0 })), bad),
+            b(Box::new(EvalError::Interrupted), interrupted),
+            b(Box::new(DrawError::Describe(ron::Error::Eof)), failed),
+            b(Box::new(DrawError::DoesNotFit(scene())), bad),
+            b(Box::new(DrawError::NoEarlierCut), failed),
+            b(Box::new(DrawError::EarlierCutRejected(infeasible())), failed),
+            b(Box::new(DrawError::EarlierCutRefused), failed),
+            b(Box::new(DrawError::NoCut), failed),
+            b(Box::new(DrawError::CutRejected(infeasible())), failed),
+            b(Box::new(DrawError::CutRefused), failed),
+            b(Box::new(DrawError::Capture(script())), failed),
+            b(Box::new(DrawError::NonFinite), failed),
+            b(Box::new(DrawError::TooFast), failed),
+            b(Box::new(DrawError::LeftBoard), failed),
+            b(Box::new(DrawError::InsideBoard), failed),
+            b(Box::new(DrawError::Degenerate), failed),
+            b(Box::new(DrawError::VolumeNotConserved), failed),
+            b(Box::new(DrawError::ReplayMismatch { id: 0, made: 0, recorded: 1 }), failed),
+            b(
+                Box::new(DrawError::SequenceCut { cut: Manipulation::default(), source: infeasible() }),
+                failed,
+            ),
+            b(Box::new(DrawError::RecordedCut(infeasible())), failed),
+            b(Box::new(DrawError::NoGoalCut), failed),
+            b(Box::new(DrawError::GoalCut(infeasible())), failed),
+            b(Box::new(DrawError::GoalCutRefused), failed),
+            b(Box::new(DrawError::Snapshot(SnapshotError::KnifeBusy)), failed),
+            b(Box::new(GenerateStepError::Config(scene())), bad),
+            b(Box::new(GenerateStepError::Generate(dataset())), failed),
+        ]
+    }
+
+    #[test]
+    fn every_variant_gives_its_exit_code() {
+        for (e, code) in cases() {
+            let e: &(dyn Error + 'static) = e.as_ref();
+            let kind = exit_kind(e).unwrap_or_else(|| panic!("{e:?} is not one of the crate's errors"));
+            assert_eq!(kind.code(), code, "{e:?}");
+            assert_eq!(exit_kind_of_chain(e).code(), code, "{e:?}");
+        }
+    }
+
+    #[test]
+    fn the_first_of_the_crates_errors_in_a_chain_decides() {
+        #[derive(Debug, thiserror::Error)]
+        #[error("while doing it")]
+        struct Context(#[source] RunError);
+        let e = Context(RunError::Script(ScriptError::Physics { step: 0, time: 0.0, notes: vec![] }));
+        assert_eq!(exit_kind(&e), None);
+        assert_eq!(exit_kind_of_chain(&e), ExitKind::Physics);
+        assert_eq!(exit_kind_of_chain(&io()), ExitKind::Failed);
+    }
 }

@@ -387,6 +387,14 @@ pub enum DatasetError {
         /// What is wrong.
         message: String,
     },
+    /// A file could not be encoded.
+    #[error("{path}: {cause}")]
+    Encode {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        cause: EncodeError,
+    },
     /// The output folder is a file, or cannot be made.
     #[error("--out {path}: {message}")]
     BadOutput {
@@ -431,6 +439,30 @@ pub enum DatasetError {
     Render(#[from] RenderError),
 }
 
+/// What a data set's file could not be encoded as.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum EncodeError {
+    /// JSON (a manifest, a sidecar).
+    #[error("{0}")]
+    Json(serde_json::Error),
+    /// A shard.
+    #[error("{0}")]
+    Shard(ShardError),
+    /// A PNG (a preview).
+    #[error("{0}")]
+    Picture(crate::engine::render::images::PictureError),
+}
+
+impl EncodeError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::Json(_) | Self::Shard(_) | Self::Picture(_) => ExitKind::Failed,
+        }
+    }
+}
+
 impl DatasetError {
     /// The exit code of a command that this error stops ([`ExitKind`]).
     pub fn exit_kind(&self) -> ExitKind {
@@ -441,7 +473,7 @@ impl DatasetError {
             | Self::NoDataset { .. }
             | Self::BadManifest { .. } => ExitKind::BadInput,
             // A file that cannot be written, a data set that does not read.
-            Self::File(_) | Self::Invalid { .. } | Self::Shard(_) => ExitKind::Failed,
+            Self::File(_) | Self::Invalid { .. } | Self::Encode { .. } | Self::Shard(_) => ExitKind::Failed,
             // The renderer's own kind would be bad input; a generation that
             // cannot make one has always exited 1.
             Self::Render(_) => ExitKind::Failed,

@@ -206,6 +206,16 @@ pub enum ShardError {
         /// What is wrong.
         message: String,
     },
+    /// The bytes do not read as safetensors (or lack a tensor).
+    #[error("{path}: {context}{cause}")]
+    Decode {
+        /// The file.
+        path: PathBuf,
+        /// What was being read, as the message's start (may be empty).
+        context: &'static str,
+        /// Why.
+        cause: safetensors::SafeTensorError,
+    },
     /// A sample's frame is not at the data set's resolution.
     #[error("sample {id} has a {}x{} frame in a {}x{} data set", got.0, got.1, want.0, want.1)]
     FrameSize {
@@ -230,6 +240,7 @@ impl ShardError {
         match self {
             Self::Io { .. }
             | Self::Format { .. }
+            | Self::Decode { .. }
             | Self::FrameSize { .. }
             | Self::Encode(_)
             | Self::Metadata(_) => ExitKind::Failed,
@@ -326,9 +337,9 @@ impl ShardReader {
     pub fn from_bytes(path: PathBuf, bytes: Vec<u8>) -> Result<Self, ShardError> {
         let fmt = |message: String| ShardError::Format { path: path.clone(), message };
         let (height, width, metas) = {
-            let st =
-                SafeTensors::deserialize(&bytes).map_err(|e| fmt(format!("not a safetensors file: {e}")))?;
-            let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| fmt(e.to_string()))?;
+            let decode = |context, cause| ShardError::Decode { path: path.clone(), context, cause };
+            let st = SafeTensors::deserialize(&bytes).map_err(|e| decode("not a safetensors file: ", e))?;
+            let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| decode("", e))?;
             let json = header
                 .metadata()
                 .as_ref()
@@ -385,13 +396,9 @@ impl ShardReader {
 
     /// Sample `k` of the shard, decoded into frames.
     pub fn sample(&self, k: usize) -> Result<Sample, ShardError> {
-        let st = SafeTensors::deserialize(&self.bytes)
-            .map_err(|e| ShardError::Format { path: self.path.clone(), message: e.to_string() })?;
-        let get = |name: &str| {
-            st.tensor(name)
-                .map(|t| t.data())
-                .map_err(|e| ShardError::Format { path: self.path.clone(), message: e.to_string() })
-        };
+        let decode = |cause| ShardError::Decode { path: self.path.clone(), context: "", cause };
+        let st = SafeTensors::deserialize(&self.bytes).map_err(decode)?;
+        let get = |name: &str| st.tensor(name).map(|t| t.data()).map_err(decode);
         let (h, w) = (self.height, self.width);
         let px = h * w;
         let rgb = |name: &str| get(name).map(|d| d[k * px * 3..(k + 1) * px * 3].to_vec());

@@ -2,7 +2,7 @@
 //! R32Uint metric-depth target, read back through row-padded buffers. The
 //! vertex buffer is refilled every frame (fragments change after cuts).
 
-use super::{CameraModel, Frame, Lighting, RenderError, RenderScene, Renderer};
+use super::{CameraModel, Frame, Lighting, RenderError, RenderScene, Renderer, WgpuError};
 use bytemuck::{Pod, Zeroable};
 
 #[repr(C)]
@@ -66,7 +66,7 @@ impl GpuRenderer {
             compatible_surface: None,
             ..Default::default()
         }))
-        .map_err(|e| RenderError::NoAdapter(e.to_string()))?;
+        .map_err(RenderError::NoAdapter)?;
         let info = adapter.get_info();
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("mandoline"),
@@ -74,7 +74,7 @@ impl GpuRenderer {
             required_limits: wgpu::Limits::downlevel_defaults().using_resolution(adapter.limits()),
             ..Default::default()
         }))
-        .map_err(|e| RenderError::Device { adapter: info.name.clone(), message: e.to_string() })?;
+        .map_err(|cause| RenderError::Device { adapter: info.name.clone(), cause })?;
 
         let shader = device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some("mandoline shader"),
@@ -361,23 +361,21 @@ impl GpuRenderer {
                 let _ = tx.send(r);
             });
         }
-        self.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| RenderError::Gpu(e.to_string()))?;
+        let failed = RenderError::Wgpu;
+        self.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| failed(WgpuError::Poll(e)))?;
         for _ in 0..2 {
             rx.recv()
-                .map_err(|e| RenderError::Gpu(e.to_string()))?
-                .map_err(|e| RenderError::Gpu(format!("readback: {e}")))?;
+                .map_err(|e| failed(WgpuError::Unanswered(e)))?
+                .map_err(|e| failed(WgpuError::Readback(e)))?;
         }
         let n = (h * w) as usize;
         let mut frame =
             Frame { height: h, width: w, rgb: Vec::with_capacity(3 * n), depth: Vec::with_capacity(n) };
         {
-            let colour = t
-                .colour_readback
-                .slice(..)
-                .get_mapped_range()
-                .map_err(|e| RenderError::Gpu(e.to_string()))?;
+            let colour =
+                t.colour_readback.slice(..).get_mapped_range().map_err(|e| failed(WgpuError::Range(e)))?;
             let depth =
-                t.depth_readback.slice(..).get_mapped_range().map_err(|e| RenderError::Gpu(e.to_string()))?;
+                t.depth_readback.slice(..).get_mapped_range().map_err(|e| failed(WgpuError::Range(e)))?;
             let (row_bytes, padded) = (4 * w as usize, t.padded_row as usize);
             let colour_rows = colour.chunks(padded).take(h as usize).map(|r| &r[..row_bytes]);
             let depth_rows = depth.chunks(padded).take(h as usize).map(|r| &r[..row_bytes]);

@@ -136,18 +136,21 @@ pub enum RenderError {
     #[error(
         "no GPU adapter found (tried Vulkan and GL: {0}); install Mesa's drivers (apt-get install -y libvulkan1 mesa-vulkan-drivers) or use --renderer cpu"
     )]
-    NoAdapter(String),
+    NoAdapter(wgpu::RequestAdapterError),
     /// The device could not be opened.
-    #[error("cannot open the GPU device on {adapter}: {message}")]
+    #[error("cannot open the GPU device on {adapter}: {cause}")]
     Device {
         /// Adapter name.
         adapter: String,
         /// Why.
-        message: String,
+        cause: wgpu::RequestDeviceError,
     },
-    /// Rendering or readback failed on the GPU.
+    /// Rendering or readback failed on the GPU (what went wrong, for the user).
     #[error("GPU rendering failed: {0}")]
     Gpu(String),
+    /// Rendering or readback failed on the GPU, by wgpu's word.
+    #[error("GPU rendering failed: {0}")]
+    Wgpu(WgpuError),
     /// The resolution is unusable.
     #[error(
         "camera.resolution {height}x{width} (H x W) is unusable: {why}; use 8..=4096 on each side (the paper uses 128x256)"
@@ -168,6 +171,33 @@ pub enum RenderError {
     BadChoice(String),
 }
 
+/// What wgpu reported when a render or its readback failed.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum WgpuError {
+    /// Waiting for the GPU failed.
+    #[error("{0}")]
+    Poll(wgpu::PollError),
+    /// The readback's callback was dropped unanswered.
+    #[error("{0}")]
+    Unanswered(std::sync::mpsc::RecvError),
+    /// A readback buffer could not be mapped.
+    #[error("readback: {0}")]
+    Readback(wgpu::BufferAsyncError),
+    /// A mapped buffer's range could not be viewed.
+    #[error("{0}")]
+    Range(wgpu::MapRangeError),
+}
+
+impl WgpuError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::Poll(_) | Self::Unanswered(_) | Self::Readback(_) | Self::Range(_) => ExitKind::BadInput,
+        }
+    }
+}
+
 impl RenderError {
     /// The exit code of a command that this error stops ([`ExitKind`]).
     pub fn exit_kind(&self) -> ExitKind {
@@ -175,6 +205,7 @@ impl RenderError {
             Self::NoAdapter(_)
             | Self::Device { .. }
             | Self::Gpu(_)
+            | Self::Wgpu(_)
             | Self::Resolution { .. }
             | Self::Scene(_)
             | Self::BadChoice(_) => ExitKind::BadInput,

@@ -48,6 +48,9 @@ pub enum EvalError {
         /// Why.
         cause: crate::plan::planner::SimError,
     },
+    /// The data set's generation config does not read.
+    #[error("the data set's manifest config cannot be replayed: {0}")]
+    Manifest(crate::engine::dataset::ConfigError),
     /// The planner failed (its settings, its loss).
     #[error("the data set's manifest config cannot be replayed: {0}")]
     Plan(crate::plan::planner::PlanError),
@@ -90,9 +93,12 @@ impl EvalError {
             Self::Train(e) => e.exit_kind(),
             Self::Draw { source, .. } => source.exit_kind(),
             // A planner's failure has always been reported as a config's.
-            Self::Config(_) | Self::Plan(_) | Self::Empty(_) | Self::Capture { .. } | Self::Budget(_) => {
-                ExitKind::BadInput
-            }
+            Self::Config(_)
+            | Self::Manifest(_)
+            | Self::Plan(_)
+            | Self::Empty(_)
+            | Self::Capture { .. }
+            | Self::Budget(_) => ExitKind::BadInput,
             // The renderer's own kind would be bad input; an evaluation that
             // cannot make one has always exited 1.
             Self::Render(_) | Self::Replay { .. } => ExitKind::Failed,
@@ -676,7 +682,7 @@ pub(crate) fn replay_set(
 ) -> Result<(GenerateConfig, Pairs, Vec<crate::engine::dataset::Sample>), EvalError> {
     let [height, width] = config.image_size();
     let depth = config.depth();
-    let gen_cfg = data.generate_config().map_err(|e| EvalError::Config(e.to_string()))?;
+    let gen_cfg = data.generate_config().map_err(EvalError::Manifest)?;
     let mut pairs = Pairs { height, width, ..Default::default() };
     let mut samples = Vec::new();
     for s in data.samples(split) {

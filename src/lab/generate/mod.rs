@@ -15,8 +15,8 @@ use crate::core::mesh::Shape;
 use crate::core::scene::{BoardPose, IngredientSpec, Rgb, Scene, SceneFile};
 use crate::engine::capture::{ActiveRenderer, CaptureSettings, preview};
 use crate::engine::dataset::{
-    ColourRange, DatasetError, FORMAT, GenerateConfig, Kind, Manifest, Sample, SampleMeta, ShardInfo,
-    ShardReader, Split, draw_seed, encode_shard, plan_shards, read_info, sha256_hex,
+    ColourRange, DatasetError, EncodeError, FORMAT, GenerateConfig, Kind, Manifest, Sample, SampleMeta,
+    ShardInfo, ShardReader, Split, draw_seed, encode_shard, plan_shards, read_info, sha256_hex,
 };
 use crate::engine::physics::PhysicsHealth;
 use crate::engine::render::{Frame, Lighting, Renderer, RendererChoice, create_renderer};
@@ -1210,7 +1210,7 @@ fn claim_folder(
 ) -> Result<(), DatasetError> {
     let manifest_path = dir.join("manifest.json");
     let manifest_json = serde_json::to_string_pretty(&manifest)
-        .map_err(|e| DatasetError::Invalid { path: manifest_path.clone(), message: e.to_string() })?
+        .map_err(|e| DatasetError::Encode { path: manifest_path.clone(), cause: EncodeError::Json(e) })?
         + "\n";
     match std::fs::read_to_string(&manifest_path) {
         Ok(existing) if existing != manifest_json => {
@@ -1296,7 +1296,7 @@ fn write_shard(
     let bytes = {
         let _phase = crate::phase!("shard encode (f16)");
         encode_shard(&samples, height, width)
-            .map_err(|e| DatasetError::Invalid { path: path.clone(), message: e.to_string() })?
+            .map_err(|e| DatasetError::Encode { path: path.clone(), cause: EncodeError::Shard(e) })?
     };
     drop(samples);
     info.sha256 = {
@@ -1309,7 +1309,7 @@ fn write_shard(
     }
     let sidecar = dir.join(format!("{}.json", info.file));
     let json = serde_json::to_string_pretty(&info)
-        .map_err(|e| DatasetError::Invalid { path: sidecar.clone(), message: e.to_string() })?
+        .map_err(|e| DatasetError::Encode { path: sidecar.clone(), cause: EncodeError::Json(e) })?
         + "\n";
     write_atomic(&sidecar, json.as_bytes())?;
     Ok(info)
@@ -1356,7 +1356,7 @@ fn write_preview(
     }
     let Some(img) = preview_image(&samples) else { return Ok(None) };
     let bytes = crate::engine::capture::encode_png(&img)
-        .map_err(|e| DatasetError::Invalid { path: path.clone(), message: e.to_string() })?;
+        .map_err(|e| DatasetError::Encode { path: path.clone(), cause: EncodeError::Picture(e) })?;
     write_atomic(&path, &bytes)?;
     Ok(Some(path))
 }
