@@ -47,6 +47,7 @@ pub fn exit_kind(cause: &(dyn Error + 'static)) -> Option<ExitKind> {
         crate::learn::model::NetworkFileError,
         crate::learn::train::TrainError,
         crate::learn::train::OutcomesMismatch,
+        crate::learn::train::CheckpointFileError,
         crate::plan::planner::PlanError,
         crate::plan::solve::SolveError,
         crate::plan::solve::BudgetError,
@@ -91,7 +92,7 @@ mod tests {
     use crate::lab::eval::EvalError;
     use crate::lab::generate::{DrawError, GenerateStepError};
     use crate::learn::model::{ModelError, NetworkFileError};
-    use crate::learn::train::{OutcomesMismatch, TrainError};
+    use crate::learn::train::{CheckpointFileError, OutcomesMismatch, TrainError};
     use crate::plan::driver::{PlanCutError, WriteError};
     use crate::plan::planner::{PlanError, SimError};
     use crate::plan::solve::{BudgetError, SolveError};
@@ -262,6 +263,20 @@ mod tests {
             b(Box::new(TrainError::Io { path: p(), source: io() }), failed),
             b(Box::new(TrainError::Checkpoint { path: p(), message: s() }), bad),
             b(Box::new(TrainError::Negatives { path: p(), message: s() }), bad),
+            b(
+                Box::new(TrainError::CheckpointFile {
+                    path: p(),
+                    cause: CheckpointFileError::Encode(json()),
+                }),
+                bad,
+            ),
+            b(Box::new(CheckpointFileError::WriteWeights(NetworkFileError::Read(io()))), bad),
+            b(Box::new(CheckpointFileError::WriteOptimizer(burn::store::RecordError::Io(s()))), bad),
+            b(Box::new(CheckpointFileError::Encode(json())), bad),
+            b(Box::new(CheckpointFileError::Unreadable(json())), bad),
+            b(Box::new(CheckpointFileError::Config(NetworkFileError::Format(json()))), bad),
+            b(Box::new(CheckpointFileError::LoadWeights(NetworkFileError::Read(io()))), bad),
+            b(Box::new(CheckpointFileError::LoadOptimizer(burn::store::RecordError::Io(s()))), bad),
             b(
                 Box::new(TrainError::NegativesFit {
                     path: p(),

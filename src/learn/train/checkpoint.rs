@@ -9,7 +9,8 @@
 //! killed mid-save keeps its previous checkpoint.
 
 use super::{LossValues, TrainConfig, TrainError, io_err};
-use crate::learn::model::{Network, NetworkConfig};
+use crate::core::exit::ExitKind;
+use crate::learn::model::{Network, NetworkConfig, NetworkFileError};
 use burn::optim::{AdamConfig, ModuleOptimizer, OptimizerRecord};
 use burn::prelude::Device;
 use serde::{Deserialize, Serialize};
@@ -57,6 +58,54 @@ fn bad(path: &Path, message: impl Into<String>) -> TrainError {
     TrainError::Checkpoint { path: path.to_path_buf(), message: message.into() }
 }
 
+/// A checkpoint's file that could not be written or read.
+fn file_err(path: &Path) -> impl FnOnce(CheckpointFileError) -> TrainError + '_ {
+    move |cause| TrainError::CheckpointFile { path: path.to_path_buf(), cause }
+}
+
+/// Why a checkpoint's file could not be written or read.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum CheckpointFileError {
+    /// The weights could not be written.
+    #[error("cannot write weights: {0}")]
+    WriteWeights(NetworkFileError),
+    /// The optimizer's state could not be written.
+    #[error("cannot write optimizer state: {0}")]
+    WriteOptimizer(burn::store::RecordError),
+    /// `checkpoint.json` could not be encoded.
+    #[error("{0}")]
+    Encode(serde_json::Error),
+    /// `checkpoint.json` does not read.
+    #[error("unreadable: {0}")]
+    Unreadable(serde_json::Error),
+    /// `model.json` does not read.
+    #[error("unreadable network config: {0}")]
+    Config(NetworkFileError),
+    /// The weights do not load.
+    #[error("cannot load weights: {0}")]
+    LoadWeights(NetworkFileError),
+    /// The optimizer's state does not load.
+    #[error("cannot load optimizer state: {0}")]
+    LoadOptimizer(burn::store::RecordError),
+}
+
+impl CheckpointFileError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            // As every checkpoint that does not fit: bad input.
+            Self::WriteWeights(_)
+            | Self::WriteOptimizer(_)
+            | Self::Encode(_)
+            | Self::Unreadable(_)
+            | Self::Config(_)
+            | Self::LoadWeights(_)
+            | Self::LoadOptimizer(_) => ExitKind::BadInput,
+        }
+    }
+}
+
 impl Checkpoint {
     /// Writes `model` (and `optim`) into `dir`, replacing what was there
     /// only once everything is written.
@@ -74,13 +123,14 @@ impl Checkpoint {
         std::fs::create_dir_all(&new).map_err(io_err(&new))?;
         model
             .save_weights(&new.join("model.bpk"))
-            .map_err(|e| bad(&new, format!("cannot write weights: {e}")))?;
+            .map_err(|e| file_err(&new)(CheckpointFileError::WriteWeights(e)))?;
         if let Some(o) = optim {
             o.save(new.join("optim.bpk"))
-                .map_err(|e| bad(&new, format!("cannot write optimizer state: {e}")))?;
+                .map_err(|e| file_err(&new)(CheckpointFileError::WriteOptimizer(e)))?;
         }
         config.save(&new.join("model.json")).map_err(io_err(&new.join("model.json")))?;
-        let json = serde_json::to_string_pretty(info).map_err(|e| bad(&new, e.to_string()))?;
+        let json =
+            serde_json::to_string_pretty(info).map_err(|e| file_err(&new)(CheckpointFileError::Encode(e)))?;
         std::fs::write(new.join("checkpoint.json"), json).map_err(io_err(&new.join("checkpoint.json")))?;
         let _ = std::fs::remove_dir_all(&old);
         if dir.exists() {
@@ -107,13 +157,13 @@ impl Checkpoint {
     pub fn info(&self) -> Result<CheckpointInfo, TrainError> {
         let p = self.dir.join("checkpoint.json");
         let text = std::fs::read_to_string(&p).map_err(io_err(&p))?;
-        serde_json::from_str(&text).map_err(|e| bad(&p, format!("unreadable: {e}")))
+        serde_json::from_str(&text).map_err(|e| file_err(&p)(CheckpointFileError::Unreadable(e)))
     }
 
     /// Its `model.json`.
     pub fn config(&self) -> Result<NetworkConfig, TrainError> {
         let p = self.dir.join("model.json");
-        NetworkConfig::load(&p).map_err(|e| bad(&p, format!("unreadable network config: {e}")))
+        NetworkConfig::load(&p).map_err(|e| file_err(&p)(CheckpointFileError::Config(e)))
     }
 
     /// Its network, built from `model.json` and loaded on `device`.
@@ -123,7 +173,7 @@ impl Checkpoint {
         // takes random numbers from a network being initialised elsewhere.
         let model = config.init_seeded(device, 0)?;
         let p = self.dir.join("model.bpk");
-        let model = model.load_weights(&p).map_err(|e| bad(&p, format!("cannot load weights: {e}")))?;
+        let model = model.load_weights(&p).map_err(|e| file_err(&p)(CheckpointFileError::LoadWeights(e)))?;
         Ok((model, config))
     }
 
@@ -144,7 +194,7 @@ impl Checkpoint {
         let (model, _) = self.load_model(device)?;
         let p = self.dir.join("optim.bpk");
         let record =
-            OptimizerRecord::load(&p).map_err(|e| bad(&p, format!("cannot load optimizer state: {e}")))?;
+            OptimizerRecord::load(&p).map_err(|e| file_err(&p)(CheckpointFileError::LoadOptimizer(e)))?;
         let optim = AdamConfig::new().init().load_record(record);
         Ok((model, optim, self.info()?))
     }

@@ -14,7 +14,7 @@ mod data;
 pub mod negatives;
 mod plot;
 
-pub use checkpoint::{Checkpoint, CheckpointInfo, load_model};
+pub use checkpoint::{Checkpoint, CheckpointFileError, CheckpointInfo, load_model};
 pub use config::{DeviceChoice, LrSchedule, ModelSpec, NetworkSpec, TrainConfig};
 pub use data::{
     Batch, OutcomesMismatch, Pairs, epoch_order, frame_to_state, mirror_state, random_contrast,
@@ -82,6 +82,14 @@ pub enum TrainError {
         path: PathBuf,
         /// What is wrong and how to fix it.
         message: String,
+    },
+    /// A checkpoint's file could not be written or read.
+    #[error("checkpoint {}: {cause}", path.display())]
+    CheckpointFile {
+        /// The checkpoint folder or file.
+        path: PathBuf,
+        /// Why.
+        cause: CheckpointFileError,
     },
     /// A folder of simulated negatives is missing, unfinished, damaged or
     /// made for another data set or network.
@@ -181,6 +189,7 @@ impl TrainError {
             | Self::Resolution { .. }
             | Self::TooFewSamples { .. }
             | Self::Checkpoint { .. }
+            | Self::CheckpointFile { .. }
             | Self::Negatives { .. }
             | Self::NegativesFit { .. }
             | Self::Device(_)
