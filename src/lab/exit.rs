@@ -57,6 +57,8 @@ pub fn exit_kind(cause: &(dyn Error + 'static)) -> Option<ExitKind> {
         crate::lab::eval::EvalError,
         crate::lab::generate::DrawError,
         crate::lab::generate::GenerateStepError,
+        crate::lab::negatives::NegativesError,
+        crate::lab::negatives::NegativesFileError,
     );
     None
 }
@@ -91,6 +93,7 @@ mod tests {
     use crate::engine::script::ScriptError;
     use crate::lab::eval::EvalError;
     use crate::lab::generate::{DrawError, GenerateStepError};
+    use crate::lab::negatives::{NegativesError, NegativesFileError};
     use crate::learn::model::{ModelError, NetworkFileError};
     use crate::learn::train::{CheckpointFileError, OutcomesMismatch, TrainError};
     use crate::plan::driver::{PlanCutError, WriteError};
@@ -369,6 +372,14 @@ mod tests {
             b(Box::new(DrawError::GoalCutRefused), failed),
             b(Box::new(DrawError::Snapshot(SnapshotError::KnifeBusy)), failed),
             b(Box::new(GenerateStepError::Config(scene())), bad),
+            b(Box::new(NegativesError::Train(train())), bad),
+            b(Box::new(NegativesError::Train(TrainError::Io { path: p(), source: io() })), failed),
+            b(Box::new(NegativesError::File { path: p(), cause: NegativesFileError::Json(json()) }), bad),
+            b(Box::new(NegativesFileError::Json(json())), bad),
+            b(Box::new(NegativesFileError::Write(file())), bad),
+            b(Box::new(NegativesFileError::Renderer(render())), bad),
+            b(Box::new(NegativesFileError::Sample { id: 0, cause: DrawError::NoCut }), bad),
+            b(Box::new(NegativesFileError::Encode(safetensors())), bad),
             b(Box::new(GenerateStepError::Generate(dataset())), failed),
         ]
     }

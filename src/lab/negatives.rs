@@ -5,14 +5,13 @@
 //! parts and the next run continues after them; the same data set, split,
 //! limit and shifts give the same bytes whatever the thread count.
 
+use crate::core::exit::ExitKind;
 use crate::core::manipulation::{Manipulation, distractor_cuts};
 use crate::engine::dataset::{Dataset, Split};
 use crate::engine::render::{Lighting, RendererChoice, create_renderer, on_renderers};
 use crate::lab::generate::{Counterfactual, resimulate};
 use crate::learn::model::{DepthRange, STATE_CHANNELS};
-use crate::learn::train::negatives::{
-    FORMAT, NegativesInfo, PART_SIZE, bad, part_name, read_info, read_part,
-};
+use crate::learn::train::negatives::{FORMAT, NegativesInfo, PART_SIZE, part_name, read_info, read_part};
 use crate::learn::train::{TrainError, replayed_state};
 use half::f16;
 use safetensors::tensor::{Dtype, TensorView};
@@ -67,12 +66,12 @@ pub fn make_negatives(
     spec: &NegativesSpec,
     out: &Path,
     on_part: &mut dyn FnMut(usize, usize),
-) -> Result<NegativesReport, TrainError> {
+) -> Result<NegativesReport, NegativesError> {
     let NegativesSpec { split, limit, ref shifts_m, size, ref depth, renderer, jobs } = *spec;
     if shifts_m.is_empty() || shifts_m.iter().any(|d| !(d.is_finite() && *d > 0.0)) {
         return Err(bad(out, format!("shifts {shifts_m:?}: give one or more positive shifts in metres")));
     }
-    let gen_cfg = data.generate_config()?;
+    let gen_cfg = data.generate_config().map_err(TrainError::from)?;
     let samples: Vec<_> = data
         .samples(Some(split))
         .take(limit.unwrap_or(usize::MAX))
@@ -103,15 +102,16 @@ pub fn make_negatives(
             ));
         }
     }
-    let text = serde_json::to_string_pretty(&info).map_err(|e| bad(&info_path, e.to_string()))?;
+    let text =
+        serde_json::to_string_pretty(&info).map_err(|e| file_err(&info_path, NegativesFileError::Json(e)))?;
     crate::core::files::write_atomic(&info_path, text.as_bytes())
-        .map_err(|e| bad(&info_path, e.to_string()))?;
+        .map_err(|e| file_err(&info_path, NegativesFileError::Write(e)))?;
     let mut report = NegativesReport { samples: samples.len(), ..Default::default() };
     let parts = samples.len().div_ceil(PART_SIZE);
     let mut renderers = (0..jobs.max(1))
         .map(|_| create_renderer(renderer, Lighting::default()).map(Some))
         .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| bad(out, format!("renderer: {e}")))?;
+        .map_err(|e| file_err(out, NegativesFileError::Renderer(e)))?;
     // Asked to stop (SIGINT, SIGTERM): the parts written so far are kept
     // and a run with the same settings continues after them.
     let stopped =
@@ -143,7 +143,7 @@ pub fn make_negatives(
         for (s, o) in chunk.iter().zip(outcomes) {
             let o = o
                 .ok_or_else(|| bad(out, format!("sample {}: a simulation thread panicked", s.meta.id)))?
-                .map_err(|e| bad(out, format!("sample {}: {e}", s.meta.id)))?
+                .map_err(|cause| file_err(out, NegativesFileError::Sample { id: s.meta.id, cause }))?
                 .ok_or_else(stopped)?;
             for c in o {
                 let (state, ok) = match c {
@@ -164,8 +164,10 @@ pub fn make_negatives(
                 valid.push(ok);
             }
         }
-        let bytes = encode_part(&ids, &states, &valid, &info).map_err(|e| bad(&path, e.to_string()))?;
-        crate::core::files::write_atomic(&path, &bytes).map_err(|e| bad(&path, e.to_string()))?;
+        let bytes = encode_part(&ids, &states, &valid, &info)
+            .map_err(|e| file_err(&path, NegativesFileError::Encode(e)))?;
+        crate::core::files::write_atomic(&path, &bytes)
+            .map_err(|e| file_err(&path, NegativesFileError::Write(e)))?;
         report.parts_written += 1;
         on_part(p + 1, parts);
     }
@@ -192,6 +194,80 @@ fn encode_part(
         ("valid", TensorView::new(Dtype::U8, vec![n, k], valid)?),
     ];
     safetensors::serialize(tensors, None)
+}
+
+/// Why negatives could not be made.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum NegativesError {
+    /// The data set, the folder or a state could not be read or made.
+    #[error(transparent)]
+    Train(#[from] TrainError),
+    /// A file of the negatives could not be made or written.
+    #[error("negatives {}: {cause}", path.display())]
+    File {
+        /// The file or folder.
+        path: PathBuf,
+        /// Why.
+        cause: NegativesFileError,
+    },
+}
+
+impl NegativesError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::Train(e) => e.exit_kind(),
+            // As every negatives folder that cannot be made: bad input.
+            Self::File { .. } => ExitKind::BadInput,
+        }
+    }
+}
+
+/// Why a file of the negatives could not be made or written.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum NegativesFileError {
+    /// `negatives.json` could not be encoded.
+    #[error("{0}")]
+    Json(serde_json::Error),
+    /// A file could not be written.
+    #[error("{0}")]
+    Write(crate::core::files::FileError),
+    /// A renderer could not be made.
+    #[error("renderer: {0}")]
+    Renderer(crate::engine::render::RenderError),
+    /// A sample could not be re-simulated.
+    #[error("sample {id}: {cause}")]
+    Sample {
+        /// The sample.
+        id: u64,
+        /// Why.
+        cause: crate::lab::generate::DrawError,
+    },
+    /// A part could not be encoded.
+    #[error("{0}")]
+    Encode(safetensors::SafeTensorError),
+}
+
+impl NegativesFileError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::Json(_) | Self::Write(_) | Self::Renderer(_) | Self::Sample { .. } | Self::Encode(_) => {
+                ExitKind::BadInput
+            }
+        }
+    }
+}
+
+fn file_err(path: &Path, cause: NegativesFileError) -> NegativesError {
+    NegativesError::File { path: path.to_path_buf(), cause }
+}
+
+/// A folder of negatives that cannot be used (what is wrong, for the user).
+fn bad(path: &Path, message: impl Into<String>) -> NegativesError {
+    crate::learn::train::negatives::bad(path, message).into()
 }
 
 /// The folder `mandoline negatives` writes by default: beside the data
