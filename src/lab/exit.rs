@@ -255,6 +255,16 @@ mod tests {
             b(Box::new(ModelError::PreparedMismatch { network: "x", prepared: "y" }), failed),
             b(Box::new(model()), failed),
             b(Box::new(ModelError::LossWeights(s())), bad),
+            b(
+                Box::new(ModelError::Data {
+                    what: "x",
+                    cause: burn::tensor::DataError::DTypeMismatch {
+                        expected: burn::tensor::DType::F32,
+                        actual: burn::tensor::DType::F16,
+                    },
+                }),
+                failed,
+            ),
             b(Box::new(NetworkFileError::Read(io())), bad),
             b(Box::new(NetworkFileError::Format(json())), bad),
             b(Box::new(NetworkFileError::Weights(burn::store::RecordError::Io(s()))), bad),

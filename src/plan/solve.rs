@@ -704,9 +704,12 @@ pub fn predict_one(
     let [h, w] = size;
     let inner = device.clone().inner();
     let mt = Tensor::<2>::from_data(TensorData::new(m.to_vec(), [1, MANIPULATION_DIM]), &inner);
-    model.valid().predict(state_tensor(s0, h, w, &inner), mt).into_data().try_to_vec::<f32>().map_err(|e| {
-        crate::learn::model::ModelError::Tensor { what: "prediction", message: format!("{e:?}") }.into()
-    })
+    model
+        .valid()
+        .predict(state_tensor(s0, h, w, &inner), mt)
+        .into_data()
+        .try_to_vec::<f32>()
+        .map_err(|e| crate::learn::model::ModelError::Data { what: "prediction", cause: e }.into())
 }
 
 /// What one cut is planned for: from state `current` towards `goal` (flat

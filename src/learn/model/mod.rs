@@ -71,6 +71,15 @@ pub enum ModelError {
         /// What went wrong.
         message: String,
     },
+    /// A tensor's values could not be read back, by burn's word (shown as
+    /// its debug form, as burn gives no message).
+    #[error("{what}: {cause:?}")]
+    Data {
+        /// Which value.
+        what: &'static str,
+        /// Why.
+        cause: burn::tensor::DataError,
+    },
     /// The loss weights are unusable (what is wrong, for the user).
     #[error("{0}")]
     LossWeights(String),
@@ -107,7 +116,9 @@ impl ModelError {
     pub fn exit_kind(&self) -> ExitKind {
         match self {
             Self::Config { .. } | Self::LossWeights(_) => ExitKind::BadInput,
-            Self::Shape { .. } | Self::PreparedMismatch { .. } | Self::Tensor { .. } => ExitKind::Failed,
+            Self::Shape { .. } | Self::PreparedMismatch { .. } | Self::Tensor { .. } | Self::Data { .. } => {
+                ExitKind::Failed
+            }
         }
     }
 }

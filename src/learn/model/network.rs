@@ -274,7 +274,7 @@ impl Network {
             .clone()
             .into_data()
             .try_to_vec::<f32>()
-            .map_err(|e| ModelError::Tensor { what: "planning loss", message: format!("{e:?}") })?;
+            .map_err(|cause| ModelError::Data { what: "planning loss", cause })?;
         let grads = per.sum().backward();
         let g = m.grad(&grads).ok_or(ModelError::Tensor {
             what: "planning gradient",

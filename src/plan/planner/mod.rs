@@ -527,7 +527,7 @@ fn rows(t: Tensor<2>) -> Result<Vec<Candidate>, PlanError> {
     let v = t
         .into_data()
         .try_to_vec::<f32>()
-        .map_err(|e| ModelError::Tensor { what: "planning gradient", message: format!("{e:?}") })?;
+        .map_err(|cause| ModelError::Data { what: "planning gradient", cause })?;
     Ok(v.chunks(MANIPULATION_DIM)
         .map(|c| std::array::from_fn(|i| c.get(i).copied().unwrap_or(f32::NAN)))
         .collect())
@@ -575,9 +575,9 @@ pub fn model_loss<'a>(
         let p = rows_for(prepared, k)?;
         let pred = model.predict_prepared(&p, to_tensor(c, device))?;
         let per = (pred - goal.clone().repeat_dim(0, k)).square().reshape([k as i32, -1]).mean_dim(1);
-        per.into_data().try_to_vec::<f32>().map_err(|e| {
-            PlanError::Model(ModelError::Tensor { what: "planning loss", message: format!("{e:?}") })
-        })
+        per.into_data()
+            .try_to_vec::<f32>()
+            .map_err(|cause| PlanError::Model(ModelError::Data { what: "planning loss", cause }))
     }
 }
 
