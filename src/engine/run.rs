@@ -22,7 +22,7 @@ use crate::engine::render::{
     CameraModel, Frame, Lighting, RenderError, RenderScene, Renderer, RendererChoice, create_renderer,
     on_renderers_batched,
 };
-use crate::engine::script::{NO_PLAN_DRIVER, PlanDriver, ScriptError, ScriptRunner, ScriptStatus};
+use crate::engine::script::{NO_PLAN_DRIVER, PlanDriver, ScriptError, ScriptRunner, ScriptStatus, StepCause};
 use crate::engine::stage::ActiveScene;
 use bevy_app::{App, Plugins};
 use bevy_ecs::query::With;
@@ -831,7 +831,7 @@ impl SceneRun {
     /// Runs the PlanCut at script step `step` (see [`Step::PlanCut`]). In a
     /// replay it makes the plan recorded by the live run, the same way.
     fn plan_step(&mut self, step: usize, spec: &PlanCutSpec) -> Result<(), ScriptError> {
-        let err = |message: String| ScriptError::Plan { step, message };
+        let err = |message: String| ScriptError::Plan { step, cause: StepCause::message(message) };
         if self.replay {
             let ordinal =
                 self.scene().file.script[..step].iter().filter(|s| matches!(s, Step::PlanCut(_))).count();

@@ -58,20 +58,20 @@ pub enum ScriptError {
         message: String,
     },
     /// A planned cut could not be planned or made.
-    #[error("script[{step}]: PlanCut: {message}")]
+    #[error("script[{step}]: PlanCut: {cause}")]
     Plan {
         /// Step index.
         step: usize,
-        /// What went wrong and how to fix it.
-        message: String,
+        /// What went wrong and how to fix it (the driver's error).
+        cause: StepCause,
     },
     /// A data-set generation failed.
-    #[error("script[{step}]: data generation failed: {message}")]
+    #[error("script[{step}]: data generation failed: {cause}")]
     Generate {
         /// Step index.
         step: usize,
-        /// What went wrong.
-        message: String,
+        /// What went wrong (the generator's error).
+        cause: StepCause,
     },
     /// An ingredient could not be built.
     #[error("{0}")]
@@ -146,6 +146,47 @@ pub struct GenerateFinished {
     /// A one-line summary, or why it failed.
     pub result: Result<String, GenerateFailure>,
 }
+
+/// Why a step failed, as the error of the code that ran it (a higher
+/// wing's, which the script cannot name: downcast [`StepCause::error`] to
+/// read it), or a sentence for the user.
+#[derive(Clone, Debug)]
+pub struct StepCause(pub std::sync::Arc<dyn std::error::Error + Send + Sync>);
+
+impl StepCause {
+    /// The cause `e`.
+    pub fn new(e: impl std::error::Error + Send + Sync + 'static) -> Self {
+        Self(std::sync::Arc::new(e))
+    }
+
+    /// A sentence for the user, with no error behind it.
+    pub fn message(message: impl Into<String>) -> Self {
+        Self::new(Message(message.into()))
+    }
+
+    /// The error.
+    pub fn error(&self) -> &(dyn std::error::Error + Send + Sync + 'static) {
+        &*self.0
+    }
+}
+
+impl std::fmt::Display for StepCause {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        self.0.fmt(f)
+    }
+}
+
+/// Two causes are equal when they are the same error, or say the same.
+impl PartialEq for StepCause {
+    fn eq(&self, other: &Self) -> bool {
+        std::sync::Arc::ptr_eq(&self.0, &other.0) || self.0.to_string() == other.0.to_string()
+    }
+}
+
+/// A step's failure that is a sentence for the user.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+struct Message(String);
 
 /// Why a generation failed: the generating code's own error, kept whole
 /// (`mandoline::lab::generate::GenerateStepError` for [`crate::engine::dataset`]'s
@@ -311,8 +352,8 @@ fn advance_script(
             match replies.generated.read().find(|g| g.step == Some(step)).map(|g| g.result.clone()) {
                 None => return,
                 Some(Err(cause)) => {
-                    let message = cause.to_string();
-                    runner.status = ScriptStatus::Failed(ScriptError::Generate { step, message });
+                    let cause = StepCause(cause);
+                    runner.status = ScriptStatus::Failed(ScriptError::Generate { step, cause });
                     return;
                 }
                 Some(Ok(_)) => runner.next += 1,
@@ -350,7 +391,9 @@ fn advance_script(
                 if generator.is_none() {
                     runner.status = ScriptStatus::Failed(ScriptError::Generate {
                         step,
-                        message: "Generate steps are run by mandoline::lab::generate::DatasetPlugin (mandoline::lab::run_scene::scene_run adds it, as the `mandoline <scene>` command does); add it to this app".into(),
+                        cause: StepCause::message(
+                            "Generate steps are run by mandoline::lab::generate::DatasetPlugin (mandoline::lab::run_scene::scene_run adds it, as the `mandoline <scene>` command does); add it to this app",
+                        ),
                     });
                     return;
                 }
@@ -360,8 +403,10 @@ fn advance_script(
             }
             Step::PlanCut(_) => {
                 if driver.is_none() {
-                    runner.status =
-                        ScriptStatus::Failed(ScriptError::Plan { step, message: NO_PLAN_DRIVER.into() });
+                    runner.status = ScriptStatus::Failed(ScriptError::Plan {
+                        step,
+                        cause: StepCause::message(NO_PLAN_DRIVER),
+                    });
                     return;
                 }
                 runner.waiting = Waiting::Plan;

@@ -90,7 +90,7 @@ mod tests {
     use crate::engine::render::RenderError;
     use crate::engine::render::images::{PictureError, ReadCaptureError};
     use crate::engine::run::{RunError, SecondWorldError, SnapshotError};
-    use crate::engine::script::ScriptError;
+    use crate::engine::script::{ScriptError, StepCause};
     use crate::lab::eval::EvalError;
     use crate::lab::generate::{DrawError, GenerateStepError};
     use crate::lab::negatives::{NegativesError, NegativesFileError};
@@ -199,8 +199,11 @@ mod tests {
             b(Box::new(ScriptError::Infeasible { step: 0, reason: infeasible() }), script_failed),
             b(Box::new(ScriptError::Export { step: 0, message: s() }), script_failed),
             b(Box::new(ScriptError::Capture { step: None, message: s() }), script_failed),
-            b(Box::new(ScriptError::Plan { step: 0, message: s() }), script_failed),
-            b(Box::new(ScriptError::Generate { step: 0, message: s() }), script_failed),
+            b(
+                Box::new(ScriptError::Plan { step: 0, cause: StepCause::new(PlanCutError::GoalMisses) }),
+                script_failed,
+            ),
+            b(Box::new(ScriptError::Generate { step: 0, cause: StepCause::message(s()) }), script_failed),
             b(Box::new(script()), script_failed),
             b(Box::new(ScriptError::Physics { step: 0, time: 0.0, notes: vec![] }), physics),
             b(Box::new(RunError::Script(script())), script_failed),

@@ -11,7 +11,7 @@ use crate::core::scene::{PlanCutSpec, Scene, SceneError, SceneFile, ScenePlanner
 use crate::engine::capture::{depth_png, encode_png, rgb_png};
 use crate::engine::render::Frame;
 use crate::engine::run::{PlanCutDriver, PlanCutReport, SceneRun};
-use crate::engine::script::ScriptError;
+use crate::engine::script::{ScriptError, StepCause};
 use crate::learn::model::NetworkConfig;
 use crate::learn::state::mse;
 use crate::plan::planner::SimError;
@@ -155,7 +155,7 @@ pub struct ModelPlanCuts;
 
 impl PlanCutDriver for ModelPlanCuts {
     fn plan_cut(&mut self, run: &mut SceneRun, step: usize, spec: &PlanCutSpec) -> Result<(), ScriptError> {
-        let err = |e: PlanCutError| ScriptError::Plan { step, message: e.to_string() };
+        let err = |e: PlanCutError| ScriptError::Plan { step, cause: StepCause::new(e) };
         let scene = run.scene().clone();
         let out_dir = run.out_dir();
         let initial = run.capture(&format!("{}_initial", spec.name))?;
