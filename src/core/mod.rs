@@ -11,3 +11,4 @@ pub mod manipulation;
 pub mod mesh;
 pub mod profile;
 pub mod scene;
+pub mod shared;

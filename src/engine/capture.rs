@@ -8,6 +8,7 @@
 use crate::core::files::write_atomic;
 use crate::core::mesh::FaceTag;
 use crate::core::scene::Scene;
+use crate::core::shared::Shared;
 use crate::engine::export::ExportSettings;
 use crate::engine::fragment::{Fragment, Material, Pose};
 use crate::engine::physics::SimClock;
@@ -114,7 +115,40 @@ pub struct CaptureFailed {
     /// Script step that asked, if any.
     pub step: Option<usize>,
     /// What went wrong.
-    pub message: String,
+    pub cause: Shared<CaptureError>,
+}
+
+/// Why a capture or one of its files failed.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum CaptureError {
+    /// No renderer could be made, or it could not draw.
+    #[error("{0}")]
+    Render(crate::engine::render::RenderError),
+    /// A picture could not be encoded.
+    #[error("{0}")]
+    Picture(crate::engine::render::images::PictureError),
+    /// The capture's record could not be encoded.
+    #[error("{0}")]
+    Record(serde_json::Error),
+    /// A file could not be written.
+    #[error("{0}")]
+    Write(crate::core::files::FileError),
+    /// The capture made no frame.
+    #[error("the capture produced no frame (is the CapturePlugin disabled, or keep_frames off?)")]
+    NoFrame,
+}
+
+impl CaptureError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> crate::core::exit::ExitKind {
+        match self {
+            // As every capture that fails: a script step failed.
+            Self::Render(_) | Self::Picture(_) | Self::Record(_) | Self::Write(_) | Self::NoFrame => {
+                crate::core::exit::ExitKind::Script
+            }
+        }
+    }
 }
 
 /// Every capture of a run, in order.
@@ -124,8 +158,8 @@ pub struct CaptureLog {
     pub frames: Vec<(String, Arc<Frame>)>,
     /// Files written.
     pub written: Vec<PathBuf>,
-    /// `(step, message)` of each failure.
-    pub failed: Vec<(Option<usize>, String)>,
+    /// `(step, why)` of each failure.
+    pub failed: Vec<(Option<usize>, Shared<CaptureError>)>,
     /// The renderer used, once one was made.
     pub renderer: Option<String>,
 }
@@ -195,10 +229,10 @@ fn capture_frames(
         match create_renderer(setting.0, Lighting::default()) {
             Ok(r) => made = Some(r),
             Err(e) => {
+                let cause = Shared::new(CaptureError::Render(e));
                 for req in requests {
-                    let message = e.to_string();
-                    log.failed.push((req.step, message.clone()));
-                    failed.write(CaptureFailed { name: req.name, step: req.step, message });
+                    log.failed.push((req.step, cause.clone()));
+                    failed.write(CaptureFailed { name: req.name, step: req.step, cause: cause.clone() });
                 }
                 return;
             }
@@ -230,9 +264,9 @@ fn capture_frames(
                 });
             }
             Err(e) => {
-                let message = e.to_string();
-                log.failed.push((req.step, message.clone()));
-                failed.write(CaptureFailed { name: req.name, step: req.step, message });
+                let cause = Shared::new(CaptureError::Render(e));
+                log.failed.push((req.step, cause.clone()));
+                failed.write(CaptureFailed { name: req.name, step: req.step, cause });
             }
         }
     }
@@ -256,19 +290,23 @@ fn write_frames(
             continue;
         }
         let files = [
-            (format!("{}.png", f.name), rgb_png(&f.frame).map_err(|e| e.to_string())),
-            (format!("{}_depth.png", f.name), depth_png(&f.frame).map_err(|e| e.to_string())),
-            (format!("{}_preview.png", f.name), encode_png(&preview(&f.frame)).map_err(|e| e.to_string())),
-            (format!("{}.json", f.name), capture_record(f).map_err(|e| e.to_string())),
+            (format!("{}.png", f.name), rgb_png(&f.frame).map_err(CaptureError::Picture)),
+            (format!("{}_depth.png", f.name), depth_png(&f.frame).map_err(CaptureError::Picture)),
+            (
+                format!("{}_preview.png", f.name),
+                encode_png(&preview(&f.frame)).map_err(CaptureError::Picture),
+            ),
+            (format!("{}.json", f.name), capture_record(f).map_err(CaptureError::Record)),
         ];
         for (file, bytes) in files {
             let path = export.out_dir.join(file);
-            match bytes.and_then(|b| write_atomic(&path, &b).map_err(|e| e.to_string())) {
+            match bytes.and_then(|b| write_atomic(&path, &b).map_err(CaptureError::Write)) {
                 Ok(()) => log.written.push(path),
-                Err(message) => {
-                    tracing::error!("capture {}: {message}", f.name);
-                    log.failed.push((f.step, message.clone()));
-                    failed.write(CaptureFailed { name: f.name.clone(), step: f.step, message });
+                Err(e) => {
+                    tracing::error!("capture {}: {e}", f.name);
+                    let cause = Shared::new(e);
+                    log.failed.push((f.step, cause.clone()));
+                    failed.write(CaptureFailed { name: f.name.clone(), step: f.step, cause });
                 }
             }
         }

@@ -8,6 +8,7 @@ use crate::core::exit::ExitKind;
 use crate::core::files::{FileError, write_atomic};
 use crate::core::mesh::{FaceTag, Mesh};
 use crate::core::scene::Rgb;
+use crate::core::shared::Shared;
 use crate::engine::fragment::{Fragment, Material, Pose};
 use crate::engine::schedule::{MandolineStep, MandolineSystems};
 use crate::engine::stage::{ActiveScene, kitchen_items};
@@ -48,7 +49,7 @@ pub struct ExportFailed {
     /// Script step that asked.
     pub step: usize,
     /// What went wrong.
-    pub message: String,
+    pub cause: Shared<ExportError>,
 }
 
 /// Where exports go.
@@ -69,8 +70,8 @@ impl Default for ExportSettings {
 pub struct ExportLog {
     /// Paths written.
     pub written: Vec<PathBuf>,
-    /// `(script step, message)` of each failure.
-    pub failed: Vec<(usize, String)>,
+    /// `(script step, why)` of each failure.
+    pub failed: Vec<(usize, Shared<ExportError>)>,
 }
 
 /// Why a file could not be written.
@@ -315,10 +316,10 @@ fn write_exports(
                 log.written.push(path);
             }
             Err(e) => {
-                let message = e.to_string();
-                tracing::error!("{message}");
-                log.failed.push((req.step, message.clone()));
-                failed.write(ExportFailed { step: req.step, message });
+                tracing::error!("{e}");
+                let cause = Shared::new(e);
+                log.failed.push((req.step, cause.clone()));
+                failed.write(ExportFailed { step: req.step, cause });
             }
         }
     }

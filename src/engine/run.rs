@@ -6,10 +6,11 @@ use crate::core::files::write_atomic;
 use crate::core::manipulation::{CutChecker, Infeasible, Manipulation};
 use crate::core::mesh::Mesh;
 use crate::core::scene::{PlanCutSpec, Scene, SceneFile, Step, step_budget};
-use crate::engine::capture::RequestCapture;
+use crate::core::shared::Shared;
 use crate::engine::capture::{
     ActiveRenderer, CaptureLog, CaptureSettings, contact_sheet, encode_png, render_scene,
 };
+use crate::engine::capture::{CaptureError, RequestCapture};
 use crate::engine::cut::CutStats;
 use crate::engine::export::{ExportError, ExportLog, ExportSettings, encode_scene};
 use crate::engine::fragment::{Fragment, FragmentId, Material, Pose};
@@ -504,11 +505,11 @@ impl SceneRun {
             }
         }
         // An export or capture requested by the last step is done in that same update.
-        if let Some((step, message)) = self.app.world().resource::<ExportLog>().failed.first().cloned() {
-            return Err(ScriptError::Export { step, message }.into());
+        if let Some((step, cause)) = self.app.world().resource::<ExportLog>().failed.first().cloned() {
+            return Err(ScriptError::Export { step, cause }.into());
         }
-        if let Some((step, message)) = self.app.world().resource::<CaptureLog>().failed.first().cloned() {
-            return Err(ScriptError::Capture { step, message }.into());
+        if let Some((step, cause)) = self.app.world().resource::<CaptureLog>().failed.first().cloned() {
+            return Err(ScriptError::Capture { step, cause }.into());
         }
         self.write_contact_sheet()?;
         Ok(self.report())
@@ -527,10 +528,9 @@ impl SceneRun {
             return Ok(());
         };
         let path = world.resource::<ExportSettings>().out_dir.join("contact_sheet.png");
-        let bytes =
-            encode_png(&sheet).map_err(|e| ScriptError::Capture { step: None, message: e.to_string() })?;
-        write_atomic(&path, &bytes)
-            .map_err(|e| ScriptError::Capture { step: None, message: e.to_string() })?;
+        let failed = |e| ScriptError::Capture { step: None, cause: Shared::new(e) };
+        let bytes = encode_png(&sheet).map_err(|e| failed(CaptureError::Picture(e)))?;
+        write_atomic(&path, &bytes).map_err(|e| failed(CaptureError::Write(e)))?;
         world.resource_mut::<CaptureLog>().written.push(path);
         Ok(())
     }
@@ -596,14 +596,13 @@ impl SceneRun {
         world.write_message(RequestCapture { name: name.to_string(), step: None });
         self.app.update();
         let log = self.app.world().resource::<CaptureLog>();
-        if let Some((_, message)) = log.failed.last() {
-            return Err(ScriptError::Capture { step: None, message: message.clone() });
+        if let Some((_, cause)) = log.failed.last() {
+            return Err(ScriptError::Capture { step: None, cause: cause.clone() });
         }
-        log.frames.get(before).map(|(_, f)| f.clone()).ok_or_else(|| ScriptError::Capture {
-            step: None,
-            message: "the capture produced no frame (is the CapturePlugin disabled, or keep_frames off?)"
-                .into(),
-        })
+        log.frames
+            .get(before)
+            .map(|(_, f)| f.clone())
+            .ok_or_else(|| ScriptError::Capture { step: None, cause: Shared::new(CaptureError::NoFrame) })
     }
 
     /// What the camera would draw now: the kitchen and every fragment, as

@@ -5,8 +5,9 @@
 use crate::core::exit::ExitKind;
 use crate::core::manipulation::Infeasible;
 use crate::core::scene::Step;
-use crate::engine::capture::{CaptureFailed, RequestCapture};
-use crate::engine::export::{ExportFailed, RequestExport};
+use crate::core::shared::Shared;
+use crate::engine::capture::{CaptureError, CaptureFailed, RequestCapture};
+use crate::engine::export::{ExportError, ExportFailed, RequestExport};
 use crate::engine::knife::{CutRejected, RequestCut, StrokeFinished};
 use crate::engine::physics::{Physics, PhysicsHealth, SimClock};
 use crate::engine::schedule::{MandolineStep, MandolineSystems};
@@ -42,20 +43,20 @@ pub enum ScriptError {
         reason: Infeasible,
     },
     /// An export could not be written.
-    #[error("script[{step}]: {message}")]
+    #[error("script[{step}]: {cause}")]
     Export {
         /// Step index.
         step: usize,
         /// What went wrong.
-        message: String,
+        cause: Shared<ExportError>,
     },
     /// A capture could not be rendered or written.
-    #[error("{}capture failed: {message}", step.map(|s| format!("script[{s}]: ")).unwrap_or_default())]
+    #[error("{}capture failed: {cause}", step.map(|s| format!("script[{s}]: ")).unwrap_or_default())]
     Capture {
         /// Step index, if a script step asked.
         step: Option<usize>,
         /// What went wrong.
-        message: String,
+        cause: Shared<CaptureError>,
     },
     /// A planned cut could not be planned or made.
     #[error("script[{step}]: PlanCut: {cause}")]
@@ -318,13 +319,11 @@ fn advance_script(
         return;
     }
     if let Some(f) = replies.export_failed.read().next() {
-        runner.status =
-            ScriptStatus::Failed(ScriptError::Export { step: f.step, message: f.message.clone() });
+        runner.status = ScriptStatus::Failed(ScriptError::Export { step: f.step, cause: f.cause.clone() });
         return;
     }
     if let Some(f) = replies.capture_failed.read().next() {
-        runner.status =
-            ScriptStatus::Failed(ScriptError::Capture { step: f.step, message: f.message.clone() });
+        runner.status = ScriptStatus::Failed(ScriptError::Capture { step: f.step, cause: f.cause.clone() });
         return;
     }
     let rejections: Vec<CutRejected> = replies.rejected.read().cloned().collect();

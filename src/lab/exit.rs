@@ -34,6 +34,7 @@ pub fn exit_kind(cause: &(dyn Error + 'static)) -> Option<ExitKind> {
         render::RenderError,
         render::WgpuError,
         export::ExportError,
+        crate::engine::capture::CaptureError,
         script::ScriptError,
         run::RunError,
         run::SnapshotError,
@@ -85,6 +86,8 @@ mod tests {
     use crate::core::manipulation::{Infeasible, Manipulation, RangeError};
     use crate::core::mesh::{ShapeError, Side, SplitError, TopologyError};
     use crate::core::scene::SceneError;
+    use crate::core::shared::Shared;
+    use crate::engine::capture::CaptureError;
     use crate::engine::dataset::{DatasetError, EncodeError, ShardError, ShardProblem, SidecarError};
     use crate::engine::export::ExportError;
     use crate::engine::render::RenderError;
@@ -197,8 +200,19 @@ mod tests {
             b(Box::new(ExportError::File(file())), script_failed),
             b(Box::new(ExportError::Json(json())), script_failed),
             b(Box::new(ScriptError::Infeasible { step: 0, reason: infeasible() }), script_failed),
-            b(Box::new(ScriptError::Export { step: 0, message: s() }), script_failed),
-            b(Box::new(ScriptError::Capture { step: None, message: s() }), script_failed),
+            b(
+                Box::new(ScriptError::Export { step: 0, cause: Shared::new(ExportError::File(file())) }),
+                script_failed,
+            ),
+            b(
+                Box::new(ScriptError::Capture { step: None, cause: Shared::new(CaptureError::NoFrame) }),
+                script_failed,
+            ),
+            b(Box::new(CaptureError::Render(render())), script_failed),
+            b(Box::new(CaptureError::Picture(PictureError::FrameSize)), script_failed),
+            b(Box::new(CaptureError::Record(json())), script_failed),
+            b(Box::new(CaptureError::Write(file())), script_failed),
+            b(Box::new(CaptureError::NoFrame), script_failed),
             b(
                 Box::new(ScriptError::Plan { step: 0, cause: StepCause::new(PlanCutError::GoalMisses) }),
                 script_failed,
