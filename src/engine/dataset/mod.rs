@@ -39,10 +39,8 @@ impl Dataset {
         let path = dir.join("manifest.json");
         let text = std::fs::read_to_string(&path)
             .map_err(|source| DatasetError::NoDataset { path: path.clone(), source })?;
-        let manifest: Manifest = serde_json::from_str(&text).map_err(|e| DatasetError::BadManifest {
-            path: path.clone(),
-            message: format!("not a mandoline manifest: {e}"),
-        })?;
+        let manifest: Manifest = serde_json::from_str(&text)
+            .map_err(|cause| DatasetError::NotAManifest { path: path.clone(), cause })?;
         if manifest.format != FORMAT {
             return Err(DatasetError::BadManifest {
                 path,
@@ -428,6 +426,22 @@ pub enum DatasetError {
         /// What is wrong.
         message: String,
     },
+    /// A `manifest.json` that does not read as a manifest.
+    #[error("{path}: not a mandoline manifest: {cause}")]
+    NotAManifest {
+        /// The manifest.
+        path: PathBuf,
+        /// Why.
+        cause: serde_json::Error,
+    },
+    /// The output folder cannot be made.
+    #[error("--out {path}: cannot make the folder: {cause}")]
+    CannotMakeOutput {
+        /// The folder asked for.
+        path: PathBuf,
+        /// Why.
+        cause: std::io::Error,
+    },
     /// The config is unusable.
     #[error(transparent)]
     Config(#[from] ConfigError),
@@ -471,7 +485,9 @@ impl DatasetError {
             | Self::BadOutput { .. }
             | Self::OtherDataset { .. }
             | Self::NoDataset { .. }
-            | Self::BadManifest { .. } => ExitKind::BadInput,
+            | Self::BadManifest { .. }
+            | Self::NotAManifest { .. }
+            | Self::CannotMakeOutput { .. } => ExitKind::BadInput,
             // A file that cannot be written, a data set that does not read.
             Self::File(_) | Self::Invalid { .. } | Self::Encode { .. } | Self::Shard(_) => ExitKind::Failed,
             // The renderer's own kind would be bad input; a generation that

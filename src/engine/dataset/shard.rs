@@ -212,9 +212,17 @@ pub enum ShardError {
         /// The file.
         path: PathBuf,
         /// What was being read, as the message's start (may be empty).
-        context: &'static str,
+        context: String,
         /// Why.
         cause: safetensors::SafeTensorError,
+    },
+    /// The per-sample metadata does not read.
+    #[error("{path}: bad sample metadata: {cause}")]
+    SampleMetadata {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        cause: serde_json::Error,
     },
     /// A sample's frame is not at the data set's resolution.
     #[error("sample {id} has a {}x{} frame in a {}x{} data set", got.0, got.1, want.0, want.1)]
@@ -241,6 +249,7 @@ impl ShardError {
             Self::Io { .. }
             | Self::Format { .. }
             | Self::Decode { .. }
+            | Self::SampleMetadata { .. }
             | Self::FrameSize { .. }
             | Self::Encode(_)
             | Self::Metadata(_) => ExitKind::Failed,
@@ -337,7 +346,11 @@ impl ShardReader {
     pub fn from_bytes(path: PathBuf, bytes: Vec<u8>) -> Result<Self, ShardError> {
         let fmt = |message: String| ShardError::Format { path: path.clone(), message };
         let (height, width, metas) = {
-            let decode = |context, cause| ShardError::Decode { path: path.clone(), context, cause };
+            let decode = |context: &str, cause| ShardError::Decode {
+                path: path.clone(),
+                context: context.into(),
+                cause,
+            };
             let st = SafeTensors::deserialize(&bytes).map_err(|e| decode("not a safetensors file: ", e))?;
             let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| decode("", e))?;
             let json = header
@@ -345,9 +358,9 @@ impl ShardReader {
                 .as_ref()
                 .and_then(|m| m.get("mandoline"))
                 .ok_or_else(|| fmt("no mandoline metadata in the header".into()))?;
-            let metas: Vec<SampleMeta> =
-                serde_json::from_str(json).map_err(|e| fmt(format!("bad sample metadata: {e}")))?;
-            let rgb = st.tensor("pre_rgb").map_err(|e| fmt(format!("pre_rgb: {e}")))?;
+            let metas: Vec<SampleMeta> = serde_json::from_str(json)
+                .map_err(|cause| ShardError::SampleMetadata { path: path.clone(), cause })?;
+            let rgb = st.tensor("pre_rgb").map_err(|e| decode("pre_rgb: ", e))?;
             let shape = rgb.shape().to_vec();
             if shape.len() != 4 || shape[0] != metas.len() || shape[3] != 3 {
                 return Err(fmt(format!("pre_rgb has shape {shape:?} for {} samples", metas.len())));
@@ -360,7 +373,7 @@ impl ShardReader {
                 ("manipulation_normalized", Dtype::F32, vec![shape[0], 8]),
                 ("id", Dtype::U64, vec![shape[0]]),
             ] {
-                let t = st.tensor(name).map_err(|e| fmt(format!("{name}: {e}")))?;
+                let t = st.tensor(name).map_err(|e| decode(&format!("{name}: "), e))?;
                 if t.dtype() != dtype || t.shape() != dims.as_slice() {
                     return Err(fmt(format!(
                         "{name} is {:?} {:?}, expected {dtype:?} {dims:?}",
@@ -396,7 +409,7 @@ impl ShardReader {
 
     /// Sample `k` of the shard, decoded into frames.
     pub fn sample(&self, k: usize) -> Result<Sample, ShardError> {
-        let decode = |cause| ShardError::Decode { path: self.path.clone(), context: "", cause };
+        let decode = |cause| ShardError::Decode { path: self.path.clone(), context: String::new(), cause };
         let st = SafeTensors::deserialize(&self.bytes).map_err(decode)?;
         let get = |name: &str| st.tensor(name).map(|t| t.data()).map_err(decode);
         let (h, w) = (self.height, self.width);

@@ -128,13 +128,21 @@ pub enum ReadCaptureError {
         /// What is wrong and how to fix it.
         message: String,
     },
+    /// A file does not open as an image.
+    #[error("{path}: {cause} (a capture is <name>.png with <name>_depth.png beside it)")]
+    Image {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        cause: image::ImageError,
+    },
 }
 
 impl ReadCaptureError {
     /// The exit code of a command that this error stops ([`ExitKind`]).
     pub fn exit_kind(&self) -> ExitKind {
         match self {
-            Self::File { .. } => ExitKind::BadInput,
+            Self::File { .. } | Self::Image { .. } => ExitKind::BadInput,
         }
     }
 }
@@ -148,12 +156,8 @@ pub fn read_capture(path: &std::path::Path) -> Result<Frame, ReadCaptureError> {
         text.strip_suffix("_depth.png").or_else(|| text.strip_suffix(".png")).unwrap_or(&text).to_string();
     let (rgb_path, depth_path) =
         (PathBuf::from(format!("{stem}.png")), PathBuf::from(format!("{stem}_depth.png")));
-    let open = |p: &PathBuf| {
-        image::open(p).map_err(|e| ReadCaptureError::File {
-            path: p.clone(),
-            message: format!("{e} (a capture is <name>.png with <name>_depth.png beside it)"),
-        })
-    };
+    let open =
+        |p: &PathBuf| image::open(p).map_err(|cause| ReadCaptureError::Image { path: p.clone(), cause });
     let rgb = open(&rgb_path)?;
     let depth = open(&depth_path)?;
     let image::DynamicImage::ImageLuma16(depth) = depth else {

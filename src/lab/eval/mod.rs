@@ -77,6 +77,24 @@ pub enum EvalError {
         /// What is wrong and how to fix it.
         message: String,
     },
+    /// A capture's record cannot be read.
+    #[error(
+        "{path}: cannot read the capture's record ({cause}): a scene's Capture step writes it beside <name>.png, and the model's camera is checked against it"
+    )]
+    CaptureRecord {
+        /// The record.
+        path: std::path::PathBuf,
+        /// Why.
+        cause: std::io::Error,
+    },
+    /// A capture's record does not read as one.
+    #[error("{path}: not a capture record with a camera: {cause}")]
+    NotACaptureRecord {
+        /// The record.
+        path: std::path::PathBuf,
+        /// Why.
+        cause: serde_json::Error,
+    },
     /// The run would take more than the budget allows.
     #[error(transparent)]
     Budget(#[from] crate::plan::solve::BudgetError),
@@ -98,6 +116,8 @@ impl EvalError {
             | Self::Plan(_)
             | Self::Empty(_)
             | Self::Capture { .. }
+            | Self::CaptureRecord { .. }
+            | Self::NotACaptureRecord { .. }
             | Self::Budget(_) => ExitKind::BadInput,
             // The renderer's own kind would be bad input; an evaluation that
             // cannot make one has always exited 1.

@@ -47,18 +47,14 @@ pub fn check_capture_camera(config: &NetworkConfig, capture: &std::path::Path) -
     };
     let record = capture_record_path(capture);
     let bad = |message: String| EvalError::Capture { path: record.clone(), message };
-    let text = std::fs::read_to_string(&record).map_err(|e| {
-        bad(format!(
-            "cannot read the capture's record ({e}): a scene's Capture step writes it beside <name>.png, and the \
-             model's camera is checked against it"
-        ))
-    })?;
+    let text = std::fs::read_to_string(&record)
+        .map_err(|cause| EvalError::CaptureRecord { path: record.clone(), cause })?;
     #[derive(serde::Deserialize)]
     struct Record {
         camera: crate::core::camera::CameraModel,
     }
     let camera = serde_json::from_str::<Record>(&text)
-        .map_err(|e| bad(format!("not a capture record with a camera: {e}")))?
+        .map_err(|cause| EvalError::NotACaptureRecord { path: record.clone(), cause })?
         .camera;
     let kitchen = crate::core::scene::Kitchen::default();
     let mut here = crate::learn::model::PlaneGeometry::new(

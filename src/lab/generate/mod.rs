@@ -1023,10 +1023,8 @@ pub fn generate(
             message: "is a file, not a folder; name a folder (it is made if missing)".into(),
         });
     }
-    std::fs::create_dir_all(dir).map_err(|e| DatasetError::BadOutput {
-        path: dir.clone(),
-        message: format!("cannot make the folder: {e}"),
-    })?;
+    std::fs::create_dir_all(dir)
+        .map_err(|cause| DatasetError::CannotMakeOutput { path: dir.clone(), cause })?;
     // The config's validation bounds the shard count (MAX_SHARDS).
     let shards = plan_shards(cfg.samples, cfg.shard_size);
     let files = shards.len() as u64;

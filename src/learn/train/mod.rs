@@ -108,6 +108,24 @@ pub enum TrainError {
         /// How they do not fit.
         cause: OutcomesMismatch,
     },
+    /// A folder's `negatives.json` does not read.
+    #[error("negatives {}: not a negatives file ({cause}): make it with `mandoline negatives`", path.display())]
+    NotNegatives {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        cause: serde_json::Error,
+    },
+    /// A part of the negatives does not read as safetensors.
+    #[error("negatives {}: {context}{cause}", path.display())]
+    NegativesDecode {
+        /// The file.
+        path: PathBuf,
+        /// What was being read, as the message's start.
+        context: String,
+        /// Why.
+        cause: safetensors::SafeTensorError,
+    },
     /// The requested device is not built in or not present.
     #[error("device {0}")]
     Device(String),
@@ -176,6 +194,15 @@ pub enum TrainError {
         /// Why.
         message: String,
     },
+    /// The loss-curve figure could not be drawn or saved, by the drawing
+    /// library's or the image encoder's word.
+    #[error("plot {}: {cause}", path.display())]
+    Drawing {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        cause: Box<dyn std::error::Error + Send + Sync>,
+    },
 }
 
 impl TrainError {
@@ -192,12 +219,16 @@ impl TrainError {
             | Self::CheckpointFile { .. }
             | Self::Negatives { .. }
             | Self::NegativesFit { .. }
+            | Self::NotNegatives { .. }
+            | Self::NegativesDecode { .. }
             | Self::Device(_)
             | Self::Mirror { .. }
             | Self::OtherCamera { .. }
             | Self::DepthRange { .. } => ExitKind::BadInput,
             // A failure while running.
-            Self::Io { .. } | Self::NonFinite { .. } | Self::Plot { .. } => ExitKind::Failed,
+            Self::Io { .. } | Self::NonFinite { .. } | Self::Plot { .. } | Self::Drawing { .. } => {
+                ExitKind::Failed
+            }
         }
     }
 }

@@ -109,10 +109,11 @@ pub type Part = (Vec<u64>, Vec<f16>, Vec<u8>);
 /// Reads and checks one part against the folder's `info`.
 pub fn read_part(path: &Path, info: &NegativesInfo) -> Result<Part, TrainError> {
     let bytes = std::fs::read(path).map_err(io_err(path))?;
-    let st =
-        SafeTensors::deserialize(&bytes).map_err(|e| bad(path, format!("not a safetensors file: {e}")))?;
+    let decode =
+        |context: String, cause| TrainError::NegativesDecode { path: path.to_path_buf(), context, cause };
+    let st = SafeTensors::deserialize(&bytes).map_err(|e| decode("not a safetensors file: ".into(), e))?;
     let get = |name: &str, dtype: Dtype| {
-        let t = st.tensor(name).map_err(|e| bad(path, format!("{name}: {e}")))?;
+        let t = st.tensor(name).map_err(|e| decode(format!("{name}: "), e))?;
         if t.dtype() != dtype {
             return Err(bad(path, format!("{name} is {:?}, not {dtype:?}", t.dtype())));
         }
@@ -142,8 +143,8 @@ pub fn read_part(path: &Path, info: &NegativesInfo) -> Result<Part, TrainError> 
 pub fn read_info(dir: &Path) -> Result<NegativesInfo, TrainError> {
     let p = dir.join("negatives.json");
     let text = std::fs::read_to_string(&p).map_err(io_err(&p))?;
-    let info: NegativesInfo = serde_json::from_str(&text)
-        .map_err(|e| bad(&p, format!("not a negatives file ({e}): make it with `mandoline negatives`")))?;
+    let info: NegativesInfo =
+        serde_json::from_str(&text).map_err(|cause| TrainError::NotNegatives { path: p.clone(), cause })?;
     if info.format != FORMAT {
         return Err(bad(&p, format!("format {:?}, this build reads {FORMAT:?}", info.format)));
     }

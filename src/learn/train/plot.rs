@@ -59,9 +59,13 @@ pub fn loss_curve_png(csv: &Path, png: &Path, title: &str) -> Result<(), TrainEr
     let (w, h) = (960u32, 540u32);
     let mut buf = vec![0u8; (w * h * 3) as usize];
     let plot_err = |e: String| TrainError::Plot { path: png.to_path_buf(), message: e };
+    let draw_err = |e: Box<dyn std::error::Error + Send + Sync>| TrainError::Drawing {
+        path: png.to_path_buf(),
+        cause: e,
+    };
     {
         let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| plot_err(e.to_string()))?;
+        root.fill(&WHITE).map_err(|e| draw_err(e.into()))?;
         let all: Vec<&(f64, f64)> =
             s.train_total.iter().chain(&s.train_s).chain(&s.val_total).chain(&s.val_s).collect();
         let x_max = all.iter().map(|p| p.0).fold(1.0, f64::max);
@@ -73,7 +77,7 @@ pub fn loss_curve_png(csv: &Path, png: &Path, title: &str) -> Result<(), TrainEr
             .x_label_area_size(40)
             .y_label_area_size(70)
             .build_cartesian_2d(0.0..x_max, (y_min..y_max).log_scale())
-            .map_err(|e| plot_err(e.to_string()))?;
+            .map_err(|e| draw_err(e.into()))?;
         chart
             .configure_mesh()
             .x_desc("training step")
@@ -83,7 +87,7 @@ pub fn loss_curve_png(csv: &Path, png: &Path, title: &str) -> Result<(), TrainEr
             .x_label_formatter(&|v| format!("{v:.0}"))
             .y_label_formatter(&|v| format!("{v:.1e}"))
             .draw()
-            .map_err(|e| plot_err(e.to_string()))?;
+            .map_err(|e| draw_err(e.into()))?;
         let window = (s.train_s.len() / 50).clamp(1, 200);
         let lines = [
             ("train total (smoothed)", smooth(&s.train_total, window), RGBColor(120, 160, 230), 1),
@@ -99,11 +103,11 @@ pub fn loss_curve_png(csv: &Path, png: &Path, title: &str) -> Result<(), TrainEr
                 // Few points: mark each one.
                 chart
                     .draw_series(pts.iter().map(|&p| Circle::new(p, 3, colour.filled())))
-                    .map_err(|e| plot_err(e.to_string()))?;
+                    .map_err(|e| draw_err(e.into()))?;
             }
             chart
                 .draw_series(LineSeries::new(pts, colour.stroke_width(width)))
-                .map_err(|e| plot_err(e.to_string()))?
+                .map_err(|e| draw_err(e.into()))?
                 .label(label)
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2)));
         }
@@ -113,11 +117,11 @@ pub fn loss_curve_png(csv: &Path, png: &Path, title: &str) -> Result<(), TrainEr
             .background_style(WHITE.mix(0.85))
             .border_style(BLACK)
             .draw()
-            .map_err(|e| plot_err(e.to_string()))?;
-        root.present().map_err(|e| plot_err(e.to_string()))?;
+            .map_err(|e| draw_err(e.into()))?;
+        root.present().map_err(|e| draw_err(e.into()))?;
     }
     let img = image::RgbImage::from_raw(w, h, buf).ok_or_else(|| plot_err("bad buffer".into()))?;
     let tmp = png.with_extension("png.tmp");
-    img.save_with_format(&tmp, image::ImageFormat::Png).map_err(|e| plot_err(e.to_string()))?;
+    img.save_with_format(&tmp, image::ImageFormat::Png).map_err(|e| draw_err(e.into()))?;
     std::fs::rename(&tmp, png).map_err(io_err(png))
 }
