@@ -209,7 +209,7 @@ pub enum NegativesError {
         /// The file or folder.
         path: PathBuf,
         /// Why.
-        cause: NegativesFileError,
+        cause: Box<NegativesFileError>,
     },
 }
 
@@ -262,7 +262,7 @@ impl NegativesFileError {
 }
 
 fn file_err(path: &Path, cause: NegativesFileError) -> NegativesError {
-    NegativesError::File { path: path.to_path_buf(), cause }
+    NegativesError::File { path: path.to_path_buf(), cause: Box::new(cause) }
 }
 
 /// A folder of negatives that cannot be used (what is wrong, for the user).

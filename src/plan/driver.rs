@@ -69,7 +69,7 @@ pub enum PlanCutError {
         /// Its folder.
         dir: PathBuf,
         /// Why.
-        cause: crate::learn::train::TrainError,
+        cause: Box<crate::learn::train::TrainError>,
     },
     /// The model was trained with another camera or other ranges.
     #[error(
@@ -81,7 +81,7 @@ pub enum PlanCutError {
     },
     /// A frame could not be made a state.
     #[error("{0}")]
-    State(crate::learn::train::TrainError),
+    State(Box<crate::learn::train::TrainError>),
     /// The planner failed.
     #[error("{0}")]
     Solve(crate::plan::solve::SolveError),
@@ -178,7 +178,7 @@ impl PlanCutDriver for ModelPlanCuts {
         let result = run.capture(&format!("{}_result", spec.name))?;
         let executed_volumes: Vec<f64> = run.fragments_on_board().iter().map(|(_, v, _)| *v).collect();
         let s_result = crate::learn::train::replayed_state(&result, h, w, &depth)
-            .map_err(|e| err(PlanCutError::State(e)))?;
+            .map_err(|e| err(PlanCutError::State(Box::new(e))))?;
         let (e, i) = (mse(&s_result, &s1), mse(&s0, &s1));
         let report = PlanCutReport {
             name: spec.name.clone(),
@@ -276,7 +276,7 @@ fn plan(
             let dir = model_dir(scene, rel);
             let device = burn::prelude::Device::flex().autodiff();
             let (m, c, _) = crate::learn::train::load_model(&dir, &device)
-                .map_err(|cause| PlanCutError::Model { dir: dir.clone(), cause })?;
+                .map_err(|cause| PlanCutError::Model { dir: dir.clone(), cause: Box::new(cause) })?;
             check_model_matches(&c, &scene.file)?;
             (Some(m), c, device)
         }
@@ -287,8 +287,10 @@ fn plan(
     let [h, w] = if model.is_some() { config.image_size() } else { PLAN_STATE };
     let depth = config.depth();
     let state = |f: &Frame| crate::learn::train::replayed_state(f, h, w, &depth);
-    let (s0, s1): (Vec<f32>, Vec<f32>) =
-        (state(initial).map_err(PlanCutError::State)?, state(&goal).map_err(PlanCutError::State)?);
+    let (s0, s1): (Vec<f32>, Vec<f32>) = (
+        state(initial).map_err(|e| PlanCutError::State(Box::new(e)))?,
+        state(&goal).map_err(|e| PlanCutError::State(Box::new(e)))?,
+    );
     let ranges = scene.file.world.manipulation_ranges;
     let mut fixed_at = [0.0f32; 8];
     for (v, n) in fixed_at.iter_mut().zip(ranges.normalize(&spec.goal_cut)) {
