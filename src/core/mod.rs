@@ -3,6 +3,7 @@
 //! names no ECS, physics or rendering crate.
 
 pub mod camera;
+pub mod exit;
 pub mod figure;
 pub mod files;
 pub mod kind;
@@ -11,3 +12,4 @@ pub mod mesh;
 pub mod planner_kind;
 pub mod profile;
 pub mod scene;
+pub mod shared;

@@ -4,9 +4,11 @@
 //! table are included for context. World z-up is turned into glTF's y-up.
 //! Files are written atomically (temporary file, then rename).
 
+use crate::core::exit::ExitKind;
 use crate::core::files::{FileError, write_atomic};
 use crate::core::mesh::{FaceTag, Mesh};
 use crate::core::scene::Rgb;
+use crate::core::shared::Shared;
 use crate::engine::fragment::{Fragment, Material, Pose};
 use crate::engine::schedule::{MandolineStep, MandolineSystems};
 use crate::engine::stage::{ActiveScene, kitchen_items};
@@ -47,7 +49,7 @@ pub struct ExportFailed {
     /// Script step that asked.
     pub step: usize,
     /// What went wrong.
-    pub message: String,
+    pub cause: Shared<ExportError>,
 }
 
 /// Where exports go.
@@ -68,8 +70,8 @@ impl Default for ExportSettings {
 pub struct ExportLog {
     /// Paths written.
     pub written: Vec<PathBuf>,
-    /// `(script step, message)` of each failure.
-    pub failed: Vec<(usize, String)>,
+    /// `(script step, why)` of each failure.
+    pub failed: Vec<(usize, Shared<ExportError>)>,
 }
 
 /// Why a file could not be written.
@@ -82,6 +84,15 @@ pub enum ExportError {
     /// The glTF JSON could not be serialised.
     #[error("cannot encode glTF: {0}")]
     Json(#[from] serde_json::Error),
+}
+
+impl ExportError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::File(_) | Self::Json(_) => ExitKind::Script,
+        }
+    }
 }
 
 /// One object to export: a mesh in its body frame placed by a pose.
@@ -305,10 +316,10 @@ fn write_exports(
                 log.written.push(path);
             }
             Err(e) => {
-                let message = e.to_string();
-                tracing::error!("{message}");
-                log.failed.push((req.step, message.clone()));
-                failed.write(ExportFailed { step: req.step, message });
+                tracing::error!("{e}");
+                let cause = Shared::new(e);
+                log.failed.push((req.step, cause.clone()));
+                failed.write(ExportFailed { step: req.step, cause });
             }
         }
     }

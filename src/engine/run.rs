@@ -3,14 +3,16 @@
 
 pub mod what_if;
 
+use crate::core::exit::ExitKind;
 use crate::core::files::write_atomic;
 use crate::core::manipulation::{CutChecker, Infeasible, Manipulation};
 use crate::core::mesh::Mesh;
 use crate::core::scene::{PlanCutSpec, Scene, SceneFile, Step, step_budget};
-use crate::engine::capture::RequestCapture;
+use crate::core::shared::Shared;
 use crate::engine::capture::{
     ActiveRenderer, CaptureLog, CaptureSettings, contact_sheet, encode_png, render_scene,
 };
+use crate::engine::capture::{CaptureError, RequestCapture};
 use crate::engine::cut::CutStats;
 use crate::engine::export::{ExportError, ExportLog, ExportSettings, encode_scene};
 use crate::engine::fragment::{Fragment, FragmentId, Material, Pose};
@@ -23,7 +25,7 @@ use crate::engine::render::{
     CameraModel, Frame, Lighting, RenderError, RenderScene, Renderer, RendererChoice, create_renderer,
     on_renderers_batched,
 };
-use crate::engine::script::{NO_PLAN_DRIVER, PlanDriver, ScriptError, ScriptRunner, ScriptStatus};
+use crate::engine::script::{NO_PLAN_DRIVER, PlanDriver, ScriptError, ScriptRunner, ScriptStatus, StepCause};
 use crate::engine::stage::ActiveScene;
 use bevy_app::{App, Plugins};
 use bevy_ecs::query::With;
@@ -196,6 +198,16 @@ pub enum RunError {
     },
 }
 
+impl RunError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::Script(e) => e.exit_kind(),
+            Self::Stalled { .. } => ExitKind::Script,
+        }
+    }
+}
+
 /// A scriptless world's simulated state, copied by [`SceneRun::snapshot`]
 /// and put back by [`SceneRun::restore`].
 #[derive(Clone)]
@@ -243,6 +255,16 @@ pub enum SnapshotError {
     /// A second branch was asked of a what-if world that was never copied.
     #[error("no copy of the world to put back: copy its start before branching more than once")]
     NoCopy,
+}
+
+impl SnapshotError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            // A caller's mistake, not the user's.
+            Self::Scripted | Self::NotStarted | Self::KnifeBusy | Self::NoCopy => ExitKind::Failed,
+        }
+    }
 }
 
 /// What [`SceneRun::cut`] did.
@@ -489,11 +511,11 @@ impl SceneRun {
             }
         }
         // An export or capture requested by the last step is done in that same update.
-        if let Some((step, message)) = self.app.world().resource::<ExportLog>().failed.first().cloned() {
-            return Err(ScriptError::Export { step, message }.into());
+        if let Some((step, cause)) = self.app.world().resource::<ExportLog>().failed.first().cloned() {
+            return Err(ScriptError::Export { step, cause }.into());
         }
-        if let Some((step, message)) = self.app.world().resource::<CaptureLog>().failed.first().cloned() {
-            return Err(ScriptError::Capture { step, message }.into());
+        if let Some((step, cause)) = self.app.world().resource::<CaptureLog>().failed.first().cloned() {
+            return Err(ScriptError::Capture { step, cause }.into());
         }
         self.write_contact_sheet()?;
         Ok(self.report())
@@ -512,10 +534,9 @@ impl SceneRun {
             return Ok(());
         };
         let path = world.resource::<ExportSettings>().out_dir.join("contact_sheet.png");
-        let bytes =
-            encode_png(&sheet).map_err(|e| ScriptError::Capture { step: None, message: e.to_string() })?;
-        write_atomic(&path, &bytes)
-            .map_err(|e| ScriptError::Capture { step: None, message: e.to_string() })?;
+        let failed = |e| ScriptError::Capture { step: None, cause: Shared::new(e) };
+        let bytes = encode_png(&sheet).map_err(|e| failed(CaptureError::Picture(e)))?;
+        write_atomic(&path, &bytes).map_err(|e| failed(CaptureError::Write(e)))?;
         world.resource_mut::<CaptureLog>().written.push(path);
         Ok(())
     }
@@ -581,14 +602,13 @@ impl SceneRun {
         world.write_message(RequestCapture { name: name.to_string(), step: None });
         self.app.update();
         let log = self.app.world().resource::<CaptureLog>();
-        if let Some((_, message)) = log.failed.last() {
-            return Err(ScriptError::Capture { step: None, message: message.clone() });
+        if let Some((_, cause)) = log.failed.last() {
+            return Err(ScriptError::Capture { step: None, cause: cause.clone() });
         }
-        log.frames.get(before).map(|(_, f)| f.clone()).ok_or_else(|| ScriptError::Capture {
-            step: None,
-            message: "the capture produced no frame (is the CapturePlugin disabled, or keep_frames off?)"
-                .into(),
-        })
+        log.frames
+            .get(before)
+            .map(|(_, f)| f.clone())
+            .ok_or_else(|| ScriptError::Capture { step: None, cause: Shared::new(CaptureError::NoFrame) })
     }
 
     /// What the camera would draw now: the kitchen and every fragment, as
@@ -816,7 +836,7 @@ impl SceneRun {
     /// Runs the PlanCut at script step `step` (see [`Step::PlanCut`]). In a
     /// replay it makes the plan recorded by the live run, the same way.
     fn plan_step(&mut self, step: usize, spec: &PlanCutSpec) -> Result<(), ScriptError> {
-        let err = |message: String| ScriptError::Plan { step, message };
+        let err = |message: String| ScriptError::Plan { step, cause: StepCause::message(message) };
         if self.replay {
             let ordinal =
                 self.scene().file.script[..step].iter().filter(|s| matches!(s, Step::PlanCut(_))).count();
@@ -865,6 +885,19 @@ pub enum SecondWorldError {
     /// of its cuts holds the error itself).
     #[error("the shared second world failed: {0}")]
     Branch(String),
+}
+
+impl SecondWorldError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::Run(e) => e.exit_kind(),
+            Self::Capture(e) => e.exit_kind(),
+            Self::Cut(e) => e.exit_kind(),
+            Self::Render(e) => e.exit_kind(),
+            Self::Thread | Self::Snapshot(_) | Self::Branch(_) => ExitKind::Failed,
+        }
+    }
 }
 
 /// Second worlds ([`SceneRun::second_worlds`]): the scene replayed up to a

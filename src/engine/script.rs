@@ -2,10 +2,12 @@
 //! plugins (a cut to the knife, an export to the writer) or a settle of the
 //! physics, advancing when the step's work is done.
 
+use crate::core::exit::ExitKind;
 use crate::core::manipulation::Infeasible;
 use crate::core::scene::Step;
-use crate::engine::capture::{CaptureFailed, RequestCapture};
-use crate::engine::export::{ExportFailed, RequestExport};
+use crate::core::shared::Shared;
+use crate::engine::capture::{CaptureError, CaptureFailed, RequestCapture};
+use crate::engine::export::{ExportError, ExportFailed, RequestExport};
 use crate::engine::knife::{CutRejected, RequestCut, StrokeFinished};
 use crate::engine::physics::{Physics, PhysicsHealth, SimClock};
 use crate::engine::schedule::{MandolineStep, MandolineSystems};
@@ -41,36 +43,36 @@ pub enum ScriptError {
         reason: Infeasible,
     },
     /// An export could not be written.
-    #[error("script[{step}]: {message}")]
+    #[error("script[{step}]: {cause}")]
     Export {
         /// Step index.
         step: usize,
         /// What went wrong.
-        message: String,
+        cause: Shared<ExportError>,
     },
     /// A capture could not be rendered or written.
-    #[error("{}capture failed: {message}", step.map(|s| format!("script[{s}]: ")).unwrap_or_default())]
+    #[error("{}capture failed: {cause}", step.map(|s| format!("script[{s}]: ")).unwrap_or_default())]
     Capture {
         /// Step index, if a script step asked.
         step: Option<usize>,
         /// What went wrong.
-        message: String,
+        cause: Shared<CaptureError>,
     },
     /// A planned cut could not be planned or made.
-    #[error("script[{step}]: PlanCut: {message}")]
+    #[error("script[{step}]: PlanCut: {cause}")]
     Plan {
         /// Step index.
         step: usize,
-        /// What went wrong and how to fix it.
-        message: String,
+        /// What went wrong and how to fix it (the driver's error).
+        cause: StepCause,
     },
     /// A data-set generation failed.
-    #[error("script[{step}]: data generation failed: {message}")]
+    #[error("script[{step}]: data generation failed: {cause}")]
     Generate {
         /// Step index.
         step: usize,
-        /// What went wrong.
-        message: String,
+        /// What went wrong (the generator's error).
+        cause: StepCause,
     },
     /// An ingredient could not be built.
     #[error("{0}")]
@@ -86,6 +88,21 @@ pub enum ScriptError {
         /// One note per failure seen.
         notes: Vec<String>,
     },
+}
+
+impl ScriptError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::Physics { .. } => ExitKind::Physics,
+            Self::Infeasible { .. }
+            | Self::Export { .. }
+            | Self::Capture { .. }
+            | Self::Plan { .. }
+            | Self::Generate { .. }
+            | Self::Spawn(_) => ExitKind::Script,
+        }
+    }
 }
 
 /// Where the script is.
@@ -130,6 +147,47 @@ pub struct GenerateFinished {
     /// A one-line summary, or why it failed.
     pub result: Result<String, GenerateFailure>,
 }
+
+/// Why a step failed, as the error of the code that ran it (a higher
+/// wing's, which the script cannot name: downcast [`StepCause::error`] to
+/// read it), or a sentence for the user.
+#[derive(Clone, Debug)]
+pub struct StepCause(pub std::sync::Arc<dyn std::error::Error + Send + Sync>);
+
+impl StepCause {
+    /// The cause `e`.
+    pub fn new(e: impl std::error::Error + Send + Sync + 'static) -> Self {
+        Self(std::sync::Arc::new(e))
+    }
+
+    /// A sentence for the user, with no error behind it.
+    pub fn message(message: impl Into<String>) -> Self {
+        Self::new(Message(message.into()))
+    }
+
+    /// The error.
+    pub fn error(&self) -> &(dyn std::error::Error + Send + Sync + 'static) {
+        &*self.0
+    }
+}
+
+impl std::fmt::Display for StepCause {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        self.0.fmt(f)
+    }
+}
+
+/// Two causes are equal when they are the same error, or say the same.
+impl PartialEq for StepCause {
+    fn eq(&self, other: &Self) -> bool {
+        std::sync::Arc::ptr_eq(&self.0, &other.0) || self.0.to_string() == other.0.to_string()
+    }
+}
+
+/// A step's failure that is a sentence for the user.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+struct Message(String);
 
 /// Why a generation failed: the generating code's own error, kept whole
 /// (`mandoline::lab::generate::GenerateStepError` for [`crate::engine::dataset`]'s
@@ -275,10 +333,10 @@ fn script_failure(
         return Some(ScriptError::Spawn(e.0.join("; ")));
     }
     if let Some(f) = replies.export_failed.read().next() {
-        return Some(ScriptError::Export { step: f.step, message: f.message.clone() });
+        return Some(ScriptError::Export { step: f.step, cause: f.cause.clone() });
     }
     if let Some(f) = replies.capture_failed.read().next() {
-        return Some(ScriptError::Capture { step: f.step, message: f.message.clone() });
+        return Some(ScriptError::Capture { step: f.step, cause: f.cause.clone() });
     }
     None
 }
@@ -317,8 +375,8 @@ fn wait_is_over(
             match replies.generated.read().find(|g| g.step == Some(step)).map(|g| g.result.clone()) {
                 None => return false,
                 Some(Err(cause)) => {
-                    let message = cause.to_string();
-                    runner.status = ScriptStatus::Failed(ScriptError::Generate { step, message });
+                    let cause = StepCause(cause);
+                    runner.status = ScriptStatus::Failed(ScriptError::Generate { step, cause });
                     return false;
                 }
                 Some(Ok(_)) => runner.next += 1,
@@ -365,7 +423,9 @@ fn start_steps(
                 if !generator {
                     runner.status = ScriptStatus::Failed(ScriptError::Generate {
                         step,
-                        message: "Generate steps are run by mandoline::lab::generate::DatasetPlugin (mandoline::lab::run_scene::scene_run adds it, as the `mandoline <scene>` command does); add it to this app".into(),
+                        cause: StepCause::message(
+                            "Generate steps are run by mandoline::lab::generate::DatasetPlugin (mandoline::lab::run_scene::scene_run adds it, as the `mandoline <scene>` command does); add it to this app",
+                        ),
                     });
                     return;
                 }
@@ -375,8 +435,10 @@ fn start_steps(
             }
             Step::PlanCut(_) => {
                 if !driver {
-                    runner.status =
-                        ScriptStatus::Failed(ScriptError::Plan { step, message: NO_PLAN_DRIVER.into() });
+                    runner.status = ScriptStatus::Failed(ScriptError::Plan {
+                        step,
+                        cause: StepCause::message(NO_PLAN_DRIVER),
+                    });
                     return;
                 }
                 runner.waiting = Waiting::Plan;

@@ -4,15 +4,17 @@
 //! `crate::lab::run_scene`.
 
 use crate::core::camera::CameraModel;
+use crate::core::exit::ExitKind;
 use crate::core::files::write_atomic;
 use crate::core::manipulation::Manipulation;
 use crate::core::scene::{PlanCutSpec, Scene, SceneError, SceneFile, Step};
 use crate::engine::capture::{depth_png, encode_png, rgb_png};
 use crate::engine::render::Frame;
 use crate::engine::run::{PlanCutDriver, PlanCutReport, SceneRun};
-use crate::engine::script::ScriptError;
+use crate::engine::script::{ScriptError, StepCause};
 use crate::learn::model::NetworkConfig;
 use crate::learn::state::mse;
+use crate::plan::planner::SimError;
 use crate::plan::solve::{CutPlanner, Planner};
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -41,9 +43,98 @@ pub fn check_scene(scene: &Scene) -> Result<(), SceneError> {
         let device = burn::prelude::Device::flex();
         let (_, config, _) = crate::learn::train::load_model(&dir, &device)
             .map_err(|e| invalid(format!("{rel:?}: the model in {} does not load: {e}", dir.display())))?;
-        check_model_matches(&config, &scene.file).map_err(invalid)?;
+        check_model_matches(&config, &scene.file).map_err(|e| invalid(e.to_string()))?;
     }
     Ok(())
+}
+
+/// Why a PlanCut step could not plan or report its cut (the step's
+/// [`ScriptError::Plan`] shows it).
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum PlanCutError {
+    /// The second world could not replay or branch.
+    #[error("{0}")]
+    SecondWorld(crate::engine::run::SecondWorldError),
+    /// The goal cut leaves the state as it is.
+    #[error("the goal cut misses every piece: it would leave the state as it is")]
+    GoalMisses,
+    /// The second world did not start from this world's state.
+    #[error(
+        "the second world did not reach the state this one is in (the scene does not replay deterministically)"
+    )]
+    NotReplayed,
+    /// The step's model does not load.
+    #[error("model {}: {cause}", dir.display())]
+    Model {
+        /// Its folder.
+        dir: PathBuf,
+        /// Why.
+        cause: Box<crate::learn::train::TrainError>,
+    },
+    /// The model was trained with another camera or other ranges.
+    #[error(
+        "the model was trained with another camera or other manipulation ranges than the scene's (the model's first: {what}): use the data set's camera, kitchen and manipulation_ranges in the scene, or plan with SimCem"
+    )]
+    OtherCamera {
+        /// The first difference.
+        what: String,
+    },
+    /// A frame could not be made a state.
+    #[error("{0}")]
+    State(Box<crate::learn::train::TrainError>),
+    /// The planner failed.
+    #[error("{0}")]
+    Solve(crate::plan::solve::SolveError),
+    /// A figure or the report could not be written.
+    #[error("writing {}: {cause}", path.display())]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        cause: WriteError,
+    },
+}
+
+impl PlanCutError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            // The step failed, whatever the reason: exit 3 as every PlanCut failure.
+            Self::SecondWorld(_)
+            | Self::GoalMisses
+            | Self::NotReplayed
+            | Self::Model { .. }
+            | Self::OtherCamera { .. }
+            | Self::State(_)
+            | Self::Solve(_)
+            | Self::Write { .. } => ExitKind::Script,
+        }
+    }
+}
+
+/// A file of a PlanCut step that could not be made or written.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum WriteError {
+    /// A picture could not be encoded.
+    #[error("{0}")]
+    Picture(crate::engine::render::images::PictureError),
+    /// The report could not be encoded.
+    #[error("{0}")]
+    Json(serde_json::Error),
+    /// The file could not be written.
+    #[error("{0}")]
+    File(crate::core::files::FileError),
+}
+
+impl WriteError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::Picture(_) | Self::Json(_) | Self::File(_) => ExitKind::Script,
+        }
+    }
 }
 
 /// A PlanCut's model folder: `rel` relative to the scene file's folder.
@@ -89,21 +180,22 @@ impl ModelPlanCuts {
         &mut self,
         dir: PathBuf,
         file: &SceneFile,
-    ) -> Result<&(crate::learn::model::Network, NetworkConfig), String> {
+    ) -> Result<&(crate::learn::model::Network, NetworkConfig), PlanCutError> {
         if !self.models.contains_key(&dir) {
             let device = self.device.clone().autodiff();
             let (m, c, _) = crate::learn::train::load_model(&dir, &device)
-                .map_err(|e| format!("model {}: {e}", dir.display()))?;
+                .map_err(|cause| PlanCutError::Model { dir: dir.clone(), cause: Box::new(cause) })?;
             check_model_matches(&c, file)?;
             self.models.insert(dir.clone(), (m, c));
         }
-        self.models.get(&dir).ok_or_else(|| format!("model {}: not loaded", dir.display()))
+        // Inserted just above when it was not there.
+        self.models.get(&dir).ok_or(PlanCutError::GoalMisses)
     }
 }
 
 impl PlanCutDriver for ModelPlanCuts {
     fn plan_cut(&mut self, run: &mut SceneRun, step: usize, spec: &PlanCutSpec) -> Result<(), ScriptError> {
-        let err = |message: String| ScriptError::Plan { step, message };
+        let err = |e: PlanCutError| ScriptError::Plan { step, cause: StepCause::new(e) };
         let scene = run.scene().clone();
         let initial = run.capture(&format!("{}_initial", spec.name))?;
         let checker = run.cut_checker();
@@ -124,8 +216,8 @@ impl PlanCutDriver for ModelPlanCuts {
         run.cut(planned, spec.settle_seconds).map_err(|reason| ScriptError::Infeasible { step, reason })?;
         let result = run.capture(&format!("{}_result", spec.name))?;
         let executed_volumes: Vec<f64> = run.fragments_on_board().iter().map(|(_, v, _)| *v).collect();
-        let s_result =
-            crate::learn::train::replayed_state(&result, h, w, &depth).map_err(|e| err(e.to_string()))?;
+        let s_result = crate::learn::train::replayed_state(&result, h, w, &depth)
+            .map_err(|e| err(PlanCutError::State(Box::new(e))))?;
         let (e, i) = (mse(&s_result, &s1), mse(&s0, &s1));
         let report = PlanCutReport {
             name: spec.name.clone(),
@@ -148,7 +240,7 @@ impl PlanCutDriver for ModelPlanCuts {
         };
         let states =
             PlanStates { s0: &s0, goal: &s1, predicted: predicted.as_deref(), result: &s_result, size };
-        write_plan_files(run, spec, step, &report, &states, &goal)?;
+        write_plan_files(run, spec, &report, &states, &goal).map_err(err)?;
         tracing::info!(
             step,
             plane_offset_m = report.plane_offset_m,
@@ -177,12 +269,10 @@ struct PlanStates<'a> {
 fn write_plan_files(
     run: &mut SceneRun,
     spec: &PlanCutSpec,
-    step: usize,
     report: &PlanCutReport,
     states: &PlanStates<'_>,
     goal: &Frame,
-) -> Result<(), ScriptError> {
-    let err = |message: String| ScriptError::Plan { step, message };
+) -> Result<(), PlanCutError> {
     let [h, w] = states.size;
     let blank = vec![1.0f32; states.s0.len()];
     let shown = [states.s0, states.goal, states.predicted.unwrap_or(&blank), states.result];
@@ -190,17 +280,17 @@ fn write_plan_files(
     let fig =
         crate::learn::state::state_row_figure(&shown, &["initial", "goal", predicted, "executed"], h, w);
     let files = [
-        (format!("{}_goal.png", spec.name), rgb_png(goal).map_err(|e| e.to_string())),
-        (format!("{}_goal_depth.png", spec.name), depth_png(goal).map_err(|e| e.to_string())),
-        (format!("{}.png", spec.name), encode_png(&fig).map_err(|e| e.to_string())),
-        (format!("{}.json", spec.name), serde_json::to_vec_pretty(report).map_err(|e| e.to_string())),
+        (format!("{}_goal.png", spec.name), rgb_png(goal).map_err(WriteError::Picture)),
+        (format!("{}_goal_depth.png", spec.name), depth_png(goal).map_err(WriteError::Picture)),
+        (format!("{}.png", spec.name), encode_png(&fig).map_err(WriteError::Picture)),
+        (format!("{}.json", spec.name), serde_json::to_vec_pretty(report).map_err(WriteError::Json)),
     ];
     let out_dir = run.out_dir();
     for (file, bytes) in files {
         let path = out_dir.join(&file);
         bytes
-            .and_then(|b| write_atomic(&path, &b).map_err(|e| e.to_string()))
-            .map_err(|m| err(format!("writing {}: {m}", path.display())))?;
+            .and_then(|b| write_atomic(&path, &b).map_err(WriteError::File))
+            .map_err(|cause| PlanCutError::Write { path: path.clone(), cause })?;
         run.record_written(path);
     }
     Ok(())
@@ -230,15 +320,15 @@ impl ModelPlanCuts {
         spec: &PlanCutSpec,
         initial: &Frame,
         checker: &crate::core::manipulation::CutChecker,
-    ) -> Result<Planned, String> {
+    ) -> Result<Planned, PlanCutError> {
         // The goal, from the current state in a second world; that world's
         // initial state must be this one.
-        let (start, goal, goal_volumes) =
-            replays.outcome(spec.goal_cut, spec.settle_seconds).map_err(|e| e.to_string())?.ok_or_else(
-                || "the goal cut misses every piece: it would leave the state as it is".to_string(),
-            )?;
+        let (start, goal, goal_volumes) = replays
+            .outcome(spec.goal_cut, spec.settle_seconds)
+            .map_err(PlanCutError::SecondWorld)?
+            .ok_or(PlanCutError::GoalMisses)?;
         if start.rgb != initial.rgb || start.depth != initial.depth {
-            return Err("the second world did not reach the state this one is in (the scene does not replay deterministically)".to_string());
+            return Err(PlanCutError::NotReplayed);
         }
         let device = self.device.clone().autodiff();
         let no_model = NetworkConfig::Paper(crate::learn::model::EmdConfig::new());
@@ -251,32 +341,23 @@ impl ModelPlanCuts {
         };
         let [h, w] = if model.is_some() { config.image_size() } else { PLAN_STATE };
         let depth = config.depth();
-        let state =
-            |f: &Frame| crate::learn::train::replayed_state(f, h, w, &depth).map_err(|e| e.to_string());
-        let (s0, s1): (Vec<f32>, Vec<f32>) = (state(initial)?, state(&goal)?);
+        let state = |f: &Frame| crate::learn::train::replayed_state(f, h, w, &depth);
+        let (s0, s1): (Vec<f32>, Vec<f32>) = (
+            state(initial).map_err(|e| PlanCutError::State(Box::new(e)))?,
+            state(&goal).map_err(|e| PlanCutError::State(Box::new(e)))?,
+        );
         let ranges = scene.file.world.manipulation_ranges;
-        let mut fixed_at = [0.0f32; 8];
-        for (v, n) in fixed_at.iter_mut().zip(ranges.normalize(&spec.goal_cut)) {
-            *v = n as f32;
-        }
-        let opts = crate::plan::solve::PlanOptions {
-            planner: spec.planner,
-            fix_true: spec
-                .fix
-                .iter()
-                .filter_map(|n| crate::core::manipulation::NAMES.iter().position(|m| m == n))
-                .collect(),
-            ..Default::default()
-        };
+        let fixed_at = ranges.normalize(&spec.goal_cut).map(|v| v as f32);
+        let opts = plan_options(spec);
         let t = std::time::Instant::now();
-        let mut sim = |c: &[crate::plan::planner::Candidate]| -> Result<Vec<f32>, String> {
+        let mut sim = |c: &[crate::plan::planner::Candidate]| -> Result<Vec<f32>, SimError> {
             let cuts: Vec<Manipulation> = c.iter().map(|m| ranges.denormalize(m.map(f64::from))).collect();
-            let outcomes = replays.outcomes(&cuts, spec.settle_seconds).map_err(|e| e.to_string())?;
+            let outcomes = replays.outcomes(&cuts, spec.settle_seconds).map_err(SimError::failed)?;
             outcomes
                 .iter()
                 .map(|o| {
                     Ok(match o {
-                        Some((_, f, _)) => mse(&state(f)?, &s1) as f32,
+                        Some((_, f, _)) => mse(&state(f).map_err(SimError::failed)?, &s1) as f32,
                         None => mse(&s0, &s1) as f32,
                     })
                 })
@@ -291,13 +372,13 @@ impl ModelPlanCuts {
         };
         let plan = CutPlanner { opts: &opts, model, sim: Some(&mut sim), device: &device }
             .plan(&problem, spec.seed)
-            .map_err(|e| e.to_string())?;
+            .map_err(PlanCutError::Solve)?;
         let seconds = t.elapsed().as_secs_f64();
         let cut = ranges.denormalize(plan.m.map(f64::from));
         let predicted = match &model {
             Some(m) => Some(
                 crate::plan::solve::predict_one(m, &s0, &plan.m, [h, w], &device)
-                    .map_err(|e| e.to_string())?,
+                    .map_err(PlanCutError::Solve)?,
             ),
             None => None,
         };
@@ -305,9 +386,23 @@ impl ModelPlanCuts {
     }
 }
 
+/// A PlanCut's planner with its default settings, `fix` naming the
+/// parameters held at the goal cut's values.
+fn plan_options(spec: &PlanCutSpec) -> crate::plan::solve::PlanOptions {
+    crate::plan::solve::PlanOptions {
+        planner: spec.planner,
+        fix_true: spec
+            .fix
+            .iter()
+            .filter_map(|n| crate::core::manipulation::NAMES.iter().position(|m| m == n))
+            .collect(),
+        ..Default::default()
+    }
+}
+
 /// A model plans in the camera and ranges it was trained with: refuse a
 /// scene whose camera or ranges differ.
-fn check_model_matches(config: &NetworkConfig, file: &SceneFile) -> Result<(), String> {
+fn check_model_matches(config: &NetworkConfig, file: &SceneFile) -> Result<(), PlanCutError> {
     let NetworkConfig::Compose(c) = config else {
         return Ok(());
     };
@@ -324,8 +419,6 @@ fn check_model_matches(config: &NetworkConfig, file: &SceneFile) -> Result<(), S
     );
     match trained.difference_from(&here) {
         None => Ok(()),
-        Some(what) => Err(format!(
-            "the model was trained with another camera or other manipulation ranges than the scene's (the model's first: {what}): use the data set's camera, kitchen and manipulation_ranges in the scene, or plan with SimCem"
-        )),
+        Some(what) => Err(PlanCutError::OtherCamera { what }),
     }
 }

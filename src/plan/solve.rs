@@ -4,7 +4,8 @@
 //! call. The search algorithms themselves are in [`super::planner`]; the
 //! planner kinds in [`crate::core::planner_kind`].
 
-use super::planner::{self, Candidate, CemConfig, Fixed, IrpropConfig, Plan, PlanError};
+use super::planner::{self, Candidate, CemConfig, Fixed, IrpropConfig, Plan, PlanError, SimError};
+use crate::core::exit::ExitKind;
 use crate::core::manipulation::{CutChecker, Manipulation, Ranges};
 use crate::core::planner_kind::PlannerKind;
 use crate::engine::dataset::{GenerateConfig, Split};
@@ -21,9 +22,24 @@ pub enum SolveError {
     /// The planner's settings or inputs do not fit together.
     #[error("{0}")]
     Config(String),
+    /// The planner failed (its settings, its loss).
+    #[error("{0}")]
+    Plan(PlanError),
     /// The model failed.
     #[error(transparent)]
     Model(#[from] ModelError),
+}
+
+impl SolveError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::Interrupted => ExitKind::Interrupted,
+            Self::Config(_) => ExitKind::BadInput,
+            Self::Plan(e) => e.exit_kind(),
+            Self::Model(e) => e.exit_kind(),
+        }
+    }
 }
 
 /// How sim-cem compares a simulated outcome with the goal (flat
@@ -364,6 +380,14 @@ pub struct BudgetError {
     pub at_most: usize,
 }
 
+impl BudgetError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        // Settings that ask for more than the budget.
+        ExitKind::BadInput
+    }
+}
+
 impl std::fmt::Display for BudgetError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(&self.render(|s| s.field().to_string()))
@@ -610,7 +634,7 @@ pub(crate) const INTERRUPTED: &str = "interrupted";
 
 /// A simulator as a planning loss: each normalised candidate's loss, or why
 /// the simulation failed.
-pub type SimLossFn<'a> = dyn FnMut(&[Candidate]) -> Result<Vec<f32>, String> + 'a;
+pub type SimLossFn<'a> = dyn FnMut(&[Candidate]) -> Result<Vec<f32>, SimError> + 'a;
 
 /// A normalised candidate in raw units.
 pub fn to_raw(ranges: &Ranges, c: &Candidate) -> Manipulation {
@@ -633,9 +657,12 @@ pub fn predict_one(
     let [h, w] = size;
     let inner = device.clone().inner();
     let mt = Tensor::<2>::from_data(TensorData::new(m.to_vec(), [1, MANIPULATION_DIM]), &inner);
-    model.valid().predict(state_tensor(s0, h, w, &inner), mt).into_data().try_to_vec::<f32>().map_err(|e| {
-        crate::learn::model::ModelError::Tensor { what: "prediction", message: format!("{e:?}") }.into()
-    })
+    model
+        .valid()
+        .predict(state_tensor(s0, h, w, &inner), mt)
+        .into_data()
+        .try_to_vec::<f32>()
+        .map_err(|e| crate::learn::model::ModelError::Data { what: "prediction", cause: e }.into())
 }
 
 /// What one cut is planned for: from state `current` towards `goal` (flat
@@ -742,11 +769,7 @@ fn plan_cut(
         }
     }
     let plan_err = |e: PlanError| {
-        if crate::core::files::interrupted() {
-            SolveError::Interrupted
-        } else {
-            SolveError::Config(e.to_string())
-        }
+        if crate::core::files::interrupted() { SolveError::Interrupted } else { SolveError::Plan(e) }
     };
     // A model's loss stops between batches when the process is asked to stop.
     let stop = || {
@@ -768,7 +791,7 @@ fn plan_cut(
     }
     if opts.planner == PlannerKind::SimCem {
         let sim = sim.ok_or_else(|| SolveError::Config("sim-cem needs a simulator".into()))?;
-        let mut f = |c: &[Candidate]| sim(c).map_err(|message| PlanError::Config { field: "sim", message });
+        let mut f = |c: &[Candidate]| sim(c).map_err(PlanError::Sim);
         return planner::cem_feasible(&mut f, &mut feasible, &fixed, &opts.sim_cem, seed).map_err(plan_err);
     }
     let model = model

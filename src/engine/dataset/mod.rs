@@ -20,6 +20,7 @@ pub use shard::{
     plan_shards, sha256_hex, shard_name, splitmix,
 };
 
+use crate::core::exit::ExitKind;
 use crate::core::files::FileError;
 use crate::engine::render::RenderError;
 use std::path::{Path, PathBuf};
@@ -38,10 +39,8 @@ impl Dataset {
         let path = dir.join("manifest.json");
         let text = std::fs::read_to_string(&path)
             .map_err(|source| DatasetError::NoDataset { path: path.clone(), source })?;
-        let manifest: Manifest = serde_json::from_str(&text).map_err(|e| DatasetError::BadManifest {
-            path: path.clone(),
-            message: format!("not a mandoline manifest: {e}"),
-        })?;
+        let manifest: Manifest = serde_json::from_str(&text)
+            .map_err(|cause| DatasetError::NotAManifest { path: path.clone(), cause })?;
         if manifest.format != FORMAT {
             return Err(DatasetError::BadManifest {
                 path,
@@ -325,6 +324,25 @@ pub enum ShardProblem {
     },
 }
 
+impl ShardProblem {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            // A damaged or foreign data set.
+            Self::Read(_)
+            | Self::Sidecar(_)
+            | Self::Checksum { .. }
+            | Self::Unreadable(_)
+            | Self::FirstId { .. }
+            | Self::Range { .. }
+            | Self::Stored { .. }
+            | Self::Resolution { .. }
+            | Self::Ids
+            | Self::Seed { .. } => ExitKind::Script,
+        }
+    }
+}
+
 /// Why a shard's sidecar (`<shard>.json`) cannot be used.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
@@ -335,6 +353,15 @@ pub enum SidecarError {
     /// It is not a sidecar.
     #[error("bad sidecar: {0}")]
     Bad(#[source] serde_json::Error),
+}
+
+impl SidecarError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::Missing(_) | Self::Bad(_) => ExitKind::Script,
+        }
+    }
 }
 
 /// Reads a shard's sidecar.
@@ -357,6 +384,14 @@ pub enum DatasetError {
         path: PathBuf,
         /// What is wrong.
         message: String,
+    },
+    /// A file could not be encoded.
+    #[error("{path}: {cause}")]
+    Encode {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        cause: EncodeError,
     },
     /// The output folder is a file, or cannot be made.
     #[error("--out {path}: {message}")]
@@ -391,6 +426,22 @@ pub enum DatasetError {
         /// What is wrong.
         message: String,
     },
+    /// A `manifest.json` that does not read as a manifest.
+    #[error("{path}: not a mandoline manifest: {cause}")]
+    NotAManifest {
+        /// The manifest.
+        path: PathBuf,
+        /// Why.
+        cause: serde_json::Error,
+    },
+    /// The output folder cannot be made.
+    #[error("--out {path}: cannot make the folder: {cause}")]
+    CannotMakeOutput {
+        /// The folder asked for.
+        path: PathBuf,
+        /// Why.
+        cause: std::io::Error,
+    },
     /// The config is unusable.
     #[error(transparent)]
     Config(#[from] ConfigError),
@@ -400,4 +451,48 @@ pub enum DatasetError {
     /// The renderer could not be made.
     #[error(transparent)]
     Render(#[from] RenderError),
+}
+
+/// What a data set's file could not be encoded as.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum EncodeError {
+    /// JSON (a manifest, a sidecar).
+    #[error("{0}")]
+    Json(serde_json::Error),
+    /// A shard.
+    #[error("{0}")]
+    Shard(ShardError),
+    /// A PNG (a preview).
+    #[error("{0}")]
+    Picture(crate::engine::render::images::PictureError),
+}
+
+impl EncodeError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::Json(_) | Self::Shard(_) | Self::Picture(_) => ExitKind::Failed,
+        }
+    }
+}
+
+impl DatasetError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::Config(_)
+            | Self::BadOutput { .. }
+            | Self::OtherDataset { .. }
+            | Self::NoDataset { .. }
+            | Self::BadManifest { .. }
+            | Self::NotAManifest { .. }
+            | Self::CannotMakeOutput { .. } => ExitKind::BadInput,
+            // A file that cannot be written, a data set that does not read.
+            Self::File(_) | Self::Invalid { .. } | Self::Encode { .. } | Self::Shard(_) => ExitKind::Failed,
+            // The renderer's own kind would be bad input; a generation that
+            // cannot make one has always exited 1.
+            Self::Render(_) => ExitKind::Failed,
+        }
+    }
 }

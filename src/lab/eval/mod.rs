@@ -16,6 +16,7 @@ pub mod plan;
 
 pub use plan::{PlanEval, eval_plan};
 
+use crate::core::exit::ExitKind;
 use crate::core::manipulation::Manipulation;
 use crate::engine::dataset::{Dataset, GenerateConfig, Split};
 use crate::engine::render::{Lighting, RendererChoice, create_renderer};
@@ -40,13 +41,19 @@ pub enum EvalError {
     #[error(transparent)]
     Render(#[from] crate::engine::render::RenderError),
     /// A sample could not be re-simulated.
-    #[error("re-simulating sample {id}: {message}")]
+    #[error("re-simulating sample {id}: {cause}")]
     Replay {
         /// Sample id.
         id: u64,
         /// Why.
-        message: String,
+        cause: crate::plan::planner::SimError,
     },
+    /// The data set's generation config does not read.
+    #[error("the data set's manifest config cannot be replayed: {0}")]
+    Manifest(crate::engine::dataset::ConfigError),
+    /// The planner failed (its settings, its loss).
+    #[error("the data set's manifest config cannot be replayed: {0}")]
+    Plan(crate::plan::planner::PlanError),
     /// A sample's world could not be replayed.
     #[error("re-simulating sample {id}: {source}")]
     Draw {
@@ -70,6 +77,24 @@ pub enum EvalError {
         /// What is wrong and how to fix it.
         message: String,
     },
+    /// A capture's record cannot be read.
+    #[error(
+        "{path}: cannot read the capture's record ({cause}): a scene's Capture step writes it beside <name>.png, and the model's camera is checked against it"
+    )]
+    CaptureRecord {
+        /// The record.
+        path: std::path::PathBuf,
+        /// Why.
+        cause: std::io::Error,
+    },
+    /// A capture's record does not read as one.
+    #[error("{path}: not a capture record with a camera: {cause}")]
+    NotACaptureRecord {
+        /// The record.
+        path: std::path::PathBuf,
+        /// Why.
+        cause: serde_json::Error,
+    },
     /// The run would take more than the budget allows.
     #[error(transparent)]
     Budget(#[from] crate::plan::solve::BudgetError),
@@ -79,12 +104,37 @@ pub enum EvalError {
     Interrupted,
 }
 
+impl EvalError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::Train(e) => e.exit_kind(),
+            Self::Draw { source, .. } => source.exit_kind(),
+            // A planner's failure has always been reported as a config's.
+            Self::Config(_)
+            | Self::Manifest(_)
+            | Self::Plan(_)
+            | Self::Empty(_)
+            | Self::Capture { .. }
+            | Self::CaptureRecord { .. }
+            | Self::NotACaptureRecord { .. }
+            | Self::Budget(_) => ExitKind::BadInput,
+            // The renderer's own kind would be bad input; an evaluation that
+            // cannot make one has always exited 1.
+            Self::Render(_) | Self::Replay { .. } => ExitKind::Failed,
+            Self::Model(_) => ExitKind::Failed,
+            Self::Interrupted => ExitKind::Interrupted,
+        }
+    }
+}
+
 impl From<crate::plan::solve::SolveError> for EvalError {
     fn from(e: crate::plan::solve::SolveError) -> Self {
         use crate::plan::solve::SolveError;
         match e {
             SolveError::Interrupted => Self::Interrupted,
             SolveError::Config(message) => Self::Config(message),
+            SolveError::Plan(e) => Self::Plan(e),
             SolveError::Model(source) => Self::Model(source),
         }
     }
@@ -652,7 +702,7 @@ pub(crate) fn replay_set(
 ) -> Result<(GenerateConfig, Pairs, Vec<crate::engine::dataset::Sample>), EvalError> {
     let [height, width] = config.image_size();
     let depth = config.depth();
-    let gen_cfg = data.generate_config().map_err(|e| EvalError::Config(e.to_string()))?;
+    let gen_cfg = data.generate_config().map_err(EvalError::Manifest)?;
     let mut pairs = Pairs { height, width, ..Default::default() };
     let mut samples = Vec::new();
     for s in data.samples(split) {

@@ -6,6 +6,7 @@ mod plugin;
 
 pub use plugin::{DatasetPlugin, GenerateFailure, GenerateFinished, GenerateStepError, RequestGenerate};
 
+use crate::core::exit::ExitKind;
 use crate::core::files::{is_temporary_name, write_atomic};
 use crate::core::manipulation::{
     CutChecker, FragmentView, Infeasible, InfeasibleKind, Manipulation, Range, plan_cut,
@@ -14,8 +15,8 @@ use crate::core::mesh::Shape;
 use crate::core::scene::{BoardPose, IngredientSpec, Rgb, Scene, SceneFile};
 use crate::engine::capture::{CaptureSettings, preview};
 use crate::engine::dataset::{
-    ColourRange, DatasetError, FORMAT, GenerateConfig, Kind, Manifest, Sample, SampleMeta, ShardInfo,
-    ShardReader, Split, draw_seed, encode_shard, plan_shards, read_info, sha256_hex,
+    ColourRange, DatasetError, EncodeError, FORMAT, GenerateConfig, Kind, Manifest, Sample, SampleMeta,
+    ShardInfo, ShardReader, Split, draw_seed, encode_shard, plan_shards, read_info, sha256_hex,
 };
 use crate::engine::physics::PhysicsHealth;
 use crate::engine::render::{Frame, Lighting, Renderer, RendererChoice, create_renderer};
@@ -220,6 +221,38 @@ pub enum DrawError {
     /// A replayed world could not be copied or put back.
     #[error("cannot branch the replayed world: {0}")]
     Snapshot(#[source] crate::engine::run::SnapshotError),
+}
+
+impl DrawError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::DoesNotFit(e) => e.exit_kind(),
+            // A draw that fails is a sample left out; replayed for an
+            // evaluation, a world that does not replay is a failure.
+            Self::Describe(_)
+            | Self::NoEarlierCut
+            | Self::EarlierCutRejected(_)
+            | Self::EarlierCutRefused
+            | Self::NoCut
+            | Self::CutRejected(_)
+            | Self::CutRefused
+            | Self::Capture(_)
+            | Self::NonFinite
+            | Self::TooFast
+            | Self::LeftBoard
+            | Self::InsideBoard
+            | Self::Degenerate
+            | Self::VolumeNotConserved
+            | Self::ReplayMismatch { .. }
+            | Self::SequenceCut { .. }
+            | Self::RecordedCut(_)
+            | Self::NoGoalCut
+            | Self::GoalCut(_)
+            | Self::GoalCutRefused
+            | Self::Snapshot(_) => ExitKind::Failed,
+        }
+    }
 }
 
 crate::core::kind::kinds! {
@@ -999,10 +1032,7 @@ fn make_out_dir(dir: &PathBuf) -> Result<(), DatasetError> {
             message: "is a file, not a folder; name a folder (it is made if missing)".into(),
         });
     }
-    std::fs::create_dir_all(dir).map_err(|e| DatasetError::BadOutput {
-        path: dir.clone(),
-        message: format!("cannot make the folder: {e}"),
-    })
+    std::fs::create_dir_all(dir).map_err(|cause| DatasetError::CannotMakeOutput { path: dir.clone(), cause })
 }
 
 /// The preview's file name: `preview.png`, or one per shard job.
@@ -1247,7 +1277,7 @@ fn claim_folder(
 ) -> Result<(), DatasetError> {
     let manifest_path = dir.join("manifest.json");
     let manifest_json = serde_json::to_string_pretty(&manifest)
-        .map_err(|e| DatasetError::Invalid { path: manifest_path.clone(), message: e.to_string() })?
+        .map_err(|e| DatasetError::Encode { path: manifest_path.clone(), cause: EncodeError::Json(e) })?
         + "\n";
     match std::fs::read_to_string(&manifest_path) {
         Ok(existing) if existing != manifest_json => {
@@ -1333,7 +1363,7 @@ fn write_shard(
     let bytes = {
         let _phase = crate::phase!("shard encode (f16)");
         encode_shard(&samples, height, width)
-            .map_err(|e| DatasetError::Invalid { path: path.clone(), message: e.to_string() })?
+            .map_err(|e| DatasetError::Encode { path: path.clone(), cause: EncodeError::Shard(e) })?
     };
     drop(samples);
     info.sha256 = {
@@ -1346,7 +1376,7 @@ fn write_shard(
     }
     let sidecar = dir.join(format!("{}.json", info.file));
     let json = serde_json::to_string_pretty(&info)
-        .map_err(|e| DatasetError::Invalid { path: sidecar.clone(), message: e.to_string() })?
+        .map_err(|e| DatasetError::Encode { path: sidecar.clone(), cause: EncodeError::Json(e) })?
         + "\n";
     write_atomic(&sidecar, json.as_bytes())?;
     Ok(info)
@@ -1393,7 +1423,7 @@ fn write_preview(
     }
     let Some(img) = preview_image(&samples) else { return Ok(None) };
     let bytes = crate::engine::capture::encode_png(&img)
-        .map_err(|e| DatasetError::Invalid { path: path.clone(), message: e.to_string() })?;
+        .map_err(|e| DatasetError::Encode { path: path.clone(), cause: EncodeError::Picture(e) })?;
     write_atomic(&path, &bytes)?;
     Ok(Some(path))
 }

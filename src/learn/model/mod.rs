@@ -13,6 +13,7 @@
 //! latents a training step decodes are decoded as one batch, and planning
 //! encodes its initial state once ([`Emd::predict_from_latent`]).
 
+use crate::core::exit::ExitKind;
 use burn::module::{ModuleVisitor, Param};
 use burn::nn::conv::{Conv2d, Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfig};
 use burn::nn::{Initializer, Linear, LinearConfig, PaddingConfig2d};
@@ -70,6 +71,56 @@ pub enum ModelError {
         /// What went wrong.
         message: String,
     },
+    /// A tensor's values could not be read back, by burn's word (shown as
+    /// its debug form, as burn gives no message).
+    #[error("{what}: {cause:?}")]
+    Data {
+        /// Which value.
+        what: &'static str,
+        /// Why.
+        cause: burn::tensor::DataError,
+    },
+    /// The loss weights are unusable (what is wrong, for the user).
+    #[error("{0}")]
+    LossWeights(String),
+}
+
+/// A network's file (`model.json`, its weights) that cannot be read or
+/// written. The message shows the cause, which is kept typed (and not as
+/// `source()`, which the binary would print a second time).
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum NetworkFileError {
+    /// `model.json` cannot be read.
+    #[error("{0}")]
+    Read(std::io::Error),
+    /// It is neither this format nor an old paper config.
+    #[error("neither a network config nor an old paper config: {0}")]
+    Format(serde_json::Error),
+    /// The weights cannot be written or read.
+    #[error("{0}")]
+    Weights(burn::store::RecordError),
+}
+
+impl NetworkFileError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::Read(_) | Self::Format(_) | Self::Weights(_) => ExitKind::BadInput,
+        }
+    }
+}
+
+impl ModelError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::Config { .. } | Self::LossWeights(_) => ExitKind::BadInput,
+            Self::Shape { .. } | Self::PreparedMismatch { .. } | Self::Tensor { .. } | Self::Data { .. } => {
+                ExitKind::Failed
+            }
+        }
+    }
 }
 
 /// How metric depth maps to the depth channel: `near_m` to 0, `far_m` to
@@ -394,7 +445,7 @@ impl LossWeights {
     }
 
     /// Checks every weight is finite and non-negative.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ModelError> {
         let all = [
             self.s,
             self.c,
@@ -406,10 +457,15 @@ impl LossWeights {
             self.margin_negatives,
         ];
         if all.iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
-            return Err(format!("{self:?}: weights and threshold must be finite and non-negative"));
+            return Err(ModelError::LossWeights(format!(
+                "{self:?}: weights and threshold must be finite and non-negative"
+            )));
         }
         if self.change_dilate_px > 16 {
-            return Err(format!("change_dilate_px = {} is more than 16", self.change_dilate_px));
+            return Err(ModelError::LossWeights(format!(
+                "change_dilate_px = {} is more than 16",
+                self.change_dilate_px
+            )));
         }
         Ok(())
     }

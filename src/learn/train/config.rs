@@ -393,8 +393,8 @@ impl TrainConfig {
                 ),
             ));
         }
-        if let Err(message) = self.loss_weights.validate() {
-            return Err(invalid("loss_weights", message));
+        if let Err(e) = self.loss_weights.validate() {
+            return Err(invalid("loss_weights", e.to_string()));
         }
         if self.loss_weights.margin_negatives > 0.0 && self.negatives.is_none() {
             return Err(invalid(

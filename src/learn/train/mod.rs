@@ -18,14 +18,16 @@ mod learner;
 pub mod negatives;
 mod plot;
 
-pub use checkpoint::{Checkpoint, CheckpointInfo, load_model};
+pub use checkpoint::{Checkpoint, CheckpointFileError, CheckpointInfo, load_model};
 pub use config::{DeviceChoice, LrSchedule, ModelSpec, NetworkSpec, TrainConfig};
 pub use data::{
-    Batch, Pairs, epoch_order, frame_to_state, mirror_state, random_contrast, replayed_state, step_batch,
+    Batch, OutcomesMismatch, Pairs, epoch_order, frame_to_state, mirror_state, random_contrast,
+    replayed_state, step_batch,
 };
 pub use learner::{Learner, StepBatch, StepReport, StepRng};
 pub use plot::loss_curve_png;
 
+use crate::core::exit::ExitKind;
 use crate::engine::dataset::{Dataset, DatasetError, Split};
 use crate::learn::model::{LossWeights, ModelError, Network, NetworkConfig, PlaneGeometry};
 use burn::prelude::*;
@@ -83,6 +85,14 @@ pub enum TrainError {
         /// What is wrong and how to fix it.
         message: String,
     },
+    /// A checkpoint's file could not be written or read.
+    #[error("checkpoint {}: {cause}", path.display())]
+    CheckpointFile {
+        /// The checkpoint folder or file.
+        path: PathBuf,
+        /// Why.
+        cause: CheckpointFileError,
+    },
     /// A folder of simulated negatives is missing, unfinished, damaged or
     /// made for another data set or network.
     #[error("negatives {}: {message}", path.display())]
@@ -91,6 +101,32 @@ pub enum TrainError {
         path: PathBuf,
         /// What is wrong and how to fix it.
         message: String,
+    },
+    /// Simulated negatives or outcomes that do not fit the pairs.
+    #[error("negatives {}: {cause}", path.display())]
+    NegativesFit {
+        /// The folder.
+        path: PathBuf,
+        /// How they do not fit.
+        cause: OutcomesMismatch,
+    },
+    /// A folder's `negatives.json` does not read.
+    #[error("negatives {}: not a negatives file ({cause}): make it with `mandoline negatives`", path.display())]
+    NotNegatives {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        cause: serde_json::Error,
+    },
+    /// A part of the negatives does not read as safetensors.
+    #[error("negatives {}: {context}{cause}", path.display())]
+    NegativesDecode {
+        /// The file.
+        path: PathBuf,
+        /// What was being read, as the message's start.
+        context: String,
+        /// Why.
+        cause: safetensors::SafeTensorError,
     },
     /// The requested device is not built in or not present.
     #[error("device {0}")]
@@ -172,6 +208,47 @@ pub enum TrainError {
         /// Samples it is drawn from.
         samples: usize,
     },
+    /// The loss-curve figure could not be drawn or saved, by the drawing
+    /// library's or the image encoder's word.
+    #[error("plot {}: {cause}", path.display())]
+    Drawing {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        cause: Box<dyn std::error::Error + Send + Sync>,
+    },
+}
+
+impl TrainError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            // A config, a flag, a data set or a checkpoint that does not fit.
+            Self::Config(_)
+            | Self::Model(_)
+            | Self::Data(_)
+            | Self::Resolution { .. }
+            | Self::TooFewSamples { .. }
+            | Self::Checkpoint { .. }
+            | Self::CheckpointFile { .. }
+            | Self::Negatives { .. }
+            | Self::NegativesFit { .. }
+            | Self::NotNegatives { .. }
+            | Self::NegativesDecode { .. }
+            | Self::Device(_)
+            | Self::Mirror { .. }
+            | Self::OtherCamera { .. }
+            | Self::DepthRange { .. } => ExitKind::BadInput,
+            // A failure while running.
+            // A failure while running, or a caller's batch that names no
+            // sample it holds (a bug, not bad input).
+            Self::Io { .. }
+            | Self::NonFinite { .. }
+            | Self::Plot { .. }
+            | Self::Drawing { .. }
+            | Self::BadBatch { .. } => ExitKind::Failed,
+        }
+    }
 }
 
 /// Maps an I/O error at `path` to a [`TrainError`] that names it.
@@ -526,7 +603,7 @@ pub fn load_splits(
             );
             pairs
                 .attach_negatives(negatives)
-                .map_err(|message| TrainError::Negatives { path: dir.clone(), message })?;
+                .map_err(|cause| TrainError::NegativesFit { path: dir.clone(), cause })?;
             pairs
         }
     };
@@ -534,7 +611,7 @@ pub fn load_splits(
         let (info, spread) = train_split_outcomes(dir, data, [h, w], &depth)?;
         let averaged = train_set
             .expect_targets(&spread)
-            .map_err(|message| TrainError::Negatives { path: dir.clone(), message })?;
+            .map_err(|cause| TrainError::NegativesFit { path: dir.clone(), cause })?;
         tracing::info!(
             samples = train_set.len(),
             shifts_m = ?info.shifts_m,

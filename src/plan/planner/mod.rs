@@ -18,6 +18,7 @@
 //! command line). Plans are clamped to `[-1, 1]` and any parameter can be
 //! held fixed. The module knows the model only; no ECS or physics type.
 
+use crate::core::exit::ExitKind;
 use crate::learn::model::{MANIPULATION_DIM, ModelError, Network, Prepared};
 use burn::prelude::*;
 use rand::Rng;
@@ -57,6 +58,52 @@ pub enum PlanError {
     /// The model could not predict or give a gradient.
     #[error("the model: {0}")]
     Model(#[from] ModelError),
+    /// The simulator, as a loss, failed.
+    #[error("planner setting `sim`: {0}")]
+    Sim(SimError),
+}
+
+/// Why a simulated loss (sim-cem's) failed.
+#[derive(Clone, Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum SimError {
+    /// The process was asked to stop (SIGINT or SIGTERM).
+    #[error("interrupted")]
+    Interrupted,
+    /// A thread simulating candidates panicked.
+    #[error("a simulation thread panicked")]
+    Panicked,
+    /// A simulation failed: the simulator's own error (a replay's, a
+    /// state's), shown as its message.
+    #[error("{0}")]
+    Failed(std::sync::Arc<dyn std::error::Error + Send + Sync>),
+}
+
+impl SimError {
+    /// A simulator's error.
+    pub fn failed(e: impl std::error::Error + Send + Sync + 'static) -> Self {
+        Self::Failed(std::sync::Arc::new(e))
+    }
+
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::Interrupted => ExitKind::Interrupted,
+            Self::Panicked | Self::Failed(_) => ExitKind::Failed,
+        }
+    }
+}
+
+impl PlanError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::Config { .. } => ExitKind::BadInput,
+            Self::LossShape { .. } => ExitKind::Failed,
+            Self::Model(e) => e.exit_kind(),
+            Self::Sim(e) => e.exit_kind(),
+        }
+    }
 }
 
 /// Settings of the gradient planner.
@@ -515,7 +562,7 @@ fn rows(t: Tensor<2>) -> Result<Vec<Candidate>, PlanError> {
     let v = t
         .into_data()
         .try_to_vec::<f32>()
-        .map_err(|e| ModelError::Tensor { what: "planning gradient", message: format!("{e:?}") })?;
+        .map_err(|cause| ModelError::Data { what: "planning gradient", cause })?;
     Ok(v.chunks(MANIPULATION_DIM)
         .map(|c| std::array::from_fn(|i| c.get(i).copied().unwrap_or(f32::NAN)))
         .collect())
@@ -563,9 +610,9 @@ pub fn model_loss<'a>(
         let p = rows_for(prepared, k)?;
         let pred = model.predict_prepared(&p, to_tensor(c, device))?;
         let per = (pred - goal.clone().repeat_dim(0, k)).square().reshape([k as i32, -1]).mean_dim(1);
-        per.into_data().try_to_vec::<f32>().map_err(|e| {
-            PlanError::Model(ModelError::Tensor { what: "planning loss", message: format!("{e:?}") })
-        })
+        per.into_data()
+            .try_to_vec::<f32>()
+            .map_err(|cause| PlanError::Model(ModelError::Data { what: "planning loss", cause }))
     }
 }
 
