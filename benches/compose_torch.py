@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""PyTorch mirror of mandoline's compositing network (src/model/compose.rs), to
+"""PyTorch mirror of mandoline's compositing network (src/learn/model/compose.rs), to
 time beside `cargo bench --bench model -- compose_` in the same window with
 the same thread count. Layer for layer the same network: the same inputs
 (s0, the tiled manipulation, four plane channels and three board-coordinate

@@ -7,8 +7,8 @@
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
-use mandoline::model::compose::{ConvKind, ManipulationInput, Stem, depth_to_space, space_to_depth};
-use mandoline::model::{ComposeConfig, LossWeights, MANIPULATION_DIM, NetworkConfig, STATE_CHANNELS};
+use mandoline::learn::model::compose::{ConvKind, ManipulationInput, Stem, depth_to_space, space_to_depth};
+use mandoline::learn::model::{ComposeConfig, LossWeights, MANIPULATION_DIM, NetworkConfig, STATE_CHANNELS};
 
 fn device() -> Device {
     Device::flex().autodiff()

@@ -1,0 +1,9 @@
+//! The lab: evaluation of predictions and plans over data sets, and their
+//! reports. It may import every other wing; only the binary sits above it.
+
+pub mod eval;
+pub mod exit;
+pub mod generate;
+pub mod negatives;
+pub mod report;
+pub mod run_scene;
