@@ -492,7 +492,9 @@ impl DatasetError {
             Self::File(_) | Self::Invalid { .. } | Self::Encode { .. } | Self::Shard(_) => ExitKind::Failed,
             // The renderer's own kind would be bad input; a generation that
             // cannot make one has always exited 1.
-            Self::Render(_) => ExitKind::Failed,
+            // `--renderer gpu` with no adapter is bad input; a renderer that
+            // fails while drawing is not.
+            Self::Render(e) => e.exit_kind(),
         }
     }
 }

@@ -121,7 +121,8 @@ impl EvalError {
             | Self::Budget(_) => ExitKind::BadInput,
             // The renderer's own kind would be bad input; an evaluation that
             // cannot make one has always exited 1.
-            Self::Render(_) | Self::Replay { .. } => ExitKind::Failed,
+            Self::Render(e) => e.exit_kind(),
+            Self::Replay { .. } => ExitKind::Failed,
             Self::Model(_) => ExitKind::Failed,
             Self::Interrupted => ExitKind::Interrupted,
         }
