@@ -84,7 +84,7 @@ mod tests {
     use super::{ExitKind, exit_kind, exit_kind_of_chain};
     use crate::core::files::FileError;
     use crate::core::manipulation::{Infeasible, Manipulation, RangeError};
-    use crate::core::mesh::{ShapeError, Side, SplitError, TopologyError};
+    use crate::core::mesh::{CapFailure, ShapeError, Side, SplitError, TopologyError};
     use crate::core::scene::SceneError;
     use crate::core::shared::Shared;
     use crate::engine::capture::CaptureError;
@@ -172,7 +172,7 @@ mod tests {
                 script_failed,
             ),
             b(Box::new(SplitError::TooSmall { side: Side::Negative, volume: 0.0, min: 0.0 }), script_failed),
-            b(Box::new(SplitError::Capping(s())), script_failed),
+            b(Box::new(SplitError::Capping(CapFailure::Crossing(1))), script_failed),
             b(Box::new(SplitError::BadPlane(glam::DVec3::ZERO)), failed),
             b(Box::new(ShapeError::NonPositive { field: "x", value: 0.0 }), bad),
             b(Box::new(ShapeError::Inconsistent(s())), bad),

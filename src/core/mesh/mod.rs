@@ -11,7 +11,8 @@ mod split;
 
 pub use shapes::{Shape, ShapeError, Tessellation};
 pub use split::{
-    MIN_EDGE, Pieces, Plane, Side, SplitError, SplitKind, SplitOptions, SplitResult, split, split_into_pieces,
+    CapFailure, MIN_EDGE, Pieces, Plane, Side, SplitError, SplitKind, SplitOptions, SplitResult, split,
+    split_into_pieces,
 };
 
 use crate::core::exit::ExitKind;

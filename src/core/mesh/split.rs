@@ -143,10 +143,41 @@ pub enum SplitError {
     /// The section could not be capped into a closed piece (a degenerate or
     /// self-touching section beyond the tolerances).
     #[error("the cross-section could not be capped ({0}); nudge the cut plane by a fraction of a millimetre")]
-    Capping(String),
+    Capping(CapFailure),
     /// The plane is not finite or its normal is not unit length.
     #[error("the cut plane is invalid (normal {0:?}); its normal must be finite and non-zero")]
     BadPlane(DVec3),
+}
+
+/// Why a cross-section could not be capped ([`SplitError::Capping`]).
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum CapFailure {
+    /// A half did not stay closed when its nanometre edges were collapsed.
+    #[error("{side} half after edge collapse: {cause}")]
+    Collapse {
+        /// Which half.
+        side: Side,
+        /// What is open.
+        cause: TopologyError,
+    },
+    /// The cap does not close the half's open boundary.
+    #[error("{side} half: {cause}")]
+    Cap {
+        /// Which half.
+        side: Side,
+        /// What is open.
+        cause: TopologyError,
+    },
+    /// The section could not be triangulated.
+    #[error("triangulation failed: {0:?}")]
+    Triangulation(spade::InsertionError),
+    /// Section vertices fall on one another in the plane.
+    #[error("{0} section vertices coincide")]
+    Coincident(usize),
+    /// Section edges cross each other.
+    #[error("{0} section edges cross each other")]
+    Crossing(usize),
 }
 
 impl SplitError {
@@ -236,8 +267,7 @@ pub fn split(mesh: &Mesh, plane: &Plane, opts: &SplitOptions) -> Result<SplitRes
     // would open the pieces under any tolerance weld downstream.
     for (side, half) in [(Side::Negative, &mut negative), (Side::Positive, &mut positive)] {
         if half.collapse_short_edges(MIN_EDGE) > 0 {
-            half.check_closed()
-                .map_err(|e| SplitError::Capping(format!("{side} half after edge collapse: {e}")))?;
+            half.check_closed().map_err(|cause| SplitError::Capping(CapFailure::Collapse { side, cause }))?;
         }
     }
     Ok(SplitResult::Pair { negative, positive })
@@ -399,7 +429,8 @@ fn close_side(
             Side::Negative => plane.normal,
         };
         let cap_tris = cap(positions, &boundary, outward)?;
-        verify_cap(&boundary, &cap_tris).map_err(|e| SplitError::Capping(format!("{side} half: {e}")))?;
+        verify_cap(&boundary, &cap_tris)
+            .map_err(|cause| SplitError::Capping(CapFailure::Cap { side, cause }))?;
         all.extend(cap_tris.into_iter().map(|t| (t, FaceTag::Flesh)));
     }
 
@@ -481,15 +512,12 @@ fn cap(positions: &[DVec3], boundary: &[(u32, u32)], outward: DVec3) -> Result<V
     let mut conflicts = 0usize;
     let cdt: ConstrainedDelaunayTriangulation<Point2<f64>> =
         ConstrainedDelaunayTriangulation::try_bulk_load_cdt(points, edges, |_| conflicts += 1)
-            .map_err(|e| SplitError::Capping(format!("triangulation failed: {e:?}")))?;
+            .map_err(|e| SplitError::Capping(CapFailure::Triangulation(e)))?;
     if cdt.num_vertices() != verts.len() {
-        return Err(SplitError::Capping(format!(
-            "{} section vertices coincide",
-            verts.len() - cdt.num_vertices()
-        )));
+        return Err(SplitError::Capping(CapFailure::Coincident(verts.len() - cdt.num_vertices())));
     }
     if conflicts > 0 {
-        return Err(SplitError::Capping(format!("{conflicts} section edges cross each other")));
+        return Err(SplitError::Capping(CapFailure::Crossing(conflicts)));
     }
 
     let inside = inside_faces(&cdt);
