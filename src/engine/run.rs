@@ -919,7 +919,10 @@ impl SecondWorlds {
     pub fn outcome(&mut self, cut: Manipulation, settle: f64) -> Result<ReplayOutcome, SecondWorldError> {
         let mut one =
             replay_branched(&self.scene, self.step, &self.plans, &[cut], settle, &mut self.renderer)?;
-        one.pop().unwrap_or(Err(SecondWorldError::Thread))
+        // One cut gives one outcome; an empty list would mean the replay
+        // lost it, reported as the lost branch it is.
+        one.pop()
+            .unwrap_or_else(|| Err(SecondWorldError::Branch("the replay gave no outcome for the cut".into())))
     }
 
     /// [`SecondWorlds::outcome`] of each of `cuts`, on up to the run's

@@ -26,6 +26,7 @@ use super::model::DepthRange;
 use super::train::{
     CheckpointInfo, Learner, LossValues, Pairs, StepBatch, StepReport, TrainError, replayed_state,
 };
+use crate::core::exit::ExitKind;
 use crate::core::manipulation::Manipulation;
 use crate::engine::capture::FrameCaptured;
 use crate::engine::cut::CutPerformed;
@@ -135,15 +136,22 @@ impl ReplayBuffer {
         self.recorded
     }
 
-    /// Adds one pair: flat `[4, h, w]` states before and after, and the
-    /// normalised cut. Fails when a state has another size.
-    pub fn push(&mut self, pre: &[f32], post: &[f32], m: [f32; 8], id: u64) -> Result<(), TrainError> {
+    /// Adds one pair: flat `[4, h, w]` states before and after, the
+    /// normalised cut, an id and the cuts made before it. Fails when a
+    /// state has another size than the buffer's.
+    pub fn push(
+        &mut self,
+        pre: &[f32],
+        post: &[f32],
+        m: [f32; 8],
+        id: u64,
+        earlier: u32,
+    ) -> Result<(), ReplayError> {
         let n = 4 * self.pairs.height * self.pairs.width;
-        if pre.len() != n || post.len() != n {
-            return Err(TrainError::Resolution {
-                data: (pre.len() / (4 * self.pairs.width.max(1)), self.pairs.width),
-                model: (self.pairs.height, self.pairs.width),
-            });
+        for got in [pre.len(), post.len()] {
+            if got != n {
+                return Err(ReplayError::Size { got, want: n, h: self.pairs.height, w: self.pairs.width });
+            }
         }
         self.recorded += 1;
         if self.pairs.len() < self.capacity {
@@ -151,7 +159,7 @@ impl ReplayBuffer {
             self.pairs.post.extend_from_slice(post);
             self.pairs.manipulation.extend_from_slice(&m);
             self.pairs.ids.push(id);
-            self.pairs.earlier_cuts.push(0);
+            self.pairs.earlier_cuts.push(earlier);
             return Ok(());
         }
         let k = self.next;
@@ -159,16 +167,19 @@ impl ReplayBuffer {
         self.pairs.post[k * n..(k + 1) * n].copy_from_slice(post);
         self.pairs.manipulation[k * 8..(k + 1) * 8].copy_from_slice(&m);
         self.pairs.ids[k] = id;
+        self.pairs.earlier_cuts[k] = earlier;
         self.next = (k + 1) % self.capacity;
         Ok(())
     }
 
-    /// Adds every pair of `pairs` (a data set's split, say), in order.
-    pub fn extend(&mut self, pairs: &Pairs) -> Result<(), TrainError> {
+    /// Adds every pair of `pairs` (a data set's split, say), in order, with
+    /// their ids and earlier cuts.
+    pub fn extend(&mut self, pairs: &Pairs) -> Result<(), ReplayError> {
         let n = 4 * pairs.height * pairs.width;
         for k in 0..pairs.len() {
             let m: [f32; 8] = std::array::from_fn(|i| pairs.manipulation[k * 8 + i]);
-            self.push(&pairs.pre[k * n..(k + 1) * n], &pairs.post[k * n..(k + 1) * n], m, pairs.ids[k])?;
+            let (pre, post) = (&pairs.pre[k * n..(k + 1) * n], &pairs.post[k * n..(k + 1) * n]);
+            self.push(pre, post, m, pairs.ids[k], pairs.earlier_cuts[k])?;
         }
         Ok(())
     }
@@ -186,6 +197,38 @@ impl ReplayBuffer {
             out.earlier_cuts.push(p.earlier_cuts[k]);
         }
         out
+    }
+}
+
+/// Why a pair could not go into the [`ReplayBuffer`].
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    /// A state has another size than the buffer's.
+    #[error(
+        "a pair's state holds {got} values, the buffer's {h}x{w} states {want}: give states at the network's size"
+    )]
+    Size {
+        /// Values given.
+        got: usize,
+        /// Values of a `[4, h, w]` state.
+        want: usize,
+        /// The buffer's rows.
+        h: usize,
+        /// Its columns.
+        w: usize,
+    },
+    /// A frame could not be made into a state.
+    #[error(transparent)]
+    State(#[from] TrainError),
+}
+
+impl ReplayError {
+    /// The exit code of a command that this error stops ([`ExitKind`]).
+    pub fn exit_kind(&self) -> ExitKind {
+        match self {
+            Self::Size { .. } => ExitKind::BadInput,
+            Self::State(e) => e.exit_kind(),
+        }
     }
 }
 
@@ -328,8 +371,13 @@ fn record_pairs(
             let normalised = ranges.normalize(&m).map(|v| v as f32);
             let states = replayed_state(&pre, h, w, &view.depth)
                 .and_then(|s0| replayed_state(&f.frame, h, w, &view.depth).map(|s1| (s0, s1)));
+            // Recorded pairs are numbered in the order recorded (a data set
+            // seeded with `extend` keeps its own ids).
             let id = buffer.recorded();
-            match states.and_then(|(s0, s1)| buffer.push(&s0, &s1, normalised, id)) {
+            let pushed = states
+                .map_err(ReplayError::from)
+                .and_then(|(s0, s1)| buffer.push(&s0, &s1, normalised, id, 0));
+            match pushed {
                 Ok(()) => {}
                 Err(e) => {
                     status.skipped += 1;

@@ -181,15 +181,18 @@ impl ModelPlanCuts {
         dir: PathBuf,
         file: &SceneFile,
     ) -> Result<&(crate::learn::model::Network, NetworkConfig), PlanCutError> {
-        if !self.models.contains_key(&dir) {
-            let device = self.device.clone().autodiff();
-            let (m, c, _) = crate::learn::train::load_model(&dir, &device)
-                .map_err(|cause| PlanCutError::Model { dir: dir.clone(), cause: Box::new(cause) })?;
-            check_model_matches(&c, file)?;
-            self.models.insert(dir.clone(), (m, c));
+        use std::collections::btree_map::Entry;
+        match self.models.entry(dir) {
+            Entry::Occupied(loaded) => Ok(loaded.into_mut()),
+            Entry::Vacant(slot) => {
+                let device = self.device.clone().autodiff();
+                let (m, c, _) = crate::learn::train::load_model(slot.key(), &device).map_err(|cause| {
+                    PlanCutError::Model { dir: slot.key().clone(), cause: Box::new(cause) }
+                })?;
+                check_model_matches(&c, file)?;
+                Ok(slot.insert((m, c)))
+            }
         }
-        // Inserted just above when it was not there.
-        self.models.get(&dir).ok_or(PlanCutError::GoalMisses)
     }
 }
 
