@@ -25,3 +25,19 @@ fn online_learning_learns_as_it_cuts() {
     assert_eq!(losses.len(), 2, "{text}");
     assert!(losses[1] < losses[0], "the loss did not fall: {text}");
 }
+
+#[test]
+fn embed_planner_plans_with_the_default_model_and_executes() {
+    let out = Command::new(example("embed_planner")).args(["cem", "4"]).output().expect("the example runs");
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}\n{}", String::from_utf8_lossy(&out.stderr));
+    for line in [
+        "model: assets/models/default",
+        "planner: cem",
+        "plan:     x",
+        "executed: MSE to the goal",
+        "timing: planned in",
+    ] {
+        assert!(text.contains(line), "no {line:?} in:\n{text}");
+    }
+}

@@ -225,6 +225,60 @@ pub struct WorldSnapshot {
     next_cut: u32,
 }
 
+impl WorldSnapshot {
+    /// A copy of `world`'s simulated state now (what [`SceneRun::snapshot`]
+    /// copies), from any app with [`MandolinePlugins`] that has run its
+    /// first update: a host's own world too. A script's progress is not
+    /// part of it. [`SceneRun::restore`] puts it into a scriptless world of
+    /// the same scene ([`what_if::WhatIf::twin`]). Its cut numbering
+    /// starts at 0.
+    pub fn take(world: &mut bevy_ecs::world::World) -> Result<Self, SnapshotError> {
+        if !world.contains_resource::<Physics>() {
+            return Err(SnapshotError::NotStarted);
+        }
+        if !world.resource::<KnifeMotion>().is_idle() {
+            return Err(SnapshotError::KnifeBusy);
+        }
+        let mut q = world.query::<(
+            &Fragment,
+            &Material,
+            &Pose,
+            Option<&crate::engine::fragment::Velocity>,
+            Option<&crate::engine::physics::BodyHandle>,
+            Option<&crate::engine::physics::NoCollider>,
+        )>();
+        // Query order is the order every system meets the fragments in;
+        // restore spawns them in it again.
+        let fragments = q
+            .iter(world)
+            .map(|(f, m, p, v, b, n)| FragmentState {
+                fragment: f.clone(),
+                material: *m,
+                pose: *p,
+                velocity: v.copied(),
+                body: b.copied(),
+                no_collider: n.is_some(),
+            })
+            .collect();
+        let mut knife = world
+            .query_filtered::<&crate::engine::physics::KinematicMoves, With<crate::engine::knife::Knife>>();
+        let knife_moves = knife.iter(world).next().cloned();
+        let log = world.resource::<CaptureLog>();
+        Ok(WorldSnapshot {
+            fragments,
+            physics: world.resource::<Physics>().snapshot(),
+            ids: world.resource::<crate::engine::fragment::FragmentIds>().clone(),
+            stats: world.resource::<CutStats>().clone(),
+            health: world.resource::<PhysicsHealth>().clone(),
+            clock: *world.resource::<SimClock>(),
+            motion: world.resource::<KnifeMotion>().clone(),
+            knife_moves,
+            captures: (log.frames.len(), log.written.len(), log.failed.len()),
+            next_cut: 0,
+        })
+    }
+}
+
 /// One fragment entity of a [`WorldSnapshot`].
 #[derive(Clone)]
 struct FragmentState {
@@ -656,47 +710,9 @@ impl SceneRun {
         if !self.started() {
             return Err(SnapshotError::NotStarted);
         }
-        let world = self.app.world_mut();
-        if !world.resource::<KnifeMotion>().is_idle() {
-            return Err(SnapshotError::KnifeBusy);
-        }
-        let mut q = world.query::<(
-            &Fragment,
-            &Material,
-            &Pose,
-            Option<&crate::engine::fragment::Velocity>,
-            Option<&crate::engine::physics::BodyHandle>,
-            Option<&crate::engine::physics::NoCollider>,
-        )>();
-        // Query order is the order every system meets the fragments in;
-        // restore spawns them in it again.
-        let fragments = q
-            .iter(world)
-            .map(|(f, m, p, v, b, n)| FragmentState {
-                fragment: f.clone(),
-                material: *m,
-                pose: *p,
-                velocity: v.copied(),
-                body: b.copied(),
-                no_collider: n.is_some(),
-            })
-            .collect();
-        let mut knife = world
-            .query_filtered::<&crate::engine::physics::KinematicMoves, With<crate::engine::knife::Knife>>();
-        let knife_moves = knife.iter(world).next().cloned();
-        let log = world.resource::<CaptureLog>();
-        Ok(WorldSnapshot {
-            fragments,
-            physics: world.resource::<Physics>().snapshot(),
-            ids: world.resource::<crate::engine::fragment::FragmentIds>().clone(),
-            stats: world.resource::<CutStats>().clone(),
-            health: world.resource::<PhysicsHealth>().clone(),
-            clock: *world.resource::<SimClock>(),
-            motion: world.resource::<KnifeMotion>().clone(),
-            knife_moves,
-            captures: (log.frames.len(), log.written.len(), log.failed.len()),
-            next_cut: self.next_cut,
-        })
+        let mut snapshot = WorldSnapshot::take(self.app.world_mut())?;
+        snapshot.next_cut = self.next_cut;
+        Ok(snapshot)
     }
 
     /// Puts the state `snapshot` copied back ([`SceneRun::snapshot`]):

@@ -19,10 +19,14 @@
 //! - **Checkpoints.** Every `checkpoint_every` steps the worker saves the
 //!   learner into `<dir>/last/` as `train` does ([`Learner::save`]).
 //!
+//! - **Weights.** After every step the worker publishes the network in
+//!   the [`LearnerWeights`] resource, for a planner of the same app to plan
+//!   through.
+//!
 //! The buffer can be seeded from a data set ([`ReplayBuffer::extend`] with
 //! [`Pairs::load`]'s pairs) before the first update.
 
-use super::model::DepthRange;
+use super::model::{DepthRange, Network, NetworkConfig};
 use super::train::{
     CheckpointInfo, Learner, LossValues, Pairs, StepBatch, StepReport, TrainError, replayed_state,
 };
@@ -77,6 +81,32 @@ impl LearnerPlugin {
     /// The plugin for `learner` (fresh, loaded or resumed), with `settings`.
     pub fn new(learner: Learner, settings: LearnerSettings) -> Self {
         Self { learner: Mutex::new(Some(learner)), settings }
+    }
+}
+
+/// The learner's latest network and its config, published by the worker
+/// after each step (and at the start): a copy taken with
+/// [`LearnerWeights::latest`] plans through the weights of that moment
+/// while training goes on.
+#[derive(Resource, Clone, Default)]
+pub struct LearnerWeights(Arc<Mutex<Option<(Network, NetworkConfig, u64)>>>);
+
+impl LearnerWeights {
+    /// The latest network and its config (`None` before the worker
+    /// started).
+    pub fn latest(&self) -> Option<(Network, NetworkConfig)> {
+        self.0.lock().ok()?.as_ref().map(|(n, c, _)| (n.clone(), c.clone()))
+    }
+
+    /// The step of the latest weights.
+    pub fn step(&self) -> Option<u64> {
+        self.0.lock().ok()?.as_ref().map(|(_, _, s)| *s)
+    }
+
+    fn publish(&self, learner: &Learner) {
+        if let Ok(mut w) = self.0.lock() {
+            *w = Some((learner.model().clone(), learner.network().clone(), learner.steps()));
+        }
     }
 }
 
@@ -295,15 +325,19 @@ impl Plugin for LearnerPlugin {
         let (jobs, job_rx) = channel::<Job>();
         let (report_tx, reports) = channel();
         let settings = self.settings.clone();
+        let weights = LearnerWeights::default();
+        weights.publish(&learner);
+        let published = weights.clone();
         let thread = std::thread::Builder::new()
             .name("mandoline-learner".into())
-            .spawn(move || work(learner, job_rx, report_tx, settings))
+            .spawn(move || work(learner, job_rx, report_tx, settings, published))
             .ok();
         app.add_message::<LearnerStepped>()
             .insert_resource(ReplayBuffer::new(h, w, self.settings.capacity))
             .insert_resource(view)
             .init_resource::<Recorder>()
             .init_resource::<LearnerStatus>()
+            .insert_resource(weights)
             .insert_resource(Worker {
                 jobs: Some(jobs),
                 reports: Mutex::new(reports),
@@ -328,10 +362,14 @@ fn work(
     jobs: Receiver<Job>,
     reports: Sender<(Result<StepReport, TrainError>, usize)>,
     settings: LearnerSettings,
+    weights: LearnerWeights,
 ) -> Learner {
     for job in jobs {
         let indices: Vec<usize> = (0..job.pairs.len()).collect();
         let mut report = learner.step(StepBatch::new(&job.pairs, &indices));
+        if report.is_ok() {
+            weights.publish(&learner);
+        }
         if let (Ok(r), Some((dir, every))) = (&report, &settings.checkpoint)
             && *every > 0
             && r.step % every == 0

@@ -405,7 +405,7 @@ fn plan_options(spec: &PlanCutSpec) -> crate::plan::solve::PlanOptions {
 
 /// A model plans in the camera and ranges it was trained with: refuse a
 /// scene whose camera or ranges differ.
-fn check_model_matches(config: &NetworkConfig, file: &SceneFile) -> Result<(), PlanCutError> {
+pub(crate) fn check_model_matches(config: &NetworkConfig, file: &SceneFile) -> Result<(), PlanCutError> {
     let NetworkConfig::Compose(c) = config else {
         return Ok(());
     };

@@ -23,7 +23,9 @@
 //! ```
 
 use super::{SceneRun, SnapshotError, WorldSnapshot};
+use crate::core::scene::Scene;
 use crate::engine::capture::ActiveRenderer;
+use crate::engine::capture::CaptureSettings;
 use crate::engine::render::{Frame, Renderer};
 use crate::engine::script::ScriptError;
 use std::sync::Arc;
@@ -63,6 +65,27 @@ impl WhatIf {
         let _phase = crate::phase!("world drop");
         drop(w);
         result
+    }
+
+    /// A scriptless world of `scene` (its script left out) in the state
+    /// `snapshot` copied from another world of the same scene: a host
+    /// app's own ([`WorldSnapshot::take`]), to ask it "what if" without
+    /// touching it. It keeps its captures in memory and writes no files.
+    /// The twin steps on from there as the copied world would: the same
+    /// cut gives the same bytes in both (`tests/planner_plugin.rs`).
+    pub fn twin(scene: &Scene, snapshot: &WorldSnapshot) -> Result<SceneRun, SnapshotError> {
+        let mut scriptless = scene.clone();
+        scriptless.file.script.clear();
+        let mut run = SceneRun::builder(scriptless, std::env::temp_dir()).build();
+        run.app.insert_resource(CaptureSettings { write_files: false, keep_frames: true });
+        // The first update builds the physics world, kitchen and knife the
+        // copy's handles refer to.
+        run.step();
+        let mut copy = snapshot.clone();
+        // The twin's capture log starts empty, whatever the host's held.
+        copy.captures = (0, 0, 0);
+        run.restore(&copy)?;
+        Ok(run)
     }
 
     /// The world, to bring it to the state the question starts from (a

@@ -1,0 +1,160 @@
+//! What the learner and the planner add to the schedule: the time of one
+//! update (one physics step and everything in the schedule) while a cut
+//! falls and settles, at 32x64, with and without them.
+//!
+//! - `schedule_update/bare`: `MandolinePlugins` alone;
+//! - `schedule_update/learner_training`: with `LearnerPlugin`, its buffer
+//!   seeded so that its thread trains a small network the whole time
+//!   (the schedule hands it batches and reads its reports);
+//! - `schedule_update/planner_idle`: with `PlannerPlugin` and no request
+//!   (its system's own cost);
+//! - `schedule_update/planner_planning`: with a sim-cem request in
+//!   flight, planned on its thread while the cut settles.
+//!
+//! One iteration is a cut and `UPDATES` updates; the time printed is per
+//! iteration: divide by `UPDATES` (240) for one update. The learner's and
+//! the planner's threads share the machine's cores with the physics, so on
+//! a 2-core machine their work shows up as contention, not as schedule cost.
+
+use bevy_app::App;
+use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
+use mandoline::core::manipulation::Manipulation;
+use mandoline::core::planner_kind::PlannerKind;
+use mandoline::core::scene::Scene;
+use mandoline::engine::knife::RequestCut;
+use mandoline::engine::plugin::MandolinePlugins;
+use mandoline::engine::render::RendererChoice;
+use mandoline::learn::model::NetworkConfig;
+use mandoline::learn::plugin::{LearnerPlugin, LearnerSettings, ReplayBuffer};
+use mandoline::learn::train::{Learner, NetworkSpec, TrainConfig};
+use mandoline::plan::planner::CemConfig;
+use mandoline::plan::plugin::{PlanGoal, PlanRequest, PlannerPlugin, PlannerSettings};
+use mandoline::plan::solve::PlanOptions;
+use std::time::Duration;
+
+#[global_allocator]
+static ALLOC: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+const SCENE: &str = r#"Scene(
+    name: "bench",
+    seed: 3,
+    camera: (resolution: (height: 32, width: 64)),
+    ingredients: [(shape: Cucumber(length: 0.22, radius: 0.02), skin: (0.16, 0.36, 0.10),
+        flesh: (0.80, 0.88, 0.62), pose: (x: 0.0, y: 0.0, yaw: 0.3))],
+    script: [],
+)"#;
+
+/// Updates an iteration times after its cut.
+const UPDATES: usize = 240;
+
+const CUT: Manipulation =
+    Manipulation { x: 0.04, y: 0.0, z: 0.04, roll: 0.0, pitch: 0.0, yaw: 0.3, a: 0.0, b: 0.012 };
+
+#[derive(Clone, Copy)]
+enum With {
+    Bare,
+    Learner,
+    PlannerIdle,
+    PlannerPlanning,
+}
+
+fn learner() -> Learner {
+    let cfg = TrainConfig::parse(
+        r#"Train(name: "b", data: "none", out: "none", seed: 1,
+            model: (height: 32, width: 64, channels: [8, 16, 16, 32], strides: [1, 2, 2, 2], manipulation_layers: 2),
+            batch_size: 4, learning_rate: 0.001, max_steps: 1000000)"#,
+        "bench.ron",
+    )
+    .expect("the config parses");
+    let NetworkSpec::Paper(m) = cfg.network_spec() else { panic!("a paper network") };
+    let net = NetworkConfig::Paper(m.to_config());
+    Learner::new(&cfg, &net, &cfg.device.device().expect("the CPU").autodiff()).expect("a learner")
+}
+
+/// A world settled for a second, with what `with` adds; a cut requested.
+fn world(with: With) -> App {
+    let scene = Scene::parse(SCENE, "bench.ron").expect("the scene parses");
+    let mut app = App::new();
+    app.add_plugins(MandolinePlugins::new(scene).with_renderer(RendererChoice::Cpu));
+    match with {
+        With::Bare => {}
+        With::Learner => {
+            app.add_plugins(LearnerPlugin::new(
+                learner(),
+                LearnerSettings { min_samples: 4, ..Default::default() },
+            ));
+        }
+        With::PlannerIdle | With::PlannerPlanning => {
+            let small = CemConfig {
+                population: 8,
+                first_population: Some(64),
+                elites: 3,
+                iterations: 3,
+                ..Default::default()
+            };
+            let options = PlanOptions {
+                planner: PlannerKind::SimCem,
+                sim_cem: small,
+                renderer: RendererChoice::Cpu,
+                ..Default::default()
+            };
+            app.add_plugins(PlannerPlugin::new(PlannerSettings {
+                options,
+                settle_seconds: 0.3,
+                ..Default::default()
+            }));
+        }
+    }
+    app.finish();
+    app.cleanup();
+    for _ in 0..120 {
+        app.update();
+    }
+    if matches!(with, With::Learner) {
+        // Random pairs, so that the learner trains from the first update.
+        let mut buffer = app.world_mut().resource_mut::<ReplayBuffer>();
+        let n = 4 * 32 * 64;
+        for k in 0..8u64 {
+            let s: Vec<f32> = (0..n).map(|i| ((i as u64 * 7 + k * 13) % 97) as f32 / 97.0).collect();
+            buffer.push(&s, &s, [0.1; 8], k, 0).expect("a pair of the buffer's size");
+        }
+    }
+    if matches!(with, With::PlannerPlanning) {
+        let goal = Manipulation { x: -0.05, ..CUT };
+        app.world_mut().write_message(PlanRequest { id: 1, goal: PlanGoal::Cut(goal) });
+        // Past the planner's wait for rest and its capture: planning now.
+        for _ in 0..40 {
+            app.update();
+        }
+    }
+    app.world_mut().write_message(RequestCut { manipulation: CUT, cut: 0 });
+    app
+}
+
+fn updates(c: &mut Criterion) {
+    let mut g = c.benchmark_group("schedule_update");
+    g.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(10));
+    for (name, with) in [
+        ("bare", With::Bare),
+        ("learner_training", With::Learner),
+        ("planner_idle", With::PlannerIdle),
+        ("planner_planning", With::PlannerPlanning),
+    ] {
+        g.bench_function(name, |b| {
+            b.iter_batched(
+                || world(with),
+                |mut app| {
+                    for _ in 0..UPDATES {
+                        app.update();
+                    }
+                    app
+                },
+                BatchSize::PerIteration,
+            )
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, updates);
+criterion_main!(benches);
