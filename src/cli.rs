@@ -21,7 +21,7 @@ mod planning;
 #[path = "cli/process.rs"]
 mod process;
 
-use commands::{eval_plan, eval_predict, generate, negatives, plan, predict, run, train, verify};
+use commands::{active, eval_plan, eval_predict, generate, negatives, plan, predict, run, train, verify};
 
 /// The shipped default model (a checkpoint folder), used by `predict`,
 /// `plan` and `eval-plan` when no `--model` is given: relative to the
@@ -97,6 +97,34 @@ enum Command {
     Plan(PlanArgs),
     /// Plan every sample of a split, execute the plans and print the paper's Table I.
     EvalPlan(EvalPlanArgs),
+    /// Active learning: rounds that choose which cuts to simulate (random, on-policy,
+    /// disagreement or error), add them to a data set and train on (resumable).
+    Active(ActiveArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct ActiveArgs {
+    /// Active-learning config (RON), e.g. configs/active/random_32x64.ron.
+    config: PathBuf,
+    /// Run folder: the data set, the checkpoints and the round log [default: out/active/<name>].
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Simulation threads, each with its own world and renderer [default: the number of
+    /// cores]; the data and the weights do not depend on it.
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Threads of the CPU training backend [default: the number of cores].
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Renderer: auto, gpu or cpu.
+    #[arg(long, default_value = "auto")]
+    renderer: RendererChoice,
+    /// Stop once this many rounds are finished (the same command goes on later).
+    #[arg(long)]
+    stop_after: Option<u64>,
+    /// No progress bar.
+    #[arg(long, short)]
+    quiet: bool,
 }
 
 #[derive(clap::Args, Debug)]
@@ -436,7 +464,13 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     if matches!(
         cli.command,
-        Some(Command::Plan(_) | Command::EvalPlan(_) | Command::EvalPredict(_) | Command::Negatives(_))
+        Some(
+            Command::Plan(_)
+                | Command::EvalPlan(_)
+                | Command::EvalPredict(_)
+                | Command::Negatives(_)
+                | Command::Active(_)
+        )
     ) {
         process::stop_on_signals();
     }
@@ -497,6 +531,11 @@ fn dispatch(cli: Cli) -> anyhow::Result<ExitCode> {
             let profile = a.profile.then(mandoline::core::profile::PhaseProfile::default);
             init_logging_profiled("error", profile.clone());
             eval_plan(&a, profile.as_ref())
+        }
+        Some(Command::Active(a)) => {
+            lavapipe_threads_for(a.jobs);
+            init_logging_with("error");
+            active(&a)
         }
         Some(Command::Run(a)) => {
             init_logging(a.quiet);

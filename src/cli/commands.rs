@@ -7,8 +7,8 @@ use super::flags::{
 };
 use super::planning::{self, plan_error, planning};
 use super::{
-    BadInput, DEFAULT_MODEL, EXIT_PHYSICS, EXIT_SCRIPT, EvalArgs, EvalPlanArgs, GenerateArgs, NegativesArgs,
-    OUT_DIR, PlanArgs, PredictArgs, RunArgs, TrainArgs, default_model, require, require_some,
+    ActiveArgs, BadInput, DEFAULT_MODEL, EXIT_PHYSICS, EXIT_SCRIPT, EvalArgs, EvalPlanArgs, GenerateArgs,
+    NegativesArgs, OUT_DIR, PlanArgs, PredictArgs, RunArgs, TrainArgs, default_model, require, require_some,
 };
 use anyhow::Context;
 use mandoline::core::files::write_atomic;
@@ -469,5 +469,30 @@ pub(super) fn eval_plan(
         let heading = format!("where the time went, ms per planned sample ({n} planned):");
         print!("{}", report::ProfileTable::new(heading, profile, n as u64));
     }
+    Ok(ExitCode::SUCCESS)
+}
+
+pub(super) fn active(args: &ActiveArgs) -> anyhow::Result<ExitCode> {
+    use mandoline::lab::active::{ActiveEvent, ActiveOptions, ActiveSpec};
+    let spec = ActiveSpec::load(&args.config)?;
+    let jobs = jobs_flag(args.jobs)?;
+    let out = args.out.clone().unwrap_or_else(|| Path::new(OUT_DIR).join("active").join(&spec.config.name));
+    let opts = ActiveOptions { out, jobs, renderer: args.renderer, stop_after: args.stop_after };
+    let bar = styled_bar(
+        args.quiet,
+        spec.config.rounds,
+        "[{elapsed_precise}] {bar:30} {pos}/{len} rounds  ETA {eta}  {msg}",
+    )?;
+    let report = with_threads(args.threads, || {
+        mandoline::lab::active::active(&spec, &opts, &mut |e| match e {
+            ActiveEvent::Started { round, .. } => bar.set_position(*round),
+            ActiveEvent::Round(r) => {
+                bar.set_position(r.round + 1);
+                bar.println(r.to_string());
+            }
+        })
+    })??;
+    bar.finish_and_clear();
+    print!("{report}");
     Ok(ExitCode::SUCCESS)
 }

@@ -60,6 +60,7 @@ pub fn exit_kind(cause: &(dyn Error + 'static)) -> Option<ExitKind> {
         crate::lab::generate::GenerateStepError,
         crate::lab::negatives::NegativesError,
         crate::lab::negatives::NegativesFileError,
+        crate::lab::active::ActiveError,
     );
     None
 }

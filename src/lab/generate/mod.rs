@@ -1025,7 +1025,7 @@ fn check_health(h: &PhysicsHealth) -> Result<(), DrawError> {
 }
 
 /// Makes the output folder (refusing a file in its place).
-fn make_out_dir(dir: &PathBuf) -> Result<(), DatasetError> {
+pub(crate) fn make_out_dir(dir: &PathBuf) -> Result<(), DatasetError> {
     if dir.exists() && !dir.is_dir() {
         return Err(DatasetError::BadOutput {
             path: dir.clone(),
@@ -1237,7 +1237,11 @@ pub fn generate(
 
 /// The manifest of data set `cfg` (written as `config_text`), sharded as
 /// `shards`.
-fn manifest_for(cfg: &GenerateConfig, config_text: &str, shards: &[(String, u64, u64)]) -> Manifest {
+pub(crate) fn manifest_for(
+    cfg: &GenerateConfig,
+    config_text: &str,
+    shards: &[(String, u64, u64)],
+) -> Manifest {
     Manifest {
         format: FORMAT.into(),
         physics_version: crate::engine::physics::PHYSICS_VERSION,
@@ -1306,7 +1310,7 @@ fn claim_folder(
 }
 
 /// Removes the stale temporary files of a killed run in `dir`.
-fn remove_stale_temporaries(dir: &std::path::Path) {
+pub(crate) fn remove_stale_temporaries(dir: &std::path::Path) {
     // Stale temporary files of a killed run: only those `write_atomic`
     // made for a data set's own files (`<stem>.<pid>.tmp` where the stem is
     // `manifest`, `preview…` or `shard-NNNNN[.safetensors]`); anything else
@@ -1351,7 +1355,7 @@ fn incomplete_shards(
 /// Encodes `samples` as shard `info.file` in `dir`, hashes it, and writes
 /// it and its sidecar (`<file>.json`), each atomically. Returns the
 /// sidecar's content.
-fn write_shard(
+pub(crate) fn write_shard(
     dir: &std::path::Path,
     samples: Vec<Sample>,
     mut info: ShardInfo,
