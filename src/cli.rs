@@ -119,6 +119,9 @@ struct ActiveArgs {
     /// Renderer: auto, gpu or cpu.
     #[arg(long, default_value = "auto")]
     renderer: RendererChoice,
+    /// Seed (overrides the config's `seed`: the draws, the choices and the networks).
+    #[arg(long)]
+    seed: Option<u64>,
     /// Stop once this many rounds are finished (the same command goes on later).
     #[arg(long)]
     stop_after: Option<u64>,

@@ -474,7 +474,10 @@ pub(super) fn eval_plan(
 
 pub(super) fn active(args: &ActiveArgs) -> anyhow::Result<ExitCode> {
     use mandoline::lab::active::{ActiveEvent, ActiveOptions, ActiveSpec};
-    let spec = ActiveSpec::load(&args.config)?;
+    let mut spec = ActiveSpec::load(&args.config)?;
+    if let Some(seed) = args.seed {
+        spec = spec.with_seed(seed);
+    }
     let jobs = jobs_flag(args.jobs)?;
     let out = args.out.clone().unwrap_or_else(|| Path::new(OUT_DIR).join("active").join(&spec.config.name));
     let opts = ActiveOptions { out, jobs, renderer: args.renderer, stop_after: args.stop_after };

@@ -69,7 +69,7 @@ impl Criterion {
 pub struct TestSpec {
     /// A data set made by `mandoline generate` (with another seed than the
     /// run's) through the same camera; a relative path is from the config
-    /// file's folder.
+    /// file's folder. It is opened when the run starts.
     pub data: PathBuf,
     /// Its split judged.
     #[serde(default = "default_split")]
@@ -154,7 +154,10 @@ pub struct ActiveSpec {
     pub text: String,
     /// The generation config, its seed the run's.
     pub generate: GenerateConfig,
-    /// Its text as written, with the seed recorded as a `// --seed` line.
+    /// Its text as written.
+    pub generate_written: String,
+    /// Its text as the data set's manifest records it: as written, with the
+    /// run's seed as a `// --seed` line.
     pub generate_text: String,
     /// The training config, as the run trains it (see [`ActiveConfig::train`]).
     pub train: TrainConfig,
@@ -207,12 +210,37 @@ impl ActiveSpec {
         };
         exists("generate", &config.generate)?;
         exists("train", &config.train)?;
-        if let Some(t) = &config.test {
-            exists("test.data", &t.data)?;
-        }
-        let (generate, generate_text) = load_generate(&config, &invalid)?;
+        let (generate, generate_written) = load_generate(&config, &invalid)?;
         let (train, train_text) = load_train(&config, &invalid)?;
-        Ok(Self { config, text: text.to_string(), generate, generate_text, train, train_text })
+        let seed = config.seed;
+        let spec = Self {
+            config,
+            text: text.to_string(),
+            generate,
+            generate_text: generate_written.clone(),
+            generate_written,
+            train,
+            train_text,
+        };
+        Ok(spec.seeded(seed))
+    }
+
+    /// The run with seed `seed` in place of its config's (`active --seed`,
+    /// recorded in [`ActiveSpec::text`] as a `// --seed` line).
+    pub fn with_seed(mut self, seed: u64) -> Self {
+        self.text.push_str(&format!("\n// --seed {seed}\n"));
+        self.seeded(seed)
+    }
+
+    /// The seed set everywhere it is used: the draws (the generation
+    /// config's seed, recorded in its text as `generate --seed` records
+    /// it), the networks and the choices.
+    fn seeded(mut self, seed: u64) -> Self {
+        self.config.seed = seed;
+        self.generate.seed = seed;
+        self.train.seed = seed;
+        self.generate_text = format!("{}\n// --seed {seed}\n", self.generate_written);
+        self
     }
 
     /// The training config as a run in folder `out` trains it: its data
@@ -230,7 +258,7 @@ fn load_generate(
     config: &ActiveConfig,
     invalid: &dyn Fn(&str, String) -> SceneError,
 ) -> Result<(GenerateConfig, String), ActiveError> {
-    let (mut generate, mut text) = GenerateConfig::load(&config.generate)?;
+    let (mut generate, text) = GenerateConfig::load(&config.generate)?;
     if generate.episodes {
         return Err(invalid(
             "generate",
@@ -241,9 +269,8 @@ fn load_generate(
         )
         .into());
     }
+    // The seed comes from the run ([`ActiveSpec::seeded`]).
     generate.seed = config.seed;
-    // As `generate --seed` records it, so the manifest names the seed.
-    text.push_str(&format!("\n// --seed {}\n", config.seed));
     Ok((generate, text))
 }
 

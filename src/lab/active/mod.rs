@@ -374,7 +374,7 @@ fn open_learners(
         .map(|k| {
             let cfg = head_config(train, k);
             let Some(round) = state.rounds.checked_sub(1) else {
-                return Ok(Learner::new(&cfg, network, device)?);
+                return Ok(seeded_ids(Learner::new(&cfg, network, device)?, &cfg, network, device));
             };
             let dir = folder.network_dir(round, k);
             let (learner, info) = Learner::load(&dir, &cfg, network, device)?;
@@ -387,6 +387,31 @@ fn open_learners(
             Ok(learner)
         })
         .collect()
+}
+
+/// `learner` (fresh, at step 0) with parameter ids drawn from its seed
+/// rather than from burn's process-wide generator: the ids are written into
+/// the checkpoints, so two runs of one config write the same bytes.
+fn seeded_ids(learner: Learner, cfg: &TrainConfig, network: &NetworkConfig, device: &Device) -> Learner {
+    struct SeededIds {
+        seed: u64,
+        next: u64,
+    }
+    impl burn::module::ModuleMapper for SeededIds {
+        fn map_float<const D: usize>(
+            &mut self,
+            mut param: burn::module::Param<burn::prelude::Tensor<D>>,
+        ) -> burn::module::Param<burn::prelude::Tensor<D>> {
+            self.next += 1;
+            let id =
+                crate::engine::dataset::splitmix(self.seed ^ crate::engine::dataset::splitmix(self.next));
+            param.id = burn::module::ParamId::from(id);
+            param
+        }
+    }
+    let (model, optimiser, step) = learner.into_parts();
+    let model = burn::module::Module::map(model, &mut SeededIds { seed: cfg.seed, next: 0 });
+    Learner::from_parts(model, optimiser, step, cfg, network, device)
 }
 
 /// The held-out set and how it is judged.
@@ -454,25 +479,22 @@ impl Run<'_> {
         let cfg = &self.spec.config;
         let chosen = self.choose(round)?;
         let added = chosen.samples.len() as u64;
-        let depth = self.network.depth();
-        for s in &chosen.samples {
-            self.pairs.push(s, &depth)?;
-        }
         let (h, w) = (
             self.spec.generate.world.camera.resolution.height,
             self.spec.generate.world.camera.resolution.width,
         );
         let first = round * cfg.pool;
-        let samples = chosen.samples.clone();
         self.folder.write_shard(
             round,
             (first, cfg.pool),
-            samples,
-            chosen.missing.clone(),
-            chosen.rejected.clone(),
+            chosen.samples,
+            chosen.missing,
+            chosen.rejected,
             &self.renderer_name,
             (h, w),
         )?;
+        // As the shard holds them (depth in f16): a resumed run reads them so.
+        self.folder.push_shard(round, &mut self.pairs, &self.network.depth())?;
         let t_train = Instant::now();
         let (train_loss, train_loss_s) = self.train_round()?;
         let train_seconds = t_train.elapsed().as_secs_f64();

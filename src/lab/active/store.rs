@@ -166,24 +166,37 @@ impl RunFolder {
         w: usize,
         depth: &crate::learn::model::DepthRange,
     ) -> Result<Pairs, ActiveError> {
-        let dir = self.data();
         let mut pairs = Pairs { height: h, width: w, ..Default::default() };
         for round in 0..rounds {
-            let file = shard_name(round);
-            let damaged = |message: String| ActiveError::Damaged { path: dir.join(&file), message };
-            let info = read_info(&dir, &file).map_err(|e| damaged(e.to_string()))?;
-            let bytes = std::fs::read(dir.join(&file)).map_err(|e| damaged(e.to_string()))?;
-            if sha256_hex(&bytes) != info.sha256 {
-                return Err(damaged("its checksum differs from its sidecar's".into()));
-            }
-            let reader = crate::engine::dataset::ShardReader::from_bytes(dir.join(&file), bytes)
-                .map_err(crate::engine::dataset::DatasetError::Shard)?;
-            for k in 0..reader.len() {
-                let sample = reader.sample(k).map_err(crate::engine::dataset::DatasetError::Shard)?;
-                pairs.push(&sample, depth)?;
-            }
+            self.push_shard(round, &mut pairs, depth)?;
         }
         Ok(pairs)
+    }
+
+    /// Appends round `round`'s samples to `pairs` as its shard holds them
+    /// (depth in f16, as every reader of the data set sees it), the shard
+    /// checked against its sidecar's checksum.
+    pub fn push_shard(
+        &self,
+        round: u64,
+        pairs: &mut Pairs,
+        depth: &crate::learn::model::DepthRange,
+    ) -> Result<(), ActiveError> {
+        let dir = self.data();
+        let file = shard_name(round);
+        let damaged = |message: String| ActiveError::Damaged { path: dir.join(&file), message };
+        let info = read_info(&dir, &file).map_err(|e| damaged(e.to_string()))?;
+        let bytes = std::fs::read(dir.join(&file)).map_err(|e| damaged(e.to_string()))?;
+        if sha256_hex(&bytes) != info.sha256 {
+            return Err(damaged("its checksum differs from its sidecar's".into()));
+        }
+        let reader = crate::engine::dataset::ShardReader::from_bytes(dir.join(&file), bytes)
+            .map_err(crate::engine::dataset::DatasetError::Shard)?;
+        for k in 0..reader.len() {
+            let sample = reader.sample(k).map_err(crate::engine::dataset::DatasetError::Shard)?;
+            pairs.push(&sample, depth)?;
+        }
+        Ok(())
     }
 
     /// Opens the data set (its manifest must be written).
