@@ -209,3 +209,32 @@ fn disagreement_scores_inputs_unlike_the_training_data_above_training_inputs() {
         "disagreement {on_unlike:e} on unlike inputs, {on_seen:e} on training inputs"
     );
 }
+
+#[test]
+fn the_shipped_configs_load_and_a_bad_field_is_named() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/active");
+    let mut n = 0;
+    for e in std::fs::read_dir(&dir).expect("configs/active") {
+        let path = e.expect("entry").path();
+        if path.extension().is_some_and(|x| x == "ron") {
+            ActiveSpec::load(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            n += 1;
+        }
+    }
+    assert!(n >= 4, "{n} configs in configs/active");
+    let tmp = tempfile::tempdir().expect("tmp");
+    let good =
+        std::fs::read_to_string(config(tmp.path(), "bad", "Disagreement(heads: 3)", 2, 1)).expect("read");
+    for (from, to, field) in [
+        ("heads: 3", "heads: 7", "criterion.heads"),
+        ("per_round: 4", "per_round: 9", "per_round"),
+        ("random_fraction: 0.25", "random_fraction: 1.5", "random_fraction"),
+        ("steps_per_round: 1", "steps_per_round: 0", "steps_per_round"),
+    ] {
+        let path = tmp.path().join("bad.ron");
+        std::fs::write(&path, good.replace(from, to)).expect("write");
+        let e = ActiveSpec::load(&path).expect_err("refused");
+        assert_eq!(e.exit_kind(), mandoline::core::exit::ExitKind::BadInput, "{e}");
+        assert!(e.to_string().contains(field) && e.to_string().contains("bad.ron"), "{e}");
+    }
+}

@@ -58,7 +58,7 @@ pub enum ActiveError {
     File(#[from] crate::core::files::FileError),
     /// The held-out evaluation failed.
     #[error("evaluating on the test set: {0}")]
-    Eval(#[from] crate::lab::eval::EvalError),
+    Eval(#[source] Box<crate::lab::eval::EvalError>),
     /// An on-policy plan failed.
     #[error("planning the goal of draw {id}: {source}")]
     Plan {
@@ -66,7 +66,7 @@ pub enum ActiveError {
         id: u64,
         /// Why.
         #[source]
-        source: crate::plan::solve::SolveError,
+        source: Box<crate::plan::solve::SolveError>,
     },
     /// An on-policy goal's world could not be replayed.
     #[error("replaying draw {id}: {source}")]
@@ -75,7 +75,7 @@ pub enum ActiveError {
         id: u64,
         /// Why.
         #[source]
-        source: DrawError,
+        source: Box<DrawError>,
     },
     /// The output folder holds another run.
     #[error("{}: {message}; use another --out folder", path.display())]
@@ -488,8 +488,7 @@ impl Run<'_> {
             round,
             (first, cfg.pool),
             chosen.samples,
-            chosen.missing,
-            chosen.rejected,
+            (chosen.missing, chosen.rejected),
             &self.renderer_name,
             (h, w),
         )?;
@@ -574,7 +573,8 @@ impl Run<'_> {
             opts,
             &self.device,
             &mut |_, _| {},
-        )?;
+        )
+        .map_err(|e| ActiveError::Eval(Box::new(e)))?;
         let tally = e.cut_discrimination_expected_1cm;
         Ok(Some(TestScore {
             judged: e.cut_discrimination_1cm.judged,

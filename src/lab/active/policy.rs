@@ -69,7 +69,7 @@ fn plan_and_execute(
     let depth = run.network.depth();
     let current = frame_to_state(&goal.pre, h, w, &depth)?;
     let target = frame_to_state(&goal.post, h, w, &depth)?;
-    let replay = |source| ActiveError::Replay { id, source };
+    let replay = |source| ActiveError::Replay { id, source: Box::new(source) };
     let checker = replay_checker(gen_cfg, &goal.meta, &[], renderer).map_err(replay)?;
     let opts = PlanOptions {
         planner: PlannerKind::Cem,
@@ -89,8 +89,8 @@ fn plan_and_execute(
     };
     let plan =
         CutPlanner { opts: &opts, model: Some(run.learners[0].model()), sim: None, device: &run.device }
-            .plan(&problem, splitmix(cfg.seed ^ splitmix(id) ^ 0x0b01_1c7))
-            .map_err(|source| ActiveError::Plan { id, source })?;
+            .plan(&problem, splitmix(cfg.seed ^ splitmix(id) ^ 0x00b0_11c7))
+            .map_err(|source| ActiveError::Plan { id, source: Box::new(source) })?;
     chosen.score_seconds += t.elapsed().as_secs_f64();
     if !plan.feasible {
         return Ok(None);

@@ -131,18 +131,19 @@ impl RunFolder {
     }
 
     /// Writes round `round`'s shard: `samples` (in id order) chosen from the
-    /// pool `first..first + pool`, `missing` the ids simulated that failed
-    /// every draw, `rejected` the rejected draws by reason.
+    /// pool `first..first + pool`, with `left.0` the ids simulated that
+    /// failed every draw and `left.1` the rejected draws by reason; the
+    /// frames are `size` (rows, columns), drawn by `renderer`.
     pub fn write_shard(
         &self,
         round: u64,
         pool: (u64, u64),
         samples: Vec<Sample>,
-        missing: Vec<(u64, String)>,
-        rejected: BTreeMap<String, u64>,
+        left: (Vec<(u64, String)>, BTreeMap<String, u64>),
         renderer: &str,
         size: (u32, u32),
     ) -> Result<ShardInfo, ActiveError> {
+        let (missing, rejected) = left;
         let info = ShardInfo {
             format: FORMAT.into(),
             file: shard_name(round),
