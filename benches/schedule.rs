@@ -3,13 +3,20 @@
 //! falls and settles, at 32x64, with and without them.
 //!
 //! - `schedule_update/bare`: `MandolinePlugins` alone;
-//! - `schedule_update/learner_training`: with `LearnerPlugin`, its buffer
-//!   seeded so that its thread trains a small network the whole time
-//!   (the schedule hands it batches and reads its reports);
-//! - `schedule_update/planner_idle`: with `PlannerPlugin` and no request
-//!   (its system's own cost);
+//! - `schedule_update/learner_idle`: with `LearnerPlugin` recording and
+//!   never stepping (`max_steps: 0`): its systems' own cost;
+//! - `schedule_update/learner_training`: its buffer seeded so that its
+//!   thread trains a small network the whole time (the schedule hands it
+//!   batches and reads its reports), on rayon's pool; `_1_thread` on a
+//!   pool of one thread (`LearnerSettings::threads`);
+//! - `schedule_update/planner_idle`: with `PlannerPlugin` and no request;
 //! - `schedule_update/planner_planning`: with a sim-cem request in
-//!   flight, planned on its thread while the cut settles.
+//!   flight, planned on its thread while the cut settles; `_1_thread` on
+//!   a pool of one (`PlannerSettings::threads`).
+//!
+//! - `schedule_update/bare_beside_a_busy_thread`: the control, the bare
+//!   world beside a thread that only streams through 64 MB of floats (no
+//!   plugin).
 //!
 //! One iteration is a cut and `UPDATES` updates; the time printed is per
 //! iteration: divide by `UPDATES` (240) for one update. The learner's and
@@ -25,7 +32,7 @@ use mandoline::engine::knife::RequestCut;
 use mandoline::engine::plugin::MandolinePlugins;
 use mandoline::engine::render::RendererChoice;
 use mandoline::learn::model::NetworkConfig;
-use mandoline::learn::plugin::{LearnerPlugin, LearnerSettings, ReplayBuffer};
+use mandoline::learn::plugin::{LearnerPlugin, LearnerSettings, LearnerStatus, ReplayBuffer};
 use mandoline::learn::train::{Learner, NetworkSpec, TrainConfig};
 use mandoline::plan::planner::CemConfig;
 use mandoline::plan::plugin::{PlanGoal, PlanRequest, PlannerPlugin, PlannerSettings};
@@ -48,14 +55,15 @@ const SCENE: &str = r#"Scene(
 const UPDATES: usize = 240;
 
 const CUT: Manipulation =
-    Manipulation { x: 0.04, y: 0.0, z: 0.04, roll: 0.0, pitch: 0.0, yaw: 0.3, a: 0.0, b: 0.012 };
+    Manipulation { x: 0.04, y: 0.012, z: 0.04, roll: 0.0, pitch: 0.0, yaw: 0.3, a: 0.0, b: 0.012 };
 
 #[derive(Clone, Copy)]
 enum With {
     Bare,
-    Learner,
-    PlannerIdle,
-    PlannerPlanning,
+    /// The learner's threads (`None`: rayon's pool), and whether it trains.
+    Learner(Option<usize>, bool),
+    /// The planner's threads, and whether a request is in flight.
+    Planner(Option<usize>, bool),
 }
 
 fn learner() -> Learner {
@@ -78,13 +86,12 @@ fn world(with: With) -> App {
     app.add_plugins(MandolinePlugins::new(scene).with_renderer(RendererChoice::Cpu));
     match with {
         With::Bare => {}
-        With::Learner => {
-            app.add_plugins(LearnerPlugin::new(
-                learner(),
-                LearnerSettings { min_samples: 4, ..Default::default() },
-            ));
+        With::Learner(threads, trains) => {
+            let max_steps = if trains { None } else { Some(0) };
+            let settings = LearnerSettings { min_samples: 4, max_steps, threads, ..Default::default() };
+            app.add_plugins(LearnerPlugin::new(learner(), settings));
         }
-        With::PlannerIdle | With::PlannerPlanning => {
+        With::Planner(threads, _) => {
             let small = CemConfig {
                 population: 8,
                 first_population: Some(64),
@@ -98,11 +105,8 @@ fn world(with: With) -> App {
                 renderer: RendererChoice::Cpu,
                 ..Default::default()
             };
-            app.add_plugins(PlannerPlugin::new(PlannerSettings {
-                options,
-                settle_seconds: 0.3,
-                ..Default::default()
-            }));
+            let settings = PlannerSettings { options, settle_seconds: 0.3, threads, ..Default::default() };
+            app.add_plugins(PlannerPlugin::new(settings));
         }
     }
     app.finish();
@@ -110,7 +114,7 @@ fn world(with: With) -> App {
     for _ in 0..120 {
         app.update();
     }
-    if matches!(with, With::Learner) {
+    if matches!(with, With::Learner(..)) {
         // Random pairs, so that the learner trains from the first update.
         let mut buffer = app.world_mut().resource_mut::<ReplayBuffer>();
         let n = 4 * 32 * 64;
@@ -118,14 +122,23 @@ fn world(with: With) -> App {
             let s: Vec<f32> = (0..n).map(|i| ((i as u64 * 7 + k * 13) % 97) as f32 / 97.0).collect();
             buffer.push(&s, &s, [0.1; 8], k, 0).expect("a pair of the buffer's size");
         }
+        if matches!(with, With::Learner(_, true)) {
+            // Training in its steady state when the timing starts.
+            while app.world().resource::<LearnerStatus>().steps < 2 {
+                app.update();
+                std::thread::sleep(Duration::from_millis(1));
+            }
+        }
     }
-    if matches!(with, With::PlannerPlanning) {
+    if matches!(with, With::Planner(_, true)) {
         let goal = Manipulation { x: -0.05, ..CUT };
         app.world_mut().write_message(PlanRequest { id: 1, goal: PlanGoal::Cut(goal) });
         // Past the planner's wait for rest and its capture: planning now.
         for _ in 0..40 {
             app.update();
         }
+        // The planner's thread has the job: planning when the timing starts.
+        std::thread::sleep(Duration::from_millis(20));
     }
     app.world_mut().write_message(RequestCut { manipulation: CUT, cut: 0 });
     app
@@ -136,9 +149,12 @@ fn updates(c: &mut Criterion) {
     g.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(10));
     for (name, with) in [
         ("bare", With::Bare),
-        ("learner_training", With::Learner),
-        ("planner_idle", With::PlannerIdle),
-        ("planner_planning", With::PlannerPlanning),
+        ("learner_idle", With::Learner(None, false)),
+        ("learner_training", With::Learner(None, true)),
+        ("learner_training_1_thread", With::Learner(Some(1), true)),
+        ("planner_idle", With::Planner(None, false)),
+        ("planner_planning", With::Planner(None, true)),
+        ("planner_planning_1_thread", With::Planner(Some(1), true)),
     ] {
         g.bench_function(name, |b| {
             b.iter_batched(
@@ -153,6 +169,33 @@ fn updates(c: &mut Criterion) {
             )
         });
     }
+    // The control: the bare world beside a thread that only computes (no
+    // plugin), to tell the machine's contention from the plugins' cost.
+    g.bench_function("bare_beside_a_busy_thread", |b| {
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let busy = stop.clone();
+        let spinner = std::thread::spawn(move || {
+            let mut v = vec![1.0f32; 1 << 24];
+            while !busy.load(std::sync::atomic::Ordering::Relaxed) {
+                for x in v.iter_mut() {
+                    *x = (*x * 1.000_001).sqrt() + 0.5;
+                }
+            }
+            v[0]
+        });
+        b.iter_batched(
+            || world(With::Bare),
+            |mut app| {
+                for _ in 0..UPDATES {
+                    app.update();
+                }
+                app
+            },
+            BatchSize::PerIteration,
+        );
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        let _ = spinner.join();
+    });
     g.finish();
 }
 

@@ -57,6 +57,10 @@ pub struct LearnerSettings {
     pub checkpoint: Option<(PathBuf, u64)>,
     /// The training config as written, for the checkpoints' record.
     pub config_text: String,
+    /// Threads of the learner's steps: a rayon pool of its own (`None`:
+    /// rayon's global pool, shared with the ray caster). One thread leaves
+    /// the other cores to the physics.
+    pub threads: Option<usize>,
 }
 
 impl Default for LearnerSettings {
@@ -67,6 +71,7 @@ impl Default for LearnerSettings {
             max_steps: None,
             checkpoint: None,
             config_text: String::new(),
+            threads: None,
         }
     }
 }
@@ -328,9 +333,21 @@ impl Plugin for LearnerPlugin {
         let weights = LearnerWeights::default();
         weights.publish(&learner);
         let published = weights.clone();
+        let pool = match self.settings.threads.map(|n| rayon::ThreadPoolBuilder::new().num_threads(n).build())
+        {
+            Some(Ok(p)) => Some(p),
+            Some(Err(e)) => {
+                tracing::error!("the learner's thread pool could not be made: {e}");
+                None
+            }
+            None => None,
+        };
         let thread = std::thread::Builder::new()
             .name("mandoline-learner".into())
-            .spawn(move || work(learner, job_rx, report_tx, settings, published))
+            .spawn(move || match pool {
+                Some(p) => p.install(|| work(learner, job_rx, report_tx, settings, published)),
+                None => work(learner, job_rx, report_tx, settings, published),
+            })
             .ok();
         app.add_message::<LearnerStepped>()
             .insert_resource(ReplayBuffer::new(h, w, self.settings.capacity))

@@ -145,6 +145,9 @@ pub struct PlannerSettings {
     /// The device the network runs on (its autodiff form plans); a fixed
     /// network must be loaded on that form.
     pub device: burn::prelude::Device,
+    /// Threads of the planner's work (the network's passes, the twin's ray
+    /// caster): a rayon pool of its own (`None`: rayon's global pool).
+    pub threads: Option<usize>,
 }
 
 impl Default for PlannerSettings {
@@ -156,6 +159,7 @@ impl Default for PlannerSettings {
             first_cut: 1000,
             seed: 0,
             device: burn::prelude::Device::flex(),
+            threads: None,
         }
     }
 }
@@ -338,9 +342,19 @@ impl Plugin for PlannerPlugin {
         let uses_learner = matches!(settings.model, PlannerModel::Learner);
         let stop = Arc::new(AtomicBool::new(false));
         let stopped = stop.clone();
-        let spawned = std::thread::Builder::new()
-            .name("mandoline-planner".into())
-            .spawn(move || work(scene, settings, job_rx, answer_tx, stopped));
+        let pool = match settings.threads.map(|n| rayon::ThreadPoolBuilder::new().num_threads(n).build()) {
+            Some(Ok(p)) => Some(p),
+            Some(Err(e)) => {
+                tracing::error!("the planner's thread pool could not be made: {e}");
+                None
+            }
+            None => None,
+        };
+        let spawned =
+            std::thread::Builder::new().name("mandoline-planner".into()).spawn(move || match pool {
+                Some(p) => p.install(|| work(scene, settings, job_rx, answer_tx, stopped)),
+                None => work(scene, settings, job_rx, answer_tx, stopped),
+            });
         if let Err(e) = &spawned {
             tracing::error!("the planner's thread could not start: {e}");
         }
