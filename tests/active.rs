@@ -238,3 +238,27 @@ fn the_shipped_configs_load_and_a_bad_field_is_named() {
         assert!(e.to_string().contains(field) && e.to_string().contains("bad.ron"), "{e}");
     }
 }
+
+#[test]
+fn a_held_out_set_is_judged_and_planned_after_every_round() {
+    let dir = tempfile::tempdir().expect("tmp");
+    // A first run's data set is the second's held-out set.
+    let first = config(dir.path(), "first", "Random", 1, 1);
+    run(&first, &dir.path().join("first"), 2, None);
+    let second = config(dir.path(), "second", "Random", 1, 2);
+    let text = std::fs::read_to_string(&second).expect("read").replace(
+        "\n)",
+        "\n    test: (data: \"first/data\", split: Train, limit: 2, expected: \"1:2\", plans: 2),\n)",
+    );
+    std::fs::write(&second, text).expect("write");
+    run(&second, &dir.path().join("second"), 2, None);
+    let csv = std::fs::read_to_string(dir.path().join("second/rounds.csv")).expect("rounds.csv");
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().expect("a header").split(',').collect();
+    let row: Vec<&str> = lines.next().expect("a row").split(',').collect();
+    let col = |name: &str| row[header.iter().position(|h| *h == name).expect(name)];
+    assert_eq!(col("test_judged"), "2", "{csv}");
+    assert_eq!(col("test_plans"), "2", "{csv}");
+    let success: f64 = col("test_plan_success").parse().expect("a fraction");
+    assert!((0.0..=1.0).contains(&success), "{csv}");
+}

@@ -82,6 +82,12 @@ pub struct TestSpec {
     /// ±1 mm).
     #[serde(default = "default_expected")]
     pub expected: String,
+    /// Also plan this many of its samples (the first of the split) with
+    /// `cem` through the model (the run's `cem` settings), execute the plans
+    /// in the simulator and count the executed-plan successes
+    /// (`eval-plan --planner cem`); none: not planned.
+    #[serde(default, deserialize_with = "present")]
+    pub plans: Option<usize>,
 }
 
 fn default_split() -> Split {
@@ -337,6 +343,9 @@ impl ActiveConfig {
         if let Some(t) = &self.test {
             if t.limit == Some(0) {
                 return Err(("test.limit", "must be at least 1 (or left out: the whole split)".into()));
+            }
+            if t.plans.is_some_and(|n| !(1..=100_000).contains(&n)) {
+                return Err(("test.plans", "must be in 1..=100000 (or left out: no plans)".into()));
             }
             if let Err(e) = t.expected.parse::<crate::lab::eval::Spread>() {
                 return Err(("test.expected", format!("{:?}: {e}", t.expected)));

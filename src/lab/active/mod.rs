@@ -139,6 +139,14 @@ pub struct TestScore {
     pub stored_1cm: f64,
     /// The model's mean `loss_s` on the set.
     pub loss_s: f64,
+    /// Plans made through the model with `cem` and executed (`test.plans`;
+    /// 0: none).
+    #[serde(default)]
+    pub plans: usize,
+    /// Of them, the executed-plan successes (the goal's volume fractions
+    /// within 0.05 and closer to the goal than the start).
+    #[serde(default)]
+    pub plan_successes: usize,
 }
 
 /// One finished round, as `rounds.json` and `rounds.csv` record it.
@@ -184,13 +192,23 @@ pub struct RoundRecord {
 
 impl RoundRecord {
     /// The header of `rounds.csv`.
-    pub const CSV_HEADER: &'static str = "round,criterion,samples,added,random,fallbacks,simulated,steps,train_loss,train_loss_s,seconds,wall_seconds,simulate_seconds,score_seconds,train_seconds,test_seconds,test_judged,test_expected_1cm,test_stored_1cm,test_loss_s";
+    pub const CSV_HEADER: &'static str = "round,criterion,samples,added,random,fallbacks,simulated,steps,train_loss,train_loss_s,seconds,wall_seconds,simulate_seconds,score_seconds,train_seconds,test_seconds,test_judged,test_expected_1cm,test_stored_1cm,test_loss_s,test_plans,test_plan_success";
 
     /// Its row of `rounds.csv` (empty test fields without a test set).
     pub fn csv_row(&self) -> String {
         let test = self.test.map_or_else(
-            || ",,,".to_string(),
-            |t| format!("{},{:.4},{:.4},{:.6}", t.judged, t.expected_1cm, t.stored_1cm, t.loss_s),
+            || ",,,,,".to_string(),
+            |t| {
+                let success = if t.plans > 0 {
+                    format!("{:.4}", t.plan_successes as f64 / t.plans as f64)
+                } else {
+                    String::new()
+                };
+                format!(
+                    "{},{:.4},{:.4},{:.6},{},{success}",
+                    t.judged, t.expected_1cm, t.stored_1cm, t.loss_s, t.plans
+                )
+            },
         );
         format!(
             "{},{},{},{},{},{},{},{},{:.6},{:.6},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{test}",
@@ -576,12 +594,41 @@ impl Run<'_> {
         )
         .map_err(|e| ActiveError::Eval(Box::new(e)))?;
         let tally = e.cut_discrimination_expected_1cm;
+        let (plans, plan_successes) = self.plan_test(data, opts)?;
         Ok(Some(TestScore {
             judged: e.cut_discrimination_1cm.judged,
             expected_1cm: tally.accuracy(),
             stored_1cm: e.cut_discrimination_1cm.accuracy(),
             loss_s: e.losses.map_or(f64::NAN, |l| l.loss_s),
+            plans,
+            plan_successes,
         }))
+    }
+
+    /// `test.plans` of the held-out set planned with `cem` through the
+    /// model and executed: (plans judged, successes).
+    fn plan_test(&self, data: &Dataset, eval: &EvalOptions) -> Result<(usize, usize), ActiveError> {
+        let Some(n) = self.spec.config.test.as_ref().and_then(|t| t.plans) else { return Ok((0, 0)) };
+        let opts = crate::plan::solve::PlanOptions {
+            planner: crate::core::planner_kind::PlannerKind::Cem,
+            cem: self.spec.config.cem.clone(),
+            split: eval.split,
+            limit: Some(n),
+            renderer: eval.renderer,
+            jobs: self.opts.jobs.max(1),
+            seed: self.spec.config.seed,
+            ..Default::default()
+        };
+        let p = crate::lab::eval::eval_plan(
+            Some(self.learners[0].model()),
+            &self.network,
+            data,
+            &opts,
+            &self.device,
+            &mut |_, _| {},
+        )
+        .map_err(|e| ActiveError::Eval(Box::new(e)))?;
+        Ok((p.executed_success.judged, p.executed_success.correct))
     }
 
     /// The samples of round `round`: its random share, and the rest by the
@@ -728,6 +775,9 @@ impl std::fmt::Display for RoundRecord {
                 100.0 * t.stored_1cm,
                 t.judged
             )?;
+            if t.plans > 0 {
+                write!(f, "; cem executed success {}/{}", t.plan_successes, t.plans)?;
+            }
         }
         Ok(())
     }
