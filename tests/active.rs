@@ -245,6 +245,10 @@ fn a_held_out_set_is_judged_and_planned_after_every_round() {
     // A first run's data set is the second's held-out set.
     let first = config(dir.path(), "first", "Random", 1, 1);
     run(&first, &dir.path().join("first"), 2, None);
+    let problems = mandoline::engine::dataset::Dataset::open(dir.path().join("first/data"))
+        .expect("the run's data set opens")
+        .verify();
+    assert!(problems.is_empty(), "verify: {problems:?}");
     let second = config(dir.path(), "second", "Random", 1, 2);
     let text = std::fs::read_to_string(&second).expect("read").replace(
         "\n)",

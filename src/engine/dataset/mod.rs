@@ -160,12 +160,14 @@ impl Dataset {
         };
         let seed = overridden("// --seed").unwrap_or(cfg.seed);
         let samples = overridden("// --samples").unwrap_or(cfg.samples);
+        // `active` writes a shard per round, of its pool's size.
+        let shard_size = overridden("// --shard-size").unwrap_or(cfg.shard_size);
         let r = cfg.world.camera.resolution;
         let pairs: [(&str, String, String); 6] = [
             ("name", m.name.clone(), cfg.name.clone()),
             ("seed", m.seed.to_string(), seed.to_string()),
             ("samples", m.samples.to_string(), samples.to_string()),
-            ("shard_size", m.shard_size.to_string(), cfg.shard_size.to_string()),
+            ("shard_size", m.shard_size.to_string(), shard_size.to_string()),
             ("height", m.height.to_string(), r.height.to_string()),
             ("width", m.width.to_string(), r.width.to_string()),
         ];
@@ -181,13 +183,13 @@ impl Dataset {
                 cfg.world.camera.fov.horizontal()
             ));
         }
-        if samples <= config::MAX_SAMPLES && cfg.shard_size > 0 {
-            let plan = plan_shards(samples, cfg.shard_size);
+        if samples <= config::MAX_SAMPLES && shard_size > 0 {
+            let plan = plan_shards(samples, shard_size);
             if plan.len() != m.shards.len() {
                 bad.push(format!(
                     "it lists {} shard(s), but {samples} samples in shards of {} make {}",
                     m.shards.len(),
-                    cfg.shard_size,
+                    shard_size,
                     plan.len()
                 ));
             }

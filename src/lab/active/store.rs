@@ -124,7 +124,10 @@ impl RunFolder {
         cfg.samples = rounds * pool;
         cfg.shard_size = pool;
         let shards: Vec<(String, u64, u64)> = (0..rounds).map(|r| (shard_name(r), r * pool, pool)).collect();
-        let manifest = crate::lab::generate::manifest_for(&cfg, text, &shards);
+        // Recorded as `generate` records its overrides, so that `verify`
+        // checks the shards against the rounds' layout.
+        let text = format!("{text}\n// --samples {}\n// --shard-size {pool}\n", cfg.samples);
+        let manifest = crate::lab::generate::manifest_for(&cfg, &text, &shards);
         let path = self.data().join("manifest.json");
         let json = serde_json::to_string_pretty(&manifest).map_err(json_err(&path))? + "\n";
         Ok(write_atomic(&path, json.as_bytes())?)
@@ -132,7 +135,8 @@ impl RunFolder {
 
     /// Writes round `round`'s shard: `samples` (in id order) chosen from the
     /// pool `first..first + pool`, with `left.0` the ids simulated that
-    /// failed every draw and `left.1` the rejected draws by reason; the
+    /// failed every draw and `left.1` the rejected draws by reason (the
+    /// sidecar's `missing` lists those ids and every id not chosen); the
     /// frames are `size` (rows, columns), drawn by `renderer`.
     pub fn write_shard(
         &self,
@@ -143,7 +147,18 @@ impl RunFolder {
         renderer: &str,
         size: (u32, u32),
     ) -> Result<ShardInfo, ActiveError> {
-        let (missing, rejected) = left;
+        let (mut missing, rejected) = left;
+        // The pool's ids that are not stored and did not fail: not chosen.
+        // Listed with the failed ones, so that the shard holds exactly its
+        // range less `missing`, as `verify` checks a generated shard.
+        let held: std::collections::BTreeSet<u64> =
+            samples.iter().map(|s| s.meta.id).chain(missing.iter().map(|(id, _)| *id)).collect();
+        missing.extend(
+            (pool.0..pool.0 + pool.1)
+                .filter(|id| !held.contains(id))
+                .map(|id| (id, "not chosen by the round's criterion (active learning)".to_string())),
+        );
+        missing.sort_by_key(|(id, _)| *id);
         let info = ShardInfo {
             format: FORMAT.into(),
             file: shard_name(round),
