@@ -14,11 +14,13 @@
 //!   SINK_HULL="weld=EPS" | "cap=EPS"   how hull points are chosen
 //!   SINK_COLLIDER="skin=M"
 //!   SINK_NO_BLADE_HOOK=1, SINK_NO_LIFT_OUT=1
+//!   SINK_DISPATCH=fresh|scratch   every contact manifold recomputed each step
 
 use mandoline::engine::dataset::GenerateConfig;
 
 use mandoline::engine::physics::BLADE_USER_DATA;
 use mandoline::engine::physics::face_hull::FaceHull;
+use mandoline::engine::physics::fresh_contacts::FreshContacts;
 use mandoline::engine::physics::probe::{self, Tweaks};
 use mandoline::engine::render::Renderer;
 use mandoline::lab::generate::make_sample;
@@ -71,6 +73,20 @@ fn variant() -> &'static Variant {
 }
 
 fn configure(w: &mut PhysicsWorld) {
+    // SINK_DISPATCH=fresh|scratch: every manifold recomputed each step
+    // (scratch: GJK not started from the last normal either).
+    // SINK_BOX_VERTICES=N: up to N hull vertices inside the board added to
+    // its manifold (with parry's reuse kept unless SINK_DISPATCH is set).
+    let box_vertices =
+        std::env::var("SINK_BOX_VERTICES").map_or(0, |s| s.parse().expect("SINK_BOX_VERTICES"));
+    let d = |from_scratch, keep_reuse| FreshContacts { from_scratch, keep_reuse, box_vertices };
+    match std::env::var("SINK_DISPATCH").as_deref() {
+        Ok("fresh") => w.narrow_phase.set_query_dispatcher(d(false, false)),
+        Ok("scratch") => w.narrow_phase.set_query_dispatcher(d(true, false)),
+        Ok(other) => panic!("unknown SINK_DISPATCH {other}"),
+        Err(_) if box_vertices > 0 => w.narrow_phase.set_query_dispatcher(d(false, true)),
+        Err(_) => {}
+    }
     let p = &mut w.integration_parameters;
     for (k, v) in &variant().ip {
         let v = *v;

@@ -13,6 +13,7 @@ use glam::{DVec3, Quat, Vec3};
 use rapier3d::prelude::*;
 
 pub mod face_hull;
+pub mod fresh_contacts;
 pub mod rolling;
 
 pub use rolling::{Resistance, RollingPass};
