@@ -318,6 +318,19 @@ struct Worker {
     settings: LearnerSettings,
 }
 
+impl Drop for Worker {
+    /// Ends the worker's loop (its job channel closes) and waits for its
+    /// current step, so that no training thread outlives the app.
+    fn drop(&mut self) {
+        self.jobs = None;
+        if let Some(thread) = self.thread.take()
+            && thread.join().is_err()
+        {
+            tracing::error!("the learner's thread panicked");
+        }
+    }
+}
+
 impl Plugin for LearnerPlugin {
     fn build(&self, app: &mut App) {
         let Some(learner) = self.learner.lock().ok().and_then(|mut l| l.take()) else {

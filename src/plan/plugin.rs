@@ -317,11 +317,24 @@ struct Driver {
     /// Set when the app drops the plugin's state: sim-cem stops at its
     /// next candidate instead of planning for a world that is gone.
     stop: Arc<AtomicBool>,
+    /// The planner's thread, joined when the app drops the plugin's state.
+    worker: Option<std::thread::JoinHandle<()>>,
 }
 
 impl Drop for Driver {
+    /// Stops the planner's thread and waits for it: closing its job channel
+    /// ends its loop, and a process must not exit while the thread still
+    /// tears down its twin world and renderer (a host that returned from
+    /// `main` right after dropping its app could exit under the thread's
+    /// frees).
     fn drop(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
+        self.jobs = None;
+        if let Some(worker) = self.worker.take()
+            && worker.join().is_err()
+        {
+            tracing::error!("the planner's thread panicked");
+        }
     }
 }
 
@@ -358,6 +371,7 @@ impl Plugin for PlannerPlugin {
         if let Err(e) = &spawned {
             tracing::error!("the planner's thread could not start: {e}");
         }
+        let started = spawned.is_ok();
         app.add_message::<PlanRequest>()
             .add_message::<PlanExecuted>()
             .add_message::<PlanFailed>()
@@ -365,7 +379,7 @@ impl Plugin for PlannerPlugin {
             .insert_resource(Driver {
                 queue: VecDeque::new(),
                 phase: None,
-                jobs: spawned.is_ok().then_some(jobs),
+                jobs: started.then_some(jobs),
                 answers: Mutex::new(answers),
                 requests: MessageCursor::default(),
                 frames: MessageCursor::default(),
@@ -376,6 +390,7 @@ impl Plugin for PlannerPlugin {
                 seed,
                 uses_learner,
                 stop,
+                worker: spawned.ok(),
             })
             .add_systems(MandolineStep, drive.after(MandolineSystems::Capture));
     }
