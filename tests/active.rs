@@ -99,6 +99,7 @@ fn every_criterion_is_the_same_across_jobs_and_resumes_after_a_kill_mid_round() 
     for (name, criterion, heads) in [
         ("random", "Random", 1),
         ("error", "Error", 1),
+        ("progress", "Progress", 1),
         ("ensemble", "Disagreement(heads: 3)", 3),
         ("policy", "OnPolicy", 1),
     ] {
@@ -112,6 +113,19 @@ fn every_criterion_is_the_same_across_jobs_and_resumes_after_a_kill_mid_round() 
         let log = std::fs::read_to_string(one.join("rounds.csv")).expect("log");
         assert_eq!(log.lines().count(), 4, "{log}");
         assert!(log.lines().nth(3).is_some_and(|l| l.starts_with("2,") && l.contains(",12,4,")), "{log}");
+        if name == "progress" {
+            // Every round records its regions; the samples chosen from them
+            // are the round's samples beside its random share (round 0: all).
+            let text = std::fs::read_to_string(one.join("rounds.json")).expect("rounds.json");
+            let records: Vec<serde_json::Value> = serde_json::from_str(&text).expect("json");
+            for (r, rec) in records.iter().enumerate() {
+                let regions = rec["regions"].as_array().unwrap_or_else(|| panic!("round {r}: no regions"));
+                assert!(!regions.is_empty(), "round {r}: no regions");
+                let chosen: u64 = regions.iter().filter_map(|x| x["chosen"].as_u64()).sum();
+                let random = if r == 0 { 0 } else { rec["random"].as_u64().expect("random") };
+                assert_eq!(chosen, rec["added"].as_u64().expect("added") - random, "round {r}: {rec}");
+            }
+        }
 
         // Killed in round 1: its shard and a checkpoint half written, a
         // round record and a temporary file left behind; state.json still

@@ -40,6 +40,14 @@ pub enum Criterion {
     /// The current model's prediction loss (`loss_s`) on the whole pool,
     /// simulated (it is cheap); the draws it predicts worst are kept.
     Error,
+    /// Learning progress: the whole pool is simulated and the current
+    /// model's loss is measured per region (ingredient kind × single or
+    /// sequential cut); each region gets a share of the round's samples in
+    /// proportion to how fast its mean loss fell since the round before,
+    /// and its draws are taken at random within it. A region whose loss
+    /// stays high because its outcomes are chaotic stops drawing samples,
+    /// where `Error` would keep chasing it ([`super::choose_by_progress`]).
+    Progress,
 }
 
 impl Criterion {
@@ -50,6 +58,7 @@ impl Criterion {
             Self::OnPolicy => "on-policy".into(),
             Self::Disagreement { heads } => format!("disagreement:{heads}"),
             Self::Error => "error".into(),
+            Self::Progress => "progress".into(),
         }
     }
 
@@ -57,7 +66,7 @@ impl Criterion {
     pub fn networks(&self) -> usize {
         match self {
             Self::Disagreement { heads } => *heads,
-            Self::Random | Self::OnPolicy | Self::Error => 1,
+            Self::Random | Self::OnPolicy | Self::Error | Self::Progress => 1,
         }
     }
 }

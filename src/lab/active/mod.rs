@@ -23,7 +23,7 @@ mod score;
 pub mod store;
 
 pub use config::{ActiveConfig, ActiveSpec, Criterion, MAX_POOL, MAX_ROUNDS, TestSpec};
-pub use score::{disagreement, prediction_errors, random_pick, top};
+pub use score::{RegionLoss, choose_by_progress, disagreement, prediction_errors, random_pick, region, top};
 
 use crate::core::exit::ExitKind;
 use crate::engine::dataset::{Dataset, Sample};
@@ -188,6 +188,10 @@ pub struct RoundRecord {
     pub test_seconds: f64,
     /// The model on the held-out set (none given: `None`).
     pub test: Option<TestScore>,
+    /// `Progress` only: each region's loss under the model the round
+    /// started from, its progress and the samples chosen from it.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub regions: Vec<RegionLoss>,
 }
 
 impl RoundRecord {
@@ -258,7 +262,7 @@ pub enum ActiveEvent {
         rounds: u64,
     },
     /// A round finished.
-    Round(RoundRecord),
+    Round(Box<RoundRecord>),
 }
 
 /// How a run ended.
@@ -292,7 +296,7 @@ pub fn active(
             return Err(ActiveError::Interrupted { rounds: round });
         }
         let record = run.round(round)?;
-        on_event(&ActiveEvent::Round(record));
+        on_event(&ActiveEvent::Round(Box::new(record)));
     }
     let rounds = run.state.rounds;
     Ok(ActiveReport {
@@ -464,6 +468,8 @@ struct Chosen {
     rejected: BTreeMap<String, u64>,
     simulate_seconds: f64,
     score_seconds: f64,
+    /// `Progress`: the regions' losses and shares.
+    regions: Vec<RegionLoss>,
 }
 
 impl Chosen {
@@ -538,6 +544,7 @@ impl Run<'_> {
             train_seconds,
             test_seconds,
             test,
+            regions: chosen.regions,
         };
         self.records.push(record.clone());
         self.folder.write_records(&self.records)?;
@@ -646,6 +653,17 @@ impl Run<'_> {
             chosen.simulate_seconds = t.elapsed().as_secs_f64();
             chosen.samples = chosen.count(outcomes).into_values().collect();
             chosen.random = chosen.samples.len() as u64;
+            if cfg.criterion == Criterion::Progress {
+                // The first regions' losses, the fresh network's: what round
+                // 1's progress is measured from.
+                let t = Instant::now();
+                let made: BTreeMap<u64, &Sample> = chosen.samples.iter().map(|s| (s.meta.id, s)).collect();
+                let ids: Vec<u64> = made.keys().copied().collect();
+                let scored = self.scored_regions(&made, &ids)?;
+                chosen.regions = score::region_losses(&scored);
+                chosen.regions.iter_mut().for_each(|r| r.chosen = r.scored);
+                chosen.score_seconds = t.elapsed().as_secs_f64();
+            }
             return Ok(chosen);
         }
         let random = random_pick(&pool, n_random, crate::engine::dataset::splitmix(cfg.seed ^ round));
@@ -654,7 +672,7 @@ impl Run<'_> {
             Criterion::OnPolicy => {
                 policy::on_policy(self, &random, &rest[..n_scored.min(rest.len())], &mut chosen)?
             }
-            Criterion::Disagreement { .. } | Criterion::Error => {
+            Criterion::Disagreement { .. } | Criterion::Error | Criterion::Progress => {
                 self.by_score(&random, &rest, n_scored, &mut chosen)?
             }
             Criterion::Random => {}
@@ -677,25 +695,64 @@ impl Run<'_> {
         chosen.simulate_seconds = t.elapsed().as_secs_f64();
         let mut made = chosen.count(outcomes);
         let t = Instant::now();
-        let [h, w] = self.network.image_size();
-        let mut candidates = Pairs { height: h, width: w, ..Default::default() };
         let scored_ids: Vec<u64> = rest.iter().copied().filter(|id| made.contains_key(id)).collect();
-        for id in &scored_ids {
-            candidates.push(&made[id], &self.network.depth())?;
-        }
-        let scores = if let Criterion::Error = self.spec.config.criterion {
-            prediction_errors(self.learners[0].model(), &candidates, &self.device)
-        } else {
-            let heads: Vec<_> = self.learners.iter().map(Learner::model).collect();
-            disagreement(&heads, &candidates, &self.device)
+        let keep: Vec<u64> = match self.spec.config.criterion {
+            Criterion::Progress => {
+                let by_id: BTreeMap<u64, &Sample> = made.iter().map(|(id, s)| (*id, s)).collect();
+                let scored = self.scored_regions(&by_id, &scored_ids)?;
+                let before = self.records.last().map_or(&[][..], |r| r.regions.as_slice());
+                let seed =
+                    crate::engine::dataset::splitmix(self.spec.config.seed ^ 0x9e05 ^ self.state.rounds);
+                let (keep, regions) = choose_by_progress(before, &scored, n, seed);
+                chosen.regions = regions;
+                keep
+            }
+            _ => {
+                let candidates = self.candidate_pairs(&made, &scored_ids)?;
+                let scores = if let Criterion::Error = self.spec.config.criterion {
+                    prediction_errors(self.learners[0].model(), &candidates, &self.device)
+                } else {
+                    let heads: Vec<_> = self.learners.iter().map(Learner::model).collect();
+                    disagreement(&heads, &candidates, &self.device)
+                };
+                let scored: Vec<(u64, f64)> = scored_ids.iter().copied().zip(scores).collect();
+                top(&scored, n)
+            }
         };
-        let scored: Vec<(u64, f64)> = scored_ids.iter().copied().zip(scores).collect();
-        let keep: Vec<u64> = top(&scored, n);
         chosen.score_seconds = t.elapsed().as_secs_f64();
         chosen.random = random.iter().filter(|id| made.contains_key(id)).count() as u64;
         let ids: std::collections::BTreeSet<u64> = random.iter().chain(&keep).copied().collect();
         chosen.samples = ids.into_iter().filter_map(|id| made.remove(&id)).collect();
         Ok(())
+    }
+
+    /// The samples `ids` of `made` as network inputs.
+    fn candidate_pairs<S: std::borrow::Borrow<Sample>>(
+        &self,
+        made: &BTreeMap<u64, S>,
+        ids: &[u64],
+    ) -> Result<Pairs, ActiveError> {
+        let [h, w] = self.network.image_size();
+        let mut candidates = Pairs { height: h, width: w, ..Default::default() };
+        for id in ids {
+            if let Some(s) = made.get(id) {
+                candidates.push(s.borrow(), &self.network.depth())?;
+            }
+        }
+        Ok(candidates)
+    }
+
+    /// `(id, region, loss_s under the model)` of the samples `ids` of `made`
+    /// (each present).
+    fn scored_regions(
+        &self,
+        made: &BTreeMap<u64, &Sample>,
+        ids: &[u64],
+    ) -> Result<Vec<(u64, String, f64)>, ActiveError> {
+        let ids: Vec<u64> = ids.iter().copied().filter(|id| made.contains_key(id)).collect();
+        let candidates = self.candidate_pairs(made, &ids)?;
+        let losses = prediction_errors(self.learners[0].model(), &candidates, &self.device);
+        Ok(ids.iter().zip(losses).map(|(id, loss)| (*id, region(&made[id].meta), loss)).collect())
     }
 
     /// The outcomes of draws `ids` ([`simulate`]).

@@ -2,13 +2,14 @@
 //! model's prediction error, an ensemble's disagreement, the top of a
 //! score, and the random share.
 
-use crate::engine::dataset::splitmix;
+use crate::engine::dataset::{SampleMeta, splitmix};
 use crate::learn::model::Network;
 use crate::learn::train::Pairs;
 use burn::prelude::Device;
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
+use std::collections::BTreeMap;
 
 /// Each sample's prediction loss (`loss_s`: the MSE of the prediction
 /// against its post-state) under `model`.
@@ -66,6 +67,133 @@ pub fn random_pick(ids: &[u64], k: usize, seed: u64) -> Vec<u64> {
     shuffled
 }
 
+/// The region of a draw that [`super::Criterion::Progress`] tracks its
+/// loss in: the ingredient's kind and the kind of cut, `single` (the
+/// recorded cut is the first) or `sequential` (it follows earlier cuts),
+/// as `eval-predict`'s tables split them: `Cylinder/single`.
+pub fn region(meta: &SampleMeta) -> String {
+    let cut = if meta.earlier_cuts == 0 { "single" } else { "sequential" };
+    format!("{}/{cut}", crate::lab::eval::ingredient_kind(&meta.ingredient))
+}
+
+/// One region's loss in a round: measured by the model the round starts
+/// from on the round's scored candidates (round 0: the fresh network on
+/// its samples), its learning progress since the round before, and how
+/// many of its candidates were chosen.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RegionLoss {
+    /// The region ([`region`]).
+    pub region: String,
+    /// Candidates of the region scored.
+    pub scored: u64,
+    /// Their mean `loss_s` (NaN losses left out; NaN if none is left).
+    pub mean_loss_s: f64,
+    /// The relative fall of the region's mean loss since the round before,
+    /// `(before - now) / before`; `None` where the round before had no
+    /// candidate of the region (round 0 has no round before).
+    #[serde(default)]
+    pub progress: Option<f64>,
+    /// Candidates of the region chosen.
+    #[serde(default)]
+    pub chosen: u64,
+}
+
+/// The mean loss of each region of `candidates` (`(id, region, loss)`), by
+/// region name.
+pub fn region_losses(candidates: &[(u64, String, f64)]) -> Vec<RegionLoss> {
+    let mut sums: BTreeMap<&str, (u64, f64, u64)> = BTreeMap::new();
+    for (_, r, loss) in candidates {
+        let e = sums.entry(r.as_str()).or_default();
+        e.0 += 1;
+        if loss.is_finite() {
+            e.1 += loss;
+            e.2 += 1;
+        }
+    }
+    sums.into_iter()
+        .map(|(r, (scored, sum, finite))| RegionLoss {
+            region: r.to_string(),
+            scored,
+            mean_loss_s: if finite > 0 { sum / finite as f64 } else { f64::NAN },
+            ..RegionLoss::default()
+        })
+        .collect()
+}
+
+/// Chooses `n` of `candidates` (`(id, region, loss under the current
+/// model)`) by learning progress: each region's share of the `n` is
+/// proportional to how fast its mean loss fell since `before` (the round
+/// before's [`RegionLoss`]es), and within a region the draws are taken at
+/// random from `seed`, not by their loss, so that a region whose loss stays
+/// high because its outcomes are chaotic draws no samples.
+///
+/// A region's weight is its relative progress, `(before - now) / before`,
+/// floored at 0. A region the round before did not see gets the largest
+/// weight of those it did (unknown progress is explored); when no region
+/// progressed, every region weighs the same. The shares are apportioned by
+/// Sainte-Laguë's highest averages (ties to the region first by name),
+/// each capped by the region's candidates; seats left over when every
+/// progressing region is used up go to the others evenly. Returns the
+/// chosen ids in id order and the regions' records.
+pub fn choose_by_progress(
+    before: &[RegionLoss],
+    candidates: &[(u64, String, f64)],
+    n: usize,
+    seed: u64,
+) -> (Vec<u64>, Vec<RegionLoss>) {
+    let mut regions = region_losses(candidates);
+    for r in &mut regions {
+        r.progress = before
+            .iter()
+            .find(|b| {
+                b.region == r.region && b.scored > 0 && b.mean_loss_s.is_finite() && b.mean_loss_s > 0.0
+            })
+            .filter(|_| r.mean_loss_s.is_finite())
+            .map(|b| (b.mean_loss_s - r.mean_loss_s) / b.mean_loss_s);
+    }
+    let known = regions.iter().filter_map(|r| r.progress).fold(0.0_f64, |a, p| a.max(p));
+    let mut weights: Vec<f64> = regions.iter().map(|r| r.progress.map_or(known, |p| p.max(0.0))).collect();
+    if weights.iter().all(|w| *w <= 0.0) {
+        weights.iter_mut().for_each(|w| *w = 1.0);
+    }
+    let seats = apportion(&weights, &regions.iter().map(|r| r.scored as usize).collect::<Vec<_>>(), n);
+    let mut chosen = Vec::with_capacity(n);
+    for (r, seats) in regions.iter_mut().zip(seats) {
+        let ids: Vec<u64> = candidates.iter().filter(|c| c.1 == r.region).map(|c| c.0).collect();
+        let region_seed = r.region.bytes().fold(seed, |h, b| splitmix(h ^ u64::from(b)));
+        let picked = random_pick(&ids, seats, region_seed);
+        r.chosen = picked.len() as u64;
+        chosen.extend(picked);
+    }
+    chosen.sort_unstable();
+    (chosen, regions)
+}
+
+/// `n` seats among parties of `weights`, each at most its `capacity`, by
+/// Sainte-Laguë's highest averages (`w / (2 s + 1)`); the seats left when
+/// every party of positive weight is full go to the rest evenly.
+fn apportion(weights: &[f64], capacity: &[usize], n: usize) -> Vec<usize> {
+    let mut seats = vec![0usize; weights.len()];
+    for _ in 0..n {
+        let mut best: Option<(usize, (u8, f64))> = None;
+        for (k, (&w, &cap)) in weights.iter().zip(capacity).enumerate() {
+            if seats[k] >= cap {
+                continue;
+            }
+            let quotient = if w > 0.0 { w } else { 1.0 } / (2 * seats[k] + 1) as f64;
+            let key = (u8::from(w > 0.0), quotient);
+            if best.is_none_or(|(_, b)| key.0 > b.0 || (key.0 == b.0 && key.1 > b.1)) {
+                best = Some((k, key));
+            }
+        }
+        match best {
+            Some((k, _)) => seats[k] += 1,
+            None => break,
+        }
+    }
+    seats
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -86,5 +214,85 @@ mod tests {
         assert_ne!(a, random_pick(&ids, 5, 4));
         assert_eq!(a.len(), 5);
         assert!(a.windows(2).all(|w| w[0] < w[1]) && a.iter().all(|id| ids.contains(id)));
+    }
+
+    fn candidates() -> Vec<(u64, String, f64)> {
+        let mut c = Vec::new();
+        for id in 0..40u64 {
+            let (region, loss) = match id % 4 {
+                0 => ("Cuboid/single", 0.5),
+                1 => ("Cuboid/sequential", 0.9),
+                2 => ("Cylinder/single", 2.0),
+                _ => ("Cylinder/sequential", 0.7),
+            };
+            c.push((id, region.to_string(), loss));
+        }
+        c
+    }
+
+    fn before(region: &str, loss: f64) -> RegionLoss {
+        RegionLoss { region: region.into(), scored: 10, mean_loss_s: loss, ..RegionLoss::default() }
+    }
+
+    #[test]
+    fn progress_shares_follow_the_fall_of_each_region_and_ignore_a_high_loss() {
+        let c = candidates();
+        // Cuboid/single fell from 1.0 to 0.5 (progress 0.5), Cuboid/sequential
+        // from 1.0 to 0.9 (0.1), Cylinder/single rose (2.0 from 1.9: the
+        // chaotic region with the highest loss), Cylinder/sequential is new.
+        let before =
+            [before("Cuboid/single", 1.0), before("Cuboid/sequential", 1.0), before("Cylinder/single", 1.9)];
+        let (ids, regions) = choose_by_progress(&before, &c, 11, 7);
+        assert_eq!(ids.len(), 11);
+        let chosen: BTreeMap<&str, u64> = regions.iter().map(|r| (r.region.as_str(), r.chosen)).collect();
+        assert_eq!(chosen["Cylinder/single"], 0, "{regions:?}");
+        // Cuboid/single (0.5) and the new region (weighted as the best known,
+        // 0.5) share most; Cuboid/sequential (0.1) gets one of 11.
+        assert_eq!(chosen["Cuboid/single"], 5, "{regions:?}");
+        assert_eq!(chosen["Cylinder/sequential"], 5, "{regions:?}");
+        assert_eq!(chosen["Cuboid/sequential"], 1, "{regions:?}");
+        let p = regions.iter().find(|r| r.region == "Cuboid/single").and_then(|r| r.progress);
+        assert!(p.is_some_and(|p| (p - 0.5).abs() < 1e-12), "{p:?}");
+        assert!(
+            regions.iter().find(|r| r.region == "Cylinder/sequential").is_some_and(|r| r.progress.is_none())
+        );
+        // Every chosen id is a candidate of its region, in id order, once.
+        assert!(ids.windows(2).all(|w| w[0] < w[1]));
+        for id in &ids {
+            let region = &c[*id as usize].1;
+            assert!(chosen[region.as_str()] > 0);
+        }
+        // The same seed gives the same ids; another seed other ids of the
+        // same shares.
+        assert_eq!(choose_by_progress(&before, &c, 11, 7).0, ids);
+        let (other, other_regions) = choose_by_progress(&before, &c, 11, 8);
+        assert_ne!(other, ids);
+        assert_eq!(other_regions, regions);
+    }
+
+    #[test]
+    fn progress_caps_a_region_at_its_candidates_and_falls_back_to_even_shares() {
+        let c = candidates();
+        // Only Cuboid/single progressed: its 10 candidates are all taken, the
+        // other 6 seats go evenly to the regions that did not progress.
+        let before = [
+            before("Cuboid/single", 1.0),
+            before("Cuboid/sequential", 0.5),
+            before("Cylinder/single", 1.0),
+            before("Cylinder/sequential", 0.2),
+        ];
+        let (ids, regions) = choose_by_progress(&before, &c, 16, 1);
+        assert_eq!(ids.len(), 16);
+        let chosen: Vec<u64> = regions.iter().map(|r| r.chosen).collect();
+        // By name: Cuboid/sequential, Cuboid/single, Cylinder/sequential, Cylinder/single.
+        assert_eq!(chosen, vec![2, 10, 2, 2], "{regions:?}");
+        // No region progressed: even shares. More seats than candidates: all.
+        let flat: Vec<RegionLoss> = region_losses(&c);
+        let (_, even) = choose_by_progress(&flat, &c, 8, 1);
+        assert!(even.iter().all(|r| r.chosen == 2), "{even:?}");
+        assert_eq!(choose_by_progress(&flat, &c, 100, 1).0.len(), 40);
+        // Round 0's records are the first "before": nothing known yet.
+        let (_, first) = choose_by_progress(&[], &c, 8, 1);
+        assert!(first.iter().all(|r| r.chosen == 2 && r.progress.is_none()), "{first:?}");
     }
 }
