@@ -16,15 +16,19 @@
 //!
 //! - `schedule_update/bare_beside_a_busy_thread`: the control, the bare
 //!   world beside a thread that only streams through 64 MB of floats (no
-//!   plugin).
+//!   plugin); `bare_beside_2_busy_threads` beside two.
 //!
 //! One iteration is a cut and `UPDATES` updates; the time printed is per
-//! iteration: divide by `UPDATES` (240) for one update. The learner's and
+//! iteration: divide by `UPDATES` (240) for one update. After each variant
+//! the bench prints where the schedule's thread spent the timed updates:
+//! on a core, or runnable and waiting for one (`/proc/thread-self/schedstat`),
+//! which tells a worker that takes the core away from one that slows the
+//! core down. The learner's and
 //! the planner's threads share the machine's cores with the physics, so on
 //! a 2-core machine their work shows up as contention, not as schedule cost.
 
 use bevy_app::App;
-use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
+use criterion::{Criterion, criterion_group, criterion_main};
 use mandoline::core::manipulation::Manipulation;
 use mandoline::core::planner_kind::PlannerKind;
 use mandoline::core::scene::Scene;
@@ -144,6 +148,59 @@ fn world(with: With) -> App {
     app
 }
 
+/// Where the schedule's thread spent the timed updates: running on a
+/// core, or runnable and waiting for one (the kernel's
+/// `/proc/thread-self/schedstat`), summed over the timed iterations.
+#[derive(Default)]
+struct Split {
+    iterations: u64,
+    wall: Duration,
+    on_cpu_ns: u64,
+    waiting_ns: u64,
+}
+
+/// The calling thread's (time on a core, time waiting for one), ns.
+fn schedstat() -> (u64, u64) {
+    let text = std::fs::read_to_string("/proc/thread-self/schedstat").unwrap_or_default();
+    let mut f = text.split_whitespace().map(|x| x.parse::<u64>().unwrap_or(0));
+    (f.next().unwrap_or(0), f.next().unwrap_or(0))
+}
+
+impl Split {
+    /// Times `iters` iterations (a fresh world each, built untimed).
+    fn time(&mut self, iters: u64, with: With) -> Duration {
+        let mut total = Duration::ZERO;
+        for _ in 0..iters {
+            let mut app = world(with);
+            let (cpu0, wait0) = schedstat();
+            let t = std::time::Instant::now();
+            for _ in 0..UPDATES {
+                app.update();
+            }
+            let dt = t.elapsed();
+            let (cpu1, wait1) = schedstat();
+            total += dt;
+            self.iterations += 1;
+            self.wall += dt;
+            self.on_cpu_ns += cpu1.saturating_sub(cpu0);
+            self.waiting_ns += wait1.saturating_sub(wait0);
+            drop(app);
+        }
+        total
+    }
+
+    fn print(&self, name: &str) {
+        let n = self.iterations.max(1) as f64;
+        eprintln!(
+            "schedule_update/{name}: the schedule's thread per iteration (mean of {}): {:.2} ms wall, {:.2} ms on a core, {:.2} ms waiting for one",
+            self.iterations,
+            self.wall.as_secs_f64() * 1e3 / n,
+            self.on_cpu_ns as f64 / 1e6 / n,
+            self.waiting_ns as f64 / 1e6 / n,
+        );
+    }
+}
+
 fn updates(c: &mut Criterion) {
     let mut g = c.benchmark_group("schedule_update");
     g.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(10));
@@ -156,46 +213,43 @@ fn updates(c: &mut Criterion) {
         ("planner_planning", With::Planner(None, true)),
         ("planner_planning_1_thread", With::Planner(Some(1), true)),
     ] {
-        g.bench_function(name, |b| {
-            b.iter_batched(
-                || world(with),
-                |mut app| {
-                    for _ in 0..UPDATES {
-                        app.update();
-                    }
-                    app
-                },
-                BatchSize::PerIteration,
-            )
-        });
+        let mut split = Split::default();
+        g.bench_function(name, |b| b.iter_custom(|iters| split.time(iters, with)));
+        split.print(name);
     }
-    // The control: the bare world beside a thread that only computes (no
-    // plugin), to tell the machine's contention from the plugins' cost.
-    g.bench_function("bare_beside_a_busy_thread", |b| {
+    // The controls: the bare world beside one and two threads that only
+    // compute (no plugin), to tell the machine's contention from the
+    // plugins' cost. On 2 cores, one busy thread leaves the schedule a core;
+    // two leave it none.
+    for spinners in [1usize, 2] {
+        let name = if spinners == 1 {
+            "bare_beside_a_busy_thread".to_string()
+        } else {
+            format!("bare_beside_{spinners}_busy_threads")
+        };
         let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-        let busy = stop.clone();
-        let spinner = std::thread::spawn(move || {
-            let mut v = vec![1.0f32; 1 << 24];
-            while !busy.load(std::sync::atomic::Ordering::Relaxed) {
-                for x in v.iter_mut() {
-                    *x = (*x * 1.000_001).sqrt() + 0.5;
-                }
-            }
-            v[0]
-        });
-        b.iter_batched(
-            || world(With::Bare),
-            |mut app| {
-                for _ in 0..UPDATES {
-                    app.update();
-                }
-                app
-            },
-            BatchSize::PerIteration,
-        );
+        let threads: Vec<_> = (0..spinners)
+            .map(|_| {
+                let busy = stop.clone();
+                std::thread::spawn(move || {
+                    let mut v = vec![1.0f32; 1 << 24];
+                    while !busy.load(std::sync::atomic::Ordering::Relaxed) {
+                        for x in v.iter_mut() {
+                            *x = (*x * 1.000_001).sqrt() + 0.5;
+                        }
+                    }
+                    v[0]
+                })
+            })
+            .collect();
+        let mut split = Split::default();
+        g.bench_function(&name, |b| b.iter_custom(|iters| split.time(iters, With::Bare)));
+        split.print(&name);
         stop.store(true, std::sync::atomic::Ordering::Relaxed);
-        let _ = spinner.join();
-    });
+        for t in threads {
+            let _ = t.join();
+        }
+    }
     g.finish();
 }
 

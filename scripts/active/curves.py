@@ -19,7 +19,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-ORDER = ["random", "error", "on_policy", "disagreement"]
+ORDER = ["random", "error", "on_policy", "disagreement", "progress"]
 
 
 def load(runs):
@@ -54,7 +54,7 @@ def main():
         ("test_plan_success", "samples", "cem executed-plan success"),
         ("test_plan_success", "wall_seconds", "cem executed-plan success"),
     ]
-    colors = dict(zip(ORDER, ["black", "tab:red", "tab:blue", "tab:green"]))
+    colors = dict(zip(ORDER, ["black", "tab:red", "tab:blue", "tab:green", "tab:orange"]))
     for ax, (key, x, label) in zip(axes.flat, panels):
         for c in crits:
             for seed, rows in sorted(data[c].items()):
