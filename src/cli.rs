@@ -473,6 +473,7 @@ pub fn main() -> ExitCode {
                 | Command::EvalPredict(_)
                 | Command::Negatives(_)
                 | Command::Active(_)
+                | Command::Train(_)
         )
     ) {
         process::stop_on_signals();

@@ -816,3 +816,28 @@ fn every_shipped_training_config_parses() {
     }
     assert!(seen >= 17, "found {seen} training configs in configs/train/ and docs/experiments/configs/");
 }
+
+#[test]
+fn sigint_stops_training_between_steps_and_keeps_every_step() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let out = tmp.path().join("run");
+    let text = config(&out, 1_000_000).replace("validate_every: 3", "validate_every: 1000000");
+    let cfg_path = tmp.path().join("long.ron");
+    std::fs::write(&cfg_path, text).expect("write");
+    let bin = env!("CARGO_BIN_EXE_mandoline");
+    let child = Command::new(bin).args(["train", "-q"]).arg(&cfg_path).spawn().expect("runs");
+    // Well into training (the tiny network steps in milliseconds).
+    std::thread::sleep(std::time::Duration::from_secs(4));
+    // SAFETY: kill only sends a signal to the child's pid.
+    assert_eq!(unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGINT) }, 0);
+    let o = child.wait_with_output().expect("exits");
+    assert_eq!(o.status.code(), Some(130), "exit code after SIGINT");
+    let info: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("last/checkpoint.json")).expect("last/ saved"),
+    )
+    .expect("json");
+    let step = info["step"].as_u64().expect("step");
+    let trained = csv_rows(&out).iter().filter(|r| r.contains(",train,")).count() as u64;
+    assert!(step > 0, "no step was taken before the signal");
+    assert_eq!(step, trained, "last/ holds step {step}, the log {trained} steps");
+}

@@ -206,7 +206,7 @@ pub(super) fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     })??;
     bar.finish_and_clear();
     print!("{}", report::TrainSummary { name: &cfg.name, report: &report });
-    Ok(ExitCode::SUCCESS)
+    Ok(if report.interrupted { ExitCode::from(super::EXIT_INTERRUPTED) } else { ExitCode::SUCCESS })
 }
 
 pub(super) fn predict(args: &PredictArgs) -> anyhow::Result<ExitCode> {

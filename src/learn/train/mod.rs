@@ -367,6 +367,8 @@ pub struct TrainReport {
     pub out_dir: PathBuf,
     /// Why it stopped.
     pub stopped: String,
+    /// Stopped by SIGINT or SIGTERM (between steps; `last/` saved).
+    pub interrupted: bool,
 }
 
 /// Options that override the config.
@@ -414,9 +416,15 @@ pub fn train(
     let mut run = Run { cfg, text: config_text, out, learner, best, log, times: Vec::new() };
     let deadline = cfg.max_minutes.map(|m| t0 + std::time::Duration::from_secs_f64(m * 60.0));
     let mut stopped = format!("reached max_steps = {}", cfg.max_steps);
+    let mut interrupted = false;
     while run.learner.steps() < cfg.max_steps {
         if deadline.is_some_and(|d| Instant::now() >= d) {
             stopped = format!("reached max_minutes = {}", cfg.max_minutes.unwrap_or_default());
+            break;
+        }
+        if crate::core::files::interrupted() {
+            stopped = "interrupted (SIGINT or SIGTERM): last/ holds every step taken; run the same command again to go on".into();
+            interrupted = true;
             break;
         }
         run.step(&train_set, &val_set, on_event)?;
@@ -433,6 +441,7 @@ pub fn train(
         median_step_ms: times.get(times.len() / 2).map_or(0.0, |t| t * 1e3),
         out_dir: run.out,
         stopped,
+        interrupted,
     })
 }
 
