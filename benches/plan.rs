@@ -1,5 +1,5 @@
-//! Planning timings at the shipped model's size (the compositing network,
-//! 64x128; its weights do not change the time):
+//! Planning timings through the shipped default model
+//! (`assets/models/default`, loaded as `predict` loads it; 64x128):
 //!
 //! - `plan/backprop_10_restarts`: one whole plan, 10 restarts of iRprop- in
 //!   one batch, 100 iterations (no early stop: the worst case);
@@ -28,7 +28,7 @@ use mandoline::engine::dataset::{Dataset, GenerateConfig, Split};
 use mandoline::engine::render::RendererChoice;
 use mandoline::lab::eval::eval_plan;
 use mandoline::lab::generate::{GenerateOptions, ShardSelection, generate};
-use mandoline::learn::model::{ComposeConfig, NetworkConfig, PlaneGeometry};
+use mandoline::learn::model::NetworkConfig;
 use mandoline::plan::planner::{
     CemConfig, IrpropConfig, cem, irprop_minus, model_gradient, model_loss, random_starts,
 };
@@ -38,19 +38,13 @@ use std::time::Duration;
 #[global_allocator]
 static ALLOC: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
-fn config() -> NetworkConfig {
-    NetworkConfig::Compose(ComposeConfig {
-        channels: vec![16, 32, 64, 96],
-        geometry: Some(PlaneGeometry::default()),
-        ..ComposeConfig::default()
-    })
-}
-
 fn plans(c: &mut Criterion) {
     let mut g = c.benchmark_group("plan");
     g.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(30));
     let device = Device::flex().autodiff();
-    let model = config().init_seeded(&device, 0).expect("valid");
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/models/default");
+    let (model, _, _) =
+        mandoline::learn::train::load_model(&dir, &device).expect("the shipped default model");
     let s0 = Tensor::<4>::random([1, 4, 64, 128], Distribution::Uniform(0.0, 1.0), &device);
     let goal = Tensor::<4>::random([1, 4, 64, 128], Distribution::Uniform(0.0, 1.0), &device);
     let prepared = model.prepare(s0.clone()).detach().repeat(10);

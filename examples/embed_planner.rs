@@ -1,5 +1,6 @@
 //! A host bevy app that plans with the default model: it loads a scene (a
-//! cucumber cut once, as in `scenes/plan_cucumber.ron`) and
+//! cucumber cut once, as in `scenes/plan_cucumber.ron`, seen through the
+//! model's close camera) and
 //! `assets/models/default`, asks `PlannerPlugin` for the state a goal cut
 //! would leave, and prints the plan, the executed outcome and the timing.
 //! The plan is made on the planner's own thread while the physics steps on.
@@ -17,6 +18,7 @@ use bevy_app::App;
 use mandoline::core::manipulation::Manipulation;
 use mandoline::core::planner_kind::PlannerKind;
 use mandoline::core::scene::{Scene, Step};
+use mandoline::engine::dataset::GenerateConfig;
 use mandoline::engine::plugin::MandolinePlugins;
 use mandoline::engine::script::ScriptRunner;
 use mandoline::plan::plugin::{
@@ -38,6 +40,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut scene = Scene::load(root.join("scenes/plan_cucumber.ron"))?;
     scene.file.script.retain(|s| !matches!(s, Step::PlanCut(_) | Step::Capture(_)));
     scene.file.script.truncate(3);
+    // The default model was trained through the close camera of
+    // `configs/generate/cuts_64x128_close.ron`, and a model plans only in
+    // the camera it was trained with: the host's world uses that camera.
+    let (close, _) = GenerateConfig::load(root.join("configs/generate/cuts_64x128_close.ron"))?;
+    scene.file.world.camera = close.world.camera;
     let device = burn::prelude::Device::flex();
     let t = std::time::Instant::now();
     let (network, config, _) =

@@ -98,7 +98,7 @@ enum Command {
     /// Plan every sample of a split, execute the plans and print the paper's Table I.
     EvalPlan(EvalPlanArgs),
     /// Active learning: rounds that choose which cuts to simulate (random, on-policy,
-    /// disagreement or error), add them to a data set and train on (resumable).
+    /// disagreement, error or progress), add them to a data set and train on (resumable).
     Active(ActiveArgs),
 }
 

@@ -100,6 +100,7 @@ fn every_criterion_is_the_same_across_jobs_and_resumes_after_a_kill_mid_round() 
         ("random", "Random", 1),
         ("error", "Error", 1),
         ("progress", "Progress", 1),
+        ("progress-probe", "Progress,\n    progress_probe: 6", 1),
         ("ensemble", "Disagreement(heads: 3)", 3),
         ("policy", "OnPolicy", 1),
     ] {
@@ -113,7 +114,7 @@ fn every_criterion_is_the_same_across_jobs_and_resumes_after_a_kill_mid_round() 
         let log = std::fs::read_to_string(one.join("rounds.csv")).expect("log");
         assert_eq!(log.lines().count(), 4, "{log}");
         assert!(log.lines().nth(3).is_some_and(|l| l.starts_with("2,") && l.contains(",12,4,")), "{log}");
-        if name == "progress" {
+        if name.starts_with("progress") {
             // Every round records its regions; the samples chosen from them
             // are the round's samples beside its random share (round 0: all).
             let text = std::fs::read_to_string(one.join("rounds.json")).expect("rounds.json");
@@ -124,6 +125,23 @@ fn every_criterion_is_the_same_across_jobs_and_resumes_after_a_kill_mid_round() 
                 let chosen: u64 = regions.iter().filter_map(|x| x["chosen"].as_u64()).sum();
                 let random = if r == 0 { 0 } else { rec["random"].as_u64().expect("random") };
                 assert_eq!(chosen, rec["added"].as_u64().expect("added") - random, "round {r}: {rec}");
+                // With a probe every round measures the same probe samples.
+                let probe: u64 = regions.iter().filter_map(|x| x["probe"].as_u64()).sum();
+                let want = if name == "progress-probe" { probe > 0 && probe <= 6 } else { probe == 0 };
+                assert!(want, "round {r}: probe {probe}: {rec}");
+            }
+            if name == "progress-probe" {
+                let counts = |rec: &serde_json::Value| -> Vec<(String, u64)> {
+                    let regions = rec["regions"].as_array().cloned().unwrap_or_default();
+                    regions
+                        .iter()
+                        .filter(|x| x["probe"].as_u64().is_some())
+                        .map(|x| {
+                            (x["region"].as_str().unwrap_or("").to_string(), x["probe"].as_u64().unwrap_or(0))
+                        })
+                        .collect()
+                };
+                assert!(records.iter().all(|rec| counts(rec) == counts(&records[0])), "{text}");
             }
         }
 
@@ -244,6 +262,7 @@ fn the_shipped_configs_load_and_a_bad_field_is_named() {
         ("per_round: 4", "per_round: 9", "per_round"),
         ("random_fraction: 0.25", "random_fraction: 1.5", "random_fraction"),
         ("steps_per_round: 1", "steps_per_round: 0", "steps_per_round"),
+        ("seed: 5,", "seed: 5, progress_probe: 8,", "progress_probe"),
     ] {
         let path = tmp.path().join("bad.ron");
         std::fs::write(&path, good.replace(from, to)).expect("write");

@@ -265,8 +265,14 @@ fn results_table() -> Vec<String> {
         "| --- | --- | --- | --- | --- | --- |".to_string(),
     ];
     // (label, camera, report, None for the model or the baseline's name)
-    let spec: [(&str, &str, &str, Option<&str>); 6] = [
-        ("default model", "paper", "assets/models/default/eval_test_400.json", None),
+    let spec: [(&str, &str, &str, Option<&str>); 8] = [
+        ("default model", "close", "assets/models/default/eval_test_400.json", None),
+        (
+            "`compose_64x128_paper_tch`",
+            "paper",
+            "assets/models/compose_64x128_paper_tch/eval_test_400.json",
+            None,
+        ),
         (
             "`compose_64x128_top_tch`",
             "from above",
@@ -275,9 +281,21 @@ fn results_table() -> Vec<String> {
         ),
         (
             "floor: copy the initial state",
-            "paper",
+            "close",
             "assets/models/default/eval_test_400.json",
             Some("copy-initial"),
+        ),
+        (
+            "ceiling: the true cut moved 1 mm",
+            "close",
+            "assets/models/default/eval_test_400.json",
+            Some("truth-shift:1"),
+        ),
+        (
+            "ceiling: the mean of 8 settles over ±1 mm",
+            "close",
+            "assets/models/default/eval_test_400.json",
+            Some("truth-mean:1:8"),
         ),
         (
             "ceiling: the true cut moved 1 mm",
@@ -290,12 +308,6 @@ fn results_table() -> Vec<String> {
             "from above",
             "assets/models/compose_64x128_top_tch/eval_test_400.json",
             Some("truth-shift:2"),
-        ),
-        (
-            "ceiling: the mean of 8 settles over ±1 mm",
-            "from above",
-            "assets/models/compose_64x128_top_tch/eval_test_400.json",
-            Some("truth-mean:1:8"),
         ),
     ];
     for (label, camera, path, baseline) in spec {

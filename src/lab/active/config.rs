@@ -18,6 +18,10 @@ pub const MAX_ROUNDS: u64 = 10_000;
 /// memory while it is scored).
 pub const MAX_POOL: u64 = 100_000;
 
+/// The first draw id of the `Progress` probe ([`ActiveConfig::progress_probe`]):
+/// past every round's pool, since `rounds * pool` is at most this.
+pub const PROBE_FIRST: u64 = crate::engine::dataset::MAX_SAMPLES;
+
 /// How a round chooses the draws it simulates and keeps.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub enum Criterion {
@@ -151,6 +155,15 @@ pub struct ActiveConfig {
     /// training config's seed).
     #[serde(default)]
     pub seed: u64,
+    /// `Progress` only: measure each region's loss on a fixed probe of this
+    /// many draws instead of on each round's candidates. The probe is
+    /// simulated when the run opens (draw ids from [`PROBE_FIRST`], outside
+    /// every round's pool; never trained on), so every round measures the
+    /// same samples, and a region's progress is no longer partly the noise
+    /// of which draws its pool held. 0 (the default): the round's
+    /// candidates.
+    #[serde(default)]
+    pub progress_probe: u64,
     /// The on-policy planner's CEM on the model (default: 32 candidates, 6
     /// elites, 6 iterations).
     #[serde(default = "default_cem")]
@@ -340,6 +353,18 @@ impl ActiveConfig {
         }
         if !(0.0..=1.0).contains(&self.random_fraction) {
             return Err(("random_fraction", format!("{} must be in [0, 1]", self.random_fraction)));
+        }
+        if self.progress_probe > MAX_POOL {
+            return Err(("progress_probe", format!("{} must be in 0..={MAX_POOL}", self.progress_probe)));
+        }
+        if self.progress_probe > 0 && self.criterion != Criterion::Progress {
+            return Err((
+                "progress_probe",
+                format!(
+                    "is read by criterion Progress only, not {}; remove it or set criterion: Progress",
+                    self.criterion.name()
+                ),
+            ));
         }
         if let Criterion::Disagreement { heads } = self.criterion
             && !(3..=5).contains(&heads)

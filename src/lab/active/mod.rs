@@ -324,6 +324,9 @@ struct Run<'a> {
     renderers: Mutex<Vec<Option<Box<dyn Renderer>>>>,
     renderer_name: String,
     test: Option<(Dataset, EvalOptions)>,
+    /// `Progress`'s fixed probe ([`ActiveConfig::progress_probe`]), by draw
+    /// id; empty without one.
+    probe: BTreeMap<u64, Sample>,
 }
 
 /// The training config of network `k`: the model's, or an ensemble head's
@@ -365,6 +368,8 @@ impl<'a> Run<'a> {
         }
         let renderer_name = pool.first().and_then(|r| r.as_ref()).map_or_else(String::new, |r| r.describe());
         let test = open_test(cfg.test.as_ref(), &network, opts.renderer)?;
+        let pool = Mutex::new(pool);
+        let probe = open_probe(spec, opts.jobs, &pool);
         Ok(Self {
             spec,
             opts,
@@ -375,11 +380,41 @@ impl<'a> Run<'a> {
             pairs,
             state,
             records,
-            renderers: Mutex::new(pool),
+            renderers: pool,
             renderer_name,
             test,
+            probe,
         })
     }
+}
+
+/// `Progress`'s probe: draws [`config::PROBE_FIRST`].. of the run's
+/// generation config, simulated on `jobs` threads (the same samples for
+/// any `jobs`, and again on every resume); a draw that fails is left out
+/// and counted in the log.
+fn open_probe(
+    spec: &ActiveSpec,
+    jobs: usize,
+    pool: &Mutex<Vec<Option<Box<dyn Renderer>>>>,
+) -> BTreeMap<u64, Sample> {
+    let n = spec.config.progress_probe;
+    if n == 0 || spec.config.criterion != Criterion::Progress {
+        return BTreeMap::new();
+    }
+    let t = Instant::now();
+    let ids: Vec<u64> = (config::PROBE_FIRST..config::PROBE_FIRST + n).collect();
+    let made: BTreeMap<u64, Sample> = simulate(&spec.generate, jobs, pool, &ids)
+        .into_iter()
+        .filter_map(|(id, o)| Some((id, o.sample?)))
+        .collect();
+    let failed = ids.len() - made.len();
+    tracing::info!(
+        probe = made.len(),
+        failed,
+        seconds = t.elapsed().as_secs_f64(),
+        "progress probe simulated"
+    );
+    made
 }
 
 /// The networks: fresh at round 0, else those of the last finished round's
@@ -646,6 +681,9 @@ impl Run<'_> {
         let n_random = cfg.random_share(round) as usize;
         let n_scored = cfg.per_round as usize - n_random;
         let mut chosen = Chosen::default();
+        let t = Instant::now();
+        let probe = self.probe_losses()?;
+        chosen.score_seconds = t.elapsed().as_secs_f64();
         if n_scored == 0 {
             // The control: the first of the pool.
             let t = Instant::now();
@@ -661,8 +699,11 @@ impl Run<'_> {
                 let ids: Vec<u64> = made.keys().copied().collect();
                 let scored = self.scored_regions(&made, &ids)?;
                 chosen.regions = score::region_losses(&scored);
+                if let Some(probe) = &probe {
+                    chosen.regions = score::measured_on(std::mem::take(&mut chosen.regions), probe);
+                }
                 chosen.regions.iter_mut().for_each(|r| r.chosen = r.scored);
-                chosen.score_seconds = t.elapsed().as_secs_f64();
+                chosen.score_seconds += t.elapsed().as_secs_f64();
             }
             return Ok(chosen);
         }
@@ -673,20 +714,33 @@ impl Run<'_> {
                 policy::on_policy(self, &random, &rest[..n_scored.min(rest.len())], &mut chosen)?
             }
             Criterion::Disagreement { .. } | Criterion::Error | Criterion::Progress => {
-                self.by_score(&random, &rest, n_scored, &mut chosen)?
+                self.by_score(&random, &rest, n_scored, probe.as_deref(), &mut chosen)?
             }
             Criterion::Random => {}
         }
         Ok(chosen)
     }
 
+    /// `Progress`'s probe measured by the current model, by region (none
+    /// without a probe).
+    fn probe_losses(&self) -> Result<Option<Vec<RegionLoss>>, ActiveError> {
+        if self.probe.is_empty() {
+            return Ok(None);
+        }
+        let by_id: BTreeMap<u64, &Sample> = self.probe.iter().map(|(id, s)| (*id, s)).collect();
+        let ids: Vec<u64> = by_id.keys().copied().collect();
+        Ok(Some(score::probe_losses(&self.scored_regions(&by_id, &ids)?)))
+    }
+
     /// Simulates the whole pool, keeps `random` and the `n` of `rest` the
-    /// criterion scores highest.
+    /// criterion scores highest (`Progress`: measured on `probe` when the
+    /// run has one).
     fn by_score(
         &self,
         random: &[u64],
         rest: &[u64],
         n: usize,
+        probe: Option<&[RegionLoss]>,
         chosen: &mut Chosen,
     ) -> Result<(), ActiveError> {
         let t = Instant::now();
@@ -703,7 +757,7 @@ impl Run<'_> {
                 let before = self.records.last().map_or(&[][..], |r| r.regions.as_slice());
                 let seed =
                     crate::engine::dataset::splitmix(self.spec.config.seed ^ 0x9e05 ^ self.state.rounds);
-                let (keep, regions) = choose_by_progress(before, &scored, n, seed);
+                let (keep, regions) = choose_by_progress(before, probe, &scored, n, seed);
                 chosen.regions = regions;
                 keep
             }
@@ -719,7 +773,7 @@ impl Run<'_> {
                 top(&scored, n)
             }
         };
-        chosen.score_seconds = t.elapsed().as_secs_f64();
+        chosen.score_seconds += t.elapsed().as_secs_f64();
         chosen.random = random.iter().filter(|id| made.contains_key(id)).count() as u64;
         let ids: std::collections::BTreeSet<u64> = random.iter().chain(&keep).copied().collect();
         chosen.samples = ids.into_iter().filter_map(|id| made.remove(&id)).collect();

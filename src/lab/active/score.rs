@@ -86,7 +86,9 @@ pub struct RegionLoss {
     pub region: String,
     /// Candidates of the region scored.
     pub scored: u64,
-    /// Their mean `loss_s` (NaN losses left out; NaN if none is left).
+    /// Their mean `loss_s` (NaN losses left out; NaN if none is left,
+    /// which JSON writes as `null`).
+    #[serde(deserialize_with = "nan_if_null")]
     pub mean_loss_s: f64,
     /// The relative fall of the region's mean loss since the round before,
     /// `(before - now) / before`; `None` where the round before had no
@@ -96,6 +98,50 @@ pub struct RegionLoss {
     /// Candidates of the region chosen.
     #[serde(default)]
     pub chosen: u64,
+    /// Samples of the region in the run's fixed probe
+    /// ([`super::ActiveConfig::progress_probe`]); when the run has one,
+    /// `mean_loss_s` is theirs, not the candidates'. Left out when 0.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub probe: u64,
+}
+
+/// A number, or NaN where JSON wrote `null` (serde_json writes NaN so).
+fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(<Option<f64> as serde::Deserialize>::deserialize(d)?.unwrap_or(f64::NAN))
+}
+
+fn is_zero(n: &u64) -> bool {
+    *n == 0
+}
+
+/// The mean loss of each region of a probe's samples (`(id, region,
+/// loss)`), counted as probe samples rather than candidates.
+pub fn probe_losses(probe: &[(u64, String, f64)]) -> Vec<RegionLoss> {
+    let mut regions = region_losses(probe);
+    for r in &mut regions {
+        r.probe = std::mem::take(&mut r.scored);
+    }
+    regions
+}
+
+/// The regions of `candidates` measured on `probe` ([`probe_losses`]):
+/// each keeps its candidates' count and takes the probe's mean loss (NaN
+/// where the probe has none of it); the probe's regions with no candidate
+/// are added (0 scored), so that the next round knows where they were.
+pub fn measured_on(candidates: Vec<RegionLoss>, probe: &[RegionLoss]) -> Vec<RegionLoss> {
+    let mut by_name: BTreeMap<String, RegionLoss> =
+        candidates.into_iter().map(|r| (r.region.clone(), r)).collect();
+    for r in by_name.values_mut() {
+        r.mean_loss_s = f64::NAN;
+    }
+    for p in probe {
+        let r = by_name
+            .entry(p.region.clone())
+            .or_insert_with(|| RegionLoss { region: p.region.clone(), ..RegionLoss::default() });
+        r.mean_loss_s = p.mean_loss_s;
+        r.probe = p.probe;
+    }
+    by_name.into_values().collect()
 }
 
 /// The mean loss of each region of `candidates` (`(id, region, loss)`), by
@@ -125,7 +171,10 @@ pub fn region_losses(candidates: &[(u64, String, f64)]) -> Vec<RegionLoss> {
 /// proportional to how fast its mean loss fell since `before` (the round
 /// before's [`RegionLoss`]es), and within a region the draws are taken at
 /// random from `seed`, not by their loss, so that a region whose loss stays
-/// high because its outcomes are chaotic draws no samples.
+/// high because its outcomes are chaotic draws no samples. With `probe`
+/// (the run's fixed probe, [`probe_losses`] under the current model) the
+/// regions' losses are the probe's ([`measured_on`]), and `before` must be
+/// measured on the same probe.
 ///
 /// A region's weight is its relative progress, `(before - now) / before`,
 /// floored at 0. A region the round before did not see gets the largest
@@ -137,16 +186,23 @@ pub fn region_losses(candidates: &[(u64, String, f64)]) -> Vec<RegionLoss> {
 /// chosen ids in id order and the regions' records.
 pub fn choose_by_progress(
     before: &[RegionLoss],
+    probe: Option<&[RegionLoss]>,
     candidates: &[(u64, String, f64)],
     n: usize,
     seed: u64,
 ) -> (Vec<u64>, Vec<RegionLoss>) {
     let mut regions = region_losses(candidates);
+    if let Some(probe) = probe {
+        regions = measured_on(regions, probe);
+    }
     for r in &mut regions {
         r.progress = before
             .iter()
             .find(|b| {
-                b.region == r.region && b.scored > 0 && b.mean_loss_s.is_finite() && b.mean_loss_s > 0.0
+                b.region == r.region
+                    && b.scored + b.probe > 0
+                    && b.mean_loss_s.is_finite()
+                    && b.mean_loss_s > 0.0
             })
             .filter(|_| r.mean_loss_s.is_finite())
             .map(|b| (b.mean_loss_s - r.mean_loss_s) / b.mean_loss_s);
@@ -242,7 +298,7 @@ mod tests {
         // chaotic region with the highest loss), Cylinder/sequential is new.
         let before =
             [before("Cuboid/single", 1.0), before("Cuboid/sequential", 1.0), before("Cylinder/single", 1.9)];
-        let (ids, regions) = choose_by_progress(&before, &c, 11, 7);
+        let (ids, regions) = choose_by_progress(&before, None, &c, 11, 7);
         assert_eq!(ids.len(), 11);
         let chosen: BTreeMap<&str, u64> = regions.iter().map(|r| (r.region.as_str(), r.chosen)).collect();
         assert_eq!(chosen["Cylinder/single"], 0, "{regions:?}");
@@ -264,8 +320,8 @@ mod tests {
         }
         // The same seed gives the same ids; another seed other ids of the
         // same shares.
-        assert_eq!(choose_by_progress(&before, &c, 11, 7).0, ids);
-        let (other, other_regions) = choose_by_progress(&before, &c, 11, 8);
+        assert_eq!(choose_by_progress(&before, None, &c, 11, 7).0, ids);
+        let (other, other_regions) = choose_by_progress(&before, None, &c, 11, 8);
         assert_ne!(other, ids);
         assert_eq!(other_regions, regions);
     }
@@ -281,18 +337,89 @@ mod tests {
             before("Cylinder/single", 1.0),
             before("Cylinder/sequential", 0.2),
         ];
-        let (ids, regions) = choose_by_progress(&before, &c, 16, 1);
+        let (ids, regions) = choose_by_progress(&before, None, &c, 16, 1);
         assert_eq!(ids.len(), 16);
         let chosen: Vec<u64> = regions.iter().map(|r| r.chosen).collect();
         // By name: Cuboid/sequential, Cuboid/single, Cylinder/sequential, Cylinder/single.
         assert_eq!(chosen, vec![2, 10, 2, 2], "{regions:?}");
         // No region progressed: even shares. More seats than candidates: all.
         let flat: Vec<RegionLoss> = region_losses(&c);
-        let (_, even) = choose_by_progress(&flat, &c, 8, 1);
+        let (_, even) = choose_by_progress(&flat, None, &c, 8, 1);
         assert!(even.iter().all(|r| r.chosen == 2), "{even:?}");
-        assert_eq!(choose_by_progress(&flat, &c, 100, 1).0.len(), 40);
+        assert_eq!(choose_by_progress(&flat, None, &c, 100, 1).0.len(), 40);
         // Round 0's records are the first "before": nothing known yet.
-        let (_, first) = choose_by_progress(&[], &c, 8, 1);
+        let (_, first) = choose_by_progress(&[], None, &c, 8, 1);
         assert!(first.iter().all(|r| r.chosen == 2 && r.progress.is_none()), "{first:?}");
+    }
+
+    #[test]
+    fn with_a_probe_the_shares_follow_the_probe_not_the_candidates() {
+        let c = candidates();
+        let probe: Vec<(u64, String, f64)> = [
+            ("Cuboid/single", 0.4),
+            ("Cuboid/single", 0.4),
+            ("Cuboid/sequential", 1.0),
+            ("Cylinder/single", 0.9),
+            ("Cylinder/sequential", 1.2),
+            ("Potato/single", 0.3),
+        ]
+        .iter()
+        .enumerate()
+        .map(|(k, (r, l))| (1_000 + k as u64, r.to_string(), *l))
+        .collect();
+        let now = probe_losses(&probe);
+        assert!(now.iter().all(|r| r.scored == 0 && r.probe > 0), "{now:?}");
+        // Every region's probe loss was 1.0 the round before: Cuboid/single
+        // fell by 0.6, Cylinder/single by 0.1, the rest did not fall. The
+        // candidates' own losses (0.5, 0.9, 2.0, 0.7) would say otherwise.
+        let before: Vec<RegionLoss> = now
+            .iter()
+            .map(|r| RegionLoss {
+                region: r.region.clone(),
+                probe: 2,
+                mean_loss_s: 1.0,
+                ..RegionLoss::default()
+            })
+            .collect();
+        let (ids, regions) = choose_by_progress(&before, Some(&now), &c, 7, 3);
+        assert_eq!(ids.len(), 7);
+        let by: BTreeMap<&str, &RegionLoss> = regions.iter().map(|r| (r.region.as_str(), r)).collect();
+        // Sainte-Laguë on 0.6 and 0.1: 6 and 1 of 7.
+        assert_eq!((by["Cuboid/single"].chosen, by["Cylinder/single"].chosen), (6, 1), "{regions:?}");
+        assert_eq!(by["Cuboid/sequential"].chosen + by["Cylinder/sequential"].chosen, 0, "{regions:?}");
+        // The losses are the probe's, the counts the candidates'; the
+        // probe's region with no candidate is recorded and draws nothing.
+        assert_eq!((by["Cuboid/single"].scored, by["Cuboid/single"].probe), (10, 2));
+        assert!((by["Cuboid/single"].mean_loss_s - 0.4).abs() < 1e-12);
+        assert!(by["Cuboid/single"].progress.is_some_and(|p| (p - 0.6).abs() < 1e-12));
+        assert_eq!(
+            (by["Potato/single"].scored, by["Potato/single"].chosen, by["Potato/single"].probe),
+            (0, 0, 1)
+        );
+        // Without the probe the same candidates give other shares.
+        let plain: Vec<RegionLoss> =
+            before.iter().map(|b| RegionLoss { scored: 10, probe: 0, ..b.clone() }).collect();
+        let (_, without) = choose_by_progress(&plain, None, &c, 7, 3);
+        let cylinder_seq = without.iter().find(|r| r.region == "Cylinder/sequential").map(|r| r.chosen);
+        assert!(cylinder_seq.is_some_and(|n| n > 0), "{without:?}");
+    }
+
+    #[test]
+    fn a_region_the_probe_lacks_has_no_loss_and_survives_a_round_trip() {
+        let probe = probe_losses(&[(1_000, "Cuboid/single".to_string(), 0.25)]);
+        let regions = measured_on(region_losses(&candidates()), &probe);
+        assert_eq!(regions.len(), 4);
+        assert!(
+            regions.iter().all(|r| (r.region == "Cuboid/single") == r.mean_loss_s.is_finite()),
+            "{regions:?}"
+        );
+        // rounds.json writes NaN as null; a resumed run reads it back as NaN.
+        let json = serde_json::to_string(&regions).expect("json");
+        assert!(json.contains("\"mean_loss_s\":null"), "{json}");
+        let back: Vec<RegionLoss> = serde_json::from_str(&json).expect("read back");
+        for (a, b) in regions.iter().zip(&back) {
+            assert_eq!((&a.region, a.scored, a.probe), (&b.region, b.scored, b.probe));
+            assert!(a.mean_loss_s == b.mean_loss_s || (a.mean_loss_s.is_nan() && b.mean_loss_s.is_nan()));
+        }
     }
 }
