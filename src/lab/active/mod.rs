@@ -397,8 +397,9 @@ fn open_probe(
     jobs: usize,
     pool: &Mutex<Vec<Option<Box<dyn Renderer>>>>,
 ) -> BTreeMap<u64, Sample> {
+    // The config refuses a probe for any other criterion.
     let n = spec.config.progress_probe;
-    if n == 0 || spec.config.criterion != Criterion::Progress {
+    if n == 0 {
         return BTreeMap::new();
     }
     let t = Instant::now();
@@ -693,15 +694,22 @@ impl Run<'_> {
             chosen.random = chosen.samples.len() as u64;
             if cfg.criterion == Criterion::Progress {
                 // The first regions' losses, the fresh network's: what round
-                // 1's progress is measured from.
+                // 1's progress is measured from (on the probe when the run
+                // has one: then the samples are only counted).
                 let t = Instant::now();
-                let made: BTreeMap<u64, &Sample> = chosen.samples.iter().map(|s| (s.meta.id, s)).collect();
-                let ids: Vec<u64> = made.keys().copied().collect();
-                let scored = self.scored_regions(&made, &ids)?;
-                chosen.regions = score::region_losses(&scored);
-                if let Some(probe) = &probe {
-                    chosen.regions = score::measured_on(std::mem::take(&mut chosen.regions), probe);
-                }
+                chosen.regions = match &probe {
+                    Some(probe) => {
+                        let counted: Vec<(u64, String, f64)> =
+                            chosen.samples.iter().map(|s| (s.meta.id, region(&s.meta), f64::NAN)).collect();
+                        score::measured_on(score::region_losses(&counted), probe)
+                    }
+                    None => {
+                        let made: BTreeMap<u64, &Sample> =
+                            chosen.samples.iter().map(|s| (s.meta.id, s)).collect();
+                        let ids: Vec<u64> = made.keys().copied().collect();
+                        score::region_losses(&self.scored_regions(&made, &ids)?)
+                    }
+                };
                 chosen.regions.iter_mut().for_each(|r| r.chosen = r.scored);
                 chosen.score_seconds += t.elapsed().as_secs_f64();
             }
